@@ -1,0 +1,32 @@
+"""The project's exception tree: one root, one subclass per area.
+
+Exceptions are for bad input. "Did not converge" or "this emitter is not observable" are
+results (statuses in :class:`rfgraph.batch.Result`), never exceptions. Every message is one
+line built from the bad value and where it was found, so the CLI can print it as is.
+"""
+
+from __future__ import annotations
+
+
+class RfgraphError(Exception):
+    """Root of every error rfgraph raises on purpose (bad input, bad configuration)."""
+
+
+class LogError(RfgraphError):
+    """A flight log that cannot be opened or read (missing, empty, not MCAP)."""
+
+
+class RecordError(RfgraphError):
+    """A measurement record with a bad value (NaN, negative sigma, wrong shape, bad id)."""
+
+
+class GeometryError(RfgraphError):
+    """Degenerate or insufficient input to a closed-form geometry solver."""
+
+
+class ConfigError(RfgraphError):
+    """A bad parameter or configuration file."""
+
+
+class EstimationError(RfgraphError):
+    """Input that leaves nothing to estimate (for example a log without any odometry)."""

@@ -1,0 +1,286 @@
+"""Measurement records of flight-log format v1: frozen, typed, validated when built.
+
+One class per message type of ``log-format-v1.md``. Field names carry their units
+(``_m`` metres, ``_s`` seconds, ``_rad`` radians); every record has ``stamp`` in seconds on
+the receivers' common clock. Vectors are tuples of floats so records are immutable and
+hashable. Quaternions are ``(qx, qy, qz, qw)``. Per-axis sigmas are always stored as a
+3-tuple (a scalar in the log is expanded when the record is built).
+
+Building a record with a bad value raises :class:`rfgraph.errors.RecordError` whose message
+names the field and the value; readers turn that into a skipped-message warning.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import ClassVar, TypeAlias
+
+from rfgraph.errors import RecordError
+
+SPEED_OF_LIGHT_M_S = 299_792_458.0
+"""c, used to turn a TDOA in seconds into a range difference in metres."""
+
+Vec3: TypeAlias = tuple[float, float, float]
+Quat: TypeAlias = tuple[float, float, float, float]
+
+
+def _finite(name: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise RecordError(f"{name} is not a number ({value!r})")
+    v = float(value)
+    if not math.isfinite(v):
+        raise RecordError(f"{name} is {'NaN' if math.isnan(v) else 'infinite'}")
+    return v
+
+
+def _positive(name: str, value: float) -> float:
+    v = _finite(name, value)
+    if v <= 0.0:
+        raise RecordError(f"{name} must be positive, got {v:g}")
+    return v
+
+
+def _vec(name: str, value: Sequence[float], n: int) -> tuple[float, ...]:
+    if isinstance(value, str) or not isinstance(value, Sequence) or len(value) != n:
+        raise RecordError(f"{name} must be a list of {n} numbers, got {value!r}")
+    return tuple(_finite(f"{name}[{i}]", x) for i, x in enumerate(value))
+
+
+def _sigma3(name: str, value: float | Sequence[float]) -> Vec3:
+    """A sigma given as one number or three (per axis), stored as three positive floats."""
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        s = _positive(name, value)
+        return (s, s, s)
+    v = _vec(name, value, 3)
+    for i, x in enumerate(v):
+        _positive(f"{name}[{i}]", x)
+    return v  # type: ignore[return-value]
+
+
+def _quat(name: str, value: Sequence[float]) -> Quat:
+    q = _vec(name, value, 4)
+    norm = math.sqrt(sum(x * x for x in q))
+    if not 0.9 < norm < 1.1:
+        raise RecordError(f"{name} is not a unit quaternion (norm {norm:.3g})")
+    return tuple(x / norm for x in q)  # type: ignore[return-value]
+
+
+def _id(name: str, value: object) -> str:
+    if not isinstance(value, str) or not value.strip():
+        raise RecordError(f"{name} must be a non-empty string id, got {value!r}")
+    return value
+
+
+def _stamp(value: float) -> float:
+    return _finite("stamp", value)
+
+
+@dataclass(frozen=True, slots=True)
+class Odometry:
+    """A drone's pose in its own odometry frame (origin arbitrary).
+
+    Only increments between consecutive messages of one drone are used. The sigmas are the
+    standard deviations of the increment from the previous message, in the previous body
+    frame; ``None`` means "use the configured default".
+    """
+
+    SCHEMA: ClassVar[str] = "rfgraph.Odometry"
+    stamp: float
+    drone: str
+    odom_p_body_m: Vec3
+    odom_q_body_xyzw: Quat
+    sigma_position_m: Vec3 | None = None
+    sigma_rotation_rad: Vec3 | None = None
+
+    def __post_init__(self) -> None:
+        s = object.__setattr__
+        s(self, "stamp", _stamp(self.stamp))
+        s(self, "drone", _id("drone", self.drone))
+        s(self, "odom_p_body_m", _vec("position", self.odom_p_body_m, 3))
+        s(self, "odom_q_body_xyzw", _quat("orientation", self.odom_q_body_xyzw))
+        if self.sigma_position_m is not None:
+            s(self, "sigma_position_m", _sigma3("sigma_position", self.sigma_position_m))
+        if self.sigma_rotation_rad is not None:
+            s(self, "sigma_rotation_rad", _sigma3("sigma_rotation", self.sigma_rotation_rad))
+
+
+@dataclass(frozen=True, slots=True)
+class Tdoa:
+    """One emission heard by two drones: ``tdoa_s`` = arrival at a minus arrival at b."""
+
+    SCHEMA: ClassVar[str] = "rfgraph.Tdoa"
+    stamp: float
+    emitter: str
+    receiver_a: str
+    receiver_b: str
+    tdoa_s: float
+    sigma_s: float
+
+    def __post_init__(self) -> None:
+        s = object.__setattr__
+        s(self, "stamp", _stamp(self.stamp))
+        s(self, "emitter", _id("emitter", self.emitter))
+        s(self, "receiver_a", _id("receiver_a", self.receiver_a))
+        s(self, "receiver_b", _id("receiver_b", self.receiver_b))
+        if self.receiver_a == self.receiver_b:
+            raise RecordError(f"receiver_a and receiver_b are the same drone ({self.receiver_a})")
+        s(self, "tdoa_s", _finite("tdoa", self.tdoa_s))
+        s(self, "sigma_s", _positive("sigma", self.sigma_s))
+
+    @property
+    def range_difference_m(self) -> float:
+        """c * tdoa: |e - p_a| - |e - p_b| in metres."""
+        return SPEED_OF_LIGHT_M_S * self.tdoa_s
+
+    @property
+    def sigma_m(self) -> float:
+        """The TDOA standard deviation as a range-difference standard deviation, metres."""
+        return SPEED_OF_LIGHT_M_S * self.sigma_s
+
+
+@dataclass(frozen=True, slots=True)
+class Range:
+    """A distance from ``drone`` to an emitter or to another drone (``peer``)."""
+
+    SCHEMA: ClassVar[str] = "rfgraph.Range"
+    stamp: float
+    drone: str
+    range_m: float
+    sigma_m: float
+    emitter: str | None = None
+    peer: str | None = None
+
+    def __post_init__(self) -> None:
+        s = object.__setattr__
+        s(self, "stamp", _stamp(self.stamp))
+        s(self, "drone", _id("drone", self.drone))
+        if (self.emitter is None) == (self.peer is None):
+            raise RecordError("a Range needs exactly one of emitter or peer")
+        if self.emitter is not None:
+            s(self, "emitter", _id("emitter", self.emitter))
+        else:
+            s(self, "peer", _id("peer", self.peer))
+            if self.peer == self.drone:
+                raise RecordError(f"peer is the ranging drone itself ({self.drone})")
+        r = _finite("range", self.range_m)
+        if r < 0.0:
+            raise RecordError(f"range must not be negative, got {r:g}")
+        s(self, "range_m", r)
+        s(self, "sigma_m", _positive("sigma", self.sigma_m))
+
+
+@dataclass(frozen=True, slots=True)
+class Altitude:
+    """The drone's z in the base frame (barometer, laser altimeter)."""
+
+    SCHEMA: ClassVar[str] = "rfgraph.Altitude"
+    stamp: float
+    drone: str
+    altitude_m: float
+    sigma_m: float
+
+    def __post_init__(self) -> None:
+        s = object.__setattr__
+        s(self, "stamp", _stamp(self.stamp))
+        s(self, "drone", _id("drone", self.drone))
+        s(self, "altitude_m", _finite("altitude", self.altitude_m))
+        s(self, "sigma_m", _positive("sigma", self.sigma_m))
+
+
+@dataclass(frozen=True, slots=True)
+class PosePrior:
+    """The drone's pose in the base frame at ``stamp``: what ties the answer to the base."""
+
+    SCHEMA: ClassVar[str] = "rfgraph.PosePrior"
+    stamp: float
+    drone: str
+    base_p_body_m: Vec3
+    base_q_body_xyzw: Quat
+    sigma_position_m: Vec3
+    sigma_rotation_rad: Vec3
+
+    def __post_init__(self) -> None:
+        s = object.__setattr__
+        s(self, "stamp", _stamp(self.stamp))
+        s(self, "drone", _id("drone", self.drone))
+        s(self, "base_p_body_m", _vec("position", self.base_p_body_m, 3))
+        s(self, "base_q_body_xyzw", _quat("orientation", self.base_q_body_xyzw))
+        s(self, "sigma_position_m", _sigma3("sigma_position", self.sigma_position_m))
+        s(self, "sigma_rotation_rad", _sigma3("sigma_rotation", self.sigma_rotation_rad))
+
+
+@dataclass(frozen=True, slots=True)
+class EmitterPrior:
+    """What is known of an emitter's position in the base frame.
+
+    ``sigma_m`` entries that are ``None`` mean "nothing known on this axis"; at least one
+    axis must be known.
+    """
+
+    SCHEMA: ClassVar[str] = "rfgraph.EmitterPrior"
+    stamp: float
+    emitter: str
+    base_p_emitter_m: Vec3
+    sigma_m: tuple[float | None, float | None, float | None]
+
+    def __post_init__(self) -> None:
+        s = object.__setattr__
+        s(self, "stamp", _stamp(self.stamp))
+        s(self, "emitter", _id("emitter", self.emitter))
+        s(self, "base_p_emitter_m", _vec("position", self.base_p_emitter_m, 3))
+        sig = self.sigma_m
+        if isinstance(sig, str) or not isinstance(sig, Sequence) or len(sig) != 3:
+            raise RecordError(f"sigma must be a list of 3 numbers or nulls, got {sig!r}")
+        out = tuple(None if x is None else _positive(f"sigma[{i}]", x) for i, x in enumerate(sig))
+        if all(x is None for x in out):
+            raise RecordError("sigma is null on every axis: the prior says nothing")
+        s(self, "sigma_m", out)
+
+
+@dataclass(frozen=True, slots=True)
+class Truth:
+    """Ground truth of a drone or an emitter, for evaluation only (never read by estimators)."""
+
+    SCHEMA: ClassVar[str] = "rfgraph.Truth"
+    stamp: float
+    base_p_m: Vec3
+    drone: str | None = None
+    emitter: str | None = None
+    base_q_xyzw: Quat | None = None
+
+    def __post_init__(self) -> None:
+        s = object.__setattr__
+        s(self, "stamp", _stamp(self.stamp))
+        if (self.drone is None) == (self.emitter is None):
+            raise RecordError("a Truth needs exactly one of drone or emitter")
+        if self.drone is not None:
+            s(self, "drone", _id("drone", self.drone))
+        else:
+            s(self, "emitter", _id("emitter", self.emitter))
+        s(self, "base_p_m", _vec("position", self.base_p_m, 3))
+        if self.base_q_xyzw is not None:
+            s(self, "base_q_xyzw", _quat("orientation", self.base_q_xyzw))
+
+
+Record: TypeAlias = Odometry | Tdoa | Range | Altitude | PosePrior | EmitterPrior | Truth
+"""Any record of log format v1."""
+
+RECORD_TYPES: tuple[type, ...] = (Odometry, Tdoa, Range, Altitude, PosePrior, EmitterPrior, Truth)
+SCHEMA_NAMES: dict[str, type] = {t.SCHEMA: t for t in RECORD_TYPES}  # type: ignore[attr-defined]
+
+
+def drones_of(record: Record) -> tuple[str, ...]:
+    """The drone ids a record involves (both receivers of a Tdoa, both ends of a peer Range)."""
+    if isinstance(record, Tdoa):
+        return (record.receiver_a, record.receiver_b)
+    if isinstance(record, Range) and record.peer is not None:
+        return (record.drone, record.peer)
+    drone = getattr(record, "drone", None)
+    return (drone,) if drone is not None else ()
+
+
+def emitter_of(record: Record) -> str | None:
+    """The emitter id a record names, if any."""
+    return getattr(record, "emitter", None)

@@ -1,0 +1,98 @@
+"""What an estimator returns: typed, frozen result records in the base frame.
+
+These are plain NumPy records (no GTSAM objects), so reports, plots and users can consume
+them without knowing the graph. Statuses, never exceptions, say what could not be estimated.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+EmitterStatus = Literal["ok", "unobservable"]
+DroneStatus = Literal["ok", "unobservable"]
+SolverStatusName = Literal["converged", "max_iterations", "failed"]
+
+
+@dataclass(frozen=True)
+class DroneTrajectory:
+    """A drone's estimated trajectory: one row per Odometry message of the drone.
+
+    Attributes:
+        drone: drone id.
+        status: "ok", or "unobservable" when the graph could not fix this drone.
+        stamps_s: (n,) stamps of the drone's Odometry messages, seconds.
+        base_p_body_m: (n, 3) positions in the base frame, metres.
+        base_q_body_xyzw: (n, 4) orientations in the base frame, quaternions (x, y, z, w).
+        position_sigma_m: (n, 3) marginal standard deviations of the positions (base axes),
+            or None when covariances were not computed.
+    """
+
+    drone: str
+    status: DroneStatus
+    stamps_s: np.ndarray
+    base_p_body_m: np.ndarray
+    base_q_body_xyzw: np.ndarray
+    position_sigma_m: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class EmitterEstimate:
+    """An emitter's estimated position in the base frame.
+
+    Attributes:
+        emitter: emitter id.
+        status: "ok", or "unobservable" (then position and covariance are None).
+        base_p_emitter_m: (3,) position, metres.
+        covariance_m2: (3, 3) marginal covariance, square metres.
+        reason: why an emitter is unobservable (one line), empty when ok.
+    """
+
+    emitter: str
+    status: EmitterStatus
+    base_p_emitter_m: np.ndarray | None = None
+    covariance_m2: np.ndarray | None = None
+    reason: str = ""
+
+    @property
+    def sigma_m(self) -> np.ndarray | None:
+        """Per-axis standard deviations (x, y, z), metres."""
+        if self.covariance_m2 is None:
+            return None
+        return np.sqrt(np.clip(np.diag(self.covariance_m2), 0.0, None))
+
+
+@dataclass(frozen=True)
+class SolverReport:
+    """How the optimisation went (a status, never an exception)."""
+
+    status: SolverStatusName
+    iterations: int
+    initial_error: float
+    final_error: float
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class RejectedMeasurement:
+    """A measurement the outlier gate removed, with the ids the message had."""
+
+    kind: Literal["tdoa", "range", "peer_range"]
+    stamp: float
+    ids: dict[str, str]
+    residual_sigmas: float
+    """|whitened residual| when it was rejected (in sigmas)."""
+
+
+@dataclass(frozen=True)
+class Result:
+    """The estimate of one flight: trajectories, emitters, solver status and warnings."""
+
+    drones: dict[str, DroneTrajectory]
+    emitters: dict[str, EmitterEstimate]
+    solver: SolverReport
+    warnings: list[str] = field(default_factory=list)
+    rejected: list[RejectedMeasurement] = field(default_factory=list)
+    timing_s: dict[str, float] = field(default_factory=dict)
