@@ -1,0 +1,526 @@
+"""Turning records into GTSAM factors: keys, keyframes, noise models.
+
+Keys (``gtsam.symbol``): ``x`` = a drone pose (Pose3, base frame), index
+``drone_index << 32 | keyframe_index``; ``l`` = an emitter position (Point3, base frame).
+
+Keyframes. Every Odometry message of a drone is a keyframe. A measurement whose stamp is
+within ``snap_tolerance_s`` of a keyframe uses it; otherwise a keyframe is inserted at the
+measurement's stamp by splitting the odometry increment that spans it: the pose is
+interpolated on SE(3) and the increment's sigmas are shared as sqrt(fraction) (a random walk),
+so the association error is that of constant-twist motion between odometry messages, far
+below the measurement noise. Measurements before a drone's first or after its last Odometry
+stamp are dropped with a counted warning.
+
+The assembler consumes records in stamp order (the batch smoother feeds the whole log, the
+online estimator a reordered stream) and hands back new poses (with how to initialise them)
+and factors with their measurement metadata. Factors on an emitter that is not yet placed
+are held back until :meth:`GraphAssembler.place_emitter` releases them.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from rfgraph import factors as F
+from rfgraph.model import (
+    Altitude,
+    EmitterPrior,
+    Odometry,
+    PosePrior,
+    Range,
+    Record,
+    Tdoa,
+    Truth,
+)
+from rfgraph.params import SmootherParams
+
+POSE_CHAR = "x"
+EMITTER_CHAR = "l"
+GAUGE_SIGMA = 1e-3
+"""Sigma (m and rad) of the gauge prior put on the first pose when a log has no PosePrior."""
+
+
+def pose_key(drone_index: int, keyframe_index: int) -> int:
+    """Key of keyframe ``keyframe_index`` of drone number ``drone_index``."""
+    return gtsam.symbol(POSE_CHAR, (drone_index << 32) | keyframe_index)
+
+
+def emitter_key(emitter_index: int) -> int:
+    """Key of emitter number ``emitter_index``."""
+    return gtsam.symbol(EMITTER_CHAR, emitter_index)
+
+
+def is_emitter_key(key: int) -> bool:
+    return chr(gtsam.Symbol(key).chr()) == EMITTER_CHAR
+
+
+def drone_index_of(key: int) -> int:
+    return gtsam.Symbol(key).index() >> 32
+
+
+def pose3(position: tuple[float, ...], quat_xyzw: tuple[float, ...]) -> gtsam.Pose3:
+    qx, qy, qz, qw = quat_xyzw
+    return gtsam.Pose3(gtsam.Rot3.Quaternion(qw, qx, qy, qz), np.asarray(position, dtype=float))
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One measurement factor's metadata: what it measured, with which keys and ids."""
+
+    kind: str
+    """"odometry", "tdoa", "range", "peer_range", "altitude", "pose_prior", "emitter_prior"."""
+    stamp: float
+    ids: dict[str, str]
+    pose_keys: tuple[int, ...]
+    emitter: str | None
+    value: float
+    """tdoa in metres (c * tdoa_s), range or altitude in metres; 0 for priors."""
+    sigma_m: float
+
+
+@dataclass(frozen=True)
+class NewPose:
+    """A new pose variable and how to initialise it.
+
+    Either ``prev_key`` is set and the initial value is ``estimate(prev_key) * increment``
+    (dead reckoning from the current estimate), or ``prev_key`` is None and ``increment`` is
+    the absolute initial pose in the base frame.
+    """
+
+    key: int
+    drone: str
+    stamp: float
+    prev_key: int | None
+    increment: gtsam.Pose3
+
+
+@dataclass
+class _Track:
+    drone: str
+    index: int
+    base_T_odom: gtsam.Pose3 | None = None
+    key_stamps: list[float] = field(default_factory=list)
+    keys: list[int] = field(default_factory=list)
+    last_odom_pose: gtsam.Pose3 | None = None
+    last_odom_stamp: float = -math.inf
+    odometry_stamps: list[float] = field(default_factory=list)
+    odometry_keys: list[int] = field(default_factory=list)
+    pending_stamps: list[float] = field(default_factory=list)
+
+    @property
+    def started(self) -> bool:
+        return bool(self.keys)
+
+    def key_at(self, stamp: float, tol: float) -> int | None:
+        i = bisect.bisect_left(self.key_stamps, stamp - tol)
+        if i < len(self.key_stamps) and abs(self.key_stamps[i] - stamp) <= tol:
+            return self.keys[i]
+        return None
+
+
+@dataclass
+class Assembled:
+    """What one call to the assembler produced."""
+
+    poses: list[NewPose] = field(default_factory=list)
+    factors: list[tuple[gtsam.NonlinearFactor, Measurement]] = field(default_factory=list)
+
+    def extend(self, other: Assembled) -> None:
+        self.poses.extend(other.poses)
+        self.factors.extend(other.factors)
+
+
+class GraphAssembler:
+    """Builds keyframes and factors from records fed in stamp order."""
+
+    def __init__(self, params: SmootherParams | None = None) -> None:
+        self.params = params or SmootherParams()
+        self.tracks: dict[str, _Track] = {}
+        self.emitter_index: dict[str, int] = {}
+        self.placed: set[str] = set()
+        self.held: dict[str, list[tuple[gtsam.NonlinearFactor, Measurement]]] = {}
+        self.warnings: Counter[str] = Counter()
+        self.priors: dict[str, PosePrior] = {}
+        self.emitter_priors: dict[str, list[EmitterPrior]] = {}
+        self.gauge_drone: str | None = None
+        self._waiting: list[Record] = []
+        self._any_prior_expected: bool | None = None
+
+    # ----------------------------------------------------------------- bookkeeping
+    def expect_priors(self, priors: list[PosePrior]) -> None:
+        """Tell the assembler the PosePriors ahead of time (batch: the whole log's)."""
+        self._any_prior_expected = bool(priors)
+        for p in priors:
+            self.priors.setdefault(p.drone, p)
+
+    def track(self, drone: str) -> _Track:
+        t = self.tracks.get(drone)
+        if t is None:
+            t = self.tracks[drone] = _Track(drone, len(self.tracks))
+        return t
+
+    def emitter_key_of(self, emitter: str) -> int:
+        if emitter not in self.emitter_index:
+            self.emitter_index[emitter] = len(self.emitter_index)
+            self.held.setdefault(emitter, [])
+        return emitter_key(self.emitter_index[emitter])
+
+    def odometry_keys(self, drone: str) -> tuple[list[float], list[int]]:
+        """Stamps and keys of the drone's Odometry messages (one per message)."""
+        t = self.tracks[drone]
+        return t.odometry_stamps, t.odometry_keys
+
+    def warn(self, reason: str) -> None:
+        self.warnings[reason] += 1
+
+    # ----------------------------------------------------------------- records
+    def add(self, record: Record) -> Assembled:
+        """Consume one record (stamp order); return the poses and factors it completes."""
+        out = Assembled()
+        if isinstance(record, Truth):
+            return out
+        if isinstance(record, Odometry):
+            out.extend(self._odometry(record))
+            out.extend(self._retry_waiting())
+            return out
+        if isinstance(record, PosePrior):
+            self.priors.setdefault(record.drone, record)
+        if isinstance(record, EmitterPrior):
+            self.emitter_key_of(record.emitter)
+            self.emitter_priors.setdefault(record.emitter, []).append(record)
+            self._emit(out, *_emitter_prior_factor(self.emitter_key_of(record.emitter), record))
+            return out
+        status = self._attach_status(record)
+        if status == "ready":
+            out.extend(self._measurement(record))
+        elif status == "wait":
+            self._waiting.append(record)
+        return out
+
+    def finish(self) -> None:
+        """Drop what still waits for odometry that will never come (end of the log)."""
+        for r in self._waiting:
+            self.warn(f"dropped {r.SCHEMA}: stamp after the last Odometry of its drone")
+        self._waiting.clear()
+
+    # ----------------------------------------------------------------- odometry
+    def _alignment(self, track: _Track, first: Odometry, odom_pose: gtsam.Pose3) -> gtsam.Pose3:
+        prior = self.priors.get(track.drone)
+        if prior is not None:
+            return pose3(prior.base_p_body_m, prior.base_q_body_xyzw).compose(odom_pose.inverse())
+        if self._any_prior_expected is None:
+            self._any_prior_expected = bool(self.priors)
+        if not self._any_prior_expected and self.gauge_drone is None:
+            self.gauge_drone = track.drone
+            self.warn(
+                "no PosePrior in the log: solved in the frame of the first pose of drone "
+                f"{track.drone}"
+            )
+            return odom_pose.inverse()
+        if self.gauge_drone is not None:
+            self.warn(
+                f"drone {track.drone} has no PosePrior: its odometry frame is assumed "
+                f"to be that of drone {self.gauge_drone}"
+            )
+            return self.tracks[self.gauge_drone].base_T_odom
+        base = next(iter(self.priors.values()), None)
+        self.warn(f"drone {track.drone} has no PosePrior: its start is assumed at the base")
+        start = np.asarray(base.base_p_body_m) if base is not None else np.zeros(3)
+        return gtsam.Pose3(gtsam.Rot3(), start - odom_pose.translation())
+
+    def _odometry(self, msg: Odometry) -> Assembled:
+        out = Assembled()
+        tol = self.params.attach.snap_tolerance_s
+        tr = self.track(msg.drone)
+        odom_pose = pose3(msg.odom_p_body_m, msg.odom_q_body_xyzw)
+        if not tr.started:
+            tr.base_T_odom = self._alignment(tr, msg, odom_pose)
+            key = self._new_key(tr, msg.stamp)
+            out.poses.append(
+                NewPose(key, tr.drone, msg.stamp, None, tr.base_T_odom.compose(odom_pose))
+            )
+            if self.gauge_drone == tr.drone and len(tr.keys) == 1:
+                noise = gtsam.noiseModel.Isotropic.Sigma(6, GAUGE_SIGMA)
+                gauge = gtsam.PriorFactorPose3(key, gtsam.Pose3(), noise)
+                out.factors.append(
+                    (
+                        gauge,
+                        Measurement(
+                            "pose_prior",
+                            msg.stamp,
+                            {"drone": tr.drone},
+                            (key,),
+                            None,
+                            0.0,
+                            GAUGE_SIGMA,
+                        ),
+                    )
+                )
+            tr.pending_stamps = [s for s in tr.pending_stamps if s > msg.stamp + tol]
+        elif msg.stamp < tr.last_odom_stamp - tol:
+            self.warn(f"dropped rfgraph.Odometry: stamp goes back in time (drone {msg.drone})")
+            return out
+        elif msg.stamp <= tr.last_odom_stamp + tol:
+            key = tr.keys[-1]  # a repeated stamp: a zero-length increment
+        else:
+            out.extend(self._advance(tr, msg, odom_pose))
+            key = tr.keys[-1]
+        tr.last_odom_pose, tr.last_odom_stamp = odom_pose, msg.stamp
+        tr.odometry_stamps.append(msg.stamp)
+        tr.odometry_keys.append(key)
+        return out
+
+    def _advance(self, tr: _Track, msg: Odometry, odom_pose: gtsam.Pose3) -> Assembled:
+        tol = self.params.attach.snap_tolerance_s
+        t0, t1 = tr.last_odom_stamp, msg.stamp
+        dt = t1 - t0
+        inner = sorted({s for s in tr.pending_stamps if t0 + tol < s < t1 - tol})
+        tr.pending_stamps = [s for s in tr.pending_stamps if s > t1 + tol]
+        sig_p, sig_r = self._increment_sigmas(msg, dt)
+        delta = gtsam.Pose3.Logmap(tr.last_odom_pose.between(odom_pose))
+        out = Assembled()
+        prev_pose, prev_stamp = tr.last_odom_pose, t0
+        for s in [*inner, t1]:
+            alpha = (s - t0) / dt
+            pose = (
+                tr.last_odom_pose.compose(gtsam.Pose3.Expmap(alpha * delta))
+                if s != t1
+                else odom_pose
+            )
+            frac = (s - prev_stamp) / dt
+            prev_key = tr.keys[-1]
+            key = self._new_key(tr, s)
+            increment = prev_pose.between(pose)
+            noise = gtsam.noiseModel.Diagonal.Sigmas(
+                np.concatenate([sig_r * math.sqrt(frac), sig_p * math.sqrt(frac)])
+            )
+            between = gtsam.BetweenFactorPose3(prev_key, key, increment, noise)
+            meta = Measurement(
+                "odometry",
+                s,
+                {"drone": tr.drone},
+                (prev_key, key),
+                None,
+                0.0,
+                float(sig_p.max() * math.sqrt(frac)),
+            )
+            out.factors.append((between, meta))
+            out.poses.append(NewPose(key, tr.drone, s, prev_key, increment))
+            prev_pose, prev_stamp = pose, s
+        return out
+
+    def _increment_sigmas(self, msg: Odometry, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        p = self.params.odometry
+        if msg.sigma_position_m is not None:
+            sp = np.asarray(msg.sigma_position_m)
+        else:
+            sp = np.full(3, p.position_density_m_per_sqrt_s * math.sqrt(dt))
+        if msg.sigma_rotation_rad is not None:
+            sr = np.asarray(msg.sigma_rotation_rad)
+        else:
+            sr = np.full(3, p.rotation_density_rad_per_sqrt_s * math.sqrt(dt))
+        return np.maximum(sp, p.min_sigma_position_m), np.maximum(sr, p.min_sigma_rotation_rad)
+
+    def _new_key(self, tr: _Track, stamp: float) -> int:
+        key = pose_key(tr.index, len(tr.keys))
+        tr.keys.append(key)
+        tr.key_stamps.append(stamp)
+        return key
+
+    # ----------------------------------------------------------------- measurements
+    def _attach_status(self, record: Record) -> str:
+        """ "ready" when every drone has a keyframe at the stamp, "wait" for odometry to come,
+        "drop" (warned) when the stamp is outside a drone's odometry span."""
+        tol = self.params.attach.snap_tolerance_s
+        status = "ready"
+        for drone in _drones(record):
+            tr = self.tracks.get(drone)
+            if tr is None or not tr.started:
+                if tr is None:
+                    self.track(drone)
+                tr = self.tracks[drone]
+                tr.pending_stamps.append(record.stamp)
+                status = "wait"
+                continue
+            if record.stamp < tr.key_stamps[0] - tol:
+                self.warn(f"dropped {record.SCHEMA}: stamp before the first Odometry of its drone")
+                return "drop"
+            if tr.key_at(record.stamp, tol) is not None:
+                continue
+            if record.stamp < tr.last_odom_stamp:
+                self.warn(
+                    f"dropped {record.SCHEMA}: arrived after its drone's trajectory moved past it"
+                )
+                return "drop"
+            tr.pending_stamps.append(record.stamp)
+            status = "wait"
+        return status
+
+    def _retry_waiting(self) -> Assembled:
+        out = Assembled()
+        if not self._waiting:
+            return out
+        still: list[Record] = []
+        tol = self.params.attach.snap_tolerance_s
+        for r in self._waiting:
+            ready = True
+            for d in _drones(r):
+                tr = self.tracks[d]
+                if not tr.started or tr.key_at(r.stamp, tol) is None:
+                    ready = False
+                    if tr.started and r.stamp < tr.key_stamps[0] - tol:
+                        ready = None  # before the first odometry: drop
+                        break
+            if ready is None:
+                self.warn(f"dropped {r.SCHEMA}: stamp before the first Odometry of its drone")
+            elif ready:
+                out.extend(self._measurement(r))
+            else:
+                still.append(r)
+        self._waiting = still
+        return out
+
+    def _measurement(self, r: Record) -> Assembled:
+        out = Assembled()
+        tol = self.params.attach.snap_tolerance_s
+        keys = [self.tracks[d].key_at(r.stamp, tol) for d in _drones(r)]
+        rb = self.params.robust
+        kernel = None if rb.kernel == "none" else rb.kernel
+        if isinstance(r, Tdoa):
+            ek = self.emitter_key_of(r.emitter)
+            f = F.tdoa_factor(
+                keys[0],
+                keys[1],
+                ek,
+                r.range_difference_m,
+                r.sigma_m,
+                robust=kernel,
+                robust_k=rb.kernel_k,
+            )
+            m = Measurement(
+                "tdoa",
+                r.stamp,
+                {"emitter": r.emitter, "receiver_a": r.receiver_a, "receiver_b": r.receiver_b},
+                tuple(keys),
+                r.emitter,
+                r.range_difference_m,
+                r.sigma_m,
+            )
+        elif isinstance(r, Range) and r.emitter is not None:
+            ek = self.emitter_key_of(r.emitter)
+            f = F.range_factor(
+                keys[0], ek, r.range_m, r.sigma_m, robust=kernel, robust_k=rb.kernel_k
+            )
+            m = Measurement(
+                "range",
+                r.stamp,
+                {"drone": r.drone, "emitter": r.emitter},
+                tuple(keys),
+                r.emitter,
+                r.range_m,
+                r.sigma_m,
+            )
+        elif isinstance(r, Range):
+            f = F.peer_range_factor(
+                keys[0], keys[1], r.range_m, r.sigma_m, robust=kernel, robust_k=rb.kernel_k
+            )
+            m = Measurement(
+                "peer_range",
+                r.stamp,
+                {"drone": r.drone, "peer": r.peer},
+                tuple(keys),
+                None,
+                r.range_m,
+                r.sigma_m,
+            )
+        elif isinstance(r, Altitude):
+            f = F.altitude_factor(keys[0], r.altitude_m, r.sigma_m)
+            m = Measurement(
+                "altitude", r.stamp, {"drone": r.drone}, tuple(keys), None, r.altitude_m, r.sigma_m
+            )
+        elif isinstance(r, PosePrior):
+            f = _pose_prior_factor(keys[0], r)
+            m = Measurement(
+                "pose_prior",
+                r.stamp,
+                {"drone": r.drone},
+                tuple(keys),
+                None,
+                0.0,
+                float(min(r.sigma_position_m)),
+            )
+        else:  # pragma: no cover - every v1 kind is handled above
+            return out
+        self._emit(out, f, m)
+        return out
+
+    def _emit(self, out: Assembled, f: gtsam.NonlinearFactor, m: Measurement) -> None:
+        if m.emitter is not None and m.emitter not in self.placed:
+            self.held[m.emitter].append((f, m))
+        else:
+            out.factors.append((f, m))
+
+    # ----------------------------------------------------------------- emitters
+    def place_emitter(self, emitter: str) -> list[tuple[gtsam.NonlinearFactor, Measurement]]:
+        """Mark ``emitter`` as placed (its variable now exists); release its held factors."""
+        self.placed.add(emitter)
+        released = self.held.get(emitter, [])
+        self.held[emitter] = []
+        return released
+
+    def unplaced(self) -> list[str]:
+        return [e for e in self.emitter_index if e not in self.placed]
+
+    def held_measurements(self, emitter: str) -> list[Measurement]:
+        """The measurements of an emitter that wait for it to be placed."""
+        return [m for _, m in self.held.get(emitter, [])]
+
+
+def _drones(record: Record) -> tuple[str, ...]:
+    if isinstance(record, Tdoa):
+        return (record.receiver_a, record.receiver_b)
+    if isinstance(record, Range) and record.peer is not None:
+        return (record.drone, record.peer)
+    return (record.drone,)  # type: ignore[union-attr]
+
+
+def _pose_prior_factor(key: int, r: PosePrior) -> gtsam.NonlinearFactor:
+    """Prior on a Pose3 with per-axis position sigmas given in the base frame.
+
+    GTSAM's Pose3 prior error is in the body frame ([rotation, translation]), so the base-axes
+    position covariance is rotated into the body frame: R^T diag(s^2) R.
+    """
+    pose = pose3(r.base_p_body_m, r.base_q_body_xyzw)
+    R = pose.rotation().matrix()
+    cov = np.zeros((6, 6))
+    cov[:3, :3] = np.diag(np.square(r.sigma_rotation_rad))
+    cov[3:, 3:] = R.T @ np.diag(np.square(r.sigma_position_m)) @ R
+    return gtsam.PriorFactorPose3(key, pose, gtsam.noiseModel.Gaussian.Covariance(cov))
+
+
+def _emitter_prior_factor(key: int, r: EmitterPrior) -> tuple[gtsam.NonlinearFactor, Measurement]:
+    """Prior on an emitter's position; axes with a null sigma carry no information at all."""
+    known = [i for i, s in enumerate(r.sigma_m) if s is not None]
+    sig = np.array([r.sigma_m[i] for i in known], dtype=float)
+    mean = np.asarray(r.base_p_emitter_m, dtype=float)
+    meas = Measurement(
+        "emitter_prior", r.stamp, {"emitter": r.emitter}, (), r.emitter, 0.0, float(sig.min())
+    )
+    if len(known) == 3:
+        return gtsam.PriorFactorPoint3(key, mean, gtsam.noiseModel.Diagonal.Sigmas(sig)), meas
+    rows = np.eye(3)[known]
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
+        e = values.atPoint3(this.keys()[0])
+        if H is not None:
+            H[0] = rows
+        return rows @ (np.asarray(e) - mean)
+
+    noise = gtsam.noiseModel.Diagonal.Sigmas(sig)
+    return gtsam.CustomFactor(noise, [key], error), meas

@@ -1,0 +1,232 @@
+"""Placing unknown emitters from what the drones measured (never from ground truth).
+
+An emitter is placed from the measurements held for it (TDOA, ranges, a partial prior) and the
+*current estimate* of the receivers' positions: dead reckoning at first, the corrected
+trajectories of the previous solve window later (see batch.py). The placement is a robust
+(Cauchy) nonlinear least-squares fit from a grid of starts around the receivers, run for all
+starts at once in NumPy. Distinct minima whose costs are within ``ambiguity_ratio`` are mirror
+hypotheses: the emitter waits for geometry that tells them apart (drones moving), unless the
+caller forces a choice at the end of the log.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from rfgraph.graph import Measurement
+from rfgraph.model import EmitterPrior
+from rfgraph.params import InitParams
+
+CAUCHY_C = 3.0
+"""Cauchy loss scale (sigmas) of the placement fit: late multipath arrivals barely pull it."""
+
+
+@dataclass(frozen=True)
+class Placement:
+    """The outcome of trying to place one emitter."""
+
+    position_m: np.ndarray | None
+    """Base-frame position, or None when the emitter must wait."""
+    sigma_m: float
+    """Largest linearised position sigma of the fit (m); inf when not placed."""
+    reason: str
+    """Empty when placed; otherwise why not (one line)."""
+    hypotheses: int = 1
+    """Distinct minima found within the ambiguity ratio."""
+
+
+@dataclass(frozen=True)
+class _Rows:
+    kind: np.ndarray  # 0 tdoa, 1 range
+    a: np.ndarray  # (m, 3)
+    b: np.ndarray  # (m, 3) (unused for ranges)
+    value: np.ndarray
+    sigma: np.ndarray
+
+
+def _rows(meas: Sequence[Measurement], position_of: Callable[[int], np.ndarray]) -> _Rows:
+    kinds, a, b, v, s = [], [], [], [], []
+    for m in meas:
+        if m.kind == "tdoa":
+            kinds.append(0)
+            a.append(position_of(m.pose_keys[0]))
+            b.append(position_of(m.pose_keys[1]))
+        elif m.kind == "range":
+            kinds.append(1)
+            p = position_of(m.pose_keys[0])
+            a.append(p)
+            b.append(p)
+        else:
+            continue
+        v.append(m.value)
+        s.append(m.sigma_m)
+    z = np.zeros((0, 3))
+    return _Rows(
+        np.asarray(kinds),
+        np.asarray(a).reshape(-1, 3) if a else z,
+        np.asarray(b).reshape(-1, 3) if b else z,
+        np.asarray(v),
+        np.asarray(s),
+    )
+
+
+def _residuals(rows: _Rows, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Whitened residuals (k, m) and Jacobians (k, m, 3) at emitter positions e (k, 3)."""
+    da = e[:, None, :] - rows.a[None]
+    db = e[:, None, :] - rows.b[None]
+    na = np.maximum(np.linalg.norm(da, axis=2), 1e-9)
+    nb = np.maximum(np.linalg.norm(db, axis=2), 1e-9)
+    is_tdoa = (rows.kind == 0)[None, :]
+    pred = np.where(is_tdoa, na - nb, na)
+    jac = da / na[..., None] - np.where(is_tdoa[..., None], db / nb[..., None], 0.0)
+    w = 1.0 / rows.sigma[None, :]
+    return (pred - rows.value[None]) * w, jac * w[..., None]
+
+
+def _prior_rows(priors: Sequence[EmitterPrior]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    axes, mean, sig = [], [], []
+    for p in priors:
+        for i, s in enumerate(p.sigma_m):
+            if s is not None:
+                axes.append(i)
+                mean.append(p.base_p_emitter_m[i])
+                sig.append(s)
+    return np.asarray(axes, dtype=int), np.asarray(mean), np.asarray(sig)
+
+
+def _starts(
+    rows: _Rows, priors: tuple[np.ndarray, np.ndarray, np.ndarray], p: InitParams
+) -> np.ndarray:
+    pts = np.vstack([rows.a, rows.b])
+    centre = pts.mean(axis=0)
+    g = np.linspace(-p.search_radius_m, p.search_radius_m, p.grid_points)
+    heights = sorted({0.0, float(centre[2]), float(pts[:, 2].min() - 50.0)})
+    xs, ys, zs = np.meshgrid(centre[0] + g, centre[1] + g, heights, indexing="ij")
+    starts = np.column_stack([xs.ravel(), ys.ravel(), zs.ravel()])
+    axes, mean, _ = priors
+    starts[:, axes] = mean  # known axes start at the prior
+    return starts
+
+
+def place_emitter(
+    measurements: Sequence[Measurement],
+    position_of: Callable[[int], np.ndarray],
+    priors: Sequence[EmitterPrior] = (),
+    params: InitParams | None = None,
+    *,
+    force: bool = False,
+) -> Placement:
+    """Place one emitter from its measurements and the receivers' current positions.
+
+    Args:
+        measurements: the emitter's TDOA and range measurements (others are ignored).
+        position_of: base-frame position (3,) of a pose key at the current estimate.
+        priors: the emitter's EmitterPriors (null axes carry nothing).
+        params: thresholds and the search grid.
+        force: take the best hypothesis even when ambiguous or few measurements remain
+            (the end of the log); still refuses a fit with no information.
+
+    Returns:
+        A Placement; ``position_m`` is None when the emitter must wait (``reason`` says why).
+    """
+    p = params or InitParams()
+    rows = _rows(measurements, position_of)
+    pri = _prior_rows(priors)
+    n_tdoa = int(np.sum(rows.kind == 0))
+    n_range = int(np.sum(rows.kind == 1))
+    if pri[0].size and len(set(pri[0].tolist())) == 3 and not (n_tdoa or n_range):
+        # A fully known prior is a placement of its own.
+        pos = np.zeros(3)
+        pos[pri[0]] = pri[1]
+        return Placement(pos, float(pri[2].max()), "")
+    enough = n_tdoa >= p.min_tdoa or n_range >= p.min_ranges
+    if not enough and not (force and n_tdoa + n_range + pri[0].size >= 3):
+        return Placement(None, np.inf, f"too few measurements ({n_tdoa} TDOA, {n_range} ranges)")
+    if n_tdoa + n_range == 0:
+        return Placement(None, np.inf, "no TDOA or range measurements")
+    e = _starts(rows, pri, p)
+    cost = np.full(len(e), np.inf)
+    lam = np.full(len(e), 1e-3)
+    for _ in range(40):
+        e, cost, lam = _lm_step(rows, pri, e, cost, lam)
+    best = int(np.argmin(cost))
+    minima = _distinct_minima(e, cost)
+    rivals = [c for i, c in minima if i != best and c < p.ambiguity_ratio * cost[best] + 1.0]
+    H = _information(rows, pri, e[best])
+    try:
+        cov = np.linalg.inv(H)
+        sigma = float(np.sqrt(np.max(np.linalg.eigvalsh(cov))))
+    except np.linalg.LinAlgError:
+        sigma = np.inf
+    if not np.isfinite(sigma) or sigma <= 0:
+        return Placement(None, np.inf, "geometry leaves the emitter unconstrained")
+    if not force:
+        if sigma > p.max_sigma_m:
+            return Placement(None, sigma, f"poorly constrained so far (sigma {sigma:.0f} m)")
+        if rivals:
+            return Placement(
+                None,
+                sigma,
+                "ambiguous: mirror solutions fit equally well",
+                hypotheses=1 + len(rivals),
+            )
+    return Placement(e[best].copy(), sigma, "", hypotheses=1 + len(rivals))
+
+
+def _cost(rows: _Rows, pri: tuple, e: np.ndarray) -> np.ndarray:
+    r, _ = _residuals(rows, e)
+    c = np.sum(CAUCHY_C**2 * np.log1p((r / CAUCHY_C) ** 2), axis=1)
+    axes, mean, sig = pri
+    if axes.size:
+        c = c + np.sum(((e[:, axes] - mean) / sig) ** 2, axis=1)
+    return c
+
+
+def _lm_step(rows: _Rows, pri: tuple, e: np.ndarray, cost: np.ndarray, lam: np.ndarray):
+    """One IRLS Levenberg-Marquardt step of every start at once."""
+    if not np.all(np.isfinite(cost)):
+        cost = _cost(rows, pri, e)
+    r, J = _residuals(rows, e)
+    w = 1.0 / (1.0 + (r / CAUCHY_C) ** 2)  # Cauchy IRLS weights
+    H = np.einsum("km,kmi,kmj->kij", w, J, J)
+    g = np.einsum("km,km,kmi->ki", w, r, J)
+    axes, mean, sig = pri
+    for ax, mu, s in zip(axes, mean, sig, strict=True):
+        H[:, ax, ax] += 1.0 / s**2
+        g[:, ax] += (e[:, ax] - mu) / s**2
+    diag = np.einsum("kii->ki", H)
+    Hd = H + (lam[:, None] * (diag + 1e-9))[:, :, None] * np.eye(3)[None]
+    step = -np.linalg.solve(Hd, g[..., None])[..., 0]
+    cand = e + step
+    new_cost = _cost(rows, pri, cand)
+    ok = new_cost < cost
+    e = np.where(ok[:, None], cand, e)
+    cost = np.where(ok, new_cost, cost)
+    lam = np.where(ok, lam * 0.3, lam * 10.0)
+    return e, cost, np.clip(lam, 1e-9, 1e9)
+
+
+def _information(rows: _Rows, pri: tuple, e: np.ndarray) -> np.ndarray:
+    r, J = _residuals(rows, e[None])
+    w = 1.0 / (1.0 + (r[0] / CAUCHY_C) ** 2)
+    H = (J[0] * w[:, None]).T @ J[0]
+    axes, _, sig = pri
+    for ax, s in zip(axes, sig, strict=True):
+        H[ax, ax] += 1.0 / s**2
+    return H
+
+
+def _distinct_minima(
+    e: np.ndarray, cost: np.ndarray, sep_m: float = 10.0
+) -> list[tuple[int, float]]:
+    """Indices and costs of the distinct local minima the starts reached, best first."""
+    out: list[tuple[int, float]] = []
+    for i in np.argsort(cost):
+        if not np.isfinite(cost[i]):
+            break
+        if all(np.linalg.norm(e[i] - e[j]) > sep_m for j, _ in out):
+            out.append((int(i), float(cost[i])))
+    return out

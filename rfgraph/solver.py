@@ -1,0 +1,115 @@
+"""Levenberg-Marquardt driven from Python on a Python-owned ``gtsam.Values``.
+
+GTSAM's C++ optimizers hand every Python ``CustomFactor`` callback a fresh copy of the whole
+Values (``shared/notes/gtsam-python.md``), which makes a solve quadratic in the graph size.
+Here each iteration is ``graph.linearize(values)`` called from Python (callbacks then see the
+Python object itself, nothing is copied), a damped linear solve, and ``values.retract``: linear.
+``benchmarks/speed.py`` keeps the scaling curve that would show the quadratic cost if it came
+back.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from rfgraph.params import SolverParams
+
+_KEY_IN_MESSAGE = re.compile(r"variable (\d+)")
+
+
+@dataclass(frozen=True)
+class SolveOutcome:
+    """The optimised values and how the optimisation went."""
+
+    values: gtsam.Values
+    status: str
+    """"converged", "max_iterations" or "failed"."""
+    iterations: int
+    initial_error: float
+    final_error: float
+    message: str = ""
+
+
+def indeterminate_key(exc: BaseException) -> int | None:
+    """The key GTSAM names in an IndeterminateSystemException, if any."""
+    m = _KEY_IN_MESSAGE.search(str(exc))
+    return int(m.group(1)) if m else None
+
+
+def _damping_factors(dims: dict[int, int], lam: float) -> list[gtsam.JacobianFactor]:
+    s = math.sqrt(lam)
+    return [
+        gtsam.JacobianFactor(key, s * np.eye(d), np.zeros(d), gtsam.noiseModel.Unit.Create(d))
+        for key, d in dims.items()
+    ]
+
+
+def key_dims(values: gtsam.Values) -> dict[int, int]:
+    """Tangent dimension of every variable in ``values``."""
+    zero = values.zeroVectors()
+    return {int(k): int(zero.at(k).shape[0]) for k in values.keys()}
+
+
+def levenberg_marquardt(
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    params: SolverParams | None = None,
+) -> SolveOutcome:
+    """Minimise ``graph.error`` from ``values`` with Levenberg-Marquardt.
+
+    The damping is ``lambda * I`` added as one unit JacobianFactor per variable; a step is
+    accepted when it lowers the error (lambda /= factor), else lambda *= factor.
+
+    Args:
+        graph: the factor graph (C++ and Python CustomFactors alike).
+        values: the initial estimate; it must be a Values created from Python.
+        params: iteration limits and tolerances.
+
+    Returns:
+        The outcome with a status; a linear solve that fails even at the highest damping
+        gives status "failed" with GTSAM's message, never an exception.
+    """
+    p = params or SolverParams()
+    dims = key_dims(values)
+    error = initial = float(graph.error(values))
+    lam = p.lambda_initial
+    status, message, it = "max_iterations", "", 0
+    if not math.isfinite(error):
+        return SolveOutcome(values, "failed", 0, error, error, "initial error is not finite")
+    for it in range(1, p.max_iterations + 1):  # noqa: B007 - the count is reported
+        gfg = graph.linearize(values)
+        accepted = False
+        while lam <= p.lambda_max:
+            damped = gfg.clone()
+            for f in _damping_factors(dims, lam):
+                damped.push_back(f)
+            try:
+                delta = damped.optimize()
+            except RuntimeError as exc:  # indeterminate even with damping: raise damping
+                message = str(exc).splitlines()[0]
+                lam *= p.lambda_factor
+                continue
+            candidate = values.retract(delta)
+            new_error = float(graph.error(candidate))
+            if math.isfinite(new_error) and new_error <= error:
+                decrease = error - new_error
+                values, error = candidate, new_error
+                lam = max(lam / p.lambda_factor, 1e-12)
+                accepted = True
+                break
+            lam *= p.lambda_factor
+        if not accepted:
+            # No step lowers the error: at a minimum up to numerical precision.
+            status = "converged" if message == "" else "failed"
+            break
+        if decrease <= p.absolute_tolerance or decrease <= p.relative_tolerance * max(
+            error, 1e-300
+        ):
+            status = "converged"
+            break
+    return SolveOutcome(values, status, it, initial, error, message)
