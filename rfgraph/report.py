@@ -1,0 +1,346 @@
+"""Write the outputs of a solve: CSV/TUM trajectories, emitters, report.json, MCAP, plots.
+
+:func:`write_outputs` writes everything into one directory; :func:`summary_table` is the
+short text table the ``rfgraph demo`` command prints. Files (all in the base frame, metres,
+seconds):
+
+- ``trajectories.csv``: ``drone,stamp,x,y,z,qx,qy,qz,qw``, one row per pose (one per
+  Odometry message) of every drone with status ok;
+- ``trajectory_<drone>.tum``: the same per drone in TUM format (``stamp x y z qx qy qz qw``,
+  space separated), for evo users;
+- ``emitters.csv``: ``emitter,x,y,z,sigma_x,sigma_y,sigma_z,status``, one row per emitter
+  (position and sigma fields empty when unobservable);
+- ``report.json``: statuses, errors, timing, solver, warnings, rejected measurements (see
+  :func:`build_report`); strict JSON (NaN and infinities are written as null);
+- ``estimate.mcap``: the estimate for Foxglove (:mod:`rfgraph.foxglove`);
+- ``top_view.png`` and, with truth, ``errors_over_time.png`` (:mod:`rfgraph.plot`).
+
+Rejected measurements are counted per link in ``rejected_by_link``; a link key is the
+measurement kind, then the ids, with the two drones of a TDOA or a peer range in sorted
+order (a link has no direction): ``tdoa:<emitter>:<drone>-<drone>``,
+``range:<drone>-<emitter>``, ``peer_range:<drone>-<drone>``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from collections import Counter
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rfgraph.foxglove import write_foxglove_mcap
+from rfgraph.metrics import evaluate
+from rfgraph.model import Truth
+from rfgraph.results import EmitterEstimate, RejectedMeasurement, Result
+
+TRAJECTORY_HEADER = ("drone", "stamp", "x", "y", "z", "qx", "qy", "qz", "qw")
+EMITTER_HEADER = ("emitter", "x", "y", "z", "sigma_x", "sigma_y", "sigma_z", "status")
+_TOTAL_KEYS = ("wall_s", "total_s", "total")
+
+
+def to_json_value(value: Any) -> Any:
+    """Turn NumPy arrays/scalars, tuples and non-finite floats into strict-JSON values."""
+    if isinstance(value, Mapping):
+        return {str(k): to_json_value(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        return to_json_value(value.tolist())
+    if isinstance(value, list | tuple):
+        return [to_json_value(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def link_key(rejected: RejectedMeasurement) -> str:
+    """The per-link counting key of a rejected measurement (see the module docstring)."""
+    ids = rejected.ids
+    if rejected.kind == "tdoa":
+        a, b = sorted((ids.get("receiver_a", "?"), ids.get("receiver_b", "?")))
+        return f"tdoa:{ids.get('emitter', '?')}:{a}-{b}"
+    if rejected.kind == "peer_range":
+        a, b = sorted((ids.get("drone", "?"), ids.get("peer", "?")))
+        return f"peer_range:{a}-{b}"
+    return f"{rejected.kind}:{ids.get('drone', '?')}-{ids.get('emitter', ids.get('peer', '?'))}"
+
+
+def _fmt(value: float) -> str:
+    return repr(float(value))
+
+
+def write_trajectories_csv(result: Result, path: Path) -> Path:
+    """Write ``trajectories.csv`` (drones with status ok only)."""
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(TRAJECTORY_HEADER)
+        for drone, traj in sorted(result.drones.items()):
+            if traj.status != "ok":
+                continue
+            for stamp, p, q in zip(
+                traj.stamps_s, traj.base_p_body_m, traj.base_q_body_xyzw, strict=True
+            ):
+                w.writerow([drone, _fmt(stamp), *map(_fmt, p), *map(_fmt, q)])
+    return path
+
+
+def write_tum(
+    stamps_s: np.ndarray, positions_m: np.ndarray, q_xyzw: np.ndarray, path: Path
+) -> Path:
+    """Write one trajectory in TUM format: ``stamp x y z qx qy qz qw`` per line."""
+    with path.open("w") as f:
+        for stamp, p, q in zip(stamps_s, positions_m, q_xyzw, strict=True):
+            f.write(" ".join(map(_fmt, (stamp, *p, *q))) + "\n")
+    return path
+
+
+def write_emitters_csv(result: Result, path: Path) -> Path:
+    """Write ``emitters.csv``: one row per emitter, empty fields when unobservable."""
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(EMITTER_HEADER)
+        for name, est in sorted(result.emitters.items()):
+            p = est.base_p_emitter_m if est.status == "ok" else None
+            s = est.sigma_m if est.status == "ok" else None
+            pos = [""] * 3 if p is None else [_fmt(v) for v in p]
+            sig = [""] * 3 if s is None else [_fmt(v) for v in s]
+            w.writerow([name, *pos, *sig, est.status])
+    return path
+
+
+def _rms_sigma(est: EmitterEstimate) -> float | None:
+    s = est.sigma_m
+    return None if s is None else float(np.sqrt(np.mean(np.square(s))))
+
+
+def solve_time_s(result: Result) -> float | None:
+    """The total solve time: ``timing_s`` ``wall_s``/``total_s`` if present, else the sum."""
+    for key in _TOTAL_KEYS:
+        if key in result.timing_s:
+            return float(result.timing_s[key])
+    return float(sum(result.timing_s.values())) if result.timing_s else None
+
+
+def _drones_section(result: Result, evaluation: dict[str, Any] | None) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for drone, traj in sorted(result.drones.items()):
+        entry: dict[str, Any] = {"status": traj.status, "poses": len(traj.stamps_s)}
+        if evaluation is not None and drone in evaluation["ate_m"]:
+            entry["ate_m"] = evaluation["ate_m"][drone]
+            entry["ate_aligned_m"] = evaluation["ate_aligned_m"][drone]
+        out[drone] = entry
+    return out
+
+
+def _emitters_section(
+    result: Result, evaluation: dict[str, Any] | None, crlb_m: Mapping[str, float] | None
+) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name, est in sorted(result.emitters.items()):
+        entry: dict[str, Any] = {
+            "status": est.status,
+            "position": est.base_p_emitter_m,
+            "covariance": est.covariance_m2,
+            "sigma": est.sigma_m,
+            "reason": est.reason,
+        }
+        if evaluation is not None:
+            entry["error_m"] = evaluation["emitter_error_m"].get(name)
+            entry["nees"] = evaluation["emitter_nees"].get(name)
+        if crlb_m is not None:
+            entry["crlb_m"] = crlb_m.get(name)
+        out[name] = entry
+    return out
+
+
+def _rejected_section(result: Result) -> tuple[list[dict[str, Any]], dict[str, int]]:
+    rows = [
+        {"kind": r.kind, "stamp": r.stamp, **r.ids, "residual_sigmas": r.residual_sigmas}
+        for r in result.rejected
+    ]
+    counts = Counter(link_key(r) for r in result.rejected)
+    return rows, dict(sorted(counts.items()))
+
+
+def _merge(report: dict[str, Any], extra: Mapping[str, Any]) -> None:
+    """Merge ``extra`` at top level; a dict merged into a dict is merged one level deep."""
+    for key, value in extra.items():
+        if isinstance(value, Mapping) and isinstance(report.get(key), dict):
+            report[key] = {**report[key], **value}
+        else:
+            report[key] = value
+
+
+def build_report(
+    result: Result,
+    *,
+    evaluation: dict[str, Any] | None = None,
+    log_summary: Mapping[str, Any] | None = None,
+    crlb_m: Mapping[str, float] | None = None,
+    extra: Mapping[str, Any] | None = None,
+    warnings: Iterable[str] = (),
+) -> dict[str, Any]:
+    """The content of ``report.json`` as a strict-JSON-ready dict.
+
+    Keys: ``drones`` {id: {status, poses, ate_m, ate_aligned_m (with truth)}}, ``emitters``
+    {id: {status, position (m), covariance (m^2), sigma (m, per axis), reason, error_m and
+    nees (with truth), crlb_m (when given)}}, ``timing`` (``result.timing_s`` plus
+    ``wall_s``: the estimator's own ``wall_s``/``total_s`` if present, else the sum of its
+    stages), ``solver``, ``warnings`` (the result's, then ``warnings``), ``rejected``,
+    ``rejected_by_link``, ``log`` (``log_summary``), ``evaluation`` (with truth) and every
+    key of ``extra`` (merged at top level, dicts one level deep).
+    """
+    rejected, by_link = _rejected_section(result)
+    timing = dict(result.timing_s)
+    wall = solve_time_s(result)
+    timing.setdefault("wall_s", wall if wall is not None else 0.0)
+    report: dict[str, Any] = {
+        "drones": _drones_section(result, evaluation),
+        "emitters": _emitters_section(result, evaluation, crlb_m),
+        "timing": timing,
+        "solver": {
+            "status": result.solver.status,
+            "iterations": result.solver.iterations,
+            "initial_error": result.solver.initial_error,
+            "final_error": result.solver.final_error,
+            "message": result.solver.message,
+        },
+        "warnings": [*result.warnings, *warnings],
+        "rejected": rejected,
+        "rejected_by_link": by_link,
+        "log": dict(log_summary) if log_summary is not None else None,
+    }
+    if evaluation is not None:
+        report["evaluation"] = evaluation
+    if extra:
+        _merge(report, extra)
+    return to_json_value(report)
+
+
+def _omitted_warnings(result: Result) -> list[str]:
+    return [
+        f"drone {d} is unobservable: omitted from trajectories.csv, TUM files and plots"
+        for d, t in sorted(result.drones.items())
+        if t.status != "ok"
+    ]
+
+
+def write_outputs(
+    result: Result,
+    outdir: str | Path,
+    *,
+    truths: Iterable[Truth] | None = None,
+    log_summary: Mapping[str, Any] | None = None,
+    crlb_m: Mapping[str, float] | None = None,
+    extra: Mapping[str, Any] | None = None,
+    log_warnings: Iterable[str] | None = None,
+) -> dict[str, Path]:
+    """Write every output of a solve into ``outdir`` (created if needed).
+
+    Args:
+        result: the estimate.
+        outdir: output directory.
+        truths: ground truth (evaluation, truth layers of the MCAP and plots), optional.
+        log_summary: the reader's summary of the log, stored under ``log``.
+        crlb_m: {emitter: RMS CRLB position sigma, m}, stored per emitter.
+        extra: more top-level keys of report.json (e.g. ``online``).
+        log_warnings: warnings of the log reader, appended to the result's.
+
+    Returns:
+        {file name: path} of every file written (``trajectories.csv``,
+        ``trajectory_<drone>.tum`` per drone with status ok, ``emitters.csv``,
+        ``report.json``, ``estimate.mcap``, ``top_view.png``, and ``errors_over_time.png``
+        when truth is given).
+    """
+    from rfgraph.plot import plot_errors_over_time, plot_top_view  # matplotlib is heavy
+
+    start = time.perf_counter()
+    out = Path(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    truth_list = list(truths) if truths is not None else None
+    paths: dict[str, Path] = {}
+
+    def add(path: Path) -> None:
+        paths[path.name] = path
+
+    add(write_trajectories_csv(result, out / "trajectories.csv"))
+    for drone, traj in sorted(result.drones.items()):
+        if traj.status == "ok":
+            tum = out / f"trajectory_{drone}.tum"
+            add(write_tum(traj.stamps_s, traj.base_p_body_m, traj.base_q_body_xyzw, tum))
+    add(write_emitters_csv(result, out / "emitters.csv"))
+    add(write_foxglove_mcap(result, out / "estimate.mcap", truths=truth_list))
+    add(plot_top_view(result, out / "top_view.png", truths=truth_list))
+    evaluation = None
+    if truth_list is not None:
+        evaluation = evaluate(result, truth_list)
+        add(plot_errors_over_time(result, truth_list, out / "errors_over_time.png"))
+    report = build_report(
+        result,
+        evaluation=evaluation,
+        log_summary=log_summary,
+        crlb_m=crlb_m,
+        extra=extra,
+        warnings=[*(log_warnings or []), *_omitted_warnings(result)],
+    )
+    report["timing"]["outputs_s"] = time.perf_counter() - start
+    report_path = out / "report.json"
+    report_path.write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
+    add(report_path)
+    return paths
+
+
+def _cell(value: float | None, fmt: str = "{:.3f}") -> str:
+    return "-" if value is None or not math.isfinite(value) else fmt.format(value)
+
+
+def summary_table(
+    result: Result,
+    evaluation: dict[str, Any] | None = None,
+    crlb_m: Mapping[str, float] | None = None,
+) -> str:
+    """A short text table of the solve: emitters, drones, solver and time.
+
+    Per emitter: status, error (m, with truth), sigma (RMS of the per-axis sigmas, m), CRLB
+    (m, when known). Per drone: status, poses, ATE and aligned ATE (m, with truth). Then the
+    solver status and the solve time (:func:`solve_time_s`).
+    """
+    ev = evaluation or {}
+    errors, ate, ate_aligned = (
+        ev.get(k, {}) for k in ("emitter_error_m", "ate_m", "ate_aligned_m")
+    )
+    crlb = crlb_m or {}
+    lines = [f"{'emitter':<12} {'status':<13} {'error_m':>9} {'sigma_m':>9} {'crlb_m':>9}"]
+    for name, est in sorted(result.emitters.items()):
+        lines.append(
+            f"{name:<12} {est.status:<13} {_cell(errors.get(name)):>9} "
+            f"{_cell(_rms_sigma(est)):>9} {_cell(crlb.get(name)):>9}"
+        )
+    lines.append("")
+    lines.append(f"{'drone':<12} {'status':<13} {'poses':>9} {'ate_m':>9} {'ate_al_m':>9}")
+    for drone, traj in sorted(result.drones.items()):
+        lines.append(
+            f"{drone:<12} {traj.status:<13} {len(traj.stamps_s):>9} "
+            f"{_cell(ate.get(drone)):>9} {_cell(ate_aligned.get(drone)):>9}"
+        )
+    lines.append("")
+    s = result.solver
+    lines.append(
+        f"solver: {s.status} after {s.iterations} iterations "
+        f"(error {s.initial_error:.4g} -> {s.final_error:.4g}); "
+        f"solve time {_cell(solve_time_s(result), '{:.2f}')} s"
+    )
+    if ev.get("mean_nees") is not None:
+        lo, hi = ev["nees_bounds_95"]
+        lines.append(f"mean emitter NEES {ev['mean_nees']:.2f} (95% bounds {lo:.2f}..{hi:.2f})")
+    if result.rejected:
+        lines.append(f"rejected measurements: {len(result.rejected)}")
+    return "\n".join(lines)
