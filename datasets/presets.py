@@ -1,0 +1,220 @@
+"""Named scenarios, and :func:`preset` to build one with overrides (what the CLI calls).
+
+=====================  =============================================================
+name                   what it is
+=====================  =============================================================
+``default``            the paper's experiment: 3 drones on loops, TDOA from 4 ground
+                       emitters, barometer, inter-drone ranges, 120 s
+``range_only_planar``  a ground robot with wheel odometry ranging 4 unknown UWB
+                       beacons; planar: Altitude (z = 0) messages and EmitterPriors
+                       that know only z
+``drone_base_station`` one drone ranging a base-station emitter of known position
+                       (no TDOA)
+``team_ranging``       4 robots (loop, lawnmower, waypoints, loop) ranging each other
+                       and 3 unknown beacons (no TDOA)
+``static``             3 drones on masts that never move, TDOA and peer ranges
+=====================  =============================================================
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import replace
+from typing import Any
+
+from rfgraph.errors import ConfigError
+
+from .scenario import (
+    DroneSpec,
+    EmitterField,
+    NoiseSpec,
+    Scenario,
+    SensorRates,
+    SensorSet,
+    TrajectorySpec,
+    _int,
+    loop_team,
+    vary,
+)
+
+
+def _default(n: int) -> Scenario:
+    return Scenario(drones=loop_team(n))
+
+
+def _range_only_planar(n: int) -> Scenario:
+    robots = []
+    for i in range(n):
+        traj = TrajectorySpec(
+            shape="lawnmower",
+            cruise_altitude_m=0.0,
+            speed_m_s=1.0,
+            yaw_rate_rad_s=0.5,
+            hold_s=1.0,
+            centre_m=(-10.0 + 2.0 * i, -10.0),
+            lanes=5,
+            lane_length_m=20.0,
+            lane_spacing_m=5.0,
+            heading_rad=0.5 * math.pi * i,
+        )
+        robots.append(DroneSpec(f"r{i}", (2.0 * i, 0.0, 0.0), 0.4 + 1.1 * i, traj))
+    return Scenario(
+        drones=tuple(robots),
+        emitters=EmitterField(
+            count=4,
+            area_radius_m=25.0,
+            min_radius_m=5.0,
+            height_m=(0.0, 0.0),
+            hearing_range_m=60.0,
+            id_prefix="b",
+        ),
+        rates=SensorRates(altitude_hz=5.0, emitter_range_hz=5.0),
+        noise=NoiseSpec(
+            odometry_sigma_position_m=0.01,
+            odometry_sigma_rotation_rad=0.003,
+            altitude_sigma_m=0.01,
+            emitter_range_sigma_m=0.1,
+            emitter_prior_sigma_z_m=0.05,
+        ),
+        sensors=SensorSet(tdoa=False, peer_ranges=n > 1, emitter_ranges=True, emitter_priors="z"),
+    )
+
+
+def _drone_base_station(n: int) -> Scenario:
+    return Scenario(
+        drones=loop_team(n, radii_m=(150.0, 250.0), altitudes_m=(50.0, 90.0)),
+        emitters=EmitterField(count=1, positions_m=((0.0, 0.0, 3.0),), id_prefix="base"),
+        rates=SensorRates(emitter_range_hz=5.0),
+        noise=NoiseSpec(emitter_prior_sigma_xy_m=0.2, emitter_prior_sigma_z_m=0.2),
+        sensors=SensorSet(tdoa=False, peer_ranges=n > 1, emitter_ranges=True, emitter_priors="xyz"),
+    )
+
+
+def _team_ranging(n: int) -> Scenario:
+    plans = (
+        TrajectorySpec(
+            shape="loop",
+            cruise_altitude_m=20.0,
+            speed_m_s=5.0,
+            centre_m=(60.0, 0.0),
+            radius_m=60.0,
+            wobble_rad=0.02,
+        ),
+        TrajectorySpec(
+            shape="lawnmower",
+            cruise_altitude_m=25.0,
+            speed_m_s=5.0,
+            centre_m=(-100.0, -100.0),
+            lanes=4,
+            lane_length_m=150.0,
+            lane_spacing_m=30.0,
+            wobble_rad=0.02,
+        ),
+        TrajectorySpec(
+            shape="waypoints",
+            cruise_altitude_m=30.0,
+            speed_m_s=5.0,
+            waypoints_m=((50.0, 80.0, 30.0), (-60.0, 90.0, 40.0), (-80.0, -20.0, 30.0)),
+            wobble_rad=0.02,
+        ),
+        TrajectorySpec(
+            shape="loop",
+            cruise_altitude_m=35.0,
+            speed_m_s=5.0,
+            centre_m=(-40.0, 40.0),
+            radius_m=50.0,
+            clockwise=True,
+            wobble_rad=0.02,
+        ),
+    )
+    drones = tuple(
+        DroneSpec(
+            f"d{i}",
+            (3.0 * math.cos(2 * math.pi * i / n), 3.0 * math.sin(2 * math.pi * i / n), 0.0),
+            math.remainder(2.0 + 1.7 * i, 2 * math.pi),
+            plans[i % len(plans)],
+        )
+        for i in range(n)
+    )
+    return Scenario(
+        drones=drones,
+        emitters=EmitterField(
+            count=3, area_radius_m=150.0, min_radius_m=20.0, height_m=(0.0, 2.0), id_prefix="b"
+        ),
+        rates=SensorRates(peer_range_hz=2.0, emitter_range_hz=1.0),
+        noise=NoiseSpec(peer_range_sigma_m=0.3, emitter_range_sigma_m=0.3),
+        sensors=SensorSet(tdoa=False, peer_ranges=True, emitter_ranges=True),
+    )
+
+
+def _static(n: int) -> Scenario:
+    drones = tuple(
+        DroneSpec(
+            f"d{i}",
+            (
+                150.0 * math.cos(2 * math.pi * i / n),
+                150.0 * math.sin(2 * math.pi * i / n),
+                10.0 + 10.0 * (i % 3),
+            ),
+            math.remainder(0.3 + 2.1 * i, 2 * math.pi),
+            TrajectorySpec(shape="static"),
+        )
+        for i in range(n)
+    )
+    return Scenario(drones=drones, duration_s=60.0)
+
+
+PRESETS: dict[str, tuple[int, Callable[[int], Scenario]]] = {
+    "default": (3, _default),
+    "range_only_planar": (1, _range_only_planar),
+    "drone_base_station": (1, _drone_base_station),
+    "team_ranging": (4, _team_ranging),
+    "static": (3, _static),
+}
+"""name -> (default number of drones, builder taking the number of drones)."""
+
+
+def preset_names() -> tuple[str, ...]:
+    """The names :func:`preset` accepts."""
+    return tuple(PRESETS)
+
+
+def preset(
+    name: str, *, drones: int | None = None, emitters: int | None = None, **changes: Any
+) -> Scenario:
+    """A named scenario, optionally varied.
+
+    Args:
+        name: one of :func:`preset_names`.
+        drones: number of drones (the preset's own team pattern, resized), or None for the
+            preset's default.
+        emitters: number of emitters, or None for the preset's. A preset that places its
+            emitters explicitly (``drone_base_station``) switches to random placement when
+            the count changes.
+        **changes: any other field, as accepted by :func:`rfgraph.datasets.scenario.vary`
+            (``seed``, ``duration_s``, ``outlier_fraction``, ``tdoa_sigma_s``,
+            ``noise__peer_range_sigma_m``, ...).
+
+    Returns:
+        The scenario.
+
+    Raises:
+        ConfigError: unknown name or field, or a bad value.
+
+    Example (the CLI's ``--tdoa-sigma-ns 5 --drones 6``)::
+
+        sc = preset("default", drones=6, tdoa_sigma_s=5e-9, seed=2)
+    """
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")
+    n_default, build = PRESETS[name]
+    n = n_default if drones is None else _int("preset drones", drones, lo=1)
+    scenario = build(n)
+    if emitters is not None:
+        field = scenario.emitters
+        count = _int("preset emitters", emitters, lo=0)
+        if field.positions_m is not None and count != field.count:
+            field = replace(field, positions_m=None, count=count)
+        scenario = replace(scenario, emitters=replace(field, count=count))
+    return vary(scenario, **changes)

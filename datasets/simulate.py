@@ -1,0 +1,369 @@
+"""Turn a :class:`~rfgraph.datasets.scenario.Scenario` into v1 records and a flight log.
+
+Seeded and deterministic: every random draw comes from ``numpy.random.default_rng`` seeded
+with ``[scenario.seed, stream, ids...]``, one stream per sensor and drone / pair / emitter,
+so the same scenario gives identical records and changing one part of a scenario (another
+outlier fraction, one more sensor) leaves the other draws unchanged.
+
+Measurement models (true poses from :class:`~rfgraph.datasets.trajectory.Trajectory` at the
+exact stamp of each measurement):
+
+- Odometry, per drone at ``k / odometry_hz``: the odometry frame is the body frame at t = 0
+  (so ``base_T_odom = base_T_body(0)``, rotated by the pad yaw). Each increment is the true
+  ``body_{k-1}_T_body_k`` composed on the right with ``Expmap(xi)``, ``xi ~ N(0, diag(
+  sigma_rot^2 I3, sigma_pos^2 I3))`` in GTSAM's Pose3 tangent order (rotation, translation),
+  which is exactly the noise a ``BetweenFactor<Pose3>`` with those sigmas assumes; the
+  message pose is the composition of the noisy increments and carries those sigmas.
+- PosePrior at t = 0: position + N(0, sigma) per base axis; rotation ``R Exp(w)`` with
+  ``w ~ N(0, sigma)`` per body axis.
+- Altitude: true z + N(0, sigma). Ranges: true distance + N(0, sigma), floored at 0.
+- Tdoa: ``(|e - p_a| - |e - p_b|) / c`` + noise per ``NoiseSpec.tdoa_noise_model``, for the
+  pairs (ref, other) of the drones within hearing range, plus late arrivals (outliers) as
+  described in ``Scenario.outlier_fraction``.
+- EmitterPrior: true value + N(0, sigma) on the known axes; unknown axes carry 0.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rfgraph.model import (
+    SPEED_OF_LIGHT_M_S,
+    Altitude,
+    EmitterPrior,
+    Odometry,
+    PosePrior,
+    Range,
+    Record,
+    Tdoa,
+    Truth,
+)
+
+from ._lie import expmap_se3, expmap_so3, inverse, quat_from_matrix
+from .scenario import Scenario
+from .trajectory import Trajectory
+
+LATE_ARRIVAL_M = (30.0, 300.0)
+"""Range of the extra path length of a multipath late arrival, m (uniform)."""
+
+# Random stream ids: one per kind of draw (never reorder; it would change every flight).
+_EMITTERS, _POSE_PRIOR, _EMITTER_PRIOR, _ODOMETRY, _ALTITUDE = 1, 2, 3, 4, 5
+_PEER_RANGE, _EMITTER_RANGE, _TDOA = 6, 7, 8
+
+
+@dataclass(frozen=True)
+class LateArrival:
+    """Ground truth of one TDOA outlier.
+
+    Attributes:
+        index: position of the Tdoa in ``SimulatedFlight.records``.
+        receiver: the drone whose arrival was late (``receiver_a`` or ``receiver_b``).
+        delay_m: the extra path length, m (the tdoa moved by +-delay_m / c).
+    """
+
+    index: int
+    receiver: str
+    delay_m: float
+
+
+@dataclass(frozen=True, eq=False)
+class SimulatedFlight:
+    """A simulated flight: its records in stamp order and the truth behind them.
+
+    Attributes:
+        scenario: what was simulated.
+        records: every v1 record, sorted by stamp (stable: ties keep generation order).
+        trajectories: true trajectory per drone id (analytic: any time, not just stamps).
+        base_p_emitter_m: true (3,) emitter position per emitter id, m.
+        base_T_odom: (4, 4) pose of each drone's odometry frame in the base frame.
+        late_arrivals: the TDOA outliers, in record order.
+    """
+
+    scenario: Scenario
+    records: tuple[Record, ...]
+    trajectories: Mapping[str, Trajectory]
+    base_p_emitter_m: Mapping[str, np.ndarray]
+    base_T_odom: Mapping[str, np.ndarray]
+    late_arrivals: tuple[LateArrival, ...]
+
+    @property
+    def drone_ids(self) -> tuple[str, ...]:
+        """Drone ids in scenario order."""
+        return self.scenario.drone_ids
+
+    @property
+    def emitter_ids(self) -> tuple[str, ...]:
+        """Emitter ids in order."""
+        return self.scenario.emitters.ids
+
+    def pose(self, drone: str, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """True pose of ``drone`` at times ``t_s`` (s).
+
+        Returns:
+            (n, 3) base-frame positions (m) and (n, 3, 3) rotations ``base_R_body``.
+        """
+        return self.trajectories[drone].pose(t_s)
+
+    def position(self, drone: str, t_s: np.ndarray) -> np.ndarray:
+        """True (n, 3) base-frame positions of ``drone`` at times ``t_s`` (s), m."""
+        return self.trajectories[drone].position(t_s)
+
+    def emitter_positions(self) -> np.ndarray:
+        """(m, 3) true emitter positions in ``emitter_ids`` order, m."""
+        return np.array([self.base_p_emitter_m[e] for e in self.emitter_ids]).reshape(-1, 3)
+
+    def counts(self) -> dict[str, int]:
+        """Number of records per v1 schema name."""
+        out: dict[str, int] = {}
+        for r in self.records:
+            out[r.SCHEMA] = out.get(r.SCHEMA, 0) + 1
+        return out
+
+
+def _rng(scenario: Scenario, *stream: int) -> np.random.Generator:
+    return np.random.default_rng([scenario.seed, *stream])
+
+
+def _stamps(rng: np.random.Generator, rate_hz: float, t_end_s: float) -> np.ndarray:
+    """Regular stamps at ``rate_hz`` from a random phase in [0, 1/rate), up to ``t_end_s``."""
+    phase = rng.uniform(0.0, 1.0 / rate_hz)
+    n = int(math.floor((t_end_s - phase) * rate_hz + 1e-9)) + 1 if t_end_s >= phase else 0
+    return phase + np.arange(n) / rate_hz
+
+
+def odometry_stamps(scenario: Scenario) -> np.ndarray:
+    """The common odometry stamps ``k / odometry_hz``, k = 0..floor(duration * rate), s."""
+    hz = scenario.rates.odometry_hz
+    return np.arange(int(math.floor(scenario.duration_s * hz + 1e-9)) + 1) / hz
+
+
+def emitter_truth(scenario: Scenario) -> np.ndarray:
+    """(m, 3) true emitter positions: given, or drawn from the seed, m."""
+    field = scenario.emitters
+    if field.positions_m is not None:
+        return np.array(field.positions_m, dtype=float).reshape(-1, 3)
+    rng = _rng(scenario, _EMITTERS)
+    r = np.sqrt(rng.uniform(field.min_radius_m**2, field.area_radius_m**2, field.count))
+    theta = rng.uniform(0.0, 2.0 * math.pi, field.count)
+    z = rng.uniform(*field.height_m, field.count)
+    return np.stack([r * np.cos(theta), r * np.sin(theta), z], -1)
+
+
+class _Collector:
+    """Records and their stamps in generation order; sorted once at the end."""
+
+    def __init__(self) -> None:
+        self.records: list[Record] = []
+        self.stamps: list[float] = []
+        self.late: list[tuple[int, str, float]] = []
+
+    def add(self, record: Record) -> int:
+        self.records.append(record)
+        self.stamps.append(record.stamp)
+        return len(self.records) - 1
+
+    def sorted(self) -> tuple[tuple[Record, ...], tuple[LateArrival, ...]]:
+        order = np.argsort(np.asarray(self.stamps), kind="stable")
+        where = np.empty_like(order)
+        where[order] = np.arange(order.size)
+        late = sorted(
+            (LateArrival(int(where[i]), rx, d) for i, rx, d in self.late), key=lambda x: x.index
+        )
+        return tuple(self.records[i] for i in order), tuple(late)
+
+
+def _odometry(
+    sc: Scenario, i: int, traj: Trajectory, stamps: np.ndarray, out: _Collector
+) -> np.ndarray:
+    """Odometry (and drone Truth) of drone ``i``; returns ``base_T_odom``."""
+    drone = sc.drones[i].id
+    sp, sr = sc.noise.odometry_sigma_position_m, sc.noise.odometry_sigma_rotation_rad
+    base_T_body = traj.transforms(stamps)
+    increments = inverse(base_T_body[:-1]) @ base_T_body[1:]
+    sigmas = np.array([sr, sr, sr, sp, sp, sp])
+    xi = _rng(sc, _ODOMETRY, i).standard_normal((increments.shape[0], 6)) * sigmas
+    noisy = increments @ expmap_se3(xi)
+    odom = np.empty_like(base_T_body)
+    odom[0] = np.eye(4)
+    for k in range(noisy.shape[0]):
+        odom[k + 1] = odom[k] @ noisy[k]
+    p, q = odom[:, :3, 3].tolist(), quat_from_matrix(odom[:, :3, :3]).tolist()
+    sp3, sr3 = (sp, sp, sp), (sr, sr, sr)
+    t = stamps.tolist()
+    for k in range(len(t)):
+        out.add(Odometry(t[k], drone, p[k], q[k], sp3, sr3))
+    if sc.sensors.truth:
+        tp = base_T_body[:, :3, 3].tolist()
+        tq = quat_from_matrix(base_T_body[:, :3, :3]).tolist()
+        for k in range(len(t)):
+            out.add(Truth(t[k], tp[k], drone=drone, base_q_xyzw=tq[k]))
+    return base_T_body[0]
+
+
+def _pose_prior(sc: Scenario, i: int, traj: Trajectory, out: _Collector) -> None:
+    rng = _rng(sc, _POSE_PRIOR, i)
+    sp, sr = sc.noise.prior_sigma_position_m, sc.noise.prior_sigma_rotation_rad
+    p, rot = traj.pose(np.zeros(1))
+    p_noisy = p[0] + rng.normal(0.0, sp, 3)
+    r_noisy = rot[0] @ expmap_so3(rng.normal(0.0, sr, 3))
+    q = quat_from_matrix(r_noisy[None])[0]
+    out.add(PosePrior(0.0, sc.drones[i].id, p_noisy.tolist(), q.tolist(), (sp,) * 3, (sr,) * 3))
+
+
+def _altitude(sc: Scenario, i: int, traj: Trajectory, t_end: float, out: _Collector) -> None:
+    rng = _rng(sc, _ALTITUDE, i)
+    sigma = sc.noise.altitude_sigma_m
+    t = _stamps(rng, sc.rates.altitude_hz, t_end)
+    z = traj.position(t)[:, 2] + rng.normal(0.0, sigma, t.size)
+    drone = sc.drones[i].id
+    for tk, zk in zip(t.tolist(), z.tolist(), strict=True):
+        out.add(Altitude(tk, drone, zk, sigma))
+
+
+def _peer_ranges(sc: Scenario, trajs: list[Trajectory], t_end: float, out: _Collector) -> None:
+    sigma = sc.noise.peer_range_sigma_m
+    for i in range(len(trajs)):
+        for j in range(i + 1, len(trajs)):
+            rng = _rng(sc, _PEER_RANGE, i, j)
+            t = _stamps(rng, sc.rates.peer_range_hz, t_end)
+            d = np.linalg.norm(trajs[i].position(t) - trajs[j].position(t), axis=1)
+            r = np.maximum(d + rng.normal(0.0, sigma, t.size), 0.0)
+            keep = d <= sc.sensors.peer_range_max_m
+            a, b = sc.drones[i].id, sc.drones[j].id
+            for tk, rk in zip(t[keep].tolist(), r[keep].tolist(), strict=True):
+                out.add(Range(tk, a, rk, sigma, peer=b))
+
+
+def _emitter_ranges(
+    sc: Scenario, trajs: list[Trajectory], emitters: np.ndarray, t_end: float, out: _Collector
+) -> None:
+    sigma = sc.noise.emitter_range_sigma_m
+    ids = sc.emitters.ids
+    for i, traj in enumerate(trajs):
+        for m, e in enumerate(emitters):
+            rng = _rng(sc, _EMITTER_RANGE, i, m)
+            t = _stamps(rng, sc.rates.emitter_range_hz, t_end)
+            d = np.linalg.norm(traj.position(t) - e, axis=1)
+            r = np.maximum(d + rng.normal(0.0, sigma, t.size), 0.0)
+            keep = d <= sc.emitters.hearing_range_m
+            for tk, rk in zip(t[keep].tolist(), r[keep].tolist(), strict=True):
+                out.add(Range(tk, sc.drones[i].id, rk, sigma, emitter=ids[m]))
+
+
+def _tdoa(
+    sc: Scenario, trajs: list[Trajectory], emitters: np.ndarray, t_end: float, out: _Collector
+) -> None:
+    sigma = sc.noise.tdoa_sigma_s
+    drones = sc.drone_ids
+    for m, e in enumerate(emitters):
+        rng = _rng(sc, _TDOA, m)
+        t = _stamps(rng, sc.rates.emission_hz, t_end)
+        n, nd = t.size, len(trajs)
+        dist = np.stack([np.linalg.norm(tr.position(t) - e, axis=1) for tr in trajs], 1)
+        # Draw every candidate's noise and outlier variables up front (fixed shapes), so the
+        # hearing mask or the outlier fraction never shift the other draws.
+        pair_model = sc.noise.tdoa_noise_model == "pair"
+        draw = rng.normal(0.0, sigma if pair_model else sigma / math.sqrt(2.0), (n, nd))
+        late = rng.uniform(size=(n, nd)) < sc.outlier_fraction
+        late_at_a = rng.uniform(size=(n, nd)) < 0.5
+        delay_m = rng.uniform(*LATE_ARRIVAL_M, (n, nd))
+        hear = dist <= sc.emitters.hearing_range_m
+        ref = np.argmax(hear, axis=1)
+        rows = np.arange(n)
+        noise = draw if pair_model else draw[rows, ref][:, None] - draw
+        tdoa = (dist[rows, ref][:, None] - dist) / SPEED_OF_LIGHT_M_S + noise
+        tdoa += np.where(late, np.where(late_at_a, delay_m, -delay_m), 0.0) / SPEED_OF_LIGHT_M_S
+        valid = hear & (np.arange(nd)[None, :] != ref[:, None])
+        for k, j in zip(*np.nonzero(valid), strict=True):
+            a, b = drones[ref[k]], drones[j]
+            idx = out.add(Tdoa(float(t[k]), sc.emitters.ids[m], a, b, float(tdoa[k, j]), sigma))
+            if late[k, j]:
+                out.late.append((idx, a if late_at_a[k, j] else b, float(delay_m[k, j])))
+
+
+def _emitter_priors(sc: Scenario, emitters: np.ndarray, out: _Collector) -> None:
+    axes = sc.sensors.emitter_priors
+    sxy, sz = sc.noise.emitter_prior_sigma_xy_m, sc.noise.emitter_prior_sigma_z_m
+    for m, e in enumerate(emitters):
+        noise = _rng(sc, _EMITTER_PRIOR, m).normal(0.0, 1.0, 3) * (sxy, sxy, sz)
+        p = (e + noise).tolist()
+        if axes == "z":
+            out.add(EmitterPrior(0.0, sc.emitters.ids[m], (0.0, 0.0, p[2]), (None, None, sz)))
+        else:
+            out.add(EmitterPrior(0.0, sc.emitters.ids[m], p, (sxy, sxy, sz)))
+
+
+def simulate(scenario: Scenario) -> SimulatedFlight:
+    """Simulate a flight: every record of ``scenario`` plus the truth behind them.
+
+    Args:
+        scenario: what to simulate (validated when it was built).
+
+    Returns:
+        The flight; ``records`` are sorted by stamp and all lie within the odometry span.
+    """
+    sc = scenario
+    stamps = odometry_stamps(sc)
+    t_end = float(stamps[-1])
+    trajs = [Trajectory(d, t_end) for d in sc.drones]
+    emitters = emitter_truth(sc)
+    out = _Collector()
+    if sc.sensors.emitter_priors != "none":
+        _emitter_priors(sc, emitters, out)
+    if sc.sensors.truth:
+        for eid, e in zip(sc.emitters.ids, emitters.tolist(), strict=True):
+            out.add(Truth(0.0, e, emitter=eid))
+    base_T_odom = {}
+    for i, traj in enumerate(trajs):
+        if sc.sensors.pose_priors:
+            _pose_prior(sc, i, traj, out)
+        base_T_odom[sc.drones[i].id] = _odometry(sc, i, traj, stamps, out)
+        if sc.sensors.altitude:
+            _altitude(sc, i, traj, t_end, out)
+    if sc.sensors.peer_ranges:
+        _peer_ranges(sc, trajs, t_end, out)
+    if sc.sensors.emitter_ranges:
+        _emitter_ranges(sc, trajs, emitters, t_end, out)
+    if sc.sensors.tdoa:
+        _tdoa(sc, trajs, emitters, t_end, out)
+    records, late = out.sorted()
+    return SimulatedFlight(
+        scenario=sc,
+        records=records,
+        trajectories={d.id: tr for d, tr in zip(sc.drones, trajs, strict=True)},
+        base_p_emitter_m={eid: e for eid, e in zip(sc.emitters.ids, emitters, strict=True)},
+        base_T_odom=base_T_odom,
+        late_arrivals=late,
+    )
+
+
+def write_flight(flight: SimulatedFlight, path: str | Path) -> Path:
+    """Write a simulated flight's records as a v1 MCAP log (parent directories are created).
+
+    Returns:
+        The path written.
+    """
+    from rfgraph.io import write_log  # imported here: the simulator itself needs no I/O
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_log(path, flight.records)
+    return path
+
+
+def write_scenario_log(scenario: Scenario, path: str | Path) -> Path:
+    """Simulate ``scenario`` and write it to ``path`` as a v1 MCAP flight log.
+
+    Args:
+        scenario: what to simulate.
+        path: output ``.mcap`` file (overwritten; parent directories are created).
+
+    Returns:
+        The path written.
+    """
+    return write_flight(simulate(scenario), path)
