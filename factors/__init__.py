@@ -1,1 +1,49 @@
-"""(being written)"""
+"""Measurement models of rfgraph as GTSAM factors (installed as ``rfgraph.factors``).
+
+Variables: drone poses are ``gtsam.Pose3`` (tangent ``[rotation, translation]``), emitters
+``gtsam.Point3``. A receiver's antenna is the pose's translation unless ``body_t_antenna``
+(metres, body frame) is given. Every residual is in metres and ``sigma_m`` is its standard
+deviation; ``robust`` / ``robust_k`` select an optional kernel (:mod:`.noise`).
+
+===============================  ==========================================  ===============
+constructor                      residual (metres)                           implementation
+===============================  ==========================================  ===============
+``tdoa_factor``                  ``(|e - p_a| - |e - p_b|) - tdoa_m``        Python
+``tdoa_emission_factor``         the same for (ref, other_i), i = 1..n       Python, 1 call
+``range_factor``                 ``|e - p| - range_m``                       C++ (GTSAM)
+``peer_range_factor``            ``|p_a - p_b| - range_m``                   C++ unless 2 arms
+``altitude_factor``              ``p_z - altitude_m``                        C++ unless arm
+===============================  ==========================================  ===============
+
+Each model also has a pure NumPy ``*_residual(s)_and_jacobian(s)`` function (no GTSAM needed;
+poses as 4x4 matrices) so that other code, e.g. an emitter initialiser, reuses the exact model.
+"""
+
+from rfgraph.factors.altitude import altitude_factor, altitude_residual_and_jacobian
+from rfgraph.factors.antenna import MIN_DISTANCE_M
+from rfgraph.factors.noise import DEFAULT_ROBUST_K, RobustKernel, noise_model
+from rfgraph.factors.peer_range import peer_range_factor, peer_range_residual_and_jacobians
+from rfgraph.factors.range import range_factor, range_residual_and_jacobians
+from rfgraph.factors.tdoa import (
+    tdoa_emission_factor,
+    tdoa_emission_residuals_and_jacobians,
+    tdoa_factor,
+    tdoa_residual_and_jacobians,
+)
+
+__all__ = [
+    "DEFAULT_ROBUST_K",
+    "MIN_DISTANCE_M",
+    "RobustKernel",
+    "altitude_factor",
+    "altitude_residual_and_jacobian",
+    "noise_model",
+    "peer_range_factor",
+    "peer_range_residual_and_jacobians",
+    "range_factor",
+    "range_residual_and_jacobians",
+    "tdoa_emission_factor",
+    "tdoa_emission_residuals_and_jacobians",
+    "tdoa_factor",
+    "tdoa_residual_and_jacobians",
+]

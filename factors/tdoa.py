@@ -1,0 +1,225 @@
+"""TDOA between two receivers on a shared clock: the range difference to one emitter.
+
+Model (metres): ``r = (|e - p_a| - |e - p_b|) - tdoa_m`` with ``p_a``, ``p_b`` the antennas of
+receivers a and b (see :mod:`rfgraph.factors.antenna`) and ``tdoa_m = c * tdoa_s``. An emitter
+closer to a than to b makes ``|e - p_a| - |e - p_b|`` negative, as a negative ``tdoa_s`` does
+(arrival at a minus arrival at b).
+
+Two GTSAM wrappers share the NumPy model:
+
+- :func:`tdoa_factor`: one pair, one residual.
+- :func:`tdoa_emission_factor`: every pair (ref, other_i) of one emission, ``n`` residuals in
+  one Python callback. Fewer callbacks is what makes TDOA cheap from Python (see
+  ``benchmarks/factors.py``): prefer it whenever an emission was heard by three receivers or
+  more. With a robust kernel each of its residuals is down-weighted on its own.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import gtsam
+import numpy as np
+from rfgraph.factors._checks import distinct_keys, finite, finite_vector
+from rfgraph.factors.antenna import Matrix4, Vec3, as_point, as_rows, lever_arms, range_terms
+from rfgraph.factors.noise import RobustKernel, noise_model
+
+from rfgraph.errors import ConfigError, RecordError
+
+LeverArms = np.ndarray | Sequence[float] | Sequence[Sequence[float] | None] | None
+"""``None``, one (3,) lever arm shared by every receiver, or one row (or ``None``) each."""
+
+
+def tdoa_residual_and_jacobians(
+    base_T_a: Matrix4,
+    base_T_b: Matrix4,
+    base_p_emitter: Vec3,
+    tdoa_m: float,
+    body_t_antenna: LeverArms = None,
+) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """Residual of one TDOA pair and its Jacobians.
+
+    Args:
+        base_T_a: 4x4 pose of receiver a (body in base frame).
+        base_T_b: 4x4 pose of receiver b.
+        base_p_emitter: (3,) emitter position, metres, base frame.
+        tdoa_m: Measured range difference ``c * (t_arrival_a - t_arrival_b)``, metres.
+        body_t_antenna: ``None``, one (3,) lever arm for both receivers, or (2, 3) (a, b);
+            metres, body frame.
+
+    Returns:
+        ``(r, dr_dpose_a (6,), dr_dpose_b (6,), dr_demitter (3,))``, ``r`` in metres.
+    """
+    r, j_ref, j_other, j_e = tdoa_emission_residuals_and_jacobians(
+        base_T_a, [base_T_b], base_p_emitter, [tdoa_m], body_t_antenna
+    )
+    return float(r[0]), j_ref[0], j_other[0], j_e[0]
+
+
+def tdoa_emission_residuals_and_jacobians(
+    base_T_ref: Matrix4,
+    base_T_others: Sequence[Matrix4],
+    base_p_emitter: Vec3,
+    tdoa_m: Sequence[float] | np.ndarray,
+    body_t_antenna: LeverArms = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Residuals of the pairs (ref, other_i) of one emission and their Jacobians.
+
+    Args:
+        base_T_ref: 4x4 pose of the reference receiver.
+        base_T_others: n 4x4 poses of the other receivers.
+        base_p_emitter: (3,) emitter position, metres, base frame.
+        tdoa_m: (n,) range differences ``c * (t_ref - t_other_i)``, metres.
+        body_t_antenna: ``None``, one (3,) lever arm for all, or (n + 1, 3) (ref first).
+
+    Returns:
+        ``(r (n,), dr_dref (n, 6), dr_dother (n, 6), dr_demitter (n, 3))`` where row i of
+        ``dr_dother`` is the derivative of ``r[i]`` w.r.t. other_i (it does not depend on the
+        other receivers).
+    """
+    where = "tdoa"
+    others = [as_rows(t, where) for t in base_T_others]
+    tdoa = [float(x) for x in np.atleast_1d(np.asarray(tdoa_m, dtype=float))]
+    if len(tdoa) != len(others):
+        raise ConfigError(f"{where}: {len(others)} other receivers but {len(tdoa)} tdoa_m values")
+    arms = lever_arms(body_t_antenna, len(others) + 1, where)
+    r, j_ref, j_other, j_e = _emission(
+        as_rows(base_T_ref, where), others, as_point(base_p_emitter, where), tdoa, arms
+    )
+    return np.array(r), np.array(j_ref), np.array(j_other), np.array(j_e)
+
+
+def _emission(
+    base_T_ref: Matrix4,
+    base_T_others: Sequence[Matrix4],
+    e: Vec3,
+    tdoa_m: Sequence[float],
+    arms: Sequence[Vec3 | None],
+) -> tuple[list[float], list[list[float]], list[list[float]], list[list[float]]]:
+    """The model on plain floats (hot path of both factors); rows as described above."""
+    r0, j0, (u0x, u0y, u0z) = range_terms(base_T_ref, e, arms[0])
+    res, j_ref, j_other, j_e = [], [], [], []
+    for i, pose in enumerate(base_T_others):
+        ri, ji, (uix, uiy, uiz) = range_terms(pose, e, arms[i + 1])
+        res.append(r0 - ri - tdoa_m[i])
+        j_ref.append(j0)
+        j_other.append([-x for x in ji])
+        j_e.append([u0x - uix, u0y - uiy, u0z - uiz])
+    return res, j_ref, j_other, j_e
+
+
+def tdoa_factor(
+    key_a: int,
+    key_b: int,
+    key_emitter: int,
+    tdoa_m: float,
+    sigma_m: float,
+    *,
+    robust: RobustKernel | None = None,
+    robust_k: float | None = None,
+    body_t_antenna: LeverArms = None,
+) -> gtsam.CustomFactor:
+    """A factor on (pose a, pose b, emitter) for one TDOA pair.
+
+    Args:
+        key_a: Key of receiver a's ``gtsam.Pose3``.
+        key_b: Key of receiver b's ``gtsam.Pose3``.
+        key_emitter: Key of the emitter's ``gtsam.Point3``.
+        tdoa_m: ``c * tdoa_s`` (arrival at a minus arrival at b), metres.
+        sigma_m: Residual standard deviation, metres (``c * sigma_s``).
+        robust: Optional kernel, see :func:`rfgraph.factors.noise.noise_model`.
+        robust_k: Kernel threshold in sigmas (default per kernel).
+        body_t_antenna: ``None``, (3,) shared lever arm, or (2, 3) for (a, b); metres, body.
+
+    Raises:
+        RecordError: Non-finite measurement, bad sigma, or ``key_a == key_b``.
+        ConfigError: Bad kernel or lever arm.
+    """
+    where = "tdoa factor"
+    distinct_keys([key_a, key_b, key_emitter], where)
+    m = finite("tdoa_m", tdoa_m, where)
+    la, lb = lever_arms(body_t_antenna, 2, where)
+
+    def error(_this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> np.ndarray:
+        e = values.atPoint3(key_emitter).tolist()
+        ra, ja, ua = range_terms(values.atPose3(key_a).matrix().tolist(), e, la)
+        rb, jb, ub = range_terms(values.atPose3(key_b).matrix().tolist(), e, lb)
+        if jac is not None:
+            jac[0] = np.array([ja])
+            jac[1] = -np.array([jb])
+            jac[2] = np.array([[ua[0] - ub[0], ua[1] - ub[1], ua[2] - ub[2]]])
+        return np.array([ra - rb - m])
+
+    return gtsam.CustomFactor(
+        noise_model(finite("sigma_m", sigma_m, where), robust, robust_k),
+        [key_a, key_b, key_emitter],
+        error,
+    )
+
+
+def tdoa_emission_factor(
+    key_ref: int,
+    keys_other: Sequence[int],
+    key_emitter: int,
+    tdoa_m: Sequence[float] | np.ndarray,
+    sigma_m: float | Sequence[float] | np.ndarray,
+    *,
+    robust: RobustKernel | None = None,
+    robust_k: float | None = None,
+    body_t_antenna: LeverArms = None,
+) -> gtsam.CustomFactor:
+    """One factor for the n pairs (ref, other_i) of one emission: n residuals, one callback.
+
+    Residual i is ``(|e - p_ref| - |e - p_other_i|) - tdoa_m[i]``. The pairs are treated as
+    independent (diagonal noise); if the TDOAs were formed from arrival times against a common
+    reference their errors are correlated, which the caller must account for in ``sigma_m``.
+
+    Args:
+        key_ref: Key of the reference receiver's ``gtsam.Pose3``.
+        keys_other: Keys of the n other receivers' poses (distinct, none equal to ``key_ref``).
+        key_emitter: Key of the emitter's ``gtsam.Point3``.
+        tdoa_m: (n,) ``c * (t_ref - t_other_i)``, metres.
+        sigma_m: Residual standard deviation(s), metres: one number or (n,).
+        robust: Optional kernel, applied to each residual separately.
+        robust_k: Kernel threshold in sigmas (default per kernel).
+        body_t_antenna: ``None``, (3,) shared lever arm, or (n + 1, 3) with ref first.
+
+    Raises:
+        RecordError: Mismatched lengths, non-finite measurement, bad sigma, repeated key.
+        ConfigError: Bad kernel or lever arm.
+    """
+    where = "tdoa emission factor"
+    keys_other = [int(k) for k in keys_other]
+    n = len(keys_other)
+    if n == 0:
+        raise RecordError(f"{where}: needs at least one receiver besides the reference")
+    tdoa = finite_vector("tdoa_m", tdoa_m, n, where)
+    sigmas = finite_vector("sigma_m", np.atleast_1d(sigma_m), None, where)
+    if sigmas.size not in (1, n):
+        raise RecordError(f"{where}: sigma_m must be one number or {n}, got {sigma_m!r}")
+    sigmas = np.broadcast_to(sigmas, n)
+    keys = [key_ref, *keys_other, key_emitter]
+    distinct_keys(keys, where)
+    arms = lever_arms(body_t_antenna, n + 1, where)
+    tdoa_list = tdoa.tolist()
+    zero_row = [0.0] * 6
+
+    def error(_this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> np.ndarray:
+        poses = [values.atPose3(k).matrix().tolist() for k in keys_other]
+        r, j_ref, j_other, j_e = _emission(
+            values.atPose3(key_ref).matrix().tolist(),
+            poses,
+            values.atPoint3(key_emitter).tolist(),
+            tdoa_list,
+            arms,
+        )
+        if jac is not None:
+            jac[0] = np.array(j_ref)
+            for i in range(n):
+                rows = [zero_row] * n
+                rows[i] = j_other[i]
+                jac[i + 1] = np.array(rows)
+            jac[n + 1] = np.array(j_e)
+        return np.array(r)
+
+    return gtsam.CustomFactor(noise_model(sigmas, robust, robust_k), keys, error)
