@@ -447,7 +447,15 @@ def _path_indices(n: int, max_messages: int) -> list[int]:
     return sorted({int(round(v)) for v in np.linspace(n - 1, 0, count)})
 
 
-def _path_so_far(poses: list[dict[str, Any]], last: int, stride: int) -> list[dict[str, Any]]:
+def _dumps(value: Any) -> str:
+    return json.dumps(value, separators=(",", ":"), allow_nan=False)
+
+
+Message = tuple[str, str, float, bytes]
+"""(topic, schema name, stamp in s, JSON-encoded message)."""
+
+
+def _path_so_far(poses: list[str], last: int, stride: int) -> list[str]:
     """Poses 0..last taken every ``stride``-th, always ending with pose ``last``."""
     path = poses[0 : last + 1 : stride]
     if last % stride:
@@ -464,21 +472,17 @@ class _Out:
         self._channels: dict[str, int] = {}
         self._sequence = 0
 
-    def publish(self, topic: str, schema: str, stamp_s: float, message: dict[str, Any]) -> None:
+    def publish(self, topic: str, schema: str, stamp_s: float, data: bytes) -> None:
         if schema not in self._schemas:
-            data = json.dumps(SCHEMAS[schema](), separators=(",", ":")).encode()
-            self._schemas[schema] = self._writer.register_schema(schema, "jsonschema", data)
+            encoded = _dumps(SCHEMAS[schema]()).encode()
+            self._schemas[schema] = self._writer.register_schema(schema, "jsonschema", encoded)
         if topic not in self._channels:
             self._channels[topic] = self._writer.register_channel(
                 topic, "json", self._schemas[schema]
             )
         ns = stamp_ns(stamp_s)
         self._writer.add_message(
-            self._channels[topic],
-            log_time=ns,
-            publish_time=ns,
-            sequence=self._sequence,
-            data=json.dumps(message, separators=(",", ":"), allow_nan=False).encode(),
+            self._channels[topic], log_time=ns, publish_time=ns, sequence=self._sequence, data=data
         )
         self._sequence += 1
 
@@ -490,31 +494,30 @@ def _track_messages(
     quats: np.ndarray,
     max_path_messages: int,
     max_path_poses: int,
-) -> list[tuple[str, str, float, dict[str, Any]]]:
-    messages: list[tuple[str, str, float, dict[str, Any]]] = []
-    poses = [_pose_json(p, q) for p, q in zip(positions, quats, strict=True)]
+) -> list[Message]:
+    """PoseInFrame per stamp and a growing PosesInFrame path of one track.
+
+    Each pose is JSON-encoded once and the path messages are joined from those strings
+    (re-encoding the growing path would dominate the run time).
+    """
+    frame = _dumps(FRAME_ID)
+    poses = [_dumps(_pose_json(p, q)) for p, q in zip(positions, quats, strict=True)]
+    stamps_ts = [_dumps(_timestamp(float(t))) for t in stamps]
     stride = max(1, math.ceil(len(poses) / max(1, max_path_poses)))
-    for i, stamp in enumerate(stamps):
-        messages.append(
-            (
-                f"{prefix}/pose",
-                "foxglove.PoseInFrame",
-                float(stamp),
-                {"timestamp": _timestamp(stamp), "frame_id": FRAME_ID, "pose": poses[i]},
-            )
+    messages: list[Message] = [
+        (
+            f"{prefix}/pose",
+            "foxglove.PoseInFrame",
+            float(stamp),
+            f'{{"timestamp":{ts},"frame_id":{frame},"pose":{pose}}}'.encode(),
         )
+        for stamp, ts, pose in zip(stamps, stamps_ts, poses, strict=True)
+    ]
     for i in _path_indices(len(stamps), max_path_messages):
+        path = ",".join(_path_so_far(poses, i, stride))
+        data = f'{{"timestamp":{stamps_ts[i]},"frame_id":{frame},"poses":[{path}]}}'
         messages.append(
-            (
-                f"{prefix}/path",
-                "foxglove.PosesInFrame",
-                float(stamps[i]),
-                {
-                    "timestamp": _timestamp(stamps[i]),
-                    "frame_id": FRAME_ID,
-                    "poses": _path_so_far(poses, i, stride),
-                },
-            )
+            (f"{prefix}/path", "foxglove.PosesInFrame", float(stamps[i]), data.encode())
         )
     return messages
 
@@ -570,7 +573,7 @@ def write_foxglove_mcap(
         The path written.
     """
     path = Path(path)
-    messages: list[tuple[str, str, float, dict[str, Any]]] = []
+    messages: list[Message] = []
     first = _first_stamp(result)
     for drone, traj in sorted(result.drones.items()):
         if traj.status != "ok" or len(traj.stamps_s) == 0:
@@ -588,7 +591,7 @@ def write_foxglove_mcap(
             "/estimate/emitters",
             "foxglove.SceneUpdate",
             first,
-            _scene_update(_estimate_emitters(result, first)),
+            _dumps(_scene_update(_estimate_emitters(result, first))).encode(),
         )
     )
     if truths is not None:
@@ -609,13 +612,14 @@ def write_foxglove_mcap(
             _emitter_entity(name, p, (*point, f"{name} (truth)"), first, TRUTH_STYLE)
             for name, p in sorted(emitters.items())
         ]
-        messages.append(("/truth/emitters", "foxglove.SceneUpdate", first, _scene_update(entities)))
+        scene = _dumps(_scene_update(entities)).encode()
+        messages.append(("/truth/emitters", "foxglove.SceneUpdate", first, scene))
     messages.sort(key=lambda m: stamp_ns(m[2]))  # stable: keeps topic order within a stamp
     with path.open("wb") as f:
         writer = Writer(f)
         writer.start(profile="", library="rfgraph")
         out = _Out(writer)
-        for topic, schema, stamp, message in messages:
-            out.publish(topic, schema, stamp, message)
+        for topic, schema, stamp, data in messages:
+            out.publish(topic, schema, stamp, data)
         writer.finish()
     return path

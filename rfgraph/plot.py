@@ -58,7 +58,9 @@ def _draw_emitters(ax: Axes, result: Result, truth_emitters: dict[str, np.ndarra
                 ax.add_patch(
                     Ellipse((x, y), w, h, angle=a, fill=False, color="tab:red", lw=1.2, alpha=0.8)
                 )
-            ax.annotate(name, (x, y), textcoords="offset points", xytext=(6, 6), color="tab:red")
+            sigma = est.sigma_m
+            label = name if sigma is None else f"{name} (σ {np.sqrt(np.mean(sigma**2)):.2g} m)"
+            ax.annotate(label, (x, y), textcoords="offset points", xytext=(6, 6), color="tab:red")
         if name in truth_emitters:
             tx, ty = float(truth_emitters[name][0]), float(truth_emitters[name][1])
             ax.plot(tx, ty, "*", color="black", ms=11, mfc="none",
@@ -81,7 +83,8 @@ def plot_top_view(
 
     Each drone's estimated trajectory is a solid line (start marked with a circle); its truth,
     when given, the same colour dashed. Emitter estimates are crosses with the 2-sigma ellipse
-    of the x-y block of their covariance; truths are hollow stars. The base (origin) is a
+    of the x-y block of their covariance (to scale) and a label with their sigma (RMS of the
+    per-axis sigmas, m); truths are hollow stars. The base (origin) is a
     black triangle. Axes are equal.
 
     Args:
@@ -93,7 +96,7 @@ def plot_top_view(
         The path written.
     """
     truth_drones, truth_emitters = truth_tracks(truths or [])
-    fig, ax = plt.subplots(figsize=(8, 7))
+    fig, ax = plt.subplots(figsize=(10, 7))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     drones = sorted(set(result.drones) | set(truth_drones))
     for i, drone in enumerate(drones):
@@ -115,7 +118,8 @@ def plot_top_view(
     ax.set_xlabel("x [m] (base frame)")
     ax.set_ylabel("y [m] (base frame)")
     ax.set_title("Top view: trajectories and emitters")
-    ax.legend(loc="best", fontsize="small", framealpha=0.8)
+    ax.margins(0.08)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", borderaxespad=0.0)
     return _save(fig, path)
 
 
