@@ -1,0 +1,366 @@
+"""Offline batch smoothing of a whole flight log.
+
+The log is replayed in stamp order through the :class:`~rfgraph.graph.GraphAssembler`. At a
+series of growing horizons (``first_horizon_s`` after the first odometry, then doubling, then
+the end of the log) the graph so far is solved: unknown emitters are placed from the current
+trajectory estimate, and new poses are dead-reckoned from the latest solved pose. So emitters
+are placed from early windows where drift is still small, the joint solve then corrects the
+drift, and each wider window starts from corrected trajectories. With doubling horizons the
+total cost stays within about twice that of the final solve (linear in the log).
+
+After the last horizon, an outlier gate rejects measurements whose whitened residual exceeds
+``gate_sigmas`` (re-evaluated every round, so a measurement can come back), then marginal
+covariances are computed. An emitter or a drone that the graph cannot fix is reported with
+status "unobservable" and removed, so it does not spoil the rest.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from rfgraph.errors import EstimationError
+from rfgraph.graph import (
+    GraphAssembler,
+    Measurement,
+    drone_index_of,
+    is_emitter_key,
+)
+from rfgraph.init import place_emitter
+from rfgraph.model import PosePrior, Record, Truth
+from rfgraph.params import SmootherParams
+from rfgraph.results import (
+    DroneTrajectory,
+    EmitterEstimate,
+    RejectedMeasurement,
+    Result,
+    SolverReport,
+)
+from rfgraph.solver import SolveOutcome, indeterminate_key, levenberg_marquardt
+
+Progress = Callable[[str, float], None]
+"""progress(stage, fraction done in [0, 1])."""
+
+GATED_KINDS = ("tdoa", "range", "peer_range")
+
+
+@dataclass
+class _State:
+    """The growing graph: factors with metadata, the current values, what was removed."""
+
+    params: SmootherParams
+    asm: GraphAssembler
+    values: gtsam.Values = field(default_factory=gtsam.Values)
+    factors: list[tuple[gtsam.NonlinearFactor, Measurement]] = field(default_factory=list)
+    rejected: set[int] = field(default_factory=set)
+    dropped_emitters: dict[str, str] = field(default_factory=dict)
+    dropped_drones: dict[str, str] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    last_outcome: SolveOutcome | None = None
+    placed_at: dict[str, float] = field(default_factory=dict)
+
+    def take(self, assembled) -> None:
+        for np_ in assembled.poses:
+            if np_.prev_key is None:
+                init = np_.increment
+            else:
+                init = self.values.atPose3(np_.prev_key).compose(np_.increment)
+            self.values.insert(np_.key, init)
+        self.factors.extend(assembled.factors)
+
+    def graph(self) -> gtsam.NonlinearFactorGraph:
+        g = gtsam.NonlinearFactorGraph()
+        for i, (f, _) in enumerate(self.factors):
+            if i not in self.rejected:
+                g.push_back(f)
+        return g
+
+    def position_of(self, key: int) -> np.ndarray:
+        return np.asarray(self.values.atPose3(key).translation())
+
+
+def _records(log) -> list[Record]:
+    if hasattr(log, "records"):
+        return list(log.records())
+    recs = sorted(log, key=lambda r: r.stamp)
+    return recs
+
+
+def smooth(
+    log,
+    params: SmootherParams | None = None,
+    *,
+    progress: Progress | None = None,
+) -> Result:
+    """Smooth a whole flight: trajectories and emitters in the base frame, with covariances.
+
+    Args:
+        log: a :class:`rfgraph.io.FlightLog`, or an iterable of records.
+        params: configuration (defaults documented in :mod:`rfgraph.params`).
+        progress: optional callback ``progress(stage, fraction)``.
+
+    Returns:
+        The :class:`~rfgraph.results.Result`. Convergence and observability are statuses.
+
+    Raises:
+        EstimationError: the log has no Odometry at all (there is no trajectory to solve).
+    """
+    t_start = time.perf_counter()
+    p = params or SmootherParams()
+    records = [r for r in _records(log) if not isinstance(r, Truth)]
+    odometry_stamps = [r.stamp for r in records if r.SCHEMA == "rfgraph.Odometry"]
+    if not odometry_stamps:
+        raise EstimationError("the log has no rfgraph.Odometry messages: nothing to smooth")
+    asm = GraphAssembler(p)
+    asm.expect_priors([r for r in records if isinstance(r, PosePrior)])
+    st = _State(p, asm)
+    t0, t_end = min(odometry_stamps), max(r.stamp for r in records)
+    horizon = t0 + p.init.first_horizon_s
+    timing: dict[str, float] = {}
+    t_build = time.perf_counter()
+    for r in records:
+        if r.stamp > horizon:
+            _solve_window(st, force=False)
+            horizon = t0 + 2.0 * (horizon - t0)
+            if progress:
+                progress("solving", (r.stamp - t0) / max(t_end - t0, 1e-9))
+        st.take(asm.add(r))
+    asm.finish()
+    timing["windows_s"] = time.perf_counter() - t_build
+    t_final = time.perf_counter()
+    _solve_window(st, force=True)
+    _gate(st)
+    timing["final_solve_s"] = time.perf_counter() - t_final
+    t_cov = time.perf_counter()
+    marginals = _observable_marginals(st)
+    timing["covariance_s"] = time.perf_counter() - t_cov
+    if progress:
+        progress("done", 1.0)
+    result = _result(st, marginals)
+    timing["wall_s"] = time.perf_counter() - t_start
+    result.timing_s.update(timing)
+    return result
+
+
+def _solve_window(st: _State, *, force: bool) -> None:
+    """Place what can be placed, then solve the whole graph so far."""
+    for emitter in st.asm.unplaced():
+        if emitter in st.dropped_emitters:
+            continue
+        held = st.asm.held_measurements(emitter)
+        keys_ok = [m for m in held if all(st.values.exists(k) for k in m.pose_keys)]
+        pl = place_emitter(
+            keys_ok,
+            st.position_of,
+            st.asm.emitter_priors.get(emitter, []),
+            st.params.init,
+            force=force,
+        )
+        if pl.position_m is None:
+            if force:
+                st.dropped_emitters[emitter] = pl.reason
+            continue
+        st.values.insert(st.asm.emitter_key_of(emitter), pl.position_m)
+        st.factors.extend(st.asm.place_emitter(emitter))
+    if st.values.size() == 0:
+        return
+    _optimise(st)
+
+
+def _optimise(st: _State) -> None:
+    st.last_outcome = levenberg_marquardt(st.graph(), st.values, st.params.solver)
+    st.values = st.last_outcome.values
+
+
+def _whitened_residuals(st: _State) -> tuple[list[int], np.ndarray]:
+    """|residual| / sigma of every gated measurement at the current values (NumPy)."""
+    idx, res = [], []
+    pos: dict[int, np.ndarray] = {}
+
+    def at(key: int) -> np.ndarray:
+        v = pos.get(key)
+        if v is None:
+            if is_emitter_key(key):
+                v = np.asarray(st.values.atPoint3(key))
+            else:
+                v = np.asarray(st.values.atPose3(key).translation())
+            pos[key] = v
+        return v
+
+    for i, (_, m) in enumerate(st.factors):
+        if m.kind not in GATED_KINDS:
+            continue
+        if m.kind == "tdoa":
+            e = at(st.asm.emitter_key_of(m.emitter))
+            pred = np.linalg.norm(e - at(m.pose_keys[0])) - np.linalg.norm(e - at(m.pose_keys[1]))
+        elif m.kind == "range":
+            e = at(st.asm.emitter_key_of(m.emitter))
+            pred = np.linalg.norm(e - at(m.pose_keys[0]))
+        else:
+            pred = np.linalg.norm(at(m.pose_keys[0]) - at(m.pose_keys[1]))
+        idx.append(i)
+        res.append(abs(pred - m.value) / m.sigma_m)
+    return idx, np.asarray(res)
+
+
+def _gate(st: _State) -> None:
+    """Reject measurements beyond ``gate_sigmas``; re-solve until the set stops changing."""
+    rb = st.params.robust
+    if rb.gate_sigmas <= 0 or not math.isfinite(rb.gate_sigmas):
+        return
+    for _ in range(rb.gate_rounds):
+        idx, res = _whitened_residuals(st)
+        new = {i for i, r in zip(idx, res, strict=True) if r > rb.gate_sigmas}
+        if new == st.rejected:
+            return
+        st.rejected = new
+        _optimise(st)
+
+
+def _remove_emitter(st: _State, emitter: str, reason: str) -> None:
+    key = st.asm.emitter_key_of(emitter)
+    st.dropped_emitters[emitter] = reason
+    st.factors = [(f, m) for f, m in st.factors if m.emitter != emitter]
+    st.rejected = set()
+    if st.values.exists(key):
+        st.values.erase(key)
+
+
+def _remove_drone(st: _State, drone: str, reason: str) -> None:
+    index = st.asm.tracks[drone].index
+    st.dropped_drones[drone] = reason
+    keep = []
+    for f, m in st.factors:
+        if any(not is_emitter_key(k) and drone_index_of(k) == index for k in m.pose_keys):
+            continue
+        keep.append((f, m))
+    st.factors = keep
+    st.rejected = set()
+    for k in list(st.values.keys()):
+        if not is_emitter_key(k) and drone_index_of(k) == index:
+            st.values.erase(k)
+
+
+def _observable_marginals(st: _State) -> gtsam.Marginals | None:
+    """Marginals of the final graph; unobservable emitters/drones are removed until it works."""
+    for _ in range(len(st.asm.emitter_index) + len(st.asm.tracks) + 1):
+        if st.values.size() == 0:
+            return None
+        graph = st.graph()
+        try:
+            return gtsam.Marginals(graph, st.values)
+        except RuntimeError as exc:
+            key = indeterminate_key(exc)
+            if key is None:
+                st.warnings.append(f"covariances unavailable: {str(exc).splitlines()[0]}")
+                return None
+            if is_emitter_key(key):
+                name = _emitter_name(st, key)
+                _remove_emitter(st, name, "unobservable: the measurements do not fix its position")
+            else:
+                name = _drone_name(st, key)
+                _remove_drone(st, name, "unobservable: nothing ties its trajectory to the base")
+            _optimise(st)
+    return None
+
+
+def _emitter_name(st: _State, key: int) -> str:
+    for name in st.asm.emitter_index:
+        if st.asm.emitter_key_of(name) == key:
+            return name
+    raise KeyError(key)  # pragma: no cover
+
+
+def _drone_name(st: _State, key: int) -> str:
+    index = drone_index_of(key)
+    for name, tr in st.asm.tracks.items():
+        if tr.index == index:
+            return name
+    raise KeyError(key)  # pragma: no cover
+
+
+def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
+    p = st.params
+    emitters: dict[str, EmitterEstimate] = {}
+    for name in st.asm.emitter_index:
+        key = st.asm.emitter_key_of(name)
+        if name in st.dropped_emitters or not st.values.exists(key):
+            reason = st.dropped_emitters.get(name, "never placed")
+            emitters[name] = EmitterEstimate(name, "unobservable", reason=reason)
+            continue
+        pos = np.asarray(st.values.atPoint3(key))
+        cov = None
+        if marginals is not None and p.covariances:
+            cov = np.asarray(marginals.marginalCovariance(key))
+            if np.sqrt(np.max(np.linalg.eigvalsh(cov))) > p.max_emitter_sigma_m:
+                emitters[name] = EmitterEstimate(
+                    name, "unobservable", reason="position sigma above max_emitter_sigma_m"
+                )
+                continue
+        emitters[name] = EmitterEstimate(name, "ok", pos, cov)
+    drones: dict[str, DroneTrajectory] = {}
+    for name, tr in st.asm.tracks.items():
+        if not tr.odometry_keys:
+            continue
+        if name in st.dropped_drones:
+            drones[name] = DroneTrajectory(
+                name,
+                "unobservable",
+                np.asarray(tr.odometry_stamps),
+                np.zeros((0, 3)),
+                np.zeros((0, 4)),
+            )
+            continue
+        poses = [st.values.atPose3(k) for k in tr.odometry_keys]
+        xyz = np.array([q.translation() for q in poses])
+        quat = np.array([_xyzw(q.rotation()) for q in poses])
+        sig = None
+        if marginals is not None and p.covariances:
+            sig = np.array(
+                [
+                    _position_sigma(marginals, k, q)
+                    for k, q in zip(tr.odometry_keys, poses, strict=True)
+                ]
+            )
+        drones[name] = DroneTrajectory(name, "ok", np.asarray(tr.odometry_stamps), xyz, quat, sig)
+    o = st.last_outcome
+    solver = (
+        SolverReport(o.status, o.iterations, o.initial_error, o.final_error, o.message)
+        if o
+        else SolverReport("failed", 0, math.nan, math.nan, "nothing to solve")
+    )
+    idx, res = _whitened_residuals(st)
+    residual = dict(zip(idx, res, strict=True))
+    rejected = [
+        RejectedMeasurement(
+            st.factors[i][1].kind,
+            st.factors[i][1].stamp,
+            dict(st.factors[i][1].ids),
+            float(residual.get(i, math.nan)),
+        )
+        for i in sorted(st.rejected)
+    ]
+    warnings = [f"{reason} (x{n})" if n > 1 else reason for reason, n in st.asm.warnings.items()]
+    warnings += st.warnings
+    for name, reason in st.dropped_emitters.items():
+        warnings.append(f"emitter {name} unobservable: {reason}")
+    for name, reason in st.dropped_drones.items():
+        warnings.append(f"drone {name} unobservable: {reason}")
+    return Result(drones, emitters, solver, warnings, rejected, {})
+
+
+def _position_sigma(marginals: gtsam.Marginals, key: int, pose: gtsam.Pose3) -> np.ndarray:
+    """Base-axes position sigmas of a pose (GTSAM's covariance is in the body frame)."""
+    cov = np.asarray(marginals.marginalCovariance(key))[3:, 3:]
+    R = pose.rotation().matrix()
+    return np.sqrt(np.clip(np.diag(R @ cov @ R.T), 0.0, None))
+
+
+def _xyzw(rot: gtsam.Rot3) -> np.ndarray:
+    q = rot.toQuaternion()
+    return np.array([q.x(), q.y(), q.z(), q.w()])

@@ -1,0 +1,70 @@
+"""The Cramér-Rao bound of a flight: the same graph linearised at the ground truth.
+
+For evaluation only (it reads Truth records; the estimators never do). With Gaussian noise the
+marginal covariance of the model's information matrix at the true values is the bound on any
+unbiased estimator's covariance.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gtsam
+import numpy as np
+
+from rfgraph.graph import GraphAssembler, pose3
+from rfgraph.model import PosePrior, Record, Truth
+from rfgraph.params import RobustParams, SmootherParams
+
+
+def _truth_pose_at(stamps: np.ndarray, poses: list[gtsam.Pose3], t: float) -> gtsam.Pose3:
+    i = int(np.clip(np.searchsorted(stamps, t), 1, len(stamps) - 1))
+    t0, t1 = stamps[i - 1], stamps[i]
+    a = 0.0 if t1 == t0 else float(np.clip((t - t0) / (t1 - t0), 0.0, 1.0))
+    p0, p1 = poses[i - 1], poses[i]
+    return p0.compose(gtsam.Pose3.Expmap(a * gtsam.Pose3.Logmap(p0.between(p1))))
+
+
+def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[str, np.ndarray]:
+    """Per-emitter 3x3 CRLB covariance (m^2) of the flight's measurement model.
+
+    Needs Truth of every emitter and of every drone with orientation; emitters without truth
+    are left out. Raises RuntimeError from GTSAM if the model itself is singular.
+    """
+    p = params or SmootherParams()
+    p = dataclasses.replace(p, robust=RobustParams(kernel="none", gate_sigmas=0.0))
+    truths = [r for r in records if isinstance(r, Truth)]
+    drone_truth: dict[str, tuple[list[float], list[gtsam.Pose3]]] = {}
+    emitter_truth: dict[str, np.ndarray] = {}
+    for t in truths:
+        if t.emitter is not None:
+            emitter_truth[t.emitter] = np.asarray(t.base_p_m)
+        elif t.base_q_xyzw is not None:
+            s, ps = drone_truth.setdefault(t.drone, ([], []))
+            s.append(t.stamp)
+            ps.append(pose3(t.base_p_m, t.base_q_xyzw))
+    asm = GraphAssembler(p)
+    asm.expect_priors([r for r in records if isinstance(r, PosePrior)])
+    for e in emitter_truth:
+        asm.emitter_key_of(e)
+        asm.place_emitter(e)
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    meas = sorted((r for r in records if not isinstance(r, Truth)), key=lambda r: r.stamp)
+    for r in meas:
+        out = asm.add(r)
+        for np_ in out.poses:
+            s, ps = drone_truth[np_.drone]
+            values.insert(np_.key, _truth_pose_at(np.asarray(s), ps, np_.stamp))
+        for f, m in out.factors:
+            if m.emitter is None or m.emitter in emitter_truth:
+                graph.push_back(f)
+    asm.finish()
+    for e, pos in emitter_truth.items():
+        values.insert(asm.emitter_key_of(e), pos)
+    marg = gtsam.Marginals(graph, values)
+    return {e: np.asarray(marg.marginalCovariance(asm.emitter_key_of(e))) for e in emitter_truth}
+
+
+def crlb_sigma_m(cov: np.ndarray) -> float:
+    """RMS position bound sqrt(trace(cov)) in metres (the bound on the RMS 3-D error)."""
+    return float(np.sqrt(np.trace(cov)))

@@ -1,0 +1,346 @@
+"""Incremental (iSAM2) estimation while the team flies.
+
+Records are added as they arrive; they may come out of order within ``reorder_window_s``
+(a small heap holds them until the newest stamp is that far ahead). Each :meth:`update`
+processes what is due through the same :class:`~rfgraph.graph.GraphAssembler` as the batch
+smoother, places emitters that have become observable (same initialiser, from the current
+estimate of the trajectories), gates measurements against the current estimate, and runs one
+iSAM2 step.
+
+The Values-copy trap (``shared/notes/gtsam-python.md``): iSAM2 hands Python CustomFactors a
+copy of its whole linearisation point on every callback unless Python holds a reference to
+it. We take ``getLinearizationPoint()`` once right after building ISAM2 and keep it for the
+object's life, so per-update cost stays flat. Per-update reads use the per-key
+``calculateEstimatePose3/Point3`` (not ``calculateEstimate()``, which copies everything).
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+import time
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from rfgraph.graph import Assembled, GraphAssembler, Measurement
+from rfgraph.init import place_emitter
+from rfgraph.model import Odometry, PosePrior, Record, Truth
+from rfgraph.params import SmootherParams
+from rfgraph.results import (
+    DroneTrajectory,
+    EmitterEstimate,
+    RejectedMeasurement,
+    Result,
+    SolverReport,
+)
+
+
+@dataclass(frozen=True)
+class OnlineParams:
+    """Online-only settings; the rest comes from :class:`SmootherParams`."""
+
+    reorder_window_s: float = 0.5
+    """Records are processed once the newest stamp is this far past them (s)."""
+    place_interval_s: float = 2.0
+    """How often (stamp time, s) an unplaced emitter is tried again."""
+    gate_sigmas: float = 8.0
+    """A new TDOA/range whose residual at the current estimate exceeds this is rejected..."""
+    gate_after_s: float = 10.0
+    """...once its emitter has been in the graph this long (s)."""
+    relinearize_threshold: float = 0.01
+    relinearize_skip: int = 1
+    covariance_every: int = 1
+    """Compute emitter covariances every n-th update (1: every update)."""
+
+
+@dataclass(frozen=True)
+class EmitterState:
+    """The current estimate of one emitter."""
+
+    status: str
+    """"ok" once placed and in the graph; "unobservable" while it cannot be placed yet."""
+    position: np.ndarray | None = None
+    covariance: np.ndarray | None = None
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """What :meth:`OnlineEstimator.update` returns: the answer now."""
+
+    stamp: float
+    """Newest stamp processed (s); -inf before anything was processed."""
+    poses: dict[str, gtsam.Pose3]
+    emitters: dict[str, EmitterState]
+
+
+@dataclass
+class _Counters:
+    updates: int = 0
+    latencies_ms: list[float] = field(default_factory=list)
+
+
+class OnlineEstimator:
+    """iSAM2 estimator fed record by record.
+
+    Example::
+
+        est = OnlineEstimator()
+        for record in stream:
+            est.add(record)
+            if time_to_publish:
+                now = est.update()
+                now.poses["d1"], now.emitters["e1"].position
+    """
+
+    def __init__(self, params: SmootherParams | None = None, online: OnlineParams | None = None):
+        self.params = params or SmootherParams()
+        self.online = online or OnlineParams()
+        self.asm = GraphAssembler(self.params)
+        ip = gtsam.ISAM2Params()
+        ip.setRelinearizeThreshold(self.online.relinearize_threshold)
+        ip.relinearizeSkip = self.online.relinearize_skip
+        self.isam = gtsam.ISAM2(ip)
+        self._lin = self.isam.getLinearizationPoint()  # keep: avoids the Values copy per callback
+        self._heap: list[tuple[float, int, int, Record]] = []
+        self._seq = itertools.count()
+        self._newest = -math.inf
+        self._processed = -math.inf
+        self._pending_graph = gtsam.NonlinearFactorGraph()
+        self._pending_values = gtsam.Values()
+        self._latest: dict[int, gtsam.Pose3] = {}
+        self._last_key: dict[str, int] = {}
+        self._tried: dict[str, float] = {}
+        self._placed_at: dict[str, float] = {}
+        self._emitter_cov: dict[str, np.ndarray] = {}
+        self._reasons: dict[str, str] = {}
+        self.rejected: list[RejectedMeasurement] = []
+        self._late = 0
+        self.counters = _Counters()
+
+    # ------------------------------------------------------------------ input
+    def add(self, record: Record) -> None:
+        """Queue one record (Truth is ignored). Records older than what was already
+        processed by more than the reorder window are dropped with a counted warning."""
+        if isinstance(record, Truth):
+            return
+        if record.stamp < self._processed - 1e-9 and not isinstance(record, PosePrior):
+            self.asm.warn(f"dropped {record.SCHEMA}: arrived later than the reorder window")
+            return
+        if isinstance(record, PosePrior):
+            self.asm.priors.setdefault(record.drone, record)
+        # Odometry first among equal stamps, so measurements at that stamp attach exactly.
+        rank = 0 if isinstance(record, PosePrior) else 1 if isinstance(record, Odometry) else 2
+        heapq.heappush(self._heap, (record.stamp, rank, next(self._seq), record))  # type: ignore[arg-type]
+        self._newest = max(self._newest, record.stamp)
+
+    # ------------------------------------------------------------------ step
+    def update(self, *, flush: bool = False) -> Estimate:
+        """Process what is due and run one iSAM2 step; return the current estimate.
+
+        Args:
+            flush: process everything queued, ignoring the reorder window (end of stream).
+        """
+        t0 = time.perf_counter()
+        due = math.inf if flush else self._newest - self.online.reorder_window_s
+        while self._heap and self._heap[0][0] <= due:
+            rec = heapq.heappop(self._heap)[-1]
+            self._processed = max(self._processed, rec.stamp)
+            self._take(self.asm.add(rec))
+        if flush:
+            self.asm.finish()
+        self._place_emitters(force=flush)
+        if self._pending_graph.size() or self._pending_values.size():
+            self.isam.update(self._pending_graph, self._pending_values)
+            self._pending_graph = gtsam.NonlinearFactorGraph()
+            self._pending_values = gtsam.Values()
+            self._refresh_latest()
+        self.counters.updates += 1
+        est = self._estimate()
+        self.counters.latencies_ms.append(1e3 * (time.perf_counter() - t0))
+        return est
+
+    def _take(self, out: Assembled) -> None:
+        for p in out.poses:
+            if p.prev_key is None:
+                init = p.increment
+            else:
+                init = self._pose_estimate(p.prev_key).compose(p.increment)
+            self._pending_values.insert(p.key, init)
+            self._latest[p.key] = init
+            self._last_key[p.drone] = p.key
+        for f, m in out.factors:
+            self._add_factor(f, m)
+
+    def _add_factor(self, f: gtsam.NonlinearFactor, m: Measurement) -> None:
+        if m.emitter is not None and m.kind in ("tdoa", "range") and self._gate(m):
+            return
+        self._pending_graph.push_back(f)
+
+    def _gate(self, m: Measurement) -> bool:
+        """True (and recorded) when a new measurement is rejected against the estimate."""
+        placed = self._placed_at.get(m.emitter)
+        if placed is None or m.stamp - placed < self.online.gate_after_s:
+            return False
+        e = self._emitter_position(m.emitter)
+        a = self._pose_estimate(m.pose_keys[0]).translation()
+        if m.kind == "tdoa":
+            b = self._pose_estimate(m.pose_keys[1]).translation()
+            pred = np.linalg.norm(e - a) - np.linalg.norm(e - b)
+        else:
+            pred = np.linalg.norm(e - a)
+        r = abs(pred - m.value) / m.sigma_m
+        if r > self.online.gate_sigmas:
+            self.rejected.append(RejectedMeasurement(m.kind, m.stamp, dict(m.ids), float(r)))  # type: ignore[arg-type]
+            return True
+        return False
+
+    def _pose_estimate(self, key: int) -> gtsam.Pose3:
+        p = self._latest.get(key)
+        if p is not None:
+            return p
+        if self._pending_values.exists(key):
+            return self._pending_values.atPose3(key)
+        return self.isam.calculateEstimatePose3(key)
+
+    def _emitter_position(self, emitter: str) -> np.ndarray:
+        key = self.asm.emitter_key_of(emitter)
+        if self._pending_values.exists(key):
+            return np.asarray(self._pending_values.atPoint3(key))
+        return np.asarray(self.isam.calculateEstimatePoint3(key))
+
+    def _refresh_latest(self) -> None:
+        """Keep only each drone's newest pose cached, at its updated estimate."""
+        self._latest = {k: self.isam.calculateEstimatePose3(k) for k in self._last_key.values()}
+
+    def _place_emitters(self, *, force: bool) -> None:
+        for emitter in self.asm.unplaced():
+            last = self._tried.get(emitter, -math.inf)
+            if not force and self._processed - last < self.online.place_interval_s:
+                continue
+            self._tried[emitter] = self._processed
+            held = self.asm.held_measurements(emitter)
+            pl = place_emitter(
+                held,
+                lambda k: np.asarray(self._pose_estimate(k).translation()),
+                self.asm.emitter_priors.get(emitter, []),
+                self.params.init,
+                force=force,
+            )
+            if pl.position_m is None:
+                self._reasons[emitter] = pl.reason
+                continue
+            self._pending_values.insert(self.asm.emitter_key_of(emitter), pl.position_m)
+            self._placed_at[emitter] = self._processed
+            for f, m in self.asm.place_emitter(emitter):
+                self._pending_graph.push_back(f)
+
+    # ------------------------------------------------------------------ output
+    def _estimate(self) -> Estimate:
+        poses = {d: self._pose_estimate(k) for d, k in self._last_key.items()}
+        emitters: dict[str, EmitterState] = {}
+        every = max(self.online.covariance_every, 1)
+        fresh_cov = self.counters.updates % every == 0
+        for e in self.asm.emitter_index:
+            if e not in self._placed_at:
+                emitters[e] = EmitterState(
+                    "unobservable", reason=self._reasons.get(e, "not placed yet")
+                )
+                continue
+            key = self.asm.emitter_key_of(e)
+            if fresh_cov or e not in self._emitter_cov:
+                try:
+                    self._emitter_cov[e] = np.asarray(self.isam.marginalCovariance(key))
+                except RuntimeError:
+                    self._emitter_cov.pop(e, None)
+            emitters[e] = EmitterState("ok", self._emitter_position(e), self._emitter_cov.get(e))
+        return Estimate(self._processed, poses, emitters)
+
+    def trajectory(self, drone: str) -> tuple[np.ndarray, list[gtsam.Pose3]]:
+        """The smoothed trajectory so far: stamps (s) and base-frame poses, one per Odometry
+        message processed."""
+        stamps, keys = self.asm.odometry_keys(drone)
+        return np.asarray(stamps), [self._pose_estimate(k) for k in keys]
+
+    def result(self) -> Result:
+        """Everything so far as a :class:`Result` (same shape as the batch smoother's)."""
+        est = self._estimate()
+        drones = {}
+        for d, tr in self.asm.tracks.items():
+            if not tr.odometry_keys:
+                continue
+            stamps, poses = self.trajectory(d)
+            xyz = np.array([p.translation() for p in poses]).reshape(-1, 3)
+            quat = np.array([_xyzw(p.rotation()) for p in poses]).reshape(-1, 4)
+            drones[d] = DroneTrajectory(d, "ok", stamps, xyz, quat)
+        emitters = {}
+        for e, s in est.emitters.items():
+            if s.status == "ok":
+                emitters[e] = EmitterEstimate(e, "ok", s.position, s.covariance)
+            else:
+                emitters[e] = EmitterEstimate(e, "unobservable", reason=s.reason)
+        lat = self.counters.latencies_ms
+        solver = SolverReport(
+            "converged" if lat else "failed",
+            len(lat),
+            math.nan,
+            math.nan,
+            "iSAM2 incremental updates",
+        )
+        warnings = [f"{r} (x{n})" if n > 1 else r for r, n in self.asm.warnings.items()]
+        return Result(drones, emitters, solver, warnings, list(self.rejected), {})
+
+
+def _xyzw(rot: gtsam.Rot3) -> np.ndarray:
+    q = rot.toQuaternion()
+    return np.array([q.x(), q.y(), q.z(), q.w()])
+
+
+def replay(
+    records: list[Record],
+    params: SmootherParams | None = None,
+    online: OnlineParams | None = None,
+    *,
+    update_period_s: float = 1.0,
+    progress=None,
+) -> tuple[Result, dict]:
+    """Replay a log through the OnlineEstimator at full speed (stamp order).
+
+    Returns:
+        The final Result and the ``online`` report section: updates, update latency
+        percentiles (ms) and the realtime factor (log duration / processing time).
+    """
+    recs = sorted((r for r in records if not isinstance(r, Truth)), key=lambda r: r.stamp)
+    est = OnlineEstimator(params, online)
+    t0 = time.perf_counter()
+    next_update = recs[0].stamp + update_period_s if recs else 0.0
+    span = (recs[-1].stamp - recs[0].stamp) if recs else 0.0
+    for r in recs:
+        if r.stamp > next_update:
+            est.update()
+            next_update += update_period_s * math.ceil(
+                (r.stamp - next_update) / update_period_s + 1e-12
+            )
+            if progress:
+                progress("online", (r.stamp - recs[0].stamp) / max(span, 1e-9))
+        est.add(r)
+    est.update(flush=True)
+    wall = time.perf_counter() - t0
+    result = est.result()
+    result.timing_s["wall_s"] = wall
+    lat = np.asarray(est.counters.latencies_ms)
+    stats = {
+        "updates": int(lat.size),
+        "update_latency_ms": {
+            "p50": float(np.percentile(lat, 50)) if lat.size else 0.0,
+            "p99": float(np.percentile(lat, 99)) if lat.size else 0.0,
+            "max": float(lat.max()) if lat.size else 0.0,
+        },
+        "realtime_factor": span / wall if wall > 0 else math.inf,
+    }
+    if progress:
+        progress("done", 1.0)
+    return result, stats

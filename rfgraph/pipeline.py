@@ -1,0 +1,68 @@
+"""One solve of one log, end to end: estimate, evaluate against Truth if present, write.
+
+This is what ``rfgraph solve`` and ``rfgraph demo`` run; it is a library function (no CLI
+objects) so scripts and benchmarks can call it too.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from rfgraph.model import Truth
+from rfgraph.params import SmootherParams
+
+
+def solve_log(
+    log: Any,
+    outdir: Path,
+    params: SmootherParams | None = None,
+    *,
+    online: bool = False,
+    progress: Any = None,
+) -> dict[str, Any]:
+    """Estimate a :class:`~rfgraph.io.FlightLog` and write every output into ``outdir``.
+
+    Returns:
+        ``{"result": Result, "paths": {name: Path}, "table": str, "crlb_m": {...}}``.
+    """
+    from rfgraph.report import summary_table, write_outputs
+
+    records = list(log.records())
+    extra: dict[str, Any] = {}
+    if online:
+        from rfgraph.online import replay
+
+        result, extra["online"] = replay(records, params, progress=progress)
+    else:
+        from rfgraph.batch import smooth
+
+        result = smooth(records, params, progress=progress)
+    truths = [r for r in records if isinstance(r, Truth)]
+    crlb_m = _crlb_m(records, params) if truths else None
+    evaluation = None
+    paths = write_outputs(
+        result,
+        Path(outdir),
+        truths=truths or None,
+        log_summary=log.summary().to_dict(),
+        crlb_m=crlb_m,
+        extra=extra,
+        log_warnings=list(log.warnings),
+    )
+    if truths:
+        from rfgraph.metrics import evaluate
+
+        evaluation = evaluate(result, truths)
+    table = summary_table(result, evaluation, crlb_m)
+    return {"result": result, "paths": paths, "table": table, "crlb_m": crlb_m}
+
+
+def _crlb_m(records: list, params: SmootherParams | None) -> dict[str, float] | None:
+    """RMS CRLB per emitter when the log has full Truth; None when it cannot be computed."""
+    from rfgraph.crlb import crlb, crlb_sigma_m
+
+    try:
+        return {e: crlb_sigma_m(c) for e, c in crlb(records, params).items()}
+    except (RuntimeError, KeyError, IndexError):
+        return None
