@@ -79,6 +79,19 @@ def range_terms(
     return r, jac, (ux, uy, uz)
 
 
+def antenna_point(base_T_body: Matrix4, body_t_antenna: Vec3 | None) -> list[float]:
+    """Antenna position in the base frame (3 floats, metres), on plain floats."""
+    row0, row1, row2 = base_T_body[0], base_T_body[1], base_T_body[2]
+    if body_t_antenna is None:
+        return [row0[3], row1[3], row2[3]]
+    lx, ly, lz = body_t_antenna
+    return [
+        row0[3] + row0[0] * lx + row0[1] * ly + row0[2] * lz,
+        row1[3] + row1[0] * lx + row1[1] * ly + row1[2] * lz,
+        row2[3] + row2[0] * lx + row2[1] * ly + row2[2] * lz,
+    ]
+
+
 def antenna_position(base_T_body: Matrix4, body_t_antenna: Vec3 | None) -> np.ndarray:
     """Antenna position (3,) in the base frame, metres."""
     m = np.asarray(base_T_body, dtype=float)

@@ -12,7 +12,7 @@ import numpy as np
 from rfgraph.factors._checks import distinct_keys, finite
 from rfgraph.factors.antenna import (
     Matrix4,
-    antenna_position,
+    antenna_point,
     as_rows,
     lever_arms,
     range_terms,
@@ -49,11 +49,9 @@ def _peer(
     base_T_a: Matrix4, base_T_b: Matrix4, la: tuple | None, lb: tuple | None
 ) -> tuple[float, list[float], list[float]]:
     """Distance between the two antennas and its Jacobians, on plain floats."""
-    p_b = antenna_position(base_T_b, lb).tolist()
-    r, ja, u = range_terms(base_T_a, p_b, la)
+    r, ja, _ = range_terms(base_T_a, antenna_point(base_T_b, lb), la)
     # By symmetry, dr/dpose_b is the range Jacobian from b's antenna towards a's.
-    p_a = antenna_position(base_T_a, la).tolist()
-    _, jb, _ = range_terms(base_T_b, p_a, lb)
+    _, jb, _ = range_terms(base_T_b, antenna_point(base_T_a, la), lb)
     return r, ja, jb
 
 
@@ -97,7 +95,9 @@ def peer_range_factor(
         return gtsam.RangeFactorWithTransformPose3(first, second, measured, model, body_T_antenna)
 
     def error(_this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> np.ndarray:
-        r, ja, jb = _peer(values.atPose3(key_a).matrix(), values.atPose3(key_b).matrix(), la, lb)
+        r, ja, jb = _peer(
+            values.atPose3(key_a).matrix().tolist(), values.atPose3(key_b).matrix().tolist(), la, lb
+        )
         if jac is not None:
             jac[0] = np.array([ja])
             jac[1] = np.array([jb])

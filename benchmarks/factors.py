@@ -1,0 +1,319 @@
+"""Speed of the measurement factors: linearisation cost and solve-time scaling.
+
+Usage::
+
+    python benchmarks/factors.py [--quick] [-o OUTDIR]
+
+Prints two tables and writes ``OUTDIR/factors.json`` and ``OUTDIR/factors.png``:
+
+1. Linearisation cost per measurement of every factor, ``graph.linearize(values)`` called from
+   Python on a Python-owned Values (best of several repeats), against GTSAM's C++
+   ``RangeFactor3D``. Goal: TDOA within 10x of that baseline.
+2. Solve time of 3 drones' pose chains (between factors, one prior per drone) plus a few
+   emitters, against the number of TDOA measurements (1k, 4k, 16k; ``--quick``: 1k, 2k, 4k),
+   solved by a Python-driven Levenberg-Marquardt (``rfgraph.solver.levenberg_marquardt`` when
+   it exists, else the loop below), never by GTSAM's C++ optimizers (they copy the whole Values
+   into every Python callback, see ``shared/notes/gtsam-python.md``). The fitted exponent of
+   time vs count should be ~1 (linear).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import B, L, X
+from rfgraph.factors import (
+    altitude_factor,
+    peer_range_factor,
+    range_factor,
+    tdoa_emission_factor,
+    tdoa_factor,
+)
+
+N_DRONES = 3
+N_EMITTERS = 4
+SIGMA_TDOA_M = 0.3
+ARM = np.array([0.1, 0.0, -0.05])
+
+
+def _pose_key(drone: int, step: int) -> int:
+    return X(drone * 1_000_000 + step)
+
+
+def _truth(n_steps: int, rng: np.random.Generator) -> tuple[gtsam.Values, np.ndarray]:
+    """Three drones on circles 0.1 s apart, four emitters around them."""
+    values = gtsam.Values()
+    for d in range(N_DRONES):
+        for s in range(n_steps):
+            a = 0.02 * s + 2 * math.pi * d / N_DRONES
+            rot = gtsam.Rot3.Ypr(a + math.pi / 2, 0.05 * math.sin(a), 0.0)
+            t = np.array([60 * math.cos(a), 60 * math.sin(a), 20.0 + 5 * d])
+            values.insert(_pose_key(d, s), gtsam.Pose3(rot, t))
+    emitters = rng.uniform([-300, -300, 0], [300, 300, 10], size=(N_EMITTERS, 3))
+    for j, e in enumerate(emitters):
+        values.insert(L(j), e)
+    return values, emitters
+
+
+# --- 1. linearisation cost ---------------------------------------------------------------------
+
+
+def _per_measurement_us(graph: gtsam.NonlinearFactorGraph, values, n_meas: int, reps: int):
+    graph.linearize(values)  # warm up
+    best = math.inf
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        graph.linearize(values)
+        best = min(best, time.perf_counter() - t0)
+    return best / n_meas * 1e6
+
+
+def _family(values, n_steps: int, add: Callable[[gtsam.NonlinearFactorGraph, int], int]):
+    g = gtsam.NonlinearFactorGraph()
+    count = sum(add(g, s) for s in range(n_steps))
+    return g, count
+
+
+def linearisation_table(n_steps: int, reps: int) -> list[dict]:
+    """µs per measurement of each factor family, all on one Values."""
+    rng = np.random.default_rng(1)
+    values, emitters = _truth(n_steps, rng)
+    for s in range(n_steps):  # nuisance offsets of the pseudo-range formulation (see below)
+        values.insert(B(s), 0.0)
+    unit = gtsam.noiseModel.Isotropic.Sigma(1, SIGMA_TDOA_M)
+    half = gtsam.noiseModel.Isotropic.Sigma(1, SIGMA_TDOA_M / math.sqrt(2))
+    k0, k1, k2 = (lambda s, d=d: _pose_key(d, s) for d in range(3))
+
+    def emitter(s):
+        return L(s % N_EMITTERS)
+
+    def add_one(build):
+        def add(g, s):
+            g.add(build(s))
+            return 1
+
+        return add
+
+    def pseudo_range_pair(g, s):
+        # TDOA as two C++ range-plus-offset factors sharing a free offset b: eliminating b
+        # gives exactly the TDOA residual with sigma^2 = 2 (sigma/sqrt 2)^2. One extra variable.
+        ident = gtsam.Pose3()
+        g.add(gtsam.RangeFactorWithTransformBias3D(k0(s), emitter(s), B(s), 0.0, half, ident))
+        g.add(gtsam.RangeFactorWithTransformBias3D(k1(s), emitter(s), B(s), -1.0, half, ident))
+        return 1
+
+    def emission(g, s):
+        g.add(tdoa_emission_factor(k0(s), [k1(s), k2(s)], emitter(s), [1.0, 2.0], SIGMA_TDOA_M))
+        return 2
+
+    families = {
+        "RangeFactor3D (C++ baseline)": add_one(
+            lambda s: gtsam.RangeFactor3D(k0(s), emitter(s), 100.0, unit)
+        ),
+        "range_factor, lever arm (C++)": add_one(
+            lambda s: range_factor(k0(s), emitter(s), 100.0, 0.3, body_t_antenna=ARM)
+        ),
+        "range_factor native=False (Python)": add_one(
+            lambda s: range_factor(k0(s), emitter(s), 100.0, 0.3, native=False)
+        ),
+        "tdoa_factor (Python, per pair)": add_one(
+            lambda s: tdoa_factor(k0(s), k1(s), emitter(s), 1.0, SIGMA_TDOA_M)
+        ),
+        "tdoa_factor, lever arms (Python)": add_one(
+            lambda s: tdoa_factor(k0(s), k1(s), emitter(s), 1.0, SIGMA_TDOA_M, body_t_antenna=ARM)
+        ),
+        "tdoa_emission_factor n=2 (Python)": emission,
+        "TDOA as 2 C++ range+offset factors": pseudo_range_pair,
+        "peer_range_factor (C++)": add_one(lambda s: peer_range_factor(k0(s), k1(s), 5.0, 0.1)),
+        "peer_range_factor, 2 arms (Python)": add_one(
+            lambda s: peer_range_factor(k0(s), k1(s), 5.0, 0.1, body_t_antenna=ARM)
+        ),
+        "altitude_factor (C++)": add_one(lambda s: altitude_factor(k0(s), 20.0, 0.5)),
+        "altitude_factor native=False (Python)": add_one(
+            lambda s: altitude_factor(k0(s), 20.0, 0.5, native=False)
+        ),
+    }
+    rows = []
+    for name, add in families.items():
+        graph, count = _family(values, n_steps, add)
+        rows.append(
+            {"factor": name, "us_per_measurement": _per_measurement_us(graph, values, count, reps)}
+        )
+    base = rows[0]["us_per_measurement"]
+    for row in rows:
+        row["x_cpp_range"] = row["us_per_measurement"] / base
+    return rows
+
+
+# --- 2. solve-time scaling ---------------------------------------------------------------------
+
+
+def _scaling_problem(n_meas: int, rng: np.random.Generator):
+    """Graph and perturbed initial values with ``n_meas`` TDOA pairs (3 per time step)."""
+    n_steps = math.ceil(n_meas / 3)
+    truth, emitters = _truth(n_steps, rng)
+    graph = gtsam.NonlinearFactorGraph()
+    odo = gtsam.noiseModel.Diagonal.Sigmas(np.array([0.01] * 3 + [0.05] * 3))
+    prior = gtsam.noiseModel.Diagonal.Sigmas(np.array([0.01] * 3 + [0.1] * 3))
+    emitter_prior = gtsam.noiseModel.Isotropic.Sigma(3, 100.0)
+    initial = gtsam.Values()
+    for d in range(N_DRONES):
+        graph.add(gtsam.PriorFactorPose3(_pose_key(d, 0), truth.atPose3(_pose_key(d, 0)), prior))
+        drift = gtsam.Pose3()
+        for s in range(n_steps):
+            pose = truth.atPose3(_pose_key(d, s))
+            if s:
+                prev = truth.atPose3(_pose_key(d, s - 1))
+                graph.add(
+                    gtsam.BetweenFactorPose3(
+                        _pose_key(d, s - 1), _pose_key(d, s), prev.between(pose), odo
+                    )
+                )
+                drift = drift.compose(gtsam.Pose3.Expmap(rng.normal(0, [0.002] * 3 + [0.01] * 3)))
+            initial.insert(_pose_key(d, s), pose.compose(drift))
+    for j, e in enumerate(emitters):
+        graph.add(gtsam.PriorFactorPoint3(L(j), e + rng.normal(0, 30.0, 3), emitter_prior))
+        initial.insert(L(j), e + rng.normal(0, 10.0, 3))
+    pairs = [(0, 1), (0, 2), (1, 2)]
+    for m in range(n_meas):
+        s, (a, b) = m // 3, pairs[m % 3]
+        j = s % N_EMITTERS
+        pa = truth.atPose3(_pose_key(a, s)).translation()
+        pb = truth.atPose3(_pose_key(b, s)).translation()
+        tdoa = np.linalg.norm(emitters[j] - pa) - np.linalg.norm(emitters[j] - pb)
+        tdoa += rng.normal(0, SIGMA_TDOA_M)
+        graph.add(tdoa_factor(_pose_key(a, s), _pose_key(b, s), L(j), tdoa, SIGMA_TDOA_M))
+    return graph, initial
+
+
+def _simple_lm(graph, values, max_iterations=50, rtol=1e-7):
+    """Fallback Levenberg-Marquardt driven from Python (used if rfgraph.solver is missing)."""
+    dims = {k: values.zeroVectors().at(k).shape[0] for k in values.keys()}
+    error, lam, it = graph.error(values), 1e-4, 0
+    for it in range(1, max_iterations + 1):  # noqa: B007
+        gfg = graph.linearize(values)
+        while lam < 1e10:
+            damped = gfg.clone()
+            for k, d in dims.items():
+                damped.push_back(
+                    gtsam.JacobianFactor(
+                        k, math.sqrt(lam) * np.eye(d), np.zeros(d), gtsam.noiseModel.Unit.Create(d)
+                    )
+                )
+            candidate = values.retract(damped.optimize())
+            new_error = graph.error(candidate)
+            if new_error <= error:
+                break
+            lam *= 10
+        else:
+            break
+        decrease, values, error, lam = error - new_error, candidate, new_error, lam / 10
+        if decrease <= rtol * error:
+            break
+    return values, it, error
+
+
+def _solve(graph, values):
+    try:
+        from rfgraph.solver import levenberg_marquardt
+    except ImportError:
+        return _simple_lm(graph, values)
+    out = levenberg_marquardt(graph, values)
+    return out.values, out.iterations, out.final_error
+
+
+def scaling_series(counts: list[int]) -> dict:
+    """Solve time (s) per TDOA count, and the fitted exponent of time vs count."""
+    rows = []
+    for n in counts:
+        graph, initial = _scaling_problem(n, np.random.default_rng(n))
+        t0 = time.perf_counter()
+        _, iterations, final_error = _solve(graph, initial)
+        seconds = time.perf_counter() - t0
+        rows.append(
+            {
+                "tdoa_measurements": n,
+                "seconds": seconds,
+                "iterations": iterations,
+                "seconds_per_iteration": seconds / max(iterations, 1),
+                "final_error": final_error,
+                "initial_error": graph.error(initial),
+            }
+        )
+    x = np.log([r["tdoa_measurements"] for r in rows])
+    exponent = float(np.polyfit(x, np.log([r["seconds"] for r in rows]), 1)[0])
+    exponent_it = float(np.polyfit(x, np.log([r["seconds_per_iteration"] for r in rows]), 1)[0])
+    return {"rows": rows, "exponent": exponent, "exponent_per_iteration": exponent_it}
+
+
+# --- output ------------------------------------------------------------------------------------
+
+
+def _print(lin: list[dict], scaling: dict) -> None:
+    print(f"{'factor':40s} {'us/meas':>9s} {'x C++ range':>12s}")
+    for r in lin:
+        print(f"{r['factor']:40s} {r['us_per_measurement']:9.2f} {r['x_cpp_range']:12.1f}")
+    print()
+    print(f"{'TDOA meas':>10s} {'solve s':>9s} {'iters':>6s} {'s/iter':>8s}")
+    for r in scaling["rows"]:
+        print(
+            f"{r['tdoa_measurements']:10d} {r['seconds']:9.3f} {r['iterations']:6d} "
+            f"{r['seconds_per_iteration']:8.4f}"
+        )
+    print(
+        f"fitted exponent: total time {scaling['exponent']:.2f}, "
+        f"per iteration {scaling['exponent_per_iteration']:.2f}"
+    )
+
+
+def _plot(lin: list[dict], scaling: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 5))
+    names = [r["factor"] for r in lin]
+    ax1.barh(names, [r["us_per_measurement"] for r in lin], color="tab:blue")
+    ax1.axvline(10 * lin[0]["us_per_measurement"], color="tab:red", ls="--", label="10x C++ range")
+    ax1.invert_yaxis()
+    ax1.set_xlabel("linearisation cost per measurement (µs)")
+    ax1.legend()
+    rows = scaling["rows"]
+    n = np.array([r["tdoa_measurements"] for r in rows], float)
+    t = np.array([r["seconds"] for r in rows])
+    ax2.loglog(n, t, "o-", label=f"solve (exponent {scaling['exponent']:.2f})")
+    ax2.loglog(n, t[0] * n / n[0], "k:", label="linear")
+    ax2.set_xlabel("TDOA measurements")
+    ax2.set_ylabel("Python-driven LM solve time (s)")
+    ax2.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="smaller sizes, fewer repeats")
+    parser.add_argument("-o", "--outdir", type=Path, default=Path("benchmarks/out"))
+    args = parser.parse_args(argv)
+    counts = [1000, 2000, 4000] if args.quick else [1000, 4000, 16000]
+    lin = linearisation_table(n_steps=1000 if args.quick else 4000, reps=3 if args.quick else 7)
+    scaling = scaling_series(counts)
+    _print(lin, scaling)
+    args.outdir.mkdir(parents=True, exist_ok=True)
+    (args.outdir / "factors.json").write_text(
+        json.dumps({"linearisation": lin, "scaling": scaling}, indent=2)
+    )
+    _plot(lin, scaling, args.outdir / "factors.png")
+    print(f"wrote {args.outdir / 'factors.json'} and {args.outdir / 'factors.png'}")
+
+
+if __name__ == "__main__":
+    main()
