@@ -10,6 +10,7 @@ records plus the truth behind them, or write it straight to MCAP::
     write_scenario_log(sc, "flight.mcap")  # the same records, as a v1 log
 """
 
+from .config import scenario_from_dict, scenario_to_dict
 from .presets import PRESETS, preset, preset_names
 from .scenario import (
     DroneSpec,
@@ -48,6 +49,8 @@ __all__ = [
     "loop_team",
     "preset",
     "preset_names",
+    "scenario_from_dict",
+    "scenario_to_dict",
     "simulate",
     "vary",
     "write_flight",

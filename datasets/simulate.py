@@ -125,6 +125,40 @@ class SimulatedFlight:
         return out
 
 
+def _model_normalised(q: np.ndarray) -> np.ndarray:
+    """Row-wise ``q / sqrt(x*x + y*y + z*z + w*w)`` in the order :mod:`rfgraph.model` uses."""
+    norm = np.sqrt(
+        ((q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1]) + q[:, 2] * q[:, 2]) + q[:, 3] * q[:, 3]
+    )
+    return q / norm[:, None]
+
+
+def _stable_quats(rot: np.ndarray) -> list[list[float]]:
+    """(n, 3, 3) rotations -> quaternions that :mod:`rfgraph.model` normalisation keeps as is.
+
+    The records normalise every quaternion, which may move the last bit of an already unit
+    quaternion, and a reader that decodes the record normalises again. So each quaternion is
+    replaced by a nearby fixed point of that normalisation (found by normalising, then by
+    moving one component a few ulps): records then survive a write/read round trip bit for
+    bit. The change is at most a few 1e-16.
+    """
+    q = _model_normalised(quat_from_matrix(rot))
+    bad = ~np.all(_model_normalised(q) == q, axis=1)
+    for k in range(4):
+        for ulps in (1, -1, 2, -2, 3, -3):
+            if not bad.any():
+                return q.tolist()
+            cand = q[bad].copy()
+            toward = np.where(ulps > 0, np.inf, -np.inf)
+            for _ in range(abs(ulps)):
+                cand[:, k] = np.nextafter(cand[:, k], toward)
+            ok = np.all(_model_normalised(cand) == cand, axis=1)
+            rows = np.flatnonzero(bad)[ok]
+            q[rows] = cand[ok]
+            bad[rows] = False
+    return q.tolist()
+
+
 def _rng(scenario: Scenario, *stream: int) -> np.random.Generator:
     return np.random.default_rng([scenario.seed, *stream])
 
@@ -192,14 +226,14 @@ def _odometry(
     odom[0] = np.eye(4)
     for k in range(noisy.shape[0]):
         odom[k + 1] = odom[k] @ noisy[k]
-    p, q = odom[:, :3, 3].tolist(), quat_from_matrix(odom[:, :3, :3]).tolist()
+    p, q = odom[:, :3, 3].tolist(), _stable_quats(odom[:, :3, :3])
     sp3, sr3 = (sp, sp, sp), (sr, sr, sr)
     t = stamps.tolist()
     for k in range(len(t)):
         out.add(Odometry(t[k], drone, p[k], q[k], sp3, sr3))
     if sc.sensors.truth:
         tp = base_T_body[:, :3, 3].tolist()
-        tq = quat_from_matrix(base_T_body[:, :3, :3]).tolist()
+        tq = _stable_quats(base_T_body[:, :3, :3])
         for k in range(len(t)):
             out.add(Truth(t[k], tp[k], drone=drone, base_q_xyzw=tq[k]))
     return base_T_body[0]
@@ -211,8 +245,8 @@ def _pose_prior(sc: Scenario, i: int, traj: Trajectory, out: _Collector) -> None
     p, rot = traj.pose(np.zeros(1))
     p_noisy = p[0] + rng.normal(0.0, sp, 3)
     r_noisy = rot[0] @ expmap_so3(rng.normal(0.0, sr, 3))
-    q = quat_from_matrix(r_noisy[None])[0]
-    out.add(PosePrior(0.0, sc.drones[i].id, p_noisy.tolist(), q.tolist(), (sp,) * 3, (sr,) * 3))
+    q = _stable_quats(r_noisy[None])[0]
+    out.add(PosePrior(0.0, sc.drones[i].id, p_noisy.tolist(), q, (sp,) * 3, (sr,) * 3))
 
 
 def _altitude(sc: Scenario, i: int, traj: Trajectory, t_end: float, out: _Collector) -> None:
@@ -255,33 +289,49 @@ def _emitter_ranges(
                 out.add(Range(tk, sc.drones[i].id, rk, sigma, emitter=ids[m]))
 
 
+def _emission_tdoa(
+    sc: Scenario, rng: np.random.Generator, dist: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """TDOA of n emissions heard by d drones at distances ``dist`` (n, d), m.
+
+    Every candidate's noise and outlier variables are drawn up front with fixed shapes, so
+    the hearing mask or the outlier fraction never shift the other draws.
+
+    Returns:
+        ref (n,) reference drone index; valid (n, d) mask of the pairs (ref, j); tdoa (n, d)
+        in s; late (n, d) outlier mask; late_at_a (n, d) whether the late arrival is at the
+        reference; delay_m (n, d) extra path lengths, m.
+    """
+    n, nd = dist.shape
+    sigma = sc.noise.tdoa_sigma_s
+    pair_model = sc.noise.tdoa_noise_model == "pair"
+    draw = rng.normal(0.0, sigma if pair_model else sigma / math.sqrt(2.0), (n, nd))
+    late = rng.uniform(size=(n, nd)) < sc.outlier_fraction
+    late_at_a = rng.uniform(size=(n, nd)) < 0.5
+    delay_m = rng.uniform(*LATE_ARRIVAL_M, (n, nd))
+    hear = dist <= sc.emitters.hearing_range_m
+    ref = np.argmax(hear, axis=1)
+    rows = np.arange(n)
+    noise = draw if pair_model else draw[rows, ref][:, None] - draw
+    tdoa = (dist[rows, ref][:, None] - dist) / SPEED_OF_LIGHT_M_S + noise
+    tdoa += np.where(late, np.where(late_at_a, delay_m, -delay_m), 0.0) / SPEED_OF_LIGHT_M_S
+    valid = hear & (np.arange(nd)[None, :] != ref[:, None])
+    return ref, valid, tdoa, late, late_at_a, delay_m
+
+
 def _tdoa(
     sc: Scenario, trajs: list[Trajectory], emitters: np.ndarray, t_end: float, out: _Collector
 ) -> None:
     sigma = sc.noise.tdoa_sigma_s
     drones = sc.drone_ids
-    for m, e in enumerate(emitters):
+    for m, (eid, e) in enumerate(zip(sc.emitters.ids, emitters, strict=True)):
         rng = _rng(sc, _TDOA, m)
         t = _stamps(rng, sc.rates.emission_hz, t_end)
-        n, nd = t.size, len(trajs)
         dist = np.stack([np.linalg.norm(tr.position(t) - e, axis=1) for tr in trajs], 1)
-        # Draw every candidate's noise and outlier variables up front (fixed shapes), so the
-        # hearing mask or the outlier fraction never shift the other draws.
-        pair_model = sc.noise.tdoa_noise_model == "pair"
-        draw = rng.normal(0.0, sigma if pair_model else sigma / math.sqrt(2.0), (n, nd))
-        late = rng.uniform(size=(n, nd)) < sc.outlier_fraction
-        late_at_a = rng.uniform(size=(n, nd)) < 0.5
-        delay_m = rng.uniform(*LATE_ARRIVAL_M, (n, nd))
-        hear = dist <= sc.emitters.hearing_range_m
-        ref = np.argmax(hear, axis=1)
-        rows = np.arange(n)
-        noise = draw if pair_model else draw[rows, ref][:, None] - draw
-        tdoa = (dist[rows, ref][:, None] - dist) / SPEED_OF_LIGHT_M_S + noise
-        tdoa += np.where(late, np.where(late_at_a, delay_m, -delay_m), 0.0) / SPEED_OF_LIGHT_M_S
-        valid = hear & (np.arange(nd)[None, :] != ref[:, None])
+        ref, valid, tdoa, late, late_at_a, delay_m = _emission_tdoa(sc, rng, dist)
         for k, j in zip(*np.nonzero(valid), strict=True):
             a, b = drones[ref[k]], drones[j]
-            idx = out.add(Tdoa(float(t[k]), sc.emitters.ids[m], a, b, float(tdoa[k, j]), sigma))
+            idx = out.add(Tdoa(float(t[k]), eid, a, b, float(tdoa[k, j]), sigma))
             if late[k, j]:
                 out.late.append((idx, a if late_at_a[k, j] else b, float(delay_m[k, j])))
 
@@ -289,13 +339,13 @@ def _tdoa(
 def _emitter_priors(sc: Scenario, emitters: np.ndarray, out: _Collector) -> None:
     axes = sc.sensors.emitter_priors
     sxy, sz = sc.noise.emitter_prior_sigma_xy_m, sc.noise.emitter_prior_sigma_z_m
-    for m, e in enumerate(emitters):
+    for m, (eid, e) in enumerate(zip(sc.emitters.ids, emitters, strict=True)):
         noise = _rng(sc, _EMITTER_PRIOR, m).normal(0.0, 1.0, 3) * (sxy, sxy, sz)
         p = (e + noise).tolist()
         if axes == "z":
-            out.add(EmitterPrior(0.0, sc.emitters.ids[m], (0.0, 0.0, p[2]), (None, None, sz)))
+            out.add(EmitterPrior(0.0, eid, (0.0, 0.0, p[2]), (None, None, sz)))
         else:
-            out.add(EmitterPrior(0.0, sc.emitters.ids[m], p, (sxy, sxy, sz)))
+            out.add(EmitterPrior(0.0, eid, p, (sxy, sxy, sz)))
 
 
 def simulate(scenario: Scenario) -> SimulatedFlight:
