@@ -1,1 +1,30 @@
-"""(being written)"""
+"""Flight-log I/O, format v1 over MCAP: JSON Schemas, codec, writer and reader.
+
+::
+
+    from rfgraph.io import LogWriter, open_log
+    with LogWriter("flight.mcap") as w:
+        w.write(odometry_record)                 # default topic "/odometry"
+    log = open_log("flight.mcap")
+    for r in log.records(kinds=(Odometry,), start=0.0, end=60.0):
+        ...
+    log.summary().to_dict()                      # counts, drones, emitters, start, end, warnings
+    log.warnings                                 # one line per skipped message or damage
+"""
+
+from __future__ import annotations
+
+from rfgraph.io.codec import decode, encode
+from rfgraph.io.reader import FlightLog, LogSummary, open_log
+from rfgraph.io.writer import DEFAULT_TOPICS, LogWriter, write_log
+
+__all__ = [
+    "DEFAULT_TOPICS",
+    "FlightLog",
+    "LogSummary",
+    "LogWriter",
+    "decode",
+    "encode",
+    "open_log",
+    "write_log",
+]

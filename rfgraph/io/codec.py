@@ -1,0 +1,157 @@
+"""Spec JSON <-> typed records (:mod:`rfgraph.model`), one field table per message type.
+
+The JSON field names are those of ``log-format-v1.md`` (``position``, ``tdoa``, ``sigma``);
+the record attributes carry frames and units (``odom_p_body_m``, ``tdoa_s``, ``sigma_s``).
+One table maps one to the other in both directions, so ``decode(encode(r)) == r``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from functools import cache
+from typing import Any
+
+from rfgraph.errors import RecordError
+from rfgraph.io.schema import validator
+from rfgraph.model import (
+    SCHEMA_NAMES,
+    Altitude,
+    EmitterPrior,
+    Odometry,
+    PosePrior,
+    Range,
+    Record,
+    Tdoa,
+    Truth,
+)
+
+# (JSON field, record attribute), in the order of the spec's table. Which fields are required
+# is the schema's business; the optional ones are omitted from the JSON when None.
+_FIELDS: dict[type, tuple[tuple[str, str], ...]] = {
+    Odometry: (
+        ("stamp", "stamp"),
+        ("drone", "drone"),
+        ("position", "odom_p_body_m"),
+        ("orientation", "odom_q_body_xyzw"),
+        ("sigma_position", "sigma_position_m"),
+        ("sigma_rotation", "sigma_rotation_rad"),
+    ),
+    Tdoa: (
+        ("stamp", "stamp"),
+        ("emitter", "emitter"),
+        ("receiver_a", "receiver_a"),
+        ("receiver_b", "receiver_b"),
+        ("tdoa", "tdoa_s"),
+        ("sigma", "sigma_s"),
+    ),
+    Range: (
+        ("stamp", "stamp"),
+        ("drone", "drone"),
+        ("emitter", "emitter"),
+        ("peer", "peer"),
+        ("range", "range_m"),
+        ("sigma", "sigma_m"),
+    ),
+    Altitude: (
+        ("stamp", "stamp"),
+        ("drone", "drone"),
+        ("altitude", "altitude_m"),
+        ("sigma", "sigma_m"),
+    ),
+    PosePrior: (
+        ("stamp", "stamp"),
+        ("drone", "drone"),
+        ("position", "base_p_body_m"),
+        ("orientation", "base_q_body_xyzw"),
+        ("sigma_position", "sigma_position_m"),
+        ("sigma_rotation", "sigma_rotation_rad"),
+    ),
+    EmitterPrior: (
+        ("stamp", "stamp"),
+        ("emitter", "emitter"),
+        ("position", "base_p_emitter_m"),
+        ("sigma", "sigma_m"),
+    ),
+    Truth: (
+        ("stamp", "stamp"),
+        ("drone", "drone"),
+        ("emitter", "emitter"),
+        ("position", "base_p_m"),
+        ("orientation", "base_q_xyzw"),
+    ),
+}
+
+
+def decode(schema_name: str, obj: Any) -> Record:
+    """Validate one JSON message (already parsed) and build its record.
+
+    Args:
+        schema_name: the MCAP schema name, e.g. ``"rfgraph.Tdoa"``.
+        obj: the parsed JSON message.
+
+    Raises:
+        RecordError: unknown schema name, a schema violation, or a value the record refuses
+            (NaN, bad quaternion, ...); the message is the reason.
+    """
+    return decoder(schema_name)(obj)
+
+
+@cache
+def decoder(schema_name: str) -> Callable[[Any], Record]:
+    """:func:`decode` for one schema name, with its validator and field table bound.
+
+    Raises:
+        RecordError: ``schema_name`` is not a message type of log format v1.
+    """
+    cls = SCHEMA_NAMES.get(schema_name)
+    if cls is None:
+        raise RecordError(f"{schema_name!r} is not a message type of log format v1")
+    validate = validator(schema_name)
+    fields = _FIELDS[cls]
+
+    def build(obj: Any) -> Record:
+        validate(obj)
+        return cls(**{attr: obj[key] for key, attr in fields if key in obj})
+
+    return build
+
+
+def encode(record: Record) -> dict[str, Any]:
+    """The spec JSON object of a record (tuples become lists, ``None`` optionals are omitted).
+
+    Per-axis sigmas are written as lists of three (the record keeps no scalar form).
+    """
+    out: dict[str, Any] = {}
+    for key, attr in _FIELDS[type(record)]:
+        value = getattr(record, attr)
+        if value is not None:
+            out[key] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
+def dumps(record: Record) -> bytes:
+    """The compact JSON bytes of a record, as written into an MCAP message."""
+    return json.dumps(encode(record), separators=(",", ":"), allow_nan=False).encode()
+
+
+def odometry_from_ros(msg: Any, topic: str) -> Odometry:
+    """A decoded ``nav_msgs/msg/Odometry`` (ROS 2) as an Odometry record.
+
+    Drone id = ``child_frame_id``, or the topic's first path segment when that is empty;
+    stamp = header stamp; pose = ``pose.pose``. The sigmas are left ``None``: the covariance
+    describes the absolute pose, not the increment, so the configured defaults apply.
+
+    Raises:
+        RecordError: no drone id can be found, or the pose is bad (NaN, zero quaternion).
+    """
+    drone = msg.child_frame_id or topic.strip("/").split("/", 1)[0]
+    stamp = msg.header.stamp
+    p = msg.pose.pose.position
+    q = msg.pose.pose.orientation
+    return Odometry(
+        stamp=stamp.sec + stamp.nanosec * 1e-9,
+        drone=drone,
+        odom_p_body_m=(p.x, p.y, p.z),
+        odom_q_body_xyzw=(q.x, q.y, q.z, q.w),
+    )

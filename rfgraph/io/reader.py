@@ -1,0 +1,441 @@
+"""Reading flight logs (format v1): one MCAP file in, typed records sorted by stamp out.
+
+The file is read front to back in one pass (``mcap``'s stream reader), which reads a finished
+file, a file cut mid-write and a file whose writer never finished alike: every complete chunk
+in front of the damage is kept. Messages are dispatched on their channel's schema name, never
+on the topic; a bad message is skipped with a warning, never an error. A second pass over the
+records in memory drops those that name a drone without Odometry, or use a drone id as an
+emitter id. ``strict=True`` turns the first warning into a :class:`LogError`.
+"""
+
+from __future__ import annotations
+
+import bisect
+import dataclasses
+import gc
+import json
+import os
+import re
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from operator import itemgetter
+from pathlib import Path
+from typing import IO, Any, NamedTuple
+
+from mcap.exceptions import RecordLengthLimitExceeded
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import MCAP0_MAGIC
+from mcap_ros2.decoder import DecoderFactory
+
+from rfgraph.errors import LogError, RecordError
+from rfgraph.io.codec import decoder, odometry_from_ros
+from rfgraph.model import SCHEMA_NAMES, Odometry, Record, drones_of, emitter_of
+
+ROS2_ODOMETRY = "nav_msgs/msg/Odometry"
+"""The one foreign schema that is read (as :class:`rfgraph.model.Odometry`)."""
+
+MAX_WARNING_LINES = 1000
+"""Warning lines kept in :attr:`FlightLog.warnings`; the summary counts all of them."""
+
+PROGRESS_EVERY = 4096
+"""Messages between two calls of the ``progress`` callback."""
+
+NO_SCHEMA = "(no schema)"
+"""The ``counts`` key of messages on channels without a schema."""
+
+Progress = Callable[[int, int | None], None]
+"""``progress(messages_read, total)``; ``total`` is None when the file has no summary."""
+
+
+@dataclass(frozen=True)
+class LogSummary:
+    """What a flight log holds.
+
+    Attributes:
+        counts: schema name -> messages read from the file with that schema (skipped ones
+            and foreign schemas included).
+        drones: ids of the drones that have Odometry, sorted.
+        emitters: ids of the emitters the kept records name, sorted.
+        start: first stamp of the kept records, seconds (None without records).
+        end: last stamp of the kept records, seconds.
+        warnings: warning class -> count, e.g. ``"skipped rfgraph.Range: range is NaN"``.
+    """
+
+    counts: dict[str, int]
+    drones: list[str]
+    emitters: list[str]
+    start: float | None
+    end: float | None
+    warnings: dict[str, int]
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-able dict with the keys counts, drones, emitters, start, end, warnings."""
+        return dataclasses.asdict(self)
+
+
+class FlightLog:
+    """The records of one flight log, in memory, sorted by stamp. Built by :func:`open_log`.
+
+    Attributes:
+        path: the file it was read from.
+        warnings: one line per warning (the first :data:`MAX_WARNING_LINES`).
+    """
+
+    def __init__(
+        self, path: Path, records: list[Record], summary: LogSummary, warnings: list[str]
+    ) -> None:
+        self.path = path
+        self.warnings = warnings
+        self._records = records
+        self._stamps = [r.stamp for r in records]
+        self._summary = summary
+
+    def records(
+        self,
+        kinds: Iterable[type] | None = None,
+        start: float | None = None,
+        end: float | None = None,
+    ) -> Iterator[Record]:
+        """The records ordered by stamp (ties keep log-time, then file, order).
+
+        Args:
+            kinds: record classes to keep, e.g. ``(Odometry, Tdoa)``; None keeps all.
+            start: first stamp to keep, seconds (inclusive); None from the beginning.
+            end: last stamp to keep, seconds (inclusive); None to the end.
+        """
+        lo = 0 if start is None else bisect.bisect_left(self._stamps, start)
+        hi = len(self._stamps) if end is None else bisect.bisect_right(self._stamps, end)
+        wanted = None if kinds is None else tuple(kinds)
+        for i in range(lo, hi):
+            record = self._records[i]
+            if wanted is None or isinstance(record, wanted):
+                yield record
+
+    def summary(self) -> LogSummary:
+        """Counts, ids, time span and warning counts of the log."""
+        return self._summary
+
+    def __len__(self) -> int:
+        return len(self._records)
+
+    def __repr__(self) -> str:
+        return f"FlightLog({str(self.path)!r}, {len(self)} records)"
+
+
+def open_log(
+    path: str | os.PathLike[str], *, strict: bool = False, progress: Progress | None = None
+) -> FlightLog:
+    """Read a whole flight log into memory.
+
+    Args:
+        path: the MCAP file.
+        strict: raise at the first problem (bad message, unknown drone, damage) instead of
+            skipping with a warning.
+        progress: called every :data:`PROGRESS_EVERY` messages and once at the end with
+            (messages read, total from the file's summary or None).
+
+    Raises:
+        LogError: the file is missing, empty or not MCAP; with ``strict``, any warning.
+    """
+    path = Path(path)
+    notes = _Warnings(path, strict)
+    with _open_mcap(path) as f, _gc_paused():
+        total = _message_total(f) if progress is not None else None
+        entries, counts = _Scan(notes, progress, total).run(f)
+        kept = _check_ids(entries, notes)
+        kept.sort(key=itemgetter(0, 1))  # stable: equal (stamp, log time) keep file order
+        records = [e.record for e in kept]
+    emitters = {e for r in records if (e := emitter_of(r)) is not None}
+    summary = LogSummary(
+        counts=counts,
+        drones=sorted({r.drone for r in records if isinstance(r, Odometry)}),
+        emitters=sorted(emitters),
+        start=records[0].stamp if records else None,
+        end=records[-1].stamp if records else None,
+        warnings=dict(notes.counts),
+    )
+    return FlightLog(path, records, summary, notes.lines)
+
+
+@contextmanager
+def _gc_paused() -> Iterator[None]:
+    """Pause the cyclic garbage collector while loading.
+
+    Loading allocates several objects per message and frees none of them, so the collector
+    would rescan an ever larger heap for nothing (10-15% of the load time when measured).
+    """
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
+class _Entry(NamedTuple):
+    stamp: float
+    log_time: int
+    record: Record
+    schema: str
+    topic: str
+
+
+_DETAIL = re.compile(r"(, got .*| \(.*\))$")
+
+
+class _Warnings:
+    """Warning lines (capped) and counts per class; raises instead when strict."""
+
+    def __init__(self, path: Path, strict: bool) -> None:
+        self.path = path
+        self.strict = strict
+        self.lines: list[str] = []
+        self.counts: dict[str, int] = {}
+
+    def add(self, key: str, line: str) -> None:
+        if self.strict:
+            raise LogError(f"{self.path}: {line}")
+        self.counts[key] = self.counts.get(key, 0) + 1
+        if len(self.lines) < MAX_WARNING_LINES:
+            self.lines.append(line)
+
+    def skip(self, schema: str, topic: str, log_time: int, reason: str) -> None:
+        """A skipped message; its class drops the value from the reason ("..., got -1")."""
+        self.add(
+            f"skipped {schema}: {_DETAIL.sub('', reason)}",
+            f"skipped {schema} on {topic} at {log_time * 1e-9:.3f} s: {reason}",
+        )
+
+
+def _open_mcap(path: Path) -> IO[bytes]:
+    """The file open for reading, after checking that it exists and starts like MCAP."""
+    try:
+        f = open(path, "rb")  # noqa: SIM115 (returned to a with statement)
+    except FileNotFoundError:
+        raise LogError(f"no such file: {path}") from None
+    except IsADirectoryError:
+        raise LogError(f"not a file: {path} (a directory)") from None
+    except OSError as exc:
+        raise LogError(f"cannot read {path}: {exc.strerror}") from None
+    head = f.read(len(MCAP0_MAGIC))
+    if head != MCAP0_MAGIC:
+        f.close()
+        if not head:
+            raise LogError(f"not an MCAP file: {path} (empty)")
+        if MCAP0_MAGIC.startswith(head):
+            raise LogError(f"not an MCAP file: {path} (too short)")
+        raise LogError(f"not an MCAP file: {path} (bad magic)")
+    f.seek(0)
+    return f
+
+
+def _message_total(f: IO[bytes]) -> int | None:
+    """The message count of the file's summary, or None (no summary, or a damaged tail)."""
+    try:
+        summary = make_reader(f).get_summary()
+    except Exception:  # a cut file has garbage where the footer should be: no total, no error
+        summary = None
+    f.seek(0)
+    if summary is None or summary.statistics is None:
+        return None
+    return summary.statistics.message_count
+
+
+class _Scan:
+    """One front-to-back pass: records with their stamp, log time, schema and topic."""
+
+    def __init__(self, notes: _Warnings, progress: Progress | None, total: int | None) -> None:
+        self.notes = notes
+        self.progress = progress
+        self.total = total
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, _Channel] = {}
+        self.ros = DecoderFactory()
+        self.entries: list[_Entry] = []
+        self.orphans: list[Message] = []
+        self.waiting: dict[int, Channel] = {}
+        self.counts: dict[str, int] = {}
+        self.read = 0
+
+    def run(self, f: IO[bytes]) -> tuple[list[_Entry], dict[str, int]]:
+        size = os.fstat(f.fileno()).st_size
+        # Chunk CRCs are checked in _chunk, where a bad chunk is skipped and reading goes on.
+        # The data-section CRC is not: its failure would end the stream before the summary
+        # section, whose channel records may be the only copies left of a damaged chunk's.
+        stream = StreamReader(f, emit_chunks=True, record_size_limit=size)
+        records = stream.records
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                break
+            except Exception as exc:  # noqa: BLE001 (damage shows as struct, zstd, ValueError...)
+                self._damage(exc, f.tell() >= size)
+                break
+            if isinstance(record, Chunk):
+                self._chunk(record)
+            else:
+                self._record(record)
+        self._adopt_orphans()
+        if self.progress is not None:
+            self.progress(self.read, self.total)
+        return self.entries, self.counts
+
+    def _chunk(self, chunk: Chunk) -> None:
+        try:
+            inner = breakup_chunk(chunk, validate_crc=True)
+        except Exception as exc:  # noqa: BLE001 (bad CRC, bad compressed data, cut record)
+            self.notes.add(
+                "damaged chunk",
+                f"damaged chunk skipped: log time {chunk.message_start_time * 1e-9:.3f} s to "
+                f"{chunk.message_end_time * 1e-9:.3f} s lost ({_describe(exc)})",
+            )
+            return
+        for record in inner:
+            self._record(record)
+
+    def _record(self, record: Any) -> None:
+        if isinstance(record, Message):
+            self._message(record)
+        elif isinstance(record, Channel):
+            if record.schema_id == 0 or record.schema_id in self.schemas:
+                self.channels[record.id] = self._channel(record)
+            else:  # its schema was in a damaged chunk: wait for the summary's copy
+                self.waiting[record.id] = record
+        elif isinstance(record, Schema):
+            self.schemas[record.id] = record
+
+    def _message(self, message: Message) -> None:
+        channel = self.channels.get(message.channel_id)
+        if channel is None:  # defined later (summary section) or in a damaged chunk
+            self.orphans.append(message)
+            return
+        self.read += 1
+        if self.progress is not None and self.read % PROGRESS_EVERY == 0:
+            self.progress(self.read, self.total)
+        self.counts[channel.schema] = self.counts.get(channel.schema, 0) + 1
+        if channel.decode is None:
+            return
+        try:
+            record = channel.decode(message.data)
+        except RecordError as exc:
+            self.notes.skip(channel.schema, channel.topic, message.log_time, str(exc))
+            return
+        self.entries.append(
+            _Entry(record.stamp, message.log_time, record, channel.schema, channel.topic)
+        )
+
+    def _adopt_orphans(self) -> None:
+        """Read the messages whose channel was defined after them; warn about the rest."""
+        orphans, self.orphans = self.orphans, []
+        for message in orphans:
+            if message.channel_id in self.channels:
+                self._message(message)
+                continue
+            self.read += 1
+            waiting = self.waiting.get(message.channel_id)
+            if waiting is None:
+                reason = f"channel {message.channel_id} is not defined"
+            else:
+                reason = f"schema {waiting.schema_id} of {waiting.topic} is not defined"
+            self.notes.add(
+                "skipped message on an undefined channel",
+                f"skipped message at {message.log_time * 1e-9:.3f} s: {reason}",
+            )
+
+    def _channel(self, channel: Channel) -> _Channel:
+        schema = self.schemas.get(channel.schema_id)
+        name = NO_SCHEMA if schema is None else schema.name
+        if name in SCHEMA_NAMES:
+            return _Channel(name, channel.topic, _json_decoder(name, channel.message_encoding))
+        if name == ROS2_ODOMETRY:
+            return _Channel(name, channel.topic, self._ros_decoder(channel, schema))
+        return _Channel(name, channel.topic, None)
+
+    def _ros_decoder(self, channel: Channel, schema: Schema | None) -> _Decoder | None:
+        try:
+            ros_decode = self.ros.decoder_for(channel.message_encoding, schema)
+        except Exception as exc:  # noqa: BLE001 (mcap_ros2 raises several kinds on bad schemas)
+            return _failing(f"cannot parse the ros2msg schema ({_describe(exc)})")
+        if ros_decode is None:  # not ros2msg/cdr: foreign, skipped and counted
+            return None
+        topic = channel.topic
+
+        def from_cdr(data: bytes) -> Record:
+            try:
+                msg = ros_decode(data)
+            except Exception as exc:  # noqa: BLE001 (a bad CDR blob raises anything)
+                raise RecordError(f"not valid CDR ({_describe(exc)})") from None
+            return odometry_from_ros(msg, topic)
+
+        return from_cdr
+
+    def _damage(self, exc: Exception, at_end: bool) -> None:
+        if at_end:
+            where = "the file ends before its footer"
+        elif isinstance(exc, RecordLengthLimitExceeded):
+            where = f"a record is longer than the rest of the file: {exc}"
+        else:
+            where = _describe(exc)
+        self.notes.add("truncated", f"truncated: {self.read} messages recovered ({where})")
+
+
+_Decoder = Callable[[bytes], Record]
+
+
+class _Channel(NamedTuple):
+    schema: str
+    topic: str
+    decode: _Decoder | None  # None: a foreign schema, counted and skipped
+
+
+def _json_decoder(name: str, message_encoding: str) -> _Decoder:
+    if message_encoding != "json":
+        return _failing(f"message encoding is {message_encoding!r}, not 'json'")
+    build = decoder(name)
+
+    def from_json(data: bytes) -> Record:
+        try:
+            obj = json.loads(data)
+        except ValueError as exc:  # JSONDecodeError and UnicodeDecodeError
+            raise RecordError(f"not JSON ({exc})") from None
+        return build(obj)
+
+    return from_json
+
+
+def _failing(reason: str) -> _Decoder:
+    def fail(data: bytes) -> Record:
+        raise RecordError(reason)
+
+    return fail
+
+
+def _describe(exc: Exception) -> str:
+    text = str(exc)
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _check_ids(entries: list[_Entry], notes: _Warnings) -> list[_Entry]:
+    """Drop records naming a drone without Odometry, or using a drone id as an emitter id."""
+    drones = {e.record.drone for e in entries if isinstance(e.record, Odometry)}
+    kept = []
+    for e in entries:
+        record = e.record
+        if not isinstance(record, Odometry):
+            missing = [d for d in drones_of(record) if d not in drones]
+            if missing:
+                notes.skip(e.schema, e.topic, e.log_time, f"drone has no Odometry ({missing[0]})")
+                continue
+        emitter = emitter_of(record)
+        if emitter is not None and emitter in drones:
+            notes.skip(
+                e.schema, e.topic, e.log_time, f"id is both a drone and an emitter ({emitter})"
+            )
+            continue
+        kept.append(e)
+    return kept
