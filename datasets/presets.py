@@ -181,7 +181,13 @@ def preset_names() -> tuple[str, ...]:
 
 
 def preset(
-    name: str, *, drones: int | None = None, emitters: int | None = None, **changes: Any
+    name: str,
+    *,
+    drones: int | None = None,
+    emitters: int | None = None,
+    tdoa_sigma_ns: float | None = None,
+    duration: float | None = None,
+    **changes: Any,
 ) -> Scenario:
     """A named scenario, optionally varied.
 
@@ -192,6 +198,8 @@ def preset(
         emitters: number of emitters, or None for the preset's. A preset that places its
             emitters explicitly (``drone_base_station``) switches to random placement when
             the count changes.
+        tdoa_sigma_ns: TDOA sigma in nanoseconds (the CLI's ``--tdoa-sigma-ns``), or None.
+        duration: flight length in seconds (the CLI's ``--duration``; same as ``duration_s``).
         **changes: any other field, as accepted by :func:`rfgraph.datasets.scenario.vary`
             (``seed``, ``duration_s``, ``outlier_fraction``, ``tdoa_sigma_s``,
             ``noise__peer_range_sigma_m``, ...).
@@ -208,6 +216,16 @@ def preset(
     """
     if name not in PRESETS:
         raise ConfigError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")
+    for alias, field_name, scale in (
+        (tdoa_sigma_ns, "tdoa_sigma_s", 1e-9),
+        (duration, "duration_s", 1.0),
+    ):
+        if alias is not None:
+            if field_name in changes:
+                raise ConfigError(f"preset: give {field_name} or its alias, not both")
+            if isinstance(alias, bool) or not isinstance(alias, int | float):
+                raise ConfigError(f"preset: {field_name} must be a number, got {alias!r}")
+            changes[field_name] = alias * scale
     n_default, build = PRESETS[name]
     n = n_default if drones is None else _int("preset drones", drones, lo=1)
     scenario = build(n)

@@ -110,3 +110,12 @@ def test_team_ranging_and_static():
         p = static.position(d, np.linspace(0.0, 20.0, 50))
         np.testing.assert_allclose(p, np.broadcast_to(p[0], p.shape))
     assert static.counts()["rfgraph.Tdoa"] > 0
+
+
+def test_cli_style_aliases():
+    sc = preset("default", tdoa_sigma_ns=5.0, duration=45.0)
+    assert sc.noise.tdoa_sigma_s == pytest.approx(5e-9) and sc.duration_s == 45.0
+    with pytest.raises(ConfigError, match="not both"):
+        preset("default", duration=45.0, duration_s=40.0)
+    with pytest.raises(ConfigError, match="tdoa_sigma_s"):
+        preset("default", tdoa_sigma_ns=-1.0)
