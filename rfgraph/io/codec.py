@@ -8,6 +8,7 @@ One table maps one to the other in both directions, so ``decode(encode(r)) == r`
 from __future__ import annotations
 
 import json
+import sys
 from collections.abc import Callable
 from functools import cache
 from typing import Any
@@ -83,6 +84,9 @@ _FIELDS: dict[type, tuple[tuple[str, str], ...]] = {
 }
 
 
+_ID_FIELDS = frozenset({"drone", "emitter", "peer", "receiver_a", "receiver_b"})
+
+
 def decode(schema_name: str, obj: Any) -> Record:
     """Validate one JSON message (already parsed) and build its record.
 
@@ -109,10 +113,15 @@ def decoder(schema_name: str) -> Callable[[Any], Record]:
         raise RecordError(f"{schema_name!r} is not a message type of log format v1")
     validate = validator(schema_name)
     fields = _FIELDS[cls]
+    ids = [attr for _, attr in fields if attr in _ID_FIELDS]
 
     def build(obj: Any) -> Record:
         validate(obj)
-        return cls(**{attr: obj[key] for key, attr in fields if key in obj})
+        kwargs = {attr: obj[key] for key, attr in fields if key in obj}
+        for attr in ids:  # one string object per id, not one per message
+            if attr in kwargs:
+                kwargs[attr] = sys.intern(kwargs[attr])
+        return cls(**kwargs)
 
     return build
 

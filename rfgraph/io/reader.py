@@ -95,19 +95,22 @@ class FlightLog:
 
     def records(
         self,
-        kinds: Iterable[type] | None = None,
+        kinds: type | Iterable[type] | None = None,
         start: float | None = None,
         end: float | None = None,
     ) -> Iterator[Record]:
         """The records ordered by stamp (ties keep log-time, then file, order).
 
         Args:
-            kinds: record classes to keep, e.g. ``(Odometry, Tdoa)``; None keeps all.
+            kinds: record classes to keep, e.g. ``(Odometry, Tdoa)`` (or one class); None
+                keeps all.
             start: first stamp to keep, seconds (inclusive); None from the beginning.
             end: last stamp to keep, seconds (inclusive); None to the end.
         """
         lo = 0 if start is None else bisect.bisect_left(self._stamps, start)
         hi = len(self._stamps) if end is None else bisect.bisect_right(self._stamps, end)
+        if isinstance(kinds, type):
+            kinds = (kinds,)
         wanted = None if kinds is None else tuple(kinds)
         for i in range(lo, hi):
             record = self._records[i]
@@ -214,7 +217,7 @@ class _Warnings:
 def _open_mcap(path: Path) -> IO[bytes]:
     """The file open for reading, after checking that it exists and starts like MCAP."""
     try:
-        f = open(path, "rb")  # noqa: SIM115 (returned to a with statement)
+        f = open(path, "rb")  # returned to a with statement
     except FileNotFoundError:
         raise LogError(f"no such file: {path}") from None
     except IsADirectoryError:
@@ -273,7 +276,7 @@ class _Scan:
                 record = next(records)
             except StopIteration:
                 break
-            except Exception as exc:  # noqa: BLE001 (damage shows as struct, zstd, ValueError...)
+            except Exception as exc:  # damage shows as struct, zstd, ValueError...
                 self._damage(exc, f.tell() >= size)
                 break
             if isinstance(record, Chunk):
@@ -288,7 +291,7 @@ class _Scan:
     def _chunk(self, chunk: Chunk) -> None:
         try:
             inner = breakup_chunk(chunk, validate_crc=True)
-        except Exception as exc:  # noqa: BLE001 (bad CRC, bad compressed data, cut record)
+        except Exception as exc:  # bad CRC, bad compressed data, cut record
             self.notes.add(
                 "damaged chunk",
                 f"damaged chunk skipped: log time {chunk.message_start_time * 1e-9:.3f} s to "
@@ -359,7 +362,7 @@ class _Scan:
     def _ros_decoder(self, channel: Channel, schema: Schema | None) -> _Decoder | None:
         try:
             ros_decode = self.ros.decoder_for(channel.message_encoding, schema)
-        except Exception as exc:  # noqa: BLE001 (mcap_ros2 raises several kinds on bad schemas)
+        except Exception as exc:  # mcap_ros2 raises several kinds on bad schemas
             return _failing(f"cannot parse the ros2msg schema ({_describe(exc)})")
         if ros_decode is None:  # not ros2msg/cdr: foreign, skipped and counted
             return None
@@ -368,7 +371,7 @@ class _Scan:
         def from_cdr(data: bytes) -> Record:
             try:
                 msg = ros_decode(data)
-            except Exception as exc:  # noqa: BLE001 (a bad CDR blob raises anything)
+            except Exception as exc:  # a bad CDR blob raises anything
                 raise RecordError(f"not valid CDR ({_describe(exc)})") from None
             return odometry_from_ros(msg, topic)
 

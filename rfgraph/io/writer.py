@@ -62,7 +62,7 @@ class LogWriter:
         compression: Literal["zstd", "lz4", "none"] = "zstd",
     ) -> None:
         if isinstance(output, str | os.PathLike):
-            self._file: IO[bytes] | None = open(output, "wb")  # noqa: SIM115 (closed in close)
+            self._file: IO[bytes] | None = open(output, "wb")  # closed in close
             stream: IO[bytes] = self._file
         else:
             self._file = None

@@ -65,7 +65,7 @@ class ThirdPartyLog:
     only read ``log-format-v1.md`` would write it."""
 
     def __init__(self, path: Path, **writer_args: Any) -> None:
-        self._f = open(path, "wb")  # noqa: SIM115 (closed in finish)
+        self._f = open(path, "wb")  # closed in finish
         self.writer = Writer(self._f, **writer_args)
         self.writer.start(profile="", library="someone else's logger")
         self._schemas: dict[tuple[str, str], int] = {}

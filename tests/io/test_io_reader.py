@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import pytest
 from io_samples import Q_UNIT, ThirdPartyLog, every_kind, odometry_track
@@ -455,3 +456,21 @@ def test_progress_reports_messages_read_and_the_total(tmp_path):
     assert len(calls) >= 3
     assert [n for n, _ in calls] == sorted(n for n, _ in calls)
     assert {total for _, total in calls} == {10_000}
+
+
+def test_kinds_may_be_one_class(tmp_path):
+    write_log(tmp_path / "log.mcap", every_kind())
+    log = open_log(tmp_path / "log.mcap")
+    assert list(log.records(kinds=Tdoa)) == list(log.records(kinds=(Tdoa,)))
+    assert len(list(log.records(kinds=Tdoa))) == 1
+
+
+def test_reading_speed(tmp_path):
+    """A regression guard far below the measured ~30,000 messages/s (10^6 in well under a
+    minute is what a one-hour, three-drone log needs)."""
+    write_log(tmp_path / "log.mcap", odometry_track(5000))
+    t0 = time.perf_counter()
+    log = open_log(tmp_path / "log.mcap")
+    rate = len(log) / (time.perf_counter() - t0)
+    assert len(log) == 10_000
+    assert rate > 5_000, f"{rate:.0f} messages/s"
