@@ -16,6 +16,7 @@ status "unobservable" and removed, so it does not spoil the rest.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -169,11 +170,14 @@ def _solve_window(st: _State, *, force: bool) -> None:
         st.factors.extend(st.asm.place_emitter(emitter))
     if st.values.size() == 0:
         return
-    _optimise(st)
+    _optimise(st, final=force)
 
 
-def _optimise(st: _State) -> None:
-    st.last_outcome = levenberg_marquardt(st.graph(), st.values, st.params.solver)
+def _optimise(st: _State, *, final: bool = True) -> None:
+    sp = st.params.solver
+    if not final:
+        sp = dataclasses.replace(sp, relative_tolerance=sp.window_relative_tolerance)
+    st.last_outcome = levenberg_marquardt(st.graph(), st.values, sp)
     st.values = st.last_outcome.values
 
 

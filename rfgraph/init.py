@@ -77,8 +77,8 @@ def _residuals(rows: _Rows, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Whitened residuals (k, m) and Jacobians (k, m, 3) at emitter positions e (k, 3)."""
     da = e[:, None, :] - rows.a[None]
     db = e[:, None, :] - rows.b[None]
-    na = np.maximum(np.linalg.norm(da, axis=2), 1e-9)
-    nb = np.maximum(np.linalg.norm(db, axis=2), 1e-9)
+    na = np.maximum(np.sqrt(np.einsum("kmi,kmi->km", da, da)), 1e-9)
+    nb = np.maximum(np.sqrt(np.einsum("kmi,kmi->km", db, db)), 1e-9)
     is_tdoa = (rows.kind == 0)[None, :]
     pred = np.where(is_tdoa, na - nb, na)
     jac = da / na[..., None] - np.where(is_tdoa[..., None], db / nb[..., None], 0.0)
@@ -147,11 +147,14 @@ def place_emitter(
         return Placement(None, np.inf, f"too few measurements ({n_tdoa} TDOA, {n_range} ranges)")
     if n_tdoa + n_range == 0:
         return Placement(None, np.inf, "no TDOA or range measurements")
+    # Stage 1: every start on a subsample; stage 2: the distinct survivors on (more) rows.
     e = _starts(rows, pri, p)
-    cost = np.full(len(e), np.inf)
-    lam = np.full(len(e), 1e-3)
-    for _ in range(40):
-        e, cost, lam = _lm_step(rows, pri, e, cost, lam)
+    coarse = _subsample(rows, 120)
+    e, cost = _descend(coarse, pri, e, 12)
+    keep = [i for i, _ in _distinct_minima(e, cost)[:8]]
+    fine = _subsample(rows, 600)
+    e, cost = _descend(fine, pri, e[keep], 30)
+    rows = fine
     best = int(np.argmin(cost))
     minima = _distinct_minima(e, cost)
     rivals = [c for i, c in minima if i != best and c < p.ambiguity_ratio * cost[best] + 1.0]
@@ -164,6 +167,9 @@ def place_emitter(
     if not np.isfinite(sigma) or sigma <= 0:
         return Placement(None, np.inf, "geometry leaves the emitter unconstrained")
     if not force:
+        if not _range_resolved(rows, pri, e[best], cost[best]):
+            return Placement(None, sigma, "range not resolved yet (receivers too close together "
+                             "for its distance)")
         if sigma > p.max_sigma_m:
             return Placement(None, sigma, f"poorly constrained so far (sigma {sigma:.0f} m)")
         if rivals:
@@ -174,6 +180,39 @@ def place_emitter(
                 hypotheses=1 + len(rivals),
             )
     return Placement(e[best].copy(), sigma, "", hypotheses=1 + len(rivals))
+
+
+RAY_SCALES = (0.5, 0.7, 1.4, 2.0, 3.0)
+RAY_MIN_COST_RISE = 25.0
+"""A placement counts only if moving it along the line of sight from the receivers by any of
+RAY_SCALES costs more than this (a 5-sigma rise): otherwise the data give a bearing, not a
+position (small aperture, far emitter) and the local Hessian's sigma would be optimistic."""
+
+
+def _range_resolved(rows: _Rows, pri: tuple, e: np.ndarray, best_cost: float) -> bool:
+    centre = np.vstack([rows.a, rows.b]).mean(axis=0)
+    ray = e - centre
+    if np.linalg.norm(ray) < 1e-6:
+        return True
+    probes = centre[None, :] + np.asarray(RAY_SCALES)[:, None] * ray[None, :]
+    return bool(np.all(_cost(rows, pri, probes) - best_cost > RAY_MIN_COST_RISE))
+
+
+def _subsample(rows: _Rows, n: int) -> _Rows:
+    """At most n rows, evenly spread over the list (the fit needs geometry, not volume)."""
+    m = rows.value.size
+    if m <= n:
+        return rows
+    i = np.linspace(0, m - 1, n).round().astype(int)
+    return _Rows(rows.kind[i], rows.a[i], rows.b[i], rows.value[i], rows.sigma[i])
+
+
+def _descend(rows: _Rows, pri: tuple, e: np.ndarray, iterations: int):
+    cost = np.full(len(e), np.inf)
+    lam = np.full(len(e), 1e-3)
+    for _ in range(iterations):
+        e, cost, lam = _lm_step(rows, pri, e, cost, lam)
+    return e, cost
 
 
 def _cost(rows: _Rows, pri: tuple, e: np.ndarray) -> np.ndarray:

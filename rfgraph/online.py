@@ -52,6 +52,9 @@ class OnlineParams:
     """...once its emitter has been in the graph this long (s)."""
     relinearize_threshold: float = 0.01
     relinearize_skip: int = 1
+    factorization: str = "QR"
+    """iSAM2 factorisation: "QR" is robust to the poorly conditioned systems a freshly placed
+    emitter can bring; "CHOLESKY" is faster."""
     covariance_every: int = 1
     """Compute emitter covariances every n-th update (1: every update)."""
 
@@ -103,6 +106,7 @@ class OnlineEstimator:
         ip = gtsam.ISAM2Params()
         ip.setRelinearizeThreshold(self.online.relinearize_threshold)
         ip.relinearizeSkip = self.online.relinearize_skip
+        ip.setFactorization(self.online.factorization)
         self.isam = gtsam.ISAM2(ip)
         self._lin = self.isam.getLinearizationPoint()  # keep: avoids the Values copy per callback
         self._heap: list[tuple[float, int, int, Record]] = []

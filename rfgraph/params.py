@@ -86,6 +86,9 @@ class SolverParams:
     max_iterations: int = 100
     relative_tolerance: float = 1e-7
     """Stop when the relative decrease of the error falls below this."""
+    window_relative_tolerance: float = 1e-3
+    """The same for the intermediate (growing-horizon) solves, which only need to remove
+    the drift before the next window; the final solve uses ``relative_tolerance``."""
     absolute_tolerance: float = 1e-9
     lambda_initial: float = 1e-4
     lambda_factor: float = 10.0

@@ -41,12 +41,28 @@ def indeterminate_key(exc: BaseException) -> int | None:
     return int(m.group(1)) if m else None
 
 
-def _damping_factors(dims: dict[int, int], lam: float) -> list[gtsam.JacobianFactor]:
-    s = math.sqrt(lam)
-    return [
-        gtsam.JacobianFactor(key, s * np.eye(d), np.zeros(d), gtsam.noiseModel.Unit.Create(d))
-        for key, d in dims.items()
-    ]
+class _Damping:
+    """lambda * I as unit JacobianFactors, one per variable, cached per lambda value.
+
+    lambda only moves by powers of ``lambda_factor``, so the few graphs needed are built once
+    (building thousands of factors from Python per iteration would dominate the solve)."""
+
+    def __init__(self, dims: dict[int, int]) -> None:
+        self.dims = dims
+        self.cache: dict[int, gtsam.GaussianFactorGraph] = {}
+
+    def graph(self, k: int, lam: float) -> gtsam.GaussianFactorGraph:
+        g = self.cache.get(k)
+        if g is None:
+            s = math.sqrt(lam)
+            g = gtsam.GaussianFactorGraph()
+            units = {d: gtsam.noiseModel.Unit.Create(d) for d in set(self.dims.values())}
+            eyes = {d: s * np.eye(d) for d in units}
+            zeros = {d: np.zeros(d) for d in units}
+            for key, d in self.dims.items():
+                g.push_back(gtsam.JacobianFactor(key, eyes[d], zeros[d], units[d]))
+            self.cache[k] = g
+        return g
 
 
 def key_dims(values: gtsam.Values) -> dict[int, int]:
@@ -75,34 +91,35 @@ def levenberg_marquardt(
         gives status "failed" with GTSAM's message, never an exception.
     """
     p = params or SolverParams()
-    dims = key_dims(values)
+    damping = _Damping(key_dims(values))
     error = initial = float(graph.error(values))
-    lam = p.lambda_initial
+    k = 0  # lambda = lambda_initial * lambda_factor**k (an integer k keeps the cache exact)
+    k_max = math.ceil(math.log(p.lambda_max / p.lambda_initial) / math.log(p.lambda_factor))
     status, message, it = "max_iterations", "", 0
     if not math.isfinite(error):
         return SolveOutcome(values, "failed", 0, error, error, "initial error is not finite")
     for it in range(1, p.max_iterations + 1):  # noqa: B007 - the count is reported
         gfg = graph.linearize(values)
         accepted = False
-        while lam <= p.lambda_max:
+        while k <= k_max:
             damped = gfg.clone()
-            for f in _damping_factors(dims, lam):
-                damped.push_back(f)
+            damped.push_back(damping.graph(k, p.lambda_initial * p.lambda_factor**k))
             try:
                 delta = damped.optimize()
             except RuntimeError as exc:  # indeterminate even with damping: raise damping
                 message = str(exc).splitlines()[0]
-                lam *= p.lambda_factor
+                k += 1
                 continue
             candidate = values.retract(delta)
             new_error = float(graph.error(candidate))
             if math.isfinite(new_error) and new_error <= error:
                 decrease = error - new_error
                 values, error = candidate, new_error
-                lam = max(lam / p.lambda_factor, 1e-12)
+                message = ""
+                k = max(k - 1, -6)
                 accepted = True
                 break
-            lam *= p.lambda_factor
+            k += 1
         if not accepted:
             # No step lowers the error: at a minimum up to numerical precision.
             status = "converged" if message == "" else "failed"
