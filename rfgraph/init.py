@@ -149,11 +149,11 @@ def place_emitter(
         return Placement(None, np.inf, "no TDOA or range measurements")
     # Stage 1: every start on a subsample; stage 2: the distinct survivors on (more) rows.
     e = _starts(rows, pri, p)
-    coarse = _subsample(rows, 120)
-    e, cost = _descend(coarse, pri, e, 12)
-    keep = [i for i, _ in _distinct_minima(e, cost)[:8]]
-    fine = _subsample(rows, 600)
-    e, cost = _descend(fine, pri, e[keep], 30)
+    coarse = _subsample(rows, 48)
+    e, cost = _descend(coarse, pri, e, 10)
+    keep = [i for i, _ in _distinct_minima(e, cost)[:6]]
+    fine = _subsample(rows, 400)
+    e, cost = _descend(fine, pri, e[keep], 25)
     rows = fine
     best = int(np.argmin(cost))
     minima = _distinct_minima(e, cost)
@@ -258,14 +258,11 @@ def _information(rows: _Rows, pri: tuple, e: np.ndarray) -> np.ndarray:
     return H
 
 
-def _distinct_minima(
-    e: np.ndarray, cost: np.ndarray, sep_m: float = 10.0
-) -> list[tuple[int, float]]:
+def _distinct_minima(e: np.ndarray, cost: np.ndarray, sep_m: float = 10.0) -> list[tuple[int, float]]:
     """Indices and costs of the distinct local minima the starts reached, best first."""
-    out: list[tuple[int, float]] = []
-    for i in np.argsort(cost):
-        if not np.isfinite(cost[i]):
-            break
-        if all(np.linalg.norm(e[i] - e[j]) > sep_m for j, _ in out):
-            out.append((int(i), float(cost[i])))
-    return out
+    order = [i for i in np.argsort(cost) if np.isfinite(cost[i])]
+    kept: list[int] = []
+    for i in order:
+        if not kept or np.min(np.linalg.norm(e[kept] - e[i], axis=1)) > sep_m:
+            kept.append(int(i))
+    return [(i, float(cost[i])) for i in kept]

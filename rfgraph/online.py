@@ -50,11 +50,18 @@ class OnlineParams:
     """A new TDOA/range whose residual at the current estimate exceeds this is rejected..."""
     gate_after_s: float = 10.0
     """...once its emitter has been in the graph this long (s)."""
-    relinearize_threshold: float = 0.01
-    relinearize_skip: int = 1
-    factorization: str = "QR"
-    """iSAM2 factorisation: "QR" is robust to the poorly conditioned systems a freshly placed
-    emitter can bring; "CHOLESKY" is faster."""
+    pose_relinearize_threshold: tuple[float, float] = (0.01, 0.1)
+    """A pose is relinearised when its update exceeds (rotation rad, translation m)."""
+    emitter_relinearize_threshold_m: float = 1.0
+    """An emitter is relinearised when it moved more than this (m). Every TDOA of an emitter
+    touches it, so relinearising it costs O(flight); 1 m at hundreds of metres changes the
+    linearisation by far less than the noise."""
+    relinearize_skip: int = 10
+    factorization: str = "CHOLESKY"
+    """iSAM2 factorisation ("CHOLESKY" or "QR")."""
+    max_placements_per_update: int = 1
+    """Placement attempts per update (the emitter tried longest ago goes first), which
+    bounds the latency an update can have."""
     covariance_every: int = 1
     """Compute emitter covariances every n-th update (1: every update)."""
 
@@ -104,7 +111,7 @@ class OnlineEstimator:
         self.online = online or OnlineParams()
         self.asm = GraphAssembler(self.params)
         ip = gtsam.ISAM2Params()
-        ip.setRelinearizeThreshold(self.online.relinearize_threshold)
+        ip.setRelinearizeThreshold(_thresholds(self.online))
         ip.relinearizeSkip = self.online.relinearize_skip
         ip.setFactorization(self.online.factorization)
         self.isam = gtsam.ISAM2(ip)
@@ -121,6 +128,7 @@ class OnlineEstimator:
         self._placed_at: dict[str, float] = {}
         self._emitter_cov: dict[str, np.ndarray] = {}
         self._reasons: dict[str, str] = {}
+        self._positions_for_placement: dict[int, np.ndarray] = {}
         self.rejected: list[RejectedMeasurement] = []
         self._late = 0
         self.counters = _Counters()
@@ -220,11 +228,27 @@ class OnlineEstimator:
         """Keep only each drone's newest pose cached, at its updated estimate."""
         self._latest = {k: self.isam.calculateEstimatePose3(k) for k in self._last_key.values()}
 
+    def _placement_position(self, key: int) -> np.ndarray:
+        """A pose's position for placement, cached: per-key iSAM2 reads cost ~0.1 ms each
+        and placement needs hundreds; the cache is cleared whenever an emitter is placed."""
+        p = self._positions_for_placement.get(key)
+        if p is None:
+            p = self._positions_for_placement[key] = np.asarray(
+                self._pose_estimate(key).translation()
+            )
+        return p
+
     def _place_emitters(self, *, force: bool) -> None:
-        for emitter in self.asm.unplaced():
-            last = self._tried.get(emitter, -math.inf)
-            if not force and self._processed - last < self.online.place_interval_s:
-                continue
+        due = [
+            e
+            for e in self.asm.unplaced()
+            if force
+            or self._processed - self._tried.get(e, -math.inf) >= self.online.place_interval_s
+        ]
+        due.sort(key=lambda e: self._tried.get(e, -math.inf))
+        if not force:
+            due = due[: self.online.max_placements_per_update]
+        for emitter in due:
             self._tried[emitter] = self._processed
             held = self.asm.held_measurements(emitter)
             pl = place_emitter(
@@ -239,6 +263,7 @@ class OnlineEstimator:
                 continue
             self._pending_values.insert(self.asm.emitter_key_of(emitter), pl.position_m)
             self._placed_at[emitter] = self._processed
+            self._positions_for_placement.clear()  # the next solve will move the trajectories
             for f, m in self.asm.place_emitter(emitter):
                 self._pending_graph.push_back(f)
 
@@ -296,6 +321,14 @@ class OnlineEstimator:
         )
         warnings = [f"{r} (x{n})" if n > 1 else r for r, n in self.asm.warnings.items()]
         return Result(drones, emitters, solver, warnings, list(self.rejected), {})
+
+
+def _thresholds(p: OnlineParams) -> gtsam.ISAM2ThresholdMap:
+    m = gtsam.ISAM2ThresholdMap()
+    rot, trans = p.pose_relinearize_threshold
+    m.insert(("x", np.array([rot, rot, rot, trans, trans, trans])))
+    m.insert(("l", np.full(3, p.emitter_relinearize_threshold_m)))
+    return m
 
 
 def _xyzw(rot: gtsam.Rot3) -> np.ndarray:

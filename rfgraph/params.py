@@ -56,7 +56,7 @@ class InitParams:
     """An initial placement whose linearised position sigma exceeds this waits for more data."""
     search_radius_m: float = 2000.0
     """Radius around the receivers' centroid over which multi-start placement searches."""
-    grid_points: int = 7
+    grid_points: int = 5
     """Starts per horizontal axis of the multi-start grid (grid_points**2 x 3 heights)."""
     ambiguity_ratio: float = 2.0
     """Two placements whose costs differ by less than this factor are ambiguous (mirror
