@@ -29,6 +29,7 @@ from pathlib import Path
 import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import B, L, X
+
 from rfgraph.factors import (
     altitude_factor,
     peer_range_factor,

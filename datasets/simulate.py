@@ -125,38 +125,14 @@ class SimulatedFlight:
         return out
 
 
-def _model_normalised(q: np.ndarray) -> np.ndarray:
-    """Row-wise ``q / sqrt(x*x + y*y + z*z + w*w)`` in the order :mod:`rfgraph.model` uses."""
-    norm = np.sqrt(
-        ((q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1]) + q[:, 2] * q[:, 2]) + q[:, 3] * q[:, 3]
-    )
-    return q / norm[:, None]
-
-
 def _stable_quats(rot: np.ndarray) -> list[list[float]]:
-    """(n, 3, 3) rotations -> quaternions that :mod:`rfgraph.model` normalisation keeps as is.
+    """(n, 3, 3) rotations -> unit quaternions [qx, qy, qz, qw] as lists.
 
-    The records normalise every quaternion, which may move the last bit of an already unit
-    quaternion, and a reader that decodes the record normalises again. So each quaternion is
-    replaced by a nearby fixed point of that normalisation (found by normalising, then by
-    moving one component a few ulps): records then survive a write/read round trip bit for
-    bit. The change is at most a few 1e-16.
+    :mod:`rfgraph.model` keeps a quaternion whose norm is 1 to 1e-12 bit for bit, so these
+    records survive a write/read round trip exactly.
     """
-    q = _model_normalised(quat_from_matrix(rot))
-    bad = ~np.all(_model_normalised(q) == q, axis=1)
-    for k in range(4):
-        for ulps in (1, -1, 2, -2, 3, -3):
-            if not bad.any():
-                return q.tolist()
-            cand = q[bad].copy()
-            toward = np.where(ulps > 0, np.inf, -np.inf)
-            for _ in range(abs(ulps)):
-                cand[:, k] = np.nextafter(cand[:, k], toward)
-            ok = np.all(_model_normalised(cand) == cand, axis=1)
-            rows = np.flatnonzero(bad)[ok]
-            q[rows] = cand[ok]
-            bad[rows] = False
-    return q.tolist()
+    q = quat_from_matrix(rot)
+    return (q / np.linalg.norm(q, axis=1)[:, None]).tolist()
 
 
 def _rng(scenario: Scenario, *stream: int) -> np.random.Generator:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import gtsam
 import numpy as np
+
 from rfgraph.factors._checks import finite
 from rfgraph.factors.antenna import Matrix4, Vec3, as_rows, lever_arms
 from rfgraph.factors.noise import RobustKernel, noise_model, robust_estimator

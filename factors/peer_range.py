@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import gtsam
 import numpy as np
+
 from rfgraph.factors._checks import distinct_keys, finite
 from rfgraph.factors.antenna import (
     Matrix4,

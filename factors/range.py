@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import gtsam
 import numpy as np
+
 from rfgraph.factors._checks import distinct_keys, finite
 from rfgraph.factors.antenna import Matrix4, Vec3, as_point, as_rows, lever_arms, range_terms
 from rfgraph.factors.noise import RobustKernel, noise_model

@@ -20,11 +20,11 @@ from collections.abc import Sequence
 
 import gtsam
 import numpy as np
+
+from rfgraph.errors import ConfigError, RecordError
 from rfgraph.factors._checks import distinct_keys, finite, finite_vector
 from rfgraph.factors.antenna import Matrix4, Vec3, as_point, as_rows, lever_arms, range_terms
 from rfgraph.factors.noise import RobustKernel, noise_model
-
-from rfgraph.errors import ConfigError, RecordError
 
 LeverArms = np.ndarray | Sequence[float] | Sequence[Sequence[float] | None] | None
 """``None``, one (3,) lever arm shared by every receiver, or one row (or ``None``) each."""

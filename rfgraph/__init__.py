@@ -25,7 +25,16 @@ _LAZY = {
     "OnlineEstimator": ("rfgraph.online", "OnlineEstimator"),
 }
 
-__all__ = ["RfgraphError", "__version__", *_LAZY]
+__all__ = [
+    "FlightLog",
+    "OnlineEstimator",
+    "Result",
+    "RfgraphError",
+    "SmootherParams",
+    "__version__",
+    "open_log",
+    "smooth",
+]
 
 if TYPE_CHECKING:  # pragma: no cover
     from rfgraph.batch import smooth

@@ -168,8 +168,11 @@ def place_emitter(
         return Placement(None, np.inf, "geometry leaves the emitter unconstrained")
     if not force:
         if not _range_resolved(rows, pri, e[best], cost[best]):
-            return Placement(None, sigma, "range not resolved yet (receivers too close together "
-                             "for its distance)")
+            return Placement(
+                None,
+                sigma,
+                "range not resolved yet (receivers too close together for its distance)",
+            )
         if sigma > p.max_sigma_m:
             return Placement(None, sigma, f"poorly constrained so far (sigma {sigma:.0f} m)")
         if rivals:
@@ -258,7 +261,9 @@ def _information(rows: _Rows, pri: tuple, e: np.ndarray) -> np.ndarray:
     return H
 
 
-def _distinct_minima(e: np.ndarray, cost: np.ndarray, sep_m: float = 10.0) -> list[tuple[int, float]]:
+def _distinct_minima(
+    e: np.ndarray, cost: np.ndarray, sep_m: float = 10.0
+) -> list[tuple[int, float]]:
     """Indices and costs of the distinct local minima the starts reached, best first."""
     order = [i for i in np.argsort(cost) if np.isfinite(cost[i])]
     kept: list[int] = []

@@ -27,6 +27,10 @@ Quat: TypeAlias = tuple[float, float, float, float]
 
 
 def _finite(name: str, value: float) -> float:
+    if type(value) is float:  # the common case, checked first (record building is hot)
+        if value - value != 0.0:  # NaN or inf
+            raise RecordError(f"{name} is {'NaN' if math.isnan(value) else 'infinite'}")
+        return value
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise RecordError(f"{name} is not a number ({value!r})")
     v = float(value)
@@ -43,6 +47,8 @@ def _positive(name: str, value: float) -> float:
 
 
 def _vec(name: str, value: Sequence[float], n: int) -> tuple[float, ...]:
+    if type(value) in (list, tuple) and len(value) == n:
+        return tuple(_finite(f"{name}[{i}]", x) for i, x in enumerate(value))
     if isinstance(value, str) or not isinstance(value, Sequence) or len(value) != n:
         raise RecordError(f"{name} must be a list of {n} numbers, got {value!r}")
     return tuple(_finite(f"{name}[{i}]", x) for i, x in enumerate(value))
@@ -64,6 +70,8 @@ def _quat(name: str, value: Sequence[float]) -> Quat:
     norm = math.sqrt(sum(x * x for x in q))
     if not 0.9 < norm < 1.1:
         raise RecordError(f"{name} is not a unit quaternion (norm {norm:.3g})")
+    if abs(norm - 1.0) < 1e-12:
+        return q  # type: ignore[return-value]  # already unit: keep it bit-exact
     return tuple(x / norm for x in q)  # type: ignore[return-value]
 
 

@@ -264,7 +264,7 @@ class OnlineEstimator:
             self._pending_values.insert(self.asm.emitter_key_of(emitter), pl.position_m)
             self._placed_at[emitter] = self._processed
             self._positions_for_placement.clear()  # the next solve will move the trajectories
-            for f, m in self.asm.place_emitter(emitter):
+            for f, _ in self.asm.place_emitter(emitter):
                 self._pending_graph.push_back(f)
 
     # ------------------------------------------------------------------ output

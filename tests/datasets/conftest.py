@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 import pytest
+
 from rfgraph.datasets import NoiseSpec, Scenario, SensorSet, default_scenario, simulate
 
 TINY = 1e-9

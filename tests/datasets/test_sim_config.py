@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 
 import pytest
-from rfgraph.datasets import preset, preset_names, scenario_from_dict, scenario_to_dict
 
+from rfgraph.datasets import preset, preset_names, scenario_from_dict, scenario_to_dict
 from rfgraph.errors import ConfigError
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 import pytest
+
 from rfgraph.datasets._lie import (
     expmap_se3,
     expmap_so3,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from rfgraph.datasets import (
     preset,
     preset_names,
@@ -11,7 +12,6 @@ from rfgraph.datasets import (
     write_flight,
     write_scenario_log,
 )
-
 from rfgraph.errors import ConfigError
 from rfgraph.io import open_log
 from rfgraph.model import Altitude, EmitterPrior, Odometry, Range, Tdoa, Truth

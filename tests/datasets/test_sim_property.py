@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from rfgraph.datasets import DroneSpec, TrajectorySpec, preset, simulate, vary
 
+from rfgraph.datasets import DroneSpec, TrajectorySpec, preset, simulate, vary
 from rfgraph.model import Odometry, Tdoa
 
 PLANS = [

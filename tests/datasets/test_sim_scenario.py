@@ -6,6 +6,7 @@ import math
 from dataclasses import replace
 
 import pytest
+
 from rfgraph.datasets import (
     DroneSpec,
     EmitterField,
@@ -18,7 +19,6 @@ from rfgraph.datasets import (
     loop_team,
     vary,
 )
-
 from rfgraph.errors import ConfigError
 
 

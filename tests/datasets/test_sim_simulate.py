@@ -7,9 +7,9 @@ from dataclasses import replace
 import gtsam
 import numpy as np
 import pytest
+
 from rfgraph.datasets import DroneSpec, EmitterField, Scenario, TrajectorySpec, simulate, vary
 from rfgraph.datasets._lie import inverse, matrix_from_quat, transforms
-
 from rfgraph.model import (
     SPEED_OF_LIGHT_M_S,
     Altitude,

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from rfgraph.datasets import DroneSpec, Trajectory, TrajectorySpec
 
 PAD = (3.0, -4.0, 1.0)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from factor_checks import CONFIGS, LEVER_ARM, assert_jacobians_match, emitter_at, random_pose
 from gtsam.symbol_shorthand import L, X
+
 from rfgraph.factors import (
     altitude_factor,
     peer_range_factor,

@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 from factor_checks import LEVER_ARM, analytic_jacobians, emitter_at, random_pose
 from gtsam.symbol_shorthand import L, X
+
+from rfgraph.errors import ConfigError, RecordError
 from rfgraph.factors import (
     MIN_DISTANCE_M,
     altitude_factor,
@@ -20,8 +22,6 @@ from rfgraph.factors import (
     tdoa_factor,
     tdoa_residual_and_jacobians,
 )
-
-from rfgraph.errors import ConfigError, RecordError
 
 
 def _values(poses, emitter=None):

@@ -6,6 +6,8 @@ import gtsam
 import numpy as np
 import pytest
 from gtsam.symbol_shorthand import L, X
+
+from rfgraph.errors import ConfigError, RecordError
 from rfgraph.factors import (
     DEFAULT_ROBUST_K,
     altitude_factor,
@@ -15,8 +17,6 @@ from rfgraph.factors import (
     tdoa_emission_factor,
     tdoa_factor,
 )
-
-from rfgraph.errors import ConfigError, RecordError
 
 
 def test_gaussian_models_have_the_given_sigmas():

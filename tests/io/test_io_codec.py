@@ -118,11 +118,6 @@ def test_dumps_is_compact_json():
     assert data == b'{"stamp":1.0,"drone":"d1","emitter":"e1","range":4.0,"sigma":0.1}'
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="rfgraph.model renormalises every quaternion, and q/|q| is not idempotent in floating "
-    "point: about 3% of unit quaternions change in the last bit when rebuilt",
-)
 def test_round_trip_is_exact_for_arbitrary_quaternions():
     rng = random.Random(7)
     changed = 0
