@@ -126,8 +126,9 @@ def place_emitter(
         position_of: base-frame position (3,) of a pose key at the current estimate.
         priors: the emitter's EmitterPriors (null axes carry nothing).
         params: thresholds and the search grid.
-        force: take the best hypothesis even when ambiguous or few measurements remain
-            (the end of the log); still refuses a fit with no information.
+        force: take the best hypothesis even when ambiguous, and accept fewer measurements
+            than the minimum (the end of the log); a fit that leaves the position
+            unresolved is refused all the same.
 
     Returns:
         A Placement; ``position_m`` is None when the emitter must wait (``reason`` says why).
@@ -166,22 +167,16 @@ def place_emitter(
         sigma = np.inf
     if not np.isfinite(sigma) or sigma <= 0:
         return Placement(None, np.inf, "geometry leaves the emitter unconstrained")
-    if not force:
-        if not _range_resolved(rows, pri, e[best], cost[best]):
-            return Placement(
-                None,
-                sigma,
-                "range not resolved yet (receivers too close together for its distance)",
-            )
-        if sigma > p.max_sigma_m:
-            return Placement(None, sigma, f"poorly constrained so far (sigma {sigma:.0f} m)")
-        if rivals:
-            return Placement(
-                None,
-                sigma,
-                "ambiguous: mirror solutions fit equally well",
-                hypotheses=1 + len(rivals),
-            )
+    if not _range_resolved(rows, pri, e[best], cost[best]):
+        return Placement(
+            None, sigma, "range not resolved (receivers too close together for its distance)"
+        )
+    if sigma > p.max_sigma_m:
+        return Placement(None, sigma, f"poorly constrained (sigma {sigma:.0f} m)")
+    if rivals and not force:
+        return Placement(
+            None, sigma, "ambiguous: mirror solutions fit equally well", hypotheses=1 + len(rivals)
+        )
     return Placement(e[best].copy(), sigma, "", hypotheses=1 + len(rivals))
 
 

@@ -47,9 +47,10 @@ class OnlineParams:
     place_interval_s: float = 2.0
     """How often (stamp time, s) an unplaced emitter is tried again."""
     gate_sigmas: float = 8.0
-    """A new TDOA/range whose residual at the current estimate exceeds this is rejected..."""
-    gate_after_s: float = 10.0
-    """...once its emitter has been in the graph this long (s)."""
+    """A TDOA/range whose innovation (residual at the current estimate, over the square
+    root of its predicted variance: the measurement's plus the emitter's, projected) exceeds
+    this many sigmas is rejected. Held measurements are gated the same way when their
+    emitter is placed."""
     pose_relinearize_threshold: tuple[float, float] = (0.01, 0.1)
     """A pose is relinearised when its update exceeds (rotation rad, translation m)."""
     emitter_relinearize_threshold_m: float = 1.0
@@ -192,19 +193,25 @@ class OnlineEstimator:
             return
         self._pending_graph.push_back(f)
 
-    def _gate(self, m: Measurement) -> bool:
-        """True (and recorded) when a new measurement is rejected against the estimate."""
-        placed = self._placed_at.get(m.emitter)
-        if placed is None or m.stamp - placed < self.online.gate_after_s:
+    def _gate(self, m: Measurement, e: np.ndarray | None = None, position_of=None) -> bool:
+        """True (and recorded) when a measurement is rejected against the estimate."""
+        cov = self._emitter_cov.get(m.emitter)
+        if cov is None:
             return False
-        e = self._emitter_position(m.emitter)
-        a = self._pose_estimate(m.pose_keys[0]).translation()
+        if e is None:
+            e = self._emitter_position(m.emitter)
+        if position_of is None:
+            position_of = lambda k: np.asarray(self._pose_estimate(k).translation())  # noqa: E731
+        da = e - position_of(m.pose_keys[0])
+        g = da / max(np.linalg.norm(da), 1e-9)
+        pred = np.linalg.norm(da)
         if m.kind == "tdoa":
-            b = self._pose_estimate(m.pose_keys[1]).translation()
-            pred = np.linalg.norm(e - a) - np.linalg.norm(e - b)
-        else:
-            pred = np.linalg.norm(e - a)
-        r = abs(pred - m.value) / m.sigma_m
+            db = e - position_of(m.pose_keys[1])
+            nb = max(np.linalg.norm(db), 1e-9)
+            pred -= nb
+            g = g - db / nb
+        innovation_sigma = np.sqrt(m.sigma_m**2 + g @ cov @ g)
+        r = abs(pred - m.value) / innovation_sigma
         if r > self.online.gate_sigmas:
             self.rejected.append(RejectedMeasurement(m.kind, m.stamp, dict(m.ids), float(r)))  # type: ignore[arg-type]
             return True
@@ -263,9 +270,12 @@ class OnlineEstimator:
                 continue
             self._pending_values.insert(self.asm.emitter_key_of(emitter), pl.position_m)
             self._placed_at[emitter] = self._processed
+            self._emitter_cov[emitter] = pl.sigma_m**2 * np.eye(3)
+            for f, m in self.asm.place_emitter(emitter):
+                gated = m.kind in ("tdoa", "range")
+                if not (gated and self._gate(m, pl.position_m, self._placement_position)):
+                    self._pending_graph.push_back(f)
             self._positions_for_placement.clear()  # the next solve will move the trajectories
-            for f, _ in self.asm.place_emitter(emitter):
-                self._pending_graph.push_back(f)
 
     # ------------------------------------------------------------------ output
     def _estimate(self) -> Estimate:

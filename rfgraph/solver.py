@@ -19,7 +19,7 @@ import numpy as np
 
 from rfgraph.params import SolverParams
 
-_KEY_IN_MESSAGE = re.compile(r"variable (\d+)")
+_KEY_IN_MESSAGE = re.compile(r"variable\s+(\d+)")
 
 
 @dataclass(frozen=True)
