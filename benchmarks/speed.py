@@ -1,0 +1,663 @@
+"""Speed of rfgraph: against hand-written GTSAM, against scipy, and how the cost grows.
+
+Usage::
+
+    python benchmarks/speed.py [--quick] -o OUTDIR
+
+Writes ``OUTDIR/speed.json``, ``OUTDIR/speed.png`` (range-only runs, batch cost against flight
+length and swarm size) and ``OUTDIR/online_latency.png``; prints a table. Logs go to
+``OUTDIR/logs``, solver outputs to ``OUTDIR/runs``.
+
+1. Range-only (``range_only_planar`` preset: wheel odometry + ranges to 4 unknown beacons,
+   120 s): ``rfgraph solve`` against ``benchmarks/handwritten_gtsam.py`` (GTSAM C++ factors
+   and C++ Levenberg-Marquardt), each a whole process started as a subprocess, alternating
+   A B A B after one uncounted warm-up pair; the median of the per-pair wall-time ratios.
+   Both optima are compared (beacon errors against the log's Truth, final graph error), and
+   one extra ``rfgraph solve`` under cProfile says where its time goes.
+2. TDOA window (``benchmarks/scipy_tdoa.py``): ``rfgraph.solver.levenberg_marquardt`` on
+   rfgraph's TDOA factors against ``scipy.optimize.least_squares`` with ``jac_sparsity``,
+   same start and relative tolerance; median of alternating runs, and both final costs.
+3. Batch cost (``rfgraph.batch.smooth``, ``default`` preset) against flight length and
+   swarm size, and online (iSAM2) per-update latency against time into the flight; fitted
+   exponents (least squares on log-log). Each point runs in its own child process, which
+   reads the log and times the solve; its peak memory is ``ru_maxrss`` of that child from
+   ``os.wait4`` (resident set, whole process: interpreter, GTSAM and the records included),
+   and the child also reports its own ``ru_maxrss`` before the solve.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import pstats
+import statistics
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+
+import scipy_tdoa  # noqa: E402
+
+HANDWRITTEN = HERE / "handwritten_gtsam.py"
+
+
+@dataclass(frozen=True)
+class SpeedConfig:
+    """What to run; the defaults are the full benchmark, :data:`QUICK` the quick one."""
+
+    pairs: int = 5
+    """Counted (rfgraph, hand-written) pairs of range-only runs (after one warm-up pair)."""
+    range_only_s: float = 120.0
+    """Range-only flight length, s."""
+    window_repeats: int = 5
+    """Alternating (rfgraph, scipy) solves of the TDOA window."""
+    minutes: tuple[float, ...] = (1.0, 2.0, 4.0, 8.0)
+    """Flight lengths of the batch-cost curve, min (3 drones)."""
+    drones: tuple[int, ...] = (3, 6, 12)
+    """Swarm sizes of the batch-cost curve."""
+    swarm_minutes: float = 1.0
+    """Flight length of the swarm-size curve, min."""
+    online_minutes: float = 4.0
+    """Flight length replayed through the online estimator, min."""
+    seed: int = 1
+    profile: bool = True
+    """Run one extra ``rfgraph solve`` under cProfile."""
+
+
+QUICK = SpeedConfig(
+    pairs=3, window_repeats=3, minutes=(1.0, 2.0, 4.0), drones=(3, 6), online_minutes=2.0
+)
+
+GOALS = {
+    "range_only_ratio_max": 1.5,
+    "tdoa_window_ratio_max": 1.0,
+    "length_exponent_max": 1.2,
+    "online_exponent_max": 0.2,
+}
+"""rfgraph/hand-written wall time, rfgraph/scipy solve time, batch cost exponent in flight
+length, online latency exponent in time into the flight ("flat": within +-0.2)."""
+
+
+# --- helpers ---------------------------------------------------------------------------------
+
+
+def fit_exponent(x: Any, y: Any) -> float:
+    """Slope of log(y) against log(x) by least squares (y ~ x**slope)."""
+    lx, ly = np.log(np.asarray(x, dtype=float)), np.log(np.asarray(y, dtype=float))
+    if lx.size < 2 or np.ptp(lx) == 0:
+        return math.nan
+    return float(np.polyfit(lx, ly, 1)[0])
+
+
+@dataclass(frozen=True)
+class ProcessRun:
+    """A finished child process: wall time (s), peak resident set (KiB), stdout."""
+
+    wall_s: float
+    maxrss_kib: int
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def run_process(cmd: list[str]) -> ProcessRun:
+    """Run ``cmd`` to completion; wall time from start to reaping, ``ru_maxrss`` via wait4."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    out, err = proc.stdout.read(), proc.stderr.read()  # type: ignore[union-attr]
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    proc.stdout.close()  # type: ignore[union-attr]
+    proc.stderr.close()  # type: ignore[union-attr]
+    return ProcessRun(wall, int(usage.ru_maxrss), proc.returncode, out, err)
+
+
+def _checked(run: ProcessRun, what: str) -> ProcessRun:
+    if run.returncode != 0:
+        tail = run.stderr.strip().splitlines()[-1:] or ["(no stderr)"]
+        raise RuntimeError(f"{what} failed with exit code {run.returncode}: {tail[0]}")
+    return run
+
+
+def write_log(name: str, logs: Path, preset_name: str, **overrides: Any):
+    """Simulate a preset into ``logs/name.mcap``; returns (path, SimulatedFlight)."""
+    from rfgraph.datasets import preset, simulate, write_flight
+
+    flight = simulate(preset(preset_name, **overrides))
+    return write_flight(flight, logs / f"{name}.mcap"), flight
+
+
+# --- 1. range-only: rfgraph solve vs the hand-written GTSAM script ---------------------------
+
+
+def _rfgraph_cmd(log: Path, out: Path) -> list[str]:
+    return [sys.executable, "-m", "rfgraph.cli", "solve", str(log), "-o", str(out)]
+
+
+def _emitters_csv(path: Path) -> dict[str, np.ndarray]:
+    with open(path) as f:
+        return {
+            row["emitter"]: np.array([float(row["x"]), float(row["y"]), float(row["z"])])
+            for row in csv.DictReader(f)
+            if row["status"] == "ok"
+        }
+
+
+def range_only(cfg: SpeedConfig, work: Path) -> dict[str, Any]:
+    log, flight = write_log(
+        "range_only", work / "logs", "range_only_planar", seed=cfg.seed, duration=cfg.range_only_s
+    )
+    out_a, out_b = work / "runs" / "range_only_rfgraph", work / "runs" / "range_only_handwritten"
+    a_times, b_times = [], []
+    for i in range(cfg.pairs + 1):  # pair 0 warms the file cache and bytecode, not counted
+        a = _checked(run_process(_rfgraph_cmd(log, out_a)), "rfgraph solve")
+        b = _checked(
+            run_process([sys.executable, str(HANDWRITTEN), str(log), "-o", str(out_b)]),
+            "handwritten_gtsam.py",
+        )
+        if i:
+            a_times.append(a.wall_s)
+            b_times.append(b.wall_s)
+    hand = json.loads(b.stdout.strip().splitlines()[-1])
+    report = json.loads((out_a / "report.json").read_text())
+    ours = _emitters_csv(out_a / "emitters.csv")
+    truth = flight.base_p_emitter_m
+    beacons = {}
+    for e in sorted(truth):
+        h = np.asarray(hand["emitters"][e]) if e in hand["emitters"] else None
+        o = ours.get(e)
+        beacons[e] = {
+            "rfgraph_error_m": float(np.linalg.norm(o - truth[e])) if o is not None else None,
+            "handwritten_error_m": float(np.linalg.norm(h - truth[e])) if h is not None else None,
+            "handwritten_start_error_m": float(
+                np.linalg.norm(np.asarray(hand["initial_emitters"][e]) - truth[e])
+            ),
+            "difference_m": float(np.linalg.norm(o - h))
+            if o is not None and h is not None
+            else None,
+        }
+    ratios = [x / y for x, y in zip(a_times, b_times, strict=True)]
+    out = {
+        "log": str(log),
+        "records": flight.counts(),
+        "rfgraph_wall_s": a_times,
+        "handwritten_wall_s": b_times,
+        "rfgraph_median_s": statistics.median(a_times),
+        "handwritten_median_s": statistics.median(b_times),
+        "median_ratio": statistics.median(ratios),
+        "rfgraph_timing_s": report.get("timing", {}),
+        "rfgraph_final_error": report["solver"]["final_error"],
+        "handwritten_timing_s": hand["timing_s"],
+        "handwritten_final_error": hand["final_error"],
+        "handwritten_iterations": hand["iterations"],
+        "graph": {"factors": hand["factors"], "variables": hand["variables"]},
+        "beacons": beacons,
+    }
+    if cfg.profile:
+        out["rfgraph_profile_s"] = profile_solve(log, work)
+    return out
+
+
+PROFILE_TARGETS = (
+    ("cli.py", "main", "whole CLI (after interpreter start)"),
+    ("io/reader.py", "open_log", "read + decode + validate the log"),
+    ("batch.py", "smooth", "batch smoother"),
+    ("batch.py", "_solve_window", "  growing-horizon solves (incl. final)"),
+    ("init.py", "place_emitter", "    emitter placement"),
+    ("solver.py", "levenberg_marquardt", "    LM iterations"),
+    ("graph.py", "add", "  graph assembly"),
+    ("batch.py", "_gate", "  gating re-solves"),
+    ("batch.py", "_observable_marginals", "  covariances"),
+    ("pipeline.py", "_crlb_m", "CRLB at the truth (log has Truth)"),
+    ("report.py", "write_outputs", "outputs"),
+    ("plot.py", "<module>", "  import matplotlib + plot.py"),
+    ("plot.py", "plot_top_view", "  top_view.png"),
+    ("plot.py", "plot_errors_over_time", "  errors_over_time.png"),
+    ("foxglove.py", "write_foxglove_mcap", "  estimate.mcap (Foxglove)"),
+    ("metrics.py", "evaluate", "evaluation against Truth"),
+)
+
+
+def profile_solve(log: Path, work: Path) -> dict[str, Any]:
+    """One ``rfgraph solve`` under cProfile: cumulative seconds of the main stages."""
+    prof = work / "runs" / "range_only.prof"
+    cmd = [sys.executable, "-m", "cProfile", "-o", str(prof), "-m", "rfgraph.cli", "solve"]
+    run = _checked(run_process([*cmd, str(log), "-o", str(work / "runs" / "profiled")]), "profile")
+    stats = pstats.Stats(str(prof)).stats  # type: ignore[attr-defined]
+    found: dict[str, float] = {}
+    for (path, _line, func), (_cc, _nc, _tt, ct, _callers) in stats.items():
+        for suffix, name, label in PROFILE_TARGETS:
+            if func == name and path.replace(os.sep, "/").endswith(suffix):
+                found[label] = found.get(label, 0.0) + ct
+    main_s = found.get(PROFILE_TARGETS[0][2], 0.0)
+    return {
+        "process_wall_s": run.wall_s,
+        "interpreter_and_cli_imports_s": run.wall_s - main_s,
+        "stages_s": {label: found[label] for _, _, label in PROFILE_TARGETS if label in found},
+        "note": "cProfile slows Python code down; compare stages with each other",
+    }
+
+
+# --- 2. TDOA window: rfgraph.solver vs scipy least_squares -----------------------------------
+
+
+def rfgraph_window_graph(pb: scipy_tdoa.TdoaWindow):
+    """The window as a GTSAM graph of C++ pose factors and rfgraph's TDOA factors."""
+    import gtsam
+
+    from rfgraph.factors import tdoa_factor
+
+    def X(p: int) -> int:
+        return gtsam.symbol("x", int(p))
+
+    def L(m: int) -> int:
+        return gtsam.symbol("l", int(m))
+
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    for p in range(pb.t0.shape[0]):
+        values.insert(X(p), gtsam.Pose3(gtsam.Rot3(pb.R0[p]), pb.t0[p]))
+    for m in range(pb.e0.shape[0]):
+        values.insert(L(m), pb.e0[m])
+    i, j, zr, zt, bs = pb.between
+    for k in range(i.size):
+        z = gtsam.Pose3(gtsam.Rot3(zr[k]), zt[k])
+        graph.add(
+            gtsam.BetweenFactorPose3(X(i[k]), X(j[k]), z, gtsam.noiseModel.Diagonal.Sigmas(bs[k]))
+        )
+    q, pr, pt, qs = pb.prior
+    for k in range(q.size):
+        p = gtsam.Pose3(gtsam.Rot3(pr[k]), pt[k])
+        graph.add(gtsam.PriorFactorPose3(X(q[k]), p, gtsam.noiseModel.Diagonal.Sigmas(qs[k])))
+    a, b, e, v, s = pb.tdoa
+    for k in range(a.size):
+        graph.add(tdoa_factor(X(a[k]), X(b[k]), L(e[k]), float(v[k]), float(s[k])))
+    return graph, values, [L(m) for m in range(pb.e0.shape[0])]
+
+
+def solve_rfgraph_window(pb: scipy_tdoa.TdoaWindow) -> dict[str, Any]:
+    """Build the graph and solve it with ``rfgraph.solver.levenberg_marquardt``."""
+    from rfgraph.params import SolverParams
+    from rfgraph.solver import levenberg_marquardt
+
+    t0 = time.perf_counter()
+    graph, values, ekeys = rfgraph_window_graph(pb)
+    t1 = time.perf_counter()
+    o = levenberg_marquardt(graph, values, SolverParams())
+    t2 = time.perf_counter()
+    return {
+        "build_s": t1 - t0,
+        "solve_s": t2 - t1,
+        "status": o.status,
+        "iterations": o.iterations,
+        "initial_cost": o.initial_error,
+        "final_cost": o.final_error,
+        "emitters_m": np.array([o.values.atPoint3(k) for k in ekeys]),
+    }
+
+
+def tdoa_window(cfg: SpeedConfig) -> dict[str, Any]:
+    from rfgraph.params import SolverParams
+
+    pb = scipy_tdoa.window_problem(seed=cfg.seed)
+    ftol = SolverParams().relative_tolerance
+    ours, theirs = [], []
+    for _ in range(cfg.window_repeats):
+        ours.append(solve_rfgraph_window(pb))
+        theirs.append(scipy_tdoa.solve_scipy(pb, ftol=ftol))
+    o, s = ours[-1], theirs[-1]
+    r_med = statistics.median(x["solve_s"] for x in ours)
+    s_med = statistics.median(x.seconds for x in theirs)
+    return {
+        "sizes": pb.sizes,
+        "relative_tolerance": ftol,
+        "rfgraph_solve_s": [x["solve_s"] for x in ours],
+        "rfgraph_build_s": statistics.median(x["build_s"] for x in ours),
+        "scipy_solve_s": [x.seconds for x in theirs],
+        "rfgraph_median_s": r_med,
+        "scipy_median_s": s_med,
+        "ratio": r_med / s_med,
+        "rfgraph": {k: o[k] for k in ("status", "iterations", "initial_cost", "final_cost")},
+        "scipy": {
+            "status": s.status,
+            "nfev": s.nfev,
+            "njev": s.njev,
+            "initial_cost": s.initial_cost,
+            "final_cost": s.final_cost,
+        },
+        "cost_relative_difference": abs(o["final_cost"] - s.final_cost)
+        / max(o["final_cost"], s.final_cost),
+        "emitter_difference_m": float(
+            np.max(np.linalg.norm(o["emitters_m"] - s.emitters_m, axis=1))
+        ),
+    }
+
+
+# --- 3. scaling: child processes -------------------------------------------------------------
+
+
+def child_batch(log: str) -> dict[str, Any]:
+    """In a child: read the log, smooth it, report timings and memory (JSON on stdout)."""
+    import resource
+
+    from rfgraph.batch import smooth
+    from rfgraph.io import open_log
+
+    t0 = time.perf_counter()
+    records = list(open_log(log).records())
+    t_read = time.perf_counter() - t0
+    rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    result = smooth(records)
+    return {
+        "read_s": t_read,
+        "records": len(records),
+        "timing_s": dict(result.timing_s),
+        "status": result.solver.status,
+        "iterations": result.solver.iterations,
+        "emitters_ok": sum(e.status == "ok" for e in result.emitters.values()),
+        "maxrss_before_solve_kib": rss_before,
+    }
+
+
+def child_online(log: str, update_period_s: float = 1.0) -> dict[str, Any]:
+    """In a child: replay the log through OnlineEstimator, one update per second of stamps
+    (as ``rfgraph.online.replay`` does), and report every update's latency."""
+    from rfgraph.io import open_log
+    from rfgraph.model import Truth
+    from rfgraph.online import OnlineEstimator
+
+    recs = sorted(
+        (r for r in open_log(log).records() if not isinstance(r, Truth)), key=lambda r: r.stamp
+    )
+    est = OnlineEstimator()
+    stamps = []
+    next_update = recs[0].stamp + update_period_s
+    t0 = time.perf_counter()
+    for r in recs:
+        if r.stamp > next_update:
+            est.update()
+            stamps.append(r.stamp - recs[0].stamp)
+            next_update += update_period_s * math.ceil(
+                (r.stamp - next_update) / update_period_s + 1e-12
+            )
+        est.add(r)
+    wall = time.perf_counter() - t0
+    lat = est.counters.latencies_ms
+    return {
+        "stamps_s": stamps,
+        "latency_ms": lat[: len(stamps)],
+        "wall_s": wall,
+        "span_s": recs[-1].stamp - recs[0].stamp,
+        "emitters_ok": sum(s.status == "ok" for s in est.update(flush=True).emitters.values()),
+    }
+
+
+def run_child(kind: str, log: Path) -> dict[str, Any]:
+    run = _checked(
+        run_process([sys.executable, str(Path(__file__).resolve()), "--child", kind, str(log)]),
+        f"child {kind} {log.name}",
+    )
+    out = json.loads(run.stdout.strip().splitlines()[-1])
+    out["process_wall_s"] = run.wall_s
+    out["maxrss_kib"] = run.maxrss_kib
+    return out
+
+
+def batch_scaling(cfg: SpeedConfig, work: Path) -> dict[str, Any]:
+    length = []
+    for minutes in cfg.minutes:
+        log, _ = write_log(
+            f"default_{minutes:g}min",
+            work / "logs",
+            "default",
+            seed=cfg.seed,
+            duration=60.0 * minutes,
+        )
+        length.append({"minutes": minutes, **run_child("batch", log)})
+    swarm = []
+    for n in cfg.drones:
+        log, _ = write_log(
+            f"default_{n}drones",
+            work / "logs",
+            "default",
+            seed=cfg.seed,
+            drones=n,
+            duration=60.0 * cfg.swarm_minutes,
+        )
+        swarm.append({"drones": n, **run_child("batch", log)})
+    wall = lambda pts: [p["timing_s"]["wall_s"] for p in pts]  # noqa: E731
+    longest = max(length, key=lambda p: p["minutes"])
+    return {
+        "length": length,
+        "swarm": swarm,
+        "length_exponent": fit_exponent([p["minutes"] for p in length], wall(length)),
+        "length_exponent_final_solve": fit_exponent(
+            [p["minutes"] for p in length], [p["timing_s"]["final_solve_s"] for p in length]
+        ),
+        "swarm_exponent": fit_exponent([p["drones"] for p in swarm], wall(swarm)),
+        "peak_memory": {
+            "minutes": longest["minutes"],
+            "maxrss_mib": longest["maxrss_kib"] / 1024.0,
+            "maxrss_before_solve_mib": longest["maxrss_before_solve_kib"] / 1024.0,
+            "method": "ru_maxrss of the child process (os.wait4); before-solve from "
+            "getrusage(RUSAGE_SELF) in the child after imports and reading the log",
+        },
+    }
+
+
+def online_scaling(cfg: SpeedConfig, work: Path, warmup_s: float = 20.0, bin_s: float = 10.0):
+    log, _ = write_log(
+        f"online_{cfg.online_minutes:g}min",
+        work / "logs",
+        "default",
+        seed=cfg.seed,
+        duration=60.0 * cfg.online_minutes,
+    )
+    o = run_child("online", log)
+    t, lat = np.asarray(o["stamps_s"]), np.asarray(o["latency_ms"])
+    edges = np.arange(warmup_s, t.max() + bin_s, bin_s)
+    centres, medians = [], []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        sel = (t >= lo) & (t < hi)
+        if sel.any():
+            centres.append(0.5 * (lo + hi))
+            medians.append(float(np.median(lat[sel])))
+    q = max(len(lat) // 4, 1)
+    return {
+        **o,
+        "bin_centres_s": centres,
+        "bin_median_ms": medians,
+        "exponent": fit_exponent(centres, medians),
+        "first_quarter_p50_ms": float(np.median(lat[:q])),
+        "last_quarter_p50_ms": float(np.median(lat[-q:])),
+        "p99_ms": float(np.percentile(lat, 99)),
+        "max_ms": float(lat.max()),
+        "fit": f"median latency per {bin_s:g} s bin from {warmup_s:g} s on, log-log",
+    }
+
+
+# --- output ----------------------------------------------------------------------------------
+
+
+def table(res: dict[str, Any]) -> str:
+    ro, tw, bs, on = res["range_only"], res["tdoa_window"], res["batch"], res["online"]
+    g = GOALS
+    inner_a = ro["rfgraph_timing_s"].get("wall_s", math.nan)
+    inner_b = ro["handwritten_timing_s"]["solve"]
+
+    def ok(flag: bool) -> str:
+        return "met" if flag else "MISSED"
+
+    lines = [
+        f"{'measurement':<46} {'rfgraph':>10} {'baseline':>10} {'ratio':>7}  goal",
+        "-" * 90,
+        f"{'range-only, whole process (median of ' + str(len(ro['rfgraph_wall_s'])) + ')':<46} "
+        f"{ro['rfgraph_median_s']:>9.2f}s {ro['handwritten_median_s']:>9.2f}s "
+        f"{ro['median_ratio']:>7.2f}  <= {g['range_only_ratio_max']} "
+        f"{ok(ro['median_ratio'] <= g['range_only_ratio_max'])}",
+        f"{'  smooth() / C++ LM solve inside the process':<46} "
+        f"{inner_a:>9.2f}s {inner_b:>9.2f}s {inner_a / inner_b:>7.2f}",
+        f"{'  final graph error (same optimum?)':<46} {ro['rfgraph_final_error']:>10.2f} "
+        f"{ro['handwritten_final_error']:>10.2f}",
+        f"{'  max beacon difference rfgraph - hand-written':<46} "
+        f"{max(b['difference_m'] or math.nan for b in ro['beacons'].values()):>9.4f}m",
+        f"{'TDOA window ' + str(tw['sizes']['unknowns']) + ' unknowns, solve (median)':<46} "
+        f"{tw['rfgraph_median_s']:>9.3f}s {tw['scipy_median_s']:>9.3f}s {tw['ratio']:>7.3f}  "
+        f"< {g['tdoa_window_ratio_max']} {ok(tw['ratio'] < g['tdoa_window_ratio_max'])}",
+        f"{'  final cost (0.5 sum r^2)':<46} {tw['rfgraph']['final_cost']:>10.4f} "
+        f"{tw['scipy']['final_cost']:>10.4f}",
+    ]
+    lines.append("-" * 90)
+    lines.append(
+        f"{'batch smooth(), 3 drones':<30} {'wall s':>8} {'final s':>8} {'records':>8} "
+        f"{'maxrss MiB':>10}"
+    )
+    for p in bs["length"]:
+        lines.append(
+            f"{'  ' + format(p['minutes'], 'g') + ' min':<30} "
+            f"{p['timing_s']['wall_s']:>8.2f} {p['timing_s']['final_solve_s']:>8.2f} "
+            f"{p['records']:>8} {p['maxrss_kib'] / 1024:>10.0f}"
+        )
+    lines.append(
+        f"{'  exponent in flight length':<30} {bs['length_exponent']:>8.2f}   goal <= "
+        f"{g['length_exponent_max']} {ok(bs['length_exponent'] <= g['length_exponent_max'])}"
+    )
+    lines.append(f"{'batch smooth(), ' + format(res['config']['swarm_minutes'], 'g') + ' min':<30}")
+    for p in bs["swarm"]:
+        lines.append(
+            f"{'  ' + str(p['drones']) + ' drones':<30} {p['timing_s']['wall_s']:>8.2f} "
+            f"{p['timing_s']['final_solve_s']:>8.2f} {p['records']:>8} "
+            f"{p['maxrss_kib'] / 1024:>10.0f}"
+        )
+    lines.append(f"{'  exponent in swarm size':<30} {bs['swarm_exponent']:>8.2f}")
+    pm = bs["peak_memory"]
+    lines.append(
+        f"peak memory, batch of {pm['minutes']:g} min: {pm['maxrss_mib']:.0f} MiB "
+        f"(ru_maxrss; {pm['maxrss_before_solve_mib']:.0f} MiB before the solve)"
+    )
+    lines.append("-" * 90)
+    flat = abs(on["exponent"]) <= g["online_exponent_max"]
+    lines.append(
+        f"online, {res['config']['online_minutes']:g} min, {len(on['latency_ms'])} updates: p50 "
+        f"first/last quarter {on['first_quarter_p50_ms']:.1f}/{on['last_quarter_p50_ms']:.1f} ms, "
+        f"p99 {on['p99_ms']:.1f} ms, max {on['max_ms']:.0f} ms"
+    )
+    lines.append(
+        f"  latency exponent in time into the flight {on['exponent']:.2f}   goal flat "
+        f"(|exp| <= {g['online_exponent_max']}) {ok(flat)}"
+    )
+    return "\n".join(lines)
+
+
+def plot(res: dict[str, Any], outdir: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ro, bs, on = res["range_only"], res["batch"], res["online"]
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
+    n = np.arange(1, len(ro["rfgraph_wall_s"]) + 1)
+    ax[0].plot(n, ro["rfgraph_wall_s"], "o-", label="rfgraph solve")
+    ax[0].plot(n, ro["handwritten_wall_s"], "s-", label="hand-written GTSAM")
+    ax[0].set(
+        xlabel="run (alternating)",
+        ylabel="whole-process wall time (s)",
+        title=f"range-only, median ratio {ro['median_ratio']:.2f}",
+        ylim=(0, None),
+    )
+    ax[0].legend()
+    for a, key, unit, label in (
+        (ax[1], "length", "minutes", "flight length (min)"),
+        (ax[2], "swarm", "drones", "drones"),
+    ):
+        x = np.array([p[unit] for p in bs[key]], dtype=float)
+        y = np.array([p["timing_s"]["wall_s"] for p in bs[key]])
+        fin = np.array([p["timing_s"]["final_solve_s"] for p in bs[key]])
+        k = fit_exponent(x, y)
+        a.loglog(x, y, "o-", label=f"smooth() wall, exponent {k:.2f}")
+        a.loglog(x, fin, "^--", label="final solve")
+        a.loglog(x, y[0] * x / x[0], ":", color="grey", label="linear")
+        a.set(xlabel=label, ylabel="s", title=f"batch cost vs {label}")
+        a.legend(fontsize=8)
+    fig.tight_layout()
+    p1 = outdir / "speed.png"
+    fig.savefig(p1, dpi=110)
+    plt.close(fig)
+    fig, a = plt.subplots(figsize=(7, 4))
+    a.semilogy(on["stamps_s"], on["latency_ms"], ".", ms=3, alpha=0.5, label="update")
+    a.semilogy(
+        on["bin_centres_s"],
+        on["bin_median_ms"],
+        "o-",
+        label=f"median per bin, exponent {on['exponent']:.2f}",
+    )
+    a.set(
+        xlabel="time into the flight (s)",
+        ylabel="update latency (ms)",
+        title="online (iSAM2) per-update latency",
+    )
+    a.legend()
+    fig.tight_layout()
+    p2 = outdir / "online_latency.png"
+    fig.savefig(p2, dpi=110)
+    plt.close(fig)
+    return [p1, p2]
+
+
+def run(cfg: SpeedConfig, outdir: Path) -> dict[str, Any]:
+    """Run every measurement of ``cfg``; write speed.json and the plots into ``outdir``."""
+    outdir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    res: dict[str, Any] = {
+        "config": asdict(cfg),
+        "goals": GOALS,
+        "cpus": os.cpu_count(),
+        "load_average_start": os.getloadavg(),
+    }
+    res["range_only"] = range_only(cfg, outdir)
+    res["tdoa_window"] = tdoa_window(cfg)
+    res["batch"] = batch_scaling(cfg, outdir)
+    res["online"] = online_scaling(cfg, outdir)
+    res["load_average_end"] = os.getloadavg()
+    res["benchmark_wall_s"] = time.perf_counter() - t0
+    res["table"] = table(res)
+    (outdir / "speed.json").write_text(json.dumps(res, indent=2, default=float) + "\n")
+    res["plots"] = [str(p) for p in plot(res, outdir)]
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="shorter flights, fewer repeats")
+    ap.add_argument("-o", "--output", type=Path, default=Path("speed-out"))
+    ap.add_argument("--child", nargs=2, metavar=("KIND", "LOG"), help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.child:
+        kind, log = args.child
+        out = child_batch(log) if kind == "batch" else child_online(log)
+        print(json.dumps(out))
+        return 0
+    res = run(QUICK if args.quick else SpeedConfig(), args.output)
+    print(res["table"])
+    print(
+        f"\nwrote {args.output / 'speed.json'}, "
+        + ", ".join(res["plots"])
+        + f" in {res['benchmark_wall_s']:.0f} s"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
