@@ -1,0 +1,624 @@
+"""Accuracy benchmark: Monte Carlo of rfgraph against the Cramér-Rao bound and the two-step.
+
+Usage::
+
+    python benchmarks/accuracy.py [--quick] -o OUTDIR [--workers N] [--seeds S]
+
+Simulated flights (``rfgraph.datasets.preset("default", ...)``: drones on loops, 4 ground
+emitters, TDOA at 1 Hz, barometer, inter-drone ranges) over TDOA sigma 1..30 ns, 3..6 drones
+and late-arrival outlier fractions 0..10 %, several seeds each, solved by:
+
+- ``rfgraph-batch``: :func:`rfgraph.batch.smooth`;
+- ``rfgraph-online``: :func:`rfgraph.online.replay` (iSAM2, updates every second);
+- ``seed-two-step``: :func:`rfgraph.twostep.two_step`, the paper's pipeline.
+
+Every (scenario, seed) also gets a ``crlb`` run: :func:`rfgraph.crlb.crlb` of the flight without
+outliers (the same measurements with clean values). Per emitter, efficiency is
+``3-D error / sqrt(trace CRLB)``; a method's ``efficiency`` is its RMS over emitters and runs
+(1 is the bound). Emitters a method reports unobservable are counted (``located_fraction``),
+not averaged.
+
+The runs are a flat list of plain dicts (scenario parameters + seed + method) handed to a
+process pool (``benchmarks/common.py``); the same list could go to a cluster engine. A run
+that raises is recorded with status "error" and its message; the benchmark goes on.
+
+Writes ``OUTDIR/accuracy.json`` (``{"runs", "methods", "scenarios", "goals", "failures"}``;
+``methods`` aggregates the runs without outliers), ``OUTDIR/runs.json`` (every run's own
+figures), ``error_vs_sigma.png``, ``error_cdf.png``, ``example_flight.png``, and prints a
+table. With outliers, the fraction of corrupted TDOA that a method listed in
+``result.rejected`` (``corrupted_rejected``) and of clean TDOA it rejected
+(``clean_rejected``) are reported per scenario.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from common import Progress, default_workers, run_all, write_json
+
+METHODS = ("rfgraph-batch", "rfgraph-online", "seed-two-step")
+"""The estimators compared; ``crlb`` runs are the reference, not a method."""
+
+QUICK_BUDGET_S = 300.0
+"""``--quick`` must finish within this on the 2-core machine it was written on."""
+
+
+# --------------------------------------------------------------------------- the plan
+
+
+def scenario_id(spec: dict[str, Any]) -> str:
+    """A readable id of a spec's scenario (without seed and method)."""
+    return (
+        f"n{spec['drones']}-s{spec['tdoa_sigma_ns']:g}ns-o{100 * spec['outlier_fraction']:g}pct"
+        f"-{spec['duration_s']:g}s"
+    )
+
+
+def _spec(drones: int, sigma_ns: float, outliers: float, duration_s: float, seed: int, method: str):
+    return {
+        "preset": "default",
+        "drones": drones,
+        "tdoa_sigma_ns": float(sigma_ns),
+        "outlier_fraction": float(outliers),
+        "duration_s": float(duration_s),
+        "seed": seed,
+        "method": method,
+        "example": False,
+    }
+
+
+def scenario_grid(quick: bool) -> list[tuple[int, float, float]]:
+    """(drones, TDOA sigma in ns, outlier fraction) of every scenario."""
+    if quick:
+        clean = [(3, s, 0.0) for s in (1.0, 3.0, 10.0, 30.0)] + [(4, 3.0, 0.0), (6, 3.0, 0.0)]
+        return clean + [(3, 3.0, 0.05)]
+    clean = [(n, s, 0.0) for n in (3, 4, 5, 6) for s in (1.0, 3.0, 10.0, 30.0)]
+    dirty = [(n, 3.0, f) for n in (3, 6) for f in (0.02, 0.05, 0.10)]
+    return clean + dirty
+
+
+def plan(
+    quick: bool = False, seeds: int | None = None, duration_s: float = 120.0
+) -> list[dict[str, Any]]:
+    """The flat list of runs: every scenario x seed x method, plus one ``crlb`` run per
+    (scenario without its outliers, seed). The first 3-drone 3 ns clean flight of seed 0
+    keeps its tracks for the example plot. Most expensive runs first (better packing).
+    """
+    n_seeds = seeds if seeds is not None else (2 if quick else 4)
+    specs: list[dict[str, Any]] = []
+    bounds: set[tuple[int, float, int]] = set()
+    for drones, sigma, outliers in scenario_grid(quick):
+        for seed in range(n_seeds):
+            for method in METHODS:
+                s = _spec(drones, sigma, outliers, duration_s, seed, method)
+                s["example"] = (drones, sigma, outliers, seed) == (3, 3.0, 0.0, 0) and (
+                    method != "rfgraph-online"
+                )
+                specs.append(s)
+            if (drones, sigma, seed) not in bounds:
+                bounds.add((drones, sigma, seed))
+                specs.append(_spec(drones, sigma, 0.0, duration_s, seed, "crlb"))
+    return sorted(specs, key=lambda s: -s["drones"] * s["duration_s"])
+
+
+# --------------------------------------------------------------------------- one run
+
+
+def _flight(spec: dict[str, Any], clean: bool = False):
+    from rfgraph.datasets import preset, simulate
+
+    sc = preset(
+        spec["preset"],
+        drones=spec["drones"],
+        tdoa_sigma_ns=spec["tdoa_sigma_ns"],
+        duration=spec["duration_s"],
+        seed=spec["seed"],
+        outlier_fraction=0.0 if clean else spec["outlier_fraction"],
+    )
+    return simulate(sc)
+
+
+def _estimate(method: str, records: list) -> Any:
+    if method == "rfgraph-batch":
+        from rfgraph.batch import smooth
+
+        return smooth(records)
+    if method == "rfgraph-online":
+        from rfgraph.online import replay
+
+        return replay(records)[0]
+    if method == "seed-two-step":
+        from rfgraph.twostep import two_step
+
+        return two_step(records)
+    raise ValueError(f"unknown method {method!r}")
+
+
+def tdoa_key(stamp: float, ids: dict[str, str]) -> tuple[float, str, str, str]:
+    """What identifies a TDOA measurement: (stamp, emitter, receiver_a, receiver_b)."""
+    return (float(stamp), ids["emitter"], ids["receiver_a"], ids["receiver_b"])
+
+
+def rejection_counts(flight, result) -> dict[str, int]:
+    """Corrupted / clean TDOA of a flight and how many of each ``result.rejected`` lists."""
+    from rfgraph.model import Tdoa
+
+    tdoas = [r for r in flight.records if isinstance(r, Tdoa)]
+    corrupted = set()
+    for late in flight.late_arrivals:
+        r = flight.records[late.index]
+        corrupted.add(tdoa_key(r.stamp, vars_of(r)))
+    rejected = {tdoa_key(m.stamp, m.ids) for m in result.rejected if m.kind == "tdoa"}
+    return {
+        "corrupted": len(corrupted),
+        "clean": len(tdoas) - len(corrupted),
+        "corrupted_rejected": len(rejected & corrupted),
+        "clean_rejected": len(rejected - corrupted),
+    }
+
+
+def vars_of(r) -> dict[str, str]:
+    """The ids of a Tdoa record as a RejectedMeasurement carries them."""
+    return {"emitter": r.emitter, "receiver_a": r.receiver_a, "receiver_b": r.receiver_b}
+
+
+def _tracks(result, flight, every_s: float = 1.0) -> dict[str, Any]:
+    """Subsampled estimated and true drone tracks and emitters, for the example plot."""
+    drones = {}
+    for name, traj in result.drones.items():
+        if traj.status != "ok" or len(traj.stamps_s) == 0:
+            continue
+        t = np.asarray(traj.stamps_s)
+        keep = np.r_[0, np.flatnonzero(np.diff(np.floor(t / every_s)) > 0) + 1]
+        drones[name] = {
+            "estimate_xy": np.asarray(traj.base_p_body_m)[keep, :2].tolist(),
+            "truth_xy": flight.position(name, t[keep])[:, :2].tolist(),
+        }
+    emitters = {
+        e: {
+            "estimate": None if est.base_p_emitter_m is None else list(est.base_p_emitter_m),
+            "truth": flight.base_p_emitter_m[e].tolist() if e in flight.base_p_emitter_m else None,
+        }
+        for e, est in result.emitters.items()
+    }
+    return {"drones": drones, "emitters": emitters}
+
+
+def run(spec: dict[str, Any]) -> dict[str, Any]:
+    """One run: simulate the spec's flight, estimate (or bound) it, measure against truth.
+
+    Returns:
+        ``{"spec", "status", "message", "time_s", ...}``; a ``crlb`` run adds
+        ``crlb_m`` {emitter: sqrt(trace CRLB), m}; a method run adds ``emitters``
+        {emitter: {"error_m", "nees"} or null when unobservable}, ``ate_m`` {drone: m} and
+        ``rejection`` (see :func:`rejection_counts`); ``example`` runs add ``tracks``.
+    """
+    from rfgraph.metrics import evaluate
+    from rfgraph.model import Truth
+
+    if spec["method"] == "crlb":
+        from rfgraph.crlb import crlb, crlb_sigma_m
+
+        flight = _flight(spec, clean=True)
+        t0 = time.perf_counter()
+        bound = crlb(list(flight.records))
+        return {
+            "spec": spec,
+            "status": "ok",
+            "message": "",
+            "time_s": time.perf_counter() - t0,
+            "crlb_m": {e: crlb_sigma_m(c) for e, c in bound.items()},
+        }
+    flight = _flight(spec)
+    truths = [r for r in flight.records if isinstance(r, Truth)]
+    records = [r for r in flight.records if not isinstance(r, Truth)]
+    t0 = time.perf_counter()
+    result = _estimate(spec["method"], records)
+    elapsed = time.perf_counter() - t0
+    ev = evaluate(result, truths)
+    emitters: dict[str, Any] = {}
+    for e in flight.emitter_ids:
+        err = ev["emitter_error_m"].get(e)
+        emitters[e] = None if err is None else {"error_m": err, "nees": ev["emitter_nees"].get(e)}
+    solver = result.solver.status
+    out = {
+        "spec": spec,
+        "status": "failed" if solver == "failed" else "ok",
+        "message": result.solver.message if solver == "failed" else "",
+        "time_s": elapsed,
+        "emitters": emitters,
+        "ate_m": {d: v for d, v in ev["ate_m"].items() if v is not None},
+        "rejection": rejection_counts(flight, result),
+    }
+    if spec.get("example"):
+        out["tracks"] = _tracks(result, flight)
+    return out
+
+
+# --------------------------------------------------------------------------- aggregation
+
+
+def _rms(values: Sequence[float]) -> float | None:
+    return float(np.sqrt(np.mean(np.square(values)))) if len(values) else None
+
+
+def _bounds(outcomes: Iterable[dict]) -> dict[tuple, dict[str, float]]:
+    """(drones, sigma, duration, seed) -> {emitter: CRLB sigma, m} from the crlb runs."""
+    out = {}
+    for o in outcomes:
+        s = o["spec"]
+        if s["method"] == "crlb" and o["status"] == "ok":
+            out[(s["drones"], s["tdoa_sigma_ns"], s["duration_s"], s["seed"])] = o["crlb_m"]
+    return out
+
+
+def _bound_key(spec: dict[str, Any]) -> tuple:
+    return (spec["drones"], spec["tdoa_sigma_ns"], spec["duration_s"], spec["seed"])
+
+
+def summarise(outcomes: Sequence[dict], bounds: dict[tuple, dict[str, float]]) -> dict[str, Any]:
+    """Aggregate figures of a set of one method's runs (see the module docstring).
+
+    Returns:
+        ``emitter_rmse_m``, ``crlb_m`` (RMS of the bound over the same emitters),
+        ``efficiency`` (RMS of error / bound), ``ate_m`` (RMS over drones and runs),
+        ``nees`` (mean emitter NEES; 3 when consistent), ``time_s`` (mean per run),
+        ``runs``, ``failed_runs``, ``located_fraction``, and the TDOA rejection fractions
+        ``corrupted_rejected`` (of corrupted TDOA; null without any) and ``clean_rejected``.
+    """
+    errors, crlbs, ratios, ates, nees_values, times = [], [], [], [], [], []
+    located = expected = failed = 0
+    rej = {"corrupted": 0, "clean": 0, "corrupted_rejected": 0, "clean_rejected": 0}
+    for o in outcomes:
+        if o["status"] == "error":
+            failed += 1
+            continue
+        failed += o["status"] == "failed"
+        times.append(o["time_s"])
+        bound = bounds.get(_bound_key(o["spec"]), {})
+        for e, fig in o["emitters"].items():
+            expected += 1
+            if fig is None:
+                continue
+            located += 1
+            errors.append(fig["error_m"])
+            if fig.get("nees") is not None:
+                nees_values.append(fig["nees"])
+            if e in bound:
+                crlbs.append(bound[e])
+                ratios.append(fig["error_m"] / bound[e])
+        ates.extend(o["ate_m"].values())
+        for k in rej:
+            rej[k] += o["rejection"][k]
+    return {
+        "emitter_rmse_m": _rms(errors),
+        "crlb_m": _rms(crlbs),
+        "efficiency": _rms(ratios),
+        "ate_m": _rms(ates),
+        "nees": float(np.mean(nees_values)) if nees_values else None,
+        "time_s": float(np.mean(times)) if times else None,
+        "runs": len(outcomes),
+        "failed_runs": failed,
+        "located_fraction": located / expected if expected else None,
+        "corrupted_rejected": (
+            rej["corrupted_rejected"] / rej["corrupted"] if rej["corrupted"] else None
+        ),
+        "clean_rejected": rej["clean_rejected"] / rej["clean"] if rej["clean"] else None,
+    }
+
+
+def _by_method(outcomes: Iterable[dict], keep) -> dict[str, list[dict]]:
+    groups: dict[str, list[dict]] = {m: [] for m in METHODS}
+    for o in outcomes:
+        m = o["spec"]["method"]
+        if m in groups and keep(o["spec"]):
+            groups[m].append(o)
+    return groups
+
+
+def aggregate(outcomes: Sequence[dict]) -> dict[str, Any]:
+    """The content of ``accuracy.json`` from every run's outcome."""
+    bounds = _bounds(outcomes)
+    clean = _by_method(outcomes, lambda s: s["outlier_fraction"] == 0.0)
+    methods = {m: summarise(runs, bounds) for m, runs in clean.items()}
+    scenarios = []
+    keys = sorted(
+        {
+            (s["drones"], s["tdoa_sigma_ns"], s["outlier_fraction"], s["duration_s"])
+            for s in (o["spec"] for o in outcomes)
+            if s["method"] in METHODS
+        }
+    )
+    for drones, sigma, outliers, duration in keys:
+
+        def same(s, k=(drones, sigma, outliers, duration)):
+            return (s["drones"], s["tdoa_sigma_ns"], s["outlier_fraction"], s["duration_s"]) == k
+
+        groups = _by_method(outcomes, same)
+        first = next(o["spec"] for o in outcomes if same(o["spec"]))
+        scenarios.append(
+            {
+                "id": scenario_id(first),
+                "drones": drones,
+                "tdoa_sigma_ns": sigma,
+                "outlier_fraction": outliers,
+                "duration_s": duration,
+                "seeds": len({o["spec"]["seed"] for o in groups[METHODS[0]]}),
+                "methods": {m: summarise(runs, bounds) for m, runs in groups.items()},
+            }
+        )
+    failures = [
+        {
+            "id": scenario_id(o["spec"]),
+            **{k: o["spec"][k] for k in ("seed", "method")},
+            "status": o["status"],
+            "message": o.get("message", ""),
+        }  # fmt: skip
+        for o in outcomes
+        if o["status"] != "ok"
+    ]
+    return {
+        "runs": len(outcomes),
+        "methods": methods,
+        "scenarios": scenarios,
+        "goals": goals(outcomes, bounds),
+        "failures": failures,
+    }
+
+
+def goals(outcomes: Sequence[dict], bounds: dict[tuple, dict[str, float]]) -> dict[str, Any]:
+    """Figures against the goals of issues 7 and 8 (value, target, met)."""
+    out: dict[str, Any] = {}
+    low = _by_method(outcomes, lambda s: s["outlier_fraction"] == 0 and s["tdoa_sigma_ns"] <= 10)
+    for method, target in (("rfgraph-batch", 1.25), ("rfgraph-online", 1.5)):
+        eff = summarise(low[method], bounds)["efficiency"]
+        out[f"{method} efficiency, sigma <= 10 ns, no outliers"] = _goal(eff, "<=", target)
+    eff = summarise(low["seed-two-step"], bounds)["efficiency"]
+    out["seed-two-step efficiency, sigma <= 10 ns, no outliers"] = _goal(eff, "report", None)
+    five = _by_method(outcomes, lambda s: s["outlier_fraction"] == 0.05)
+    for method in ("rfgraph-batch", "rfgraph-online"):
+        if not five[method]:
+            continue
+        fig = summarise(five[method], bounds)
+        name = f"{method}, 5% late arrivals"
+        out[f"{name}: efficiency vs clean CRLB"] = _goal(fig["efficiency"], "<=", 1.5)
+        out[f"{name}: corrupted TDOA rejected"] = _goal(fig["corrupted_rejected"], ">=", 0.9)
+        out[f"{name}: clean TDOA rejected"] = _goal(fig["clean_rejected"], "<", 0.02)
+    return out
+
+
+def _goal(value: float | None, op: str, target: float | None) -> dict[str, Any]:
+    if value is None or target is None:
+        met = None
+    elif op == "<=":
+        met = value <= target
+    elif op == "<":
+        met = value < target
+    else:
+        met = value >= target
+    return {"value": value, "op": op, "target": target, "met": met}
+
+
+# --------------------------------------------------------------------------- output
+
+
+def _f(value: float | None, fmt: str = ".2f") -> str:
+    return "-" if value is None or not math.isfinite(value) else format(value, fmt)
+
+
+def _pct(value: float | None) -> str:
+    return "-" if value is None else f"{100 * value:.1f}%"
+
+
+def table(summary: dict[str, Any]) -> str:
+    """The methods table, the per-scenario table and the goals, as Markdown text."""
+    lines = [
+        f"Runs: {summary['runs']} (methods: runs without outliers)",
+        "",
+        "| method | emitter RMSE m | CRLB m | efficiency | ATE m | NEES | time s | located |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for m, fig in summary["methods"].items():
+        lines.append(
+            f"| {m} | {_f(fig['emitter_rmse_m'])} | {_f(fig['crlb_m'])} | "
+            f"{_f(fig['efficiency'])} | {_f(fig['ate_m'])} | {_f(fig['nees'])} | "
+            f"{_f(fig['time_s'])} | {_pct(fig['located_fraction'])} |"
+        )
+    lines += [
+        "",
+        "| scenario | seeds | CRLB m | batch eff. | online eff. | two-step eff. "
+        "| batch corrupted rej. | batch clean rej. | online corrupted rej. | online clean rej. |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for sc in summary["scenarios"]:
+        b, o, t = (sc["methods"][m] for m in METHODS)
+        lines.append(
+            f"| {sc['id']} | {sc['seeds']} | {_f(b['crlb_m'])} | {_f(b['efficiency'])} | "
+            f"{_f(o['efficiency'])} | {_f(t['efficiency'])} | {_pct(b['corrupted_rejected'])} | "
+            f"{_pct(b['clean_rejected'])} | {_pct(o['corrupted_rejected'])} | "
+            f"{_pct(o['clean_rejected'])} |"
+        )
+    lines += ["", "| goal | value | target | met |", "|---|---|---|---|"]
+    for name, g in summary["goals"].items():
+        target = "-" if g["target"] is None else f"{g['op']} {g['target']:g}"
+        met = {True: "yes", False: "NO", None: "-"}[g["met"]]
+        lines.append(f"| {name} | {_f(g['value'], '.3f')} | {target} | {met} |")
+    if summary["failures"]:
+        lines += ["", f"{len(summary['failures'])} run(s) not ok:"]
+        lines += [
+            f"- {f['id']} seed {f['seed']} {f['method']}: {f['status']} {f['message']}"
+            for f in summary["failures"]
+        ]
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- plots
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+_STYLE = {"rfgraph-batch": "o-", "rfgraph-online": "s--", "seed-two-step": "^:"}
+
+
+def plot_error_vs_sigma(summary: dict[str, Any], path: Path) -> Path | None:
+    """Emitter RMSE per method against TDOA sigma, with the CRLB curve (clean flights)."""
+    clean = [s for s in summary["scenarios"] if s["outlier_fraction"] == 0]
+    teams = sorted(
+        {s["drones"] for s in clean if sum(c["drones"] == s["drones"] for c in clean) > 1}
+    )
+    if not teams:
+        return None
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(teams), figsize=(5 * len(teams), 4.2), squeeze=False)
+    for ax, n in zip(axes[0], teams, strict=True):
+        rows = sorted((s for s in clean if s["drones"] == n), key=lambda s: s["tdoa_sigma_ns"])
+        sigma = [s["tdoa_sigma_ns"] for s in rows]
+        for m in METHODS:
+            ax.plot(sigma, [s["methods"][m]["emitter_rmse_m"] or np.nan for s in rows],
+                    _STYLE[m], label=m)  # fmt: skip
+        bound = [s["methods"]["rfgraph-batch"]["crlb_m"] or np.nan for s in rows]
+        ax.plot(sigma, bound, "k-", lw=2, alpha=0.6, label="CRLB (RMS sqrt trace)")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("TDOA sigma [ns]")
+        ax.set_ylabel("emitter RMS 3-D error [m]")
+        ax.set_title(f"{n} drones, no outliers")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize="small")
+    return _save(fig, path)
+
+
+def plot_error_cdf(outcomes: Sequence[dict], path: Path) -> Path:
+    """CDF of the emitter errors per method (clean flights) and of the CRLB sigmas."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for m in METHODS:
+        errs = sorted(
+            fig_["error_m"]
+            for o in outcomes
+            if o["spec"]["method"] == m and o["spec"]["outlier_fraction"] == 0 and "emitters" in o
+            for fig_ in o["emitters"].values()
+            if fig_ is not None
+        )
+        if errs:
+            ax.step(errs, np.arange(1, len(errs) + 1) / len(errs), where="post", label=m)
+    bounds = sorted(v for o in outcomes if o["spec"]["method"] == "crlb" and "crlb_m" in o
+                    for v in o["crlb_m"].values())  # fmt: skip
+    if bounds:
+        ax.step(bounds, np.arange(1, len(bounds) + 1) / len(bounds), "k--", where="post",
+                alpha=0.6, label="CRLB sigma")  # fmt: skip
+    ax.set_xscale("log")
+    ax.set_xlabel("emitter 3-D error [m]")
+    ax.set_ylabel("fraction of emitters")
+    ax.set_title("Emitter errors, all clean flights")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize="small")
+    return _save(fig, path)
+
+
+def plot_example(outcomes: Sequence[dict], path: Path) -> Path | None:
+    """Top view of the example flight: truth, rfgraph-batch and seed-two-step."""
+    ex = {o["spec"]["method"]: o["tracks"] for o in outcomes if "tracks" in o}
+    if not ex:
+        return None
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 7))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    styles = {"rfgraph-batch": ("-", "x"), "seed-two-step": (":", "+")}
+    first = next(iter(ex.values()))
+    for i, (name, d) in enumerate(sorted(first["drones"].items())):
+        xy = np.asarray(d["truth_xy"])
+        ax.plot(xy[:, 0], xy[:, 1], "--", color=colours[i % 10], lw=0.8, alpha=0.7,
+                label=f"{name} truth")  # fmt: skip
+    for m, tracks in ex.items():
+        line, marker = styles.get(m, ("-.", "o"))
+        for i, (name, d) in enumerate(sorted(tracks["drones"].items())):
+            xy = np.asarray(d["estimate_xy"])
+            ax.plot(xy[:, 0], xy[:, 1], line, color=colours[i % 10], lw=1.3,
+                    label=f"{name} {m}")  # fmt: skip
+        est = [e["estimate"] for e in tracks["emitters"].values() if e["estimate"] is not None]
+        if est:
+            est = np.asarray(est)
+            ax.plot(est[:, 0], est[:, 1], marker, color="tab:red", ms=10, mew=2,
+                    label=f"emitters {m}")  # fmt: skip
+    truth = np.asarray([e["truth"] for e in first["emitters"].values() if e["truth"] is not None])
+    if len(truth):
+        ax.plot(truth[:, 0], truth[:, 1], "*", color="k", mfc="none", ms=13, label="emitter truth")
+    ax.plot(0, 0, "^", color="k", ms=9, label="base")
+    spec = next(o["spec"] for o in outcomes if "tracks" in o)
+    ax.set_title(f"Example flight {scenario_id(spec)} seed {spec['seed']} (top view)")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize="x-small", loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    return _save(fig, path)
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    fig.clf()
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path
+
+
+def plot_all(summary: dict[str, Any], outcomes: Sequence[dict], outdir: Path) -> list[Path]:
+    """Every figure into ``outdir``; returns the paths written."""
+    written = [
+        plot_error_vs_sigma(summary, outdir / "error_vs_sigma.png"),
+        plot_error_cdf(outcomes, outdir / "error_cdf.png"),
+        plot_example(outcomes, outdir / "example_flight.png"),
+    ]
+    return [p for p in written if p is not None]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Parse the command line, run the plan, write the outputs, print the table."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="a small plan (< 5 minutes)")
+    ap.add_argument("-o", "--out", type=Path, required=True, help="output directory")
+    ap.add_argument("--workers", type=int, default=default_workers(), help="processes")
+    ap.add_argument("--seeds", type=int, default=None, help="seeds per scenario")
+    ap.add_argument("--duration", type=float, default=120.0, help="flight length, s")
+    args = ap.parse_args(argv)
+    specs = plan(args.quick, args.seeds, args.duration)
+    t0 = time.perf_counter()
+    print(f"{len(specs)} runs on {args.workers} worker(s)", file=sys.stderr)
+    progress = Progress(len(specs))
+    outcomes = list(run_all(run, specs, workers=args.workers, progress=progress))
+    wall = time.perf_counter() - t0
+    outcomes.sort(key=lambda o: (scenario_id(o["spec"]), o["spec"]["seed"], o["spec"]["method"]))
+    summary = aggregate(outcomes)
+    summary["wall_s"] = wall
+    summary["workers"] = args.workers
+    summary["quick"] = args.quick
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_json(args.out / "accuracy.json", summary)
+    write_json(
+        args.out / "runs.json", [{k: v for k, v in o.items() if k != "tracks"} for o in outcomes]
+    )
+    plot_all(summary, outcomes, args.out)
+    print(table(summary))
+    print(f"\nwall time {wall:.0f} s on {args.workers} worker(s); outputs in {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
