@@ -136,6 +136,9 @@ def smooth(
     t_final = time.perf_counter()
     _solve_window(st, force=True)
     _gate(st)
+    if _replace_misplaced(st):
+        _solve_window(st, force=True)
+        _gate(st)
     timing["final_solve_s"] = time.perf_counter() - t_final
     t_cov = time.perf_counter()
     marginals = _observable_marginals(st)
@@ -224,6 +227,32 @@ def _gate(st: _State) -> None:
             return
         st.rejected = new
         _optimise(st)
+
+
+def _replace_misplaced(st: _State) -> bool:
+    """Re-place emitters the gate rejected too much of (a mirror or a local minimum would
+    otherwise reject the good measurements that could correct it). True if any was."""
+    limit = st.params.robust.replace_rejected_fraction
+    replaced = False
+    for emitter in list(st.asm.placed):
+        idx = [
+            i
+            for i, (_, m) in enumerate(st.factors)
+            if m.emitter == emitter and m.kind in GATED_KINDS
+        ]
+        if not idx or sum(i in st.rejected for i in idx) <= limit * len(idx):
+            continue
+        measurements = [st.factors[i][1] for i in idx]
+        old = st.asm.replace_emitter(emitter, measurements)
+        st.factors = [(f, m) for f, m in st.factors if m.emitter != emitter]
+        st.rejected = set()
+        if st.values.exists(old):
+            st.values.erase(old)
+        st.warnings.append(
+            f"emitter {emitter} re-placed: the gate rejected most of its measurements"
+        )
+        replaced = True
+    return replaced
 
 
 def _remove_emitter(st: _State, emitter: str, reason: str) -> None:

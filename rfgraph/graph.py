@@ -144,7 +144,8 @@ class GraphAssembler:
         self.tracks: dict[str, _Track] = {}
         self.emitter_index: dict[str, int] = {}
         self.placed: set[str] = set()
-        self.held: dict[str, list[tuple[gtsam.NonlinearFactor, Measurement]]] = {}
+        self.held: dict[str, list[Measurement]] = {}
+        self._next_emitter_index = 0
         self.warnings: Counter[str] = Counter()
         self.priors: dict[str, PosePrior] = {}
         self.emitter_priors: dict[str, list[EmitterPrior]] = {}
@@ -167,7 +168,8 @@ class GraphAssembler:
 
     def emitter_key_of(self, emitter: str) -> int:
         if emitter not in self.emitter_index:
-            self.emitter_index[emitter] = len(self.emitter_index)
+            self.emitter_index[emitter] = self._next_emitter_index
+            self._next_emitter_index += 1
             self.held.setdefault(emitter, [])
         return emitter_key(self.emitter_index[emitter])
 
@@ -192,9 +194,10 @@ class GraphAssembler:
         if isinstance(record, PosePrior):
             self.priors.setdefault(record.drone, record)
         if isinstance(record, EmitterPrior):
-            self.emitter_key_of(record.emitter)
+            key = self.emitter_key_of(record.emitter)
             self.emitter_priors.setdefault(record.emitter, []).append(record)
-            self._emit(out, *_emitter_prior_factor(self.emitter_key_of(record.emitter), record))
+            if record.emitter in self.placed:
+                out.factors.append(_emitter_prior_factor(key, record))
             return out
         status = self._attach_status(record)
         if status == "ready":
@@ -389,97 +392,81 @@ class GraphAssembler:
     def _measurement(self, r: Record) -> Assembled:
         out = Assembled()
         tol = self.params.attach.snap_tolerance_s
-        keys = [self.tracks[d].key_at(r.stamp, tol) for d in _drones(r)]
-        rb = self.params.robust
-        kernel = None if rb.kernel == "none" else rb.kernel
+        keys = tuple(self.tracks[d].key_at(r.stamp, tol) for d in _drones(r))
         if isinstance(r, Tdoa):
-            ek = self.emitter_key_of(r.emitter)
-            f = F.tdoa_factor(
-                keys[0],
-                keys[1],
-                ek,
-                r.range_difference_m,
-                r.sigma_m,
-                robust=kernel,
-                robust_k=rb.kernel_k,
-            )
-            m = Measurement(
-                "tdoa",
-                r.stamp,
-                {"emitter": r.emitter, "receiver_a": r.receiver_a, "receiver_b": r.receiver_b},
-                tuple(keys),
-                r.emitter,
-                r.range_difference_m,
-                r.sigma_m,
-            )
+            ids = {"emitter": r.emitter, "receiver_a": r.receiver_a, "receiver_b": r.receiver_b}
+            m = Measurement("tdoa", r.stamp, ids, keys, r.emitter, r.range_difference_m, r.sigma_m)
         elif isinstance(r, Range) and r.emitter is not None:
-            ek = self.emitter_key_of(r.emitter)
-            f = F.range_factor(
-                keys[0], ek, r.range_m, r.sigma_m, robust=kernel, robust_k=rb.kernel_k
-            )
-            m = Measurement(
-                "range",
-                r.stamp,
-                {"drone": r.drone, "emitter": r.emitter},
-                tuple(keys),
-                r.emitter,
-                r.range_m,
-                r.sigma_m,
-            )
+            ids = {"drone": r.drone, "emitter": r.emitter}
+            m = Measurement("range", r.stamp, ids, keys, r.emitter, r.range_m, r.sigma_m)
         elif isinstance(r, Range):
-            f = F.peer_range_factor(
-                keys[0], keys[1], r.range_m, r.sigma_m, robust=kernel, robust_k=rb.kernel_k
-            )
-            m = Measurement(
-                "peer_range",
-                r.stamp,
-                {"drone": r.drone, "peer": r.peer},
-                tuple(keys),
-                None,
-                r.range_m,
-                r.sigma_m,
-            )
+            ids = {"drone": r.drone, "peer": r.peer}
+            m = Measurement("peer_range", r.stamp, ids, keys, None, r.range_m, r.sigma_m)
         elif isinstance(r, Altitude):
-            f = F.altitude_factor(keys[0], r.altitude_m, r.sigma_m)
-            m = Measurement(
-                "altitude", r.stamp, {"drone": r.drone}, tuple(keys), None, r.altitude_m, r.sigma_m
-            )
+            ids = {"drone": r.drone}
+            m = Measurement("altitude", r.stamp, ids, keys, None, r.altitude_m, r.sigma_m)
         elif isinstance(r, PosePrior):
-            f = _pose_prior_factor(keys[0], r)
-            m = Measurement(
-                "pose_prior",
-                r.stamp,
-                {"drone": r.drone},
-                tuple(keys),
-                None,
-                0.0,
-                float(min(r.sigma_position_m)),
-            )
+            sigma = float(min(r.sigma_position_m))
+            m = Measurement("pose_prior", r.stamp, {"drone": r.drone}, keys, None, 0.0, sigma)
+            out.factors.append((_pose_prior_factor(keys[0], r), m))
+            return out
         else:  # pragma: no cover - every v1 kind is handled above
             return out
-        self._emit(out, f, m)
+        if m.emitter is not None:
+            self.emitter_key_of(m.emitter)
+            if m.emitter not in self.placed:
+                self.held[m.emitter].append(m)
+                return out
+        out.factors.append((self.factor(m), m))
         return out
 
-    def _emit(self, out: Assembled, f: gtsam.NonlinearFactor, m: Measurement) -> None:
-        if m.emitter is not None and m.emitter not in self.placed:
-            self.held[m.emitter].append((f, m))
-        else:
-            out.factors.append((f, m))
+    def factor(self, m: Measurement) -> gtsam.NonlinearFactor:
+        """The GTSAM factor of a TDOA, range, peer-range or altitude measurement (emitter
+        measurements use the emitter's current key)."""
+        rb = self.params.robust
+        kernel = None if rb.kernel == "none" else rb.kernel
+        robust = {"robust": kernel, "robust_k": rb.kernel_k}
+        k = m.pose_keys
+        if m.kind == "tdoa":
+            ek = self.emitter_key_of(m.emitter)
+            return F.tdoa_factor(k[0], k[1], ek, m.value, m.sigma_m, **robust)
+        if m.kind == "range":
+            return F.range_factor(
+                k[0], self.emitter_key_of(m.emitter), m.value, m.sigma_m, **robust
+            )
+        if m.kind == "peer_range":
+            return F.peer_range_factor(k[0], k[1], m.value, m.sigma_m, **robust)
+        if m.kind == "altitude":
+            return F.altitude_factor(k[0], m.value, m.sigma_m)
+        raise ValueError(f"no factor is built from a {m.kind!r} measurement")  # pragma: no cover
 
     # ----------------------------------------------------------------- emitters
     def place_emitter(self, emitter: str) -> list[tuple[gtsam.NonlinearFactor, Measurement]]:
-        """Mark ``emitter`` as placed (its variable now exists); release its held factors."""
+        """Mark ``emitter`` as placed (its variable now exists): the factors of its held
+        measurements and of its priors, on its current key."""
         self.placed.add(emitter)
-        released = self.held.get(emitter, [])
+        key = self.emitter_key_of(emitter)
+        released = [(self.factor(m), m) for m in self.held.get(emitter, [])]
+        released += [_emitter_prior_factor(key, r) for r in self.emitter_priors.get(emitter, [])]
         self.held[emitter] = []
         return released
+
+    def replace_emitter(self, emitter: str, measurements: list[Measurement]) -> int:
+        """Take a placed emitter back to unplaced, on a new key, holding ``measurements``
+        (re-initialisation of a misplaced emitter). Returns the retired key."""
+        old = self.emitter_key_of(emitter)
+        self.placed.discard(emitter)
+        self.emitter_index[emitter] = self._next_emitter_index
+        self._next_emitter_index += 1
+        self.held[emitter] = [m for m in measurements if m.kind in ("tdoa", "range")]
+        return old
 
     def unplaced(self) -> list[str]:
         return [e for e in self.emitter_index if e not in self.placed]
 
     def held_measurements(self, emitter: str) -> list[Measurement]:
         """The measurements of an emitter that wait for it to be placed."""
-        return [m for _, m in self.held.get(emitter, [])]
+        return list(self.held.get(emitter, []))
 
 
 def _drones(record: Record) -> tuple[str, ...]:

@@ -60,6 +60,10 @@ class OnlineParams:
     relinearize_skip: int = 10
     factorization: str = "CHOLESKY"
     """iSAM2 factorisation ("CHOLESKY" or "QR")."""
+    replace_window: int = 20
+    replace_fraction: float = 0.5
+    """An emitter whose last ``replace_window`` gated measurements were rejected at least
+    this often is re-initialised from all of its measurements."""
     max_placements_per_update: int = 1
     """Placement attempts per update (the emitter tried longest ago goes first), which
     bounds the latency an update can have."""
@@ -122,6 +126,11 @@ class OnlineEstimator:
         self._newest = -math.inf
         self._processed = -math.inf
         self._pending_graph = gtsam.NonlinearFactorGraph()
+        self._pending_owner: list[str | None] = []  # emitter of each pending factor
+        self._factor_indices: dict[str, list[int]] = {}  # emitter -> its factors in iSAM2
+        self._emitter_meas: dict[str, list[Measurement]] = {}  # every TDOA/range, kept
+        self._decisions: dict[str, list[bool]] = {}  # recent gate outcomes (True: rejected)
+        self._retired = 0
         self._pending_values = gtsam.Values()
         self._latest: dict[int, gtsam.Pose3] = {}
         self._last_key: dict[str, int] = {}
@@ -166,8 +175,13 @@ class OnlineEstimator:
         if flush:
             self.asm.finish()
         self._place_emitters(force=flush)
-        if self._pending_graph.size() or self._pending_values.size():
-            self.isam.update(self._pending_graph, self._pending_values)
+        remove = self._misplaced_factor_indices()
+        if self._pending_graph.size() or self._pending_values.size() or remove:
+            res = self.isam.update(self._pending_graph, self._pending_values, remove)
+            for owner, index in zip(self._pending_owner, res.getNewFactorsIndices(), strict=True):
+                if owner is not None:
+                    self._factor_indices.setdefault(owner, []).append(int(index))
+            self._pending_owner = []
             self._pending_graph = gtsam.NonlinearFactorGraph()
             self._pending_values = gtsam.Values()
             self._refresh_latest()
@@ -189,9 +203,57 @@ class OnlineEstimator:
             self._add_factor(f, m)
 
     def _add_factor(self, f: gtsam.NonlinearFactor, m: Measurement) -> None:
-        if m.emitter is not None and m.kind in ("tdoa", "range") and self._gate(m):
-            return
+        if m.emitter is not None and m.kind in ("tdoa", "range"):
+            self._emitter_meas.setdefault(m.emitter, []).append(m)
+            if self._gate(m):
+                return
+        self._push(f, m.emitter)
+
+    def _push(self, f: gtsam.NonlinearFactor, owner: str | None) -> None:
         self._pending_graph.push_back(f)
+        self._pending_owner.append(owner)
+
+    def _misplaced_factor_indices(self) -> list[int]:
+        """Re-initialise emitters whose new measurements keep failing the gate.
+
+        A misplaced emitter (a mirror solution, a local minimum) would otherwise reject the
+        good measurements that could correct it. Its factors are removed from iSAM2, its old
+        variable is retired under a weak prior (iSAM2 cannot delete a variable), and it is
+        placed again, on a new key, from all of its measurements.
+        """
+        o = self.online
+        remove: list[int] = []
+        for e, d in list(self._decisions.items()):
+            recent = d[-o.replace_window :]
+            if len(recent) < o.replace_window or sum(recent) < o.replace_fraction * len(recent):
+                continue
+            old_key = self.asm.emitter_key_of(e)
+            remove += self._factor_indices.pop(e, [])
+            pending = [i for i, owner in enumerate(self._pending_owner) if owner == e]
+            if pending:  # drop its not-yet-added factors too
+                g = gtsam.NonlinearFactorGraph()
+                owners = []
+                for i, owner in enumerate(self._pending_owner):
+                    if owner != e:
+                        g.push_back(self._pending_graph.at(i))
+                        owners.append(owner)
+                self._pending_graph, self._pending_owner = g, owners
+            position = self._emitter_position(e)
+            if self._pending_values.exists(old_key):
+                self._pending_values.erase(old_key)
+            else:
+                retire = gtsam.PriorFactorPoint3(
+                    old_key, position, gtsam.noiseModel.Isotropic.Sigma(3, RETIRED_SIGMA_M)
+                )
+                self._push(retire, None)
+            self.rejected = [r for r in self.rejected if r.ids.get("emitter") != e]
+            self.asm.replace_emitter(e, self._emitter_meas.get(e, []))
+            self._emitter_meas[e] = []
+            for name in (self._placed_at, self._emitter_cov, self._decisions, self._tried):
+                name.pop(e, None)
+            self._retired += 1
+            self.asm.warn(f"emitter {e} re-initialised: its measurements kept failing the gate")
+        return remove
 
     def _gate(self, m: Measurement, e: np.ndarray | None = None, position_of=None) -> bool:
         """True (and recorded) when a measurement is rejected against the estimate."""
@@ -212,10 +274,11 @@ class OnlineEstimator:
             g = g - db / nb
         innovation_sigma = np.sqrt(m.sigma_m**2 + g @ cov @ g)
         r = abs(pred - m.value) / innovation_sigma
-        if r > self.online.gate_sigmas:
+        rejected = bool(r > self.online.gate_sigmas)
+        self._decisions.setdefault(m.emitter, []).append(rejected)
+        if rejected:
             self.rejected.append(RejectedMeasurement(m.kind, m.stamp, dict(m.ids), float(r)))  # type: ignore[arg-type]
-            return True
-        return False
+        return rejected
 
     def _pose_estimate(self, key: int) -> gtsam.Pose3:
         p = self._latest.get(key)
@@ -273,8 +336,11 @@ class OnlineEstimator:
             self._emitter_cov[emitter] = pl.sigma_m**2 * np.eye(3)
             for f, m in self.asm.place_emitter(emitter):
                 gated = m.kind in ("tdoa", "range")
+                if gated:
+                    self._emitter_meas.setdefault(emitter, []).append(m)
                 if not (gated and self._gate(m, pl.position_m, self._placement_position)):
-                    self._pending_graph.push_back(f)
+                    self._push(f, emitter)
+            self._decisions[emitter] = []  # judge the placement on what comes next
             self._positions_for_placement.clear()  # the next solve will move the trajectories
 
     # ------------------------------------------------------------------ output
@@ -331,6 +397,10 @@ class OnlineEstimator:
         )
         warnings = [f"{r} (x{n})" if n > 1 else r for r, n in self.asm.warnings.items()]
         return Result(drones, emitters, solver, warnings, list(self.rejected), {})
+
+
+RETIRED_SIGMA_M = 1e4
+"""Prior that keeps a retired emitter variable determinate once its factors are removed."""
 
 
 def _thresholds(p: OnlineParams) -> gtsam.ISAM2ThresholdMap:

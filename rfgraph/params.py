@@ -77,6 +77,9 @@ class RobustParams:
     """A measurement whose whitened residual exceeds this after a solve is rejected."""
     gate_rounds: int = 3
     """Rejection / re-solve rounds at most."""
+    replace_rejected_fraction: float = 0.3
+    """An emitter with more than this fraction of its measurements rejected is placed again
+    from all of them (it is likely in a wrong minimum, not surrounded by outliers)."""
 
 
 @dataclass(frozen=True)
