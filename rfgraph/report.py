@@ -116,9 +116,10 @@ def write_emitters_csv(result: Result, path: Path) -> Path:
     return path
 
 
-def _rms_sigma(est: EmitterEstimate) -> float | None:
+def _sigma3d(est: EmitterEstimate) -> float | None:
+    """sqrt(trace P): the expected RMS of the 3-D error, comparable to the error column."""
     s = est.sigma_m
-    return None if s is None else float(np.sqrt(np.mean(np.square(s))))
+    return None if s is None else float(np.sqrt(np.sum(np.square(s))))
 
 
 def solve_time_s(result: Result) -> float | None:
@@ -309,8 +310,9 @@ def summary_table(
 ) -> str:
     """A short text table of the solve: emitters, drones, solver and time.
 
-    Per emitter: status, error (m, with truth), sigma (RMS of the per-axis sigmas, m), CRLB
-    (m, when known). Per drone: status, poses, ATE and aligned ATE (m, with truth). Then the
+    Per emitter: status, 3-D error (m, with truth), its own sigma3d = sqrt(trace P) (the
+    expected RMS of the 3-D error, m) and the bound crlb3d = sqrt(trace CRLB) (m, when
+    known): all three are on the same scale. Per drone: status, poses, ATE and aligned ATE (m, with truth). Then the
     solver status and the solve time (:func:`solve_time_s`).
     """
     ev = evaluation or {}
@@ -318,11 +320,11 @@ def summary_table(
         ev.get(k, {}) for k in ("emitter_error_m", "ate_m", "ate_aligned_m")
     )
     crlb = crlb_m or {}
-    lines = [f"{'emitter':<12} {'status':<13} {'error_m':>9} {'sigma_m':>9} {'crlb_m':>9}"]
+    lines = [f"{'emitter':<12} {'status':<13} {'error_m':>9} {'sigma3d_m':>9} {'crlb3d_m':>9}"]
     for name, est in sorted(result.emitters.items()):
         lines.append(
             f"{name:<12} {est.status:<13} {_cell(errors.get(name)):>9} "
-            f"{_cell(_rms_sigma(est)):>9} {_cell(crlb.get(name)):>9}"
+            f"{_cell(_sigma3d(est)):>9} {_cell(crlb.get(name)):>9}"
         )
     lines.append("")
     lines.append(f"{'drone':<12} {'status':<13} {'poses':>9} {'ate_m':>9} {'ate_al_m':>9}")

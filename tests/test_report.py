@@ -256,9 +256,9 @@ def test_summary_table_lists_emitters_drones_and_time() -> None:
     table = summary_table(result, ev, crlb_m={"e1": 0.8})
     lines = table.splitlines()
     e1 = next(line for line in lines if line.startswith("e1 "))
-    rms_sigma = float(np.sqrt(np.mean(np.diag(COV_E1))))
+    sigma3d = float(np.sqrt(np.sum(np.diag(COV_E1))))
     assert "ok" in e1 and f"{ev['emitter_error_m']['e1']:.3f}" in e1
-    assert f"{rms_sigma:.3f}" in e1 and "0.800" in e1
+    assert f"{sigma3d:.3f}" in e1 and "0.800" in e1
     e3 = next(line for line in lines if line.startswith("e3 "))
     assert "unobservable" in e3
     d1 = next(line for line in lines if line.startswith("d1 "))
