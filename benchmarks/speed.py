@@ -70,13 +70,20 @@ class SpeedConfig:
     """Flight length of the swarm-size curve, min."""
     online_minutes: float = 4.0
     """Flight length replayed through the online estimator, min."""
+    scaling_repeats: int = 3
+    """Child runs per batch-scaling point; the fastest counts (the machine is shared)."""
     seed: int = 1
     profile: bool = True
     """Run one extra ``rfgraph solve`` under cProfile."""
 
 
 QUICK = SpeedConfig(
-    pairs=3, window_repeats=3, minutes=(1.0, 2.0, 4.0), drones=(3, 6), online_minutes=2.0
+    pairs=3,
+    window_repeats=3,
+    minutes=(1.0, 2.0, 4.0),
+    drones=(3, 6),
+    online_minutes=2.0,
+    scaling_repeats=2,
 )
 
 GOALS = {
@@ -414,6 +421,16 @@ def run_child(kind: str, log: Path) -> dict[str, Any]:
     return out
 
 
+def _fastest_batch(log: Path, repeats: int) -> dict[str, Any]:
+    runs = [run_child("batch", log) for _ in range(max(repeats, 1))]
+    best = min(runs, key=lambda r: r["timing_s"]["wall_s"])
+    return {
+        **best,
+        "all_wall_s": [r["timing_s"]["wall_s"] for r in runs],
+        "maxrss_kib": max(r["maxrss_kib"] for r in runs),
+    }
+
+
 def batch_scaling(cfg: SpeedConfig, work: Path) -> dict[str, Any]:
     length = []
     for minutes in cfg.minutes:
@@ -424,7 +441,7 @@ def batch_scaling(cfg: SpeedConfig, work: Path) -> dict[str, Any]:
             seed=cfg.seed,
             duration=60.0 * minutes,
         )
-        length.append({"minutes": minutes, **run_child("batch", log)})
+        length.append({"minutes": minutes, **_fastest_batch(log, cfg.scaling_repeats)})
     swarm = []
     for n in cfg.drones:
         log, _ = write_log(
@@ -435,7 +452,7 @@ def batch_scaling(cfg: SpeedConfig, work: Path) -> dict[str, Any]:
             drones=n,
             duration=60.0 * cfg.swarm_minutes,
         )
-        swarm.append({"drones": n, **run_child("batch", log)})
+        swarm.append({"drones": n, **_fastest_batch(log, cfg.scaling_repeats)})
     wall = lambda pts: [p["timing_s"]["wall_s"] for p in pts]  # noqa: E731
     longest = max(length, key=lambda p: p["minutes"])
     return {
@@ -446,6 +463,7 @@ def batch_scaling(cfg: SpeedConfig, work: Path) -> dict[str, Any]:
             [p["minutes"] for p in length], [p["timing_s"]["final_solve_s"] for p in length]
         ),
         "swarm_exponent": fit_exponent([p["drones"] for p in swarm], wall(swarm)),
+        "swarm_exponent_in_records": fit_exponent([p["records"] for p in swarm], wall(swarm)),
         "peak_memory": {
             "minutes": longest["minutes"],
             "maxrss_mib": longest["maxrss_kib"] / 1024.0,
@@ -540,7 +558,10 @@ def table(res: dict[str, Any]) -> str:
             f"{p['timing_s']['final_solve_s']:>8.2f} {p['records']:>8} "
             f"{p['maxrss_kib'] / 1024:>10.0f}"
         )
-    lines.append(f"{'  exponent in swarm size':<30} {bs['swarm_exponent']:>8.2f}")
+    lines.append(
+        f"{'  exponent in swarm size':<30} {bs['swarm_exponent']:>8.2f}   "
+        f"(in records: {bs['swarm_exponent_in_records']:.2f})"
+    )
     pm = bs["peak_memory"]
     lines.append(
         f"peak memory, batch of {pm['minutes']:g} min: {pm['maxrss_mib']:.0f} MiB "
@@ -590,6 +611,8 @@ def plot(res: dict[str, Any], outdir: Path) -> list[Path]:
         a.loglog(x, fin, "^--", label="final solve")
         a.loglog(x, y[0] * x / x[0], ":", color="grey", label="linear")
         a.set(xlabel=label, ylabel="s", title=f"batch cost vs {label}")
+        a.set_xticks(x, [f"{v:g}" for v in x])
+        a.minorticks_off()
         a.legend(fontsize=8)
     fig.tight_layout()
     p1 = outdir / "speed.png"
@@ -616,6 +639,22 @@ def plot(res: dict[str, Any], outdir: Path) -> list[Path]:
     return [p1, p2]
 
 
+def git_state() -> dict[str, Any]:
+    """The commit measured and the files of the package that differ from it."""
+    root = HERE.parent
+
+    def git(*args: str) -> str:
+        try:
+            return subprocess.run(
+                ["git", *args], cwd=root, capture_output=True, text=True, check=True
+            ).stdout.strip()
+        except (OSError, subprocess.CalledProcessError):
+            return ""
+
+    dirty = git("status", "--porcelain", "--", "rfgraph", "factors", "datasets")
+    return {"commit": git("rev-parse", "--short", "HEAD"), "dirty": dirty.splitlines()}
+
+
 def run(cfg: SpeedConfig, outdir: Path) -> dict[str, Any]:
     """Run every measurement of ``cfg``; write speed.json and the plots into ``outdir``."""
     outdir.mkdir(parents=True, exist_ok=True)
@@ -625,6 +664,7 @@ def run(cfg: SpeedConfig, outdir: Path) -> dict[str, Any]:
         "goals": GOALS,
         "cpus": os.cpu_count(),
         "load_average_start": os.getloadavg(),
+        "git": git_state(),
     }
     res["range_only"] = range_only(cfg, outdir)
     res["tdoa_window"] = tdoa_window(cfg)
