@@ -388,13 +388,14 @@ def child_online(log: str, update_period_s: float = 1.0) -> dict[str, Any]:
         (r for r in open_log(log).records() if not isinstance(r, Truth)), key=lambda r: r.stamp
     )
     est = OnlineEstimator()
-    stamps = []
+    stamps, placed = [], []
     next_update = recs[0].stamp + update_period_s
     t0 = time.perf_counter()
     for r in recs:
         if r.stamp > next_update:
-            est.update()
+            now = est.update()
             stamps.append(r.stamp - recs[0].stamp)
+            placed.append(sum(s.status == "ok" for s in now.emitters.values()))
             next_update += update_period_s * math.ceil(
                 (r.stamp - next_update) / update_period_s + 1e-12
             )
@@ -404,6 +405,7 @@ def child_online(log: str, update_period_s: float = 1.0) -> dict[str, Any]:
     return {
         "stamps_s": stamps,
         "latency_ms": lat[: len(stamps)],
+        "emitters_placed": placed,
         "wall_s": wall,
         "span_s": recs[-1].stamp - recs[0].stamp,
         "emitters_ok": sum(s.status == "ok" for s in est.update(flush=True).emitters.values()),
@@ -474,7 +476,10 @@ def batch_scaling(cfg: SpeedConfig, work: Path) -> dict[str, Any]:
     }
 
 
-def online_scaling(cfg: SpeedConfig, work: Path, warmup_s: float = 20.0, bin_s: float = 10.0):
+def online_scaling(cfg: SpeedConfig, work: Path, settle_s: float = 10.0, bin_s: float = 10.0):
+    """Online latency against time into the flight. The fit starts ``settle_s`` after the
+    last emitter was placed, so that it measures growth with time, not with the number of
+    emitters in the graph."""
     log, _ = write_log(
         f"online_{cfg.online_minutes:g}min",
         work / "logs",
@@ -484,24 +489,30 @@ def online_scaling(cfg: SpeedConfig, work: Path, warmup_s: float = 20.0, bin_s: 
     )
     o = run_child("online", log)
     t, lat = np.asarray(o["stamps_s"]), np.asarray(o["latency_ms"])
-    edges = np.arange(warmup_s, t.max() + bin_s, bin_s)
+    placed = np.asarray(o["emitters_placed"])
+    all_placed = float(t[np.argmax(placed == placed.max())])
+    start = all_placed + settle_s
+    edges = np.arange(start, t.max() + bin_s, bin_s)
     centres, medians = [], []
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
         sel = (t >= lo) & (t < hi)
         if sel.any():
             centres.append(0.5 * (lo + hi))
             medians.append(float(np.median(lat[sel])))
-    q = max(len(lat) // 4, 1)
+    after = lat[t >= start]
+    q = max(after.size // 4, 1)
     return {
         **o,
+        "all_placed_s": all_placed,
         "bin_centres_s": centres,
         "bin_median_ms": medians,
         "exponent": fit_exponent(centres, medians),
-        "first_quarter_p50_ms": float(np.median(lat[:q])),
-        "last_quarter_p50_ms": float(np.median(lat[-q:])),
+        "first_quarter_p50_ms": float(np.median(after[:q])),
+        "last_quarter_p50_ms": float(np.median(after[-q:])),
         "p99_ms": float(np.percentile(lat, 99)),
         "max_ms": float(lat.max()),
-        "fit": f"median latency per {bin_s:g} s bin from {warmup_s:g} s on, log-log",
+        "fit": f"median latency per {bin_s:g} s bin from {start:.0f} s on (all emitters placed "
+        f"at {all_placed:.0f} s), log-log",
     }
 
 
@@ -570,9 +581,13 @@ def table(res: dict[str, Any]) -> str:
     lines.append("-" * 90)
     flat = abs(on["exponent"]) <= g["online_exponent_max"]
     lines.append(
-        f"online, {res['config']['online_minutes']:g} min, {len(on['latency_ms'])} updates: p50 "
-        f"first/last quarter {on['first_quarter_p50_ms']:.1f}/{on['last_quarter_p50_ms']:.1f} ms, "
-        f"p99 {on['p99_ms']:.1f} ms, max {on['max_ms']:.0f} ms"
+        f"online, {res['config']['online_minutes']:g} min, {len(on['latency_ms'])} updates, "
+        f"all emitters in by {on['all_placed_s']:.0f} s; p99 {on['p99_ms']:.1f} ms, "
+        f"max {on['max_ms']:.0f} ms"
+    )
+    lines.append(
+        f"  after that: p50 first/last quarter {on['first_quarter_p50_ms']:.1f}/"
+        f"{on['last_quarter_p50_ms']:.1f} ms"
     )
     lines.append(
         f"  latency exponent in time into the flight {on['exponent']:.2f}   goal flat "
