@@ -146,6 +146,7 @@ class GraphAssembler:
         self.placed: set[str] = set()
         self.held: dict[str, list[Measurement]] = {}
         self._next_emitter_index = 0
+        self._next_track_index = 0
         self.warnings: Counter[str] = Counter()
         self.priors: dict[str, PosePrior] = {}
         self.emitter_priors: dict[str, list[EmitterPrior]] = {}
@@ -163,7 +164,8 @@ class GraphAssembler:
     def track(self, drone: str) -> _Track:
         t = self.tracks.get(drone)
         if t is None:
-            t = self.tracks[drone] = _Track(drone, len(self.tracks))
+            t = self.tracks[drone] = _Track(drone, self._next_track_index)
+            self._next_track_index += 1
         return t
 
     def emitter_key_of(self, emitter: str) -> int:
@@ -209,8 +211,14 @@ class GraphAssembler:
     def finish(self) -> None:
         """Drop what still waits for odometry that will never come (end of the log)."""
         for r in self._waiting:
-            self.warn(f"dropped {r.SCHEMA}: stamp after the last Odometry of its drone")
+            silent = [d for d in _drones(r) if not self.tracks[d].started]
+            if silent:
+                self.warn(f"dropped {r.SCHEMA}: drone {silent[0]} has no Odometry")
+            else:
+                self.warn(f"dropped {r.SCHEMA}: stamp after the last Odometry of its drone")
         self._waiting.clear()
+        for d in [d for d, t in self.tracks.items() if not t.started]:
+            del self.tracks[d]
 
     # ----------------------------------------------------------------- odometry
     def _alignment(self, track: _Track, first: Odometry, odom_pose: gtsam.Pose3) -> gtsam.Pose3:

@@ -57,6 +57,10 @@ class OnlineParams:
     """An emitter is relinearised when it moved more than this (m). Every TDOA of an emitter
     touches it, so relinearising it costs O(flight); 1 m at hundreds of metres changes the
     linearisation by far less than the noise."""
+    lag_s: float = 45.0
+    """Fixed lag of the smoother (s): poses older than this are marginalised, which keeps
+    the cost of an update flat however long the flight; emitters are never marginalised.
+    A marginalised pose keeps the estimate it had then (the batch smoother revisits all)."""
     relinearize_skip: int = 10
     factorization: str = "CHOLESKY"
     """iSAM2 factorisation ("CHOLESKY" or "QR")."""
@@ -119,15 +123,21 @@ class OnlineEstimator:
         ip.setRelinearizeThreshold(_thresholds(self.online))
         ip.relinearizeSkip = self.online.relinearize_skip
         ip.setFactorization(self.online.factorization)
-        self.isam = gtsam.ISAM2(ip)
-        self._lin = self.isam.getLinearizationPoint()  # keep: avoids the Values copy per callback
+        self.smoother = gtsam.IncrementalFixedLagSmoother(self.online.lag_s, ip)
+        # Keep a reference to the linearisation point: callbacks then get this object, not a copy.
+        self._lin = self.smoother.getISAM2().getLinearizationPoint()
+        self._window: list[tuple[float, int]] = []  # heap of (stamp, key) of window poses
+        self._final: dict[int, gtsam.Pose3] = {}  # estimates of poses that left the window
+        self._new_stamps: dict[int, float] = {}
         self._heap: list[tuple[float, int, int, Record]] = []
         self._seq = itertools.count()
         self._newest = -math.inf
         self._processed = -math.inf
         self._pending_graph = gtsam.NonlinearFactorGraph()
-        self._pending_owner: list[str | None] = []  # emitter of each pending factor
-        self._factor_indices: dict[str, list[int]] = {}  # emitter -> its factors in iSAM2
+        # (emitter, pose keys) of each pending factor, None for factors of no emitter
+        self._pending_owner: list[tuple[str, tuple[int, ...]] | None] = []
+        # emitter -> (index in iSAM2, pose keys) of each of its factors
+        self._factor_indices: dict[str, list[tuple[int, tuple[int, ...]]]] = {}
         self._emitter_meas: dict[str, list[Measurement]] = {}  # every TDOA/range, kept
         self._decisions: dict[str, list[bool]] = {}  # recent gate outcomes (True: rejected)
         self._retired = 0
@@ -177,11 +187,17 @@ class OnlineEstimator:
         self._place_emitters(force=flush)
         remove = self._misplaced_factor_indices()
         if self._pending_graph.size() or self._pending_values.size() or remove:
-            res = self.isam.update(self._pending_graph, self._pending_values, remove)
-            for owner, index in zip(self._pending_owner, res.getNewFactorsIndices(), strict=True):
+            self._save_leaving_poses()
+            stamps = dict(self._new_stamps)
+            for e in self._placed_at:  # emitters stay in the window for good
+                stamps[self.asm.emitter_key_of(e)] = self._processed
+            self.smoother.update(self._pending_graph, self._pending_values, stamps, remove)
+            indices = self.smoother.getISAM2Result().getNewFactorsIndices()
+            for owner, index in zip(self._pending_owner, indices, strict=True):
                 if owner is not None:
-                    self._factor_indices.setdefault(owner, []).append(int(index))
+                    self._factor_indices.setdefault(owner[0], []).append((int(index), owner[1]))
             self._pending_owner = []
+            self._new_stamps = {}
             self._pending_graph = gtsam.NonlinearFactorGraph()
             self._pending_values = gtsam.Values()
             self._refresh_latest()
@@ -197,6 +213,8 @@ class OnlineEstimator:
             else:
                 init = self._pose_estimate(p.prev_key).compose(p.increment)
             self._pending_values.insert(p.key, init)
+            self._new_stamps[p.key] = p.stamp
+            heapq.heappush(self._window, (p.stamp, p.key))
             self._latest[p.key] = init
             self._last_key[p.drone] = p.key
         for f, m in out.factors:
@@ -207,11 +225,20 @@ class OnlineEstimator:
             self._emitter_meas.setdefault(m.emitter, []).append(m)
             if self._gate(m):
                 return
-        self._push(f, m.emitter)
+        self._push(f, m)
 
-    def _push(self, f: gtsam.NonlinearFactor, owner: str | None) -> None:
+    def _push(self, f: gtsam.NonlinearFactor, m: Measurement | None) -> None:
         self._pending_graph.push_back(f)
+        owner = None if m is None or m.emitter is None else (m.emitter, m.pose_keys)
         self._pending_owner.append(owner)
+
+    def _save_leaving_poses(self) -> None:
+        """Keep the estimates of the poses the next update marginalises (older than the lag):
+        they are the online answer for that part of the trajectory from then on."""
+        cut = self._processed - self.online.lag_s
+        while self._window and self._window[0][0] < cut:
+            _, key = heapq.heappop(self._window)
+            self._final[key] = self._pose_estimate(key)
 
     def _misplaced_factor_indices(self) -> list[int]:
         """Re-initialise emitters whose new measurements keep failing the gate.
@@ -228,19 +255,25 @@ class OnlineEstimator:
             if len(recent) < o.replace_window or sum(recent) < o.replace_fraction * len(recent):
                 continue
             old_key = self.asm.emitter_key_of(e)
-            remove += self._factor_indices.pop(e, [])
-            pending = [i for i, owner in enumerate(self._pending_owner) if owner == e]
+            # Factors on poses that left the window are already marginalised: not removable.
+            remove += [
+                i
+                for i, keys in self._factor_indices.pop(e, [])
+                if not any(k in self._final for k in keys)
+            ]
+            pending = [i for i, owner in enumerate(self._pending_owner) if owner and owner[0] == e]
             if pending:  # drop its not-yet-added factors too
                 g = gtsam.NonlinearFactorGraph()
                 owners = []
                 for i, owner in enumerate(self._pending_owner):
-                    if owner != e:
+                    if not owner or owner[0] != e:
                         g.push_back(self._pending_graph.at(i))
                         owners.append(owner)
                 self._pending_graph, self._pending_owner = g, owners
             position = self._emitter_position(e)
             if self._pending_values.exists(old_key):
                 self._pending_values.erase(old_key)
+                self._new_stamps.pop(old_key, None)
             else:
                 retire = gtsam.PriorFactorPoint3(
                     old_key, position, gtsam.noiseModel.Isotropic.Sigma(3, RETIRED_SIGMA_M)
@@ -286,17 +319,20 @@ class OnlineEstimator:
             return p
         if self._pending_values.exists(key):
             return self._pending_values.atPose3(key)
-        return self.isam.calculateEstimatePose3(key)
+        p = self._final.get(key)
+        if p is not None:
+            return p
+        return self.smoother.calculateEstimatePose3(key)
 
     def _emitter_position(self, emitter: str) -> np.ndarray:
         key = self.asm.emitter_key_of(emitter)
         if self._pending_values.exists(key):
             return np.asarray(self._pending_values.atPoint3(key))
-        return np.asarray(self.isam.calculateEstimatePoint3(key))
+        return np.asarray(self.smoother.calculateEstimatePoint3(key))
 
     def _refresh_latest(self) -> None:
         """Keep only each drone's newest pose cached, at its updated estimate."""
-        self._latest = {k: self.isam.calculateEstimatePose3(k) for k in self._last_key.values()}
+        self._latest = {k: self.smoother.calculateEstimatePose3(k) for k in self._last_key.values()}
 
     def _placement_position(self, key: int) -> np.ndarray:
         """A pose's position for placement, cached: per-key iSAM2 reads cost ~0.1 ms each
@@ -323,7 +359,7 @@ class OnlineEstimator:
             held = self.asm.held_measurements(emitter)
             pl = place_emitter(
                 held,
-                lambda k: np.asarray(self._pose_estimate(k).translation()),
+                self._placement_position,
                 self.asm.emitter_priors.get(emitter, []),
                 self.params.init,
                 force=force,
@@ -334,12 +370,19 @@ class OnlineEstimator:
             self._pending_values.insert(self.asm.emitter_key_of(emitter), pl.position_m)
             self._placed_at[emitter] = self._processed
             self._emitter_cov[emitter] = pl.sigma_m**2 * np.eye(3)
+            self._new_stamps[self.asm.emitter_key_of(emitter)] = self._processed
             for f, m in self.asm.place_emitter(emitter):
                 gated = m.kind in ("tdoa", "range")
                 if gated:
                     self._emitter_meas.setdefault(emitter, []).append(m)
+                if any(k in self._final for k in m.pose_keys):
+                    self.asm.warn(
+                        "measurements older than the smoother lag placed their emitter but "
+                        "were not added to the window"
+                    )
+                    continue
                 if not (gated and self._gate(m, pl.position_m, self._placement_position)):
-                    self._push(f, emitter)
+                    self._push(f, m)
             self._decisions[emitter] = []  # judge the placement on what comes next
             self._positions_for_placement.clear()  # the next solve will move the trajectories
 
@@ -358,7 +401,7 @@ class OnlineEstimator:
             key = self.asm.emitter_key_of(e)
             if fresh_cov or e not in self._emitter_cov:
                 try:
-                    self._emitter_cov[e] = np.asarray(self.isam.marginalCovariance(key))
+                    self._emitter_cov[e] = np.asarray(self.smoother.marginalCovariance(key))
                 except RuntimeError:
                     self._emitter_cov.pop(e, None)
             emitters[e] = EmitterState("ok", self._emitter_position(e), self._emitter_cov.get(e))
