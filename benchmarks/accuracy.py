@@ -91,7 +91,7 @@ def plan(
     (scenario without its outliers, seed). The first 3-drone 3 ns clean flight of seed 0
     keeps its tracks for the example plot. Most expensive runs first (better packing).
     """
-    n_seeds = seeds if seeds is not None else (2 if quick else 4)
+    n_seeds = seeds if seeds is not None else (2 if quick else 3)
     specs: list[dict[str, Any]] = []
     bounds: set[tuple[int, float, int]] = set()
     for drones, sigma, outliers in scenario_grid(quick):
@@ -595,7 +595,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="a small plan (< 5 minutes)")
     ap.add_argument("-o", "--out", type=Path, required=True, help="output directory")
     ap.add_argument("--workers", type=int, default=default_workers(), help="processes")
-    ap.add_argument("--seeds", type=int, default=None, help="seeds per scenario")
+    ap.add_argument(
+        "--seeds", type=int, default=None, help="seeds per scenario (default 2, --quick; else 3)"
+    )
     ap.add_argument("--duration", type=float, default=120.0, help="flight length, s")
     args = ap.parse_args(argv)
     specs = plan(args.quick, args.seeds, args.duration)

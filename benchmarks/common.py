@@ -67,12 +67,17 @@ class Progress:
             f"elapsed {_duration(elapsed)}, ETA {_duration(eta) if left else '0m00s'}"
         )
 
-    def update(self, failed: bool = False) -> None:
-        """Count one finished run (``failed``: it ended with an error status)."""
+    def update(self, failed: bool = False, note: str = "") -> None:
+        """Count one finished run (``failed``: it ended with an error status).
+
+        A ``note`` (e.g. the failed run and its message) is printed on its own line.
+        """
         self.done += 1
         self.failed += int(failed)
         end = "" if self._tty and self.done < self.total else "\n"
         prefix = "\r\033[K" if self._tty else ""
+        if note:
+            self.stream.write(f"{prefix}{note}\n")
         self.stream.write(f"{prefix}{self.line()}{end}")
         self.stream.flush()
 
@@ -92,6 +97,13 @@ def guarded(fn: Callable[[Spec], Outcome], spec: Spec) -> Outcome:
             "message": message,
             "time_s": time.perf_counter() - t0,
         }
+
+
+def _note(out: Outcome) -> str:
+    if out.get("status") != "error":
+        return ""
+    spec = out.get("spec", {})
+    return f"error in {spec}: {out.get('message', '')}"
 
 
 def run_all(
@@ -118,7 +130,7 @@ def run_all(
         for spec in specs:
             out = guarded(fn, spec)
             if progress:
-                progress.update(out.get("status") == "error")
+                progress.update(out.get("status") == "error", _note(out))
             yield out
         return
     # spawn: workers start clean (no forked GTSAM/TBB threads); sys.path is passed along.
@@ -134,7 +146,7 @@ def run_all(
                 except Exception as exc:  # noqa: BLE001 - a worker crashed
                     out = {"spec": spec, "status": "error", "message": f"worker: {exc!r}"}
                 if progress:
-                    progress.update(out.get("status") == "error")
+                    progress.update(out.get("status") == "error", _note(out))
                 yield out
 
 
