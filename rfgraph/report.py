@@ -312,8 +312,8 @@ def summary_table(
 
     Per emitter: status, 3-D error (m, with truth), its own sigma3d = sqrt(trace P) (the
     expected RMS of the 3-D error, m) and the bound crlb3d = sqrt(trace CRLB) (m, when
-    known): all three are on the same scale. Per drone: status, poses, ATE and aligned ATE (m, with truth). Then the
-    solver status and the solve time (:func:`solve_time_s`).
+    known): all three are on the same scale. Per drone: status, poses, ATE and aligned ATE
+    (m, with truth). Then the solver status and the solve time (:func:`solve_time_s`).
     """
     ev = evaluation or {}
     errors, ate, ate_aligned = (
