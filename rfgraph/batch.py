@@ -27,13 +27,14 @@ import numpy as np
 
 from rfgraph.errors import EstimationError
 from rfgraph.graph import (
+    Assembled,
     GraphAssembler,
     Measurement,
     drone_index_of,
     is_emitter_key,
 )
 from rfgraph.init import place_emitter
-from rfgraph.model import PosePrior, Record, Truth
+from rfgraph.model import Odometry, PosePrior, Record, Truth
 from rfgraph.params import SmootherParams
 from rfgraph.results import (
     DroneTrajectory,
@@ -63,15 +64,15 @@ class _State:
     dropped_drones: dict[str, str] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     last_outcome: SolveOutcome | None = None
-    placed_at: dict[str, float] = field(default_factory=dict)
 
-    def take(self, assembled) -> None:
-        for np_ in assembled.poses:
-            if np_.prev_key is None:
-                init = np_.increment
+    def take(self, assembled: Assembled) -> None:
+        """Add new poses (dead-reckoned from the current estimate) and factors."""
+        for new in assembled.poses:
+            if new.prev_key is None:
+                init = new.increment
             else:
-                init = self.values.atPose3(np_.prev_key).compose(np_.increment)
-            self.values.insert(np_.key, init)
+                init = self.values.atPose3(new.prev_key).compose(new.increment)
+            self.values.insert(new.key, init)
         self.factors.extend(assembled.factors)
 
     def graph(self) -> gtsam.NonlinearFactorGraph:
@@ -86,10 +87,10 @@ class _State:
 
 
 def _records(log) -> list[Record]:
+    """A FlightLog's records (already in stamp order), or any iterable of records, sorted."""
     if hasattr(log, "records"):
         return list(log.records())
-    recs = sorted(log, key=lambda r: r.stamp)
-    return recs
+    return sorted(log, key=lambda r: r.stamp)
 
 
 def smooth(
@@ -114,7 +115,7 @@ def smooth(
     t_start = time.perf_counter()
     p = params or SmootherParams()
     records = [r for r in _records(log) if not isinstance(r, Truth)]
-    odometry_stamps = [r.stamp for r in records if r.SCHEMA == "rfgraph.Odometry"]
+    odometry_stamps = [r.stamp for r in records if isinstance(r, Odometry)]
     if not odometry_stamps:
         raise EstimationError("the log has no rfgraph.Odometry messages: nothing to smooth")
     asm = GraphAssembler(p)
@@ -156,10 +157,8 @@ def _solve_window(st: _State, *, force: bool) -> None:
     for emitter in st.asm.unplaced():
         if emitter in st.dropped_emitters:
             continue
-        held = st.asm.held_measurements(emitter)
-        keys_ok = [m for m in held if all(st.values.exists(k) for k in m.pose_keys)]
         pl = place_emitter(
-            keys_ok,
+            st.asm.held_measurements(emitter),
             st.position_of,
             st.asm.emitter_priors.get(emitter, []),
             st.params.init,

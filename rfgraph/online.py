@@ -51,7 +51,7 @@ class OnlineParams:
     root of its predicted variance: the measurement's plus the emitter's, projected) exceeds
     this many sigmas is rejected. Held measurements are gated the same way when their
     emitter is placed."""
-    pose_relinearize_threshold: tuple[float, float] = (0.01, 0.1)
+    pose_relinearize_threshold: tuple[float, float] = (0.05, 1.0)
     """A pose is relinearised when its update exceeds (rotation rad, translation m)."""
     emitter_relinearize_threshold_m: float = 1.0
     """An emitter is relinearised when it moved more than this (m). Every TDOA of an emitter
@@ -61,6 +61,8 @@ class OnlineParams:
     """Fixed lag of the smoother (s): poses older than this are marginalised, which keeps
     the cost of an update flat however long the flight; emitters are never marginalised.
     A marginalised pose keeps the estimate it had then (the batch smoother revisits all)."""
+    marginalise_every_s: float = 10.0
+    """Poses leave the window in chunks of this many seconds of flight (s)."""
     relinearize_skip: int = 10
     factorization: str = "CHOLESKY"
     """iSAM2 factorisation ("CHOLESKY" or "QR")."""
@@ -213,8 +215,12 @@ class OnlineEstimator:
             else:
                 init = self._pose_estimate(p.prev_key).compose(p.increment)
             self._pending_values.insert(p.key, init)
-            self._new_stamps[p.key] = p.stamp
-            heapq.heappush(self._window, (p.stamp, p.key))
+            # Poses are marginalised in chunks of marginalise_every_s: one costly update per
+            # chunk instead of a costly update every time.
+            step = self.online.marginalise_every_s
+            chunk = math.floor(p.stamp / step) * step if step > 0 else p.stamp
+            self._new_stamps[p.key] = chunk
+            heapq.heappush(self._window, (chunk, p.key))
             self._latest[p.key] = init
             self._last_key[p.drone] = p.key
         for f, m in out.factors:
@@ -345,11 +351,15 @@ class OnlineEstimator:
         return p
 
     def _place_emitters(self, *, force: bool) -> None:
+        ip = self.params.init
         due = [
             e
             for e in self.asm.unplaced()
             if force
-            or self._processed - self._tried.get(e, -math.inf) >= self.online.place_interval_s
+            or (
+                self._processed - self._tried.get(e, -math.inf) >= self.online.place_interval_s
+                and _enough_to_try(self.asm.held.get(e, []), ip)
+            )
         ]
         due.sort(key=lambda e: self._tried.get(e, -math.inf))
         if not force:
@@ -440,6 +450,13 @@ class OnlineEstimator:
         )
         warnings = [f"{r} (x{n})" if n > 1 else r for r, n in self.asm.warnings.items()]
         return Result(drones, emitters, solver, warnings, list(self.rejected), {})
+
+
+def _enough_to_try(held: list[Measurement], p) -> bool:
+    """Whether an emitter has enough measurements to be worth a placement attempt (so an
+    emitter heard a few times does not take the attempts the others need)."""
+    n_tdoa = sum(m.kind == "tdoa" for m in held)
+    return n_tdoa >= p.min_tdoa or len(held) - n_tdoa >= p.min_ranges
 
 
 RETIRED_SIGMA_M = 1e4

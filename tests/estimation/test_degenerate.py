@@ -71,7 +71,8 @@ def test_duplicate_stamps_are_zero_length_increments(method):
     reference = cached_run(method, "default", **SHORT)
     assert len(result.drones["d0"].stamps_s) == 2 * len(reference.drones["d0"].stamps_s)
     for e, est in reference.emitters.items():
-        assert np.linalg.norm(result.emitters[e].base_p_emitter_m - est.base_p_emitter_m) < 0.5
+        tol = 0.5 if method == "batch" else 0.5 * float(np.sqrt(np.trace(est.covariance_m2)))
+        assert np.linalg.norm(result.emitters[e].base_p_emitter_m - est.base_p_emitter_m) < tol
 
 
 def test_peer_range_to_a_drone_without_odometry_is_dropped():

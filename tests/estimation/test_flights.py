@@ -72,13 +72,21 @@ def test_batch_emitters_are_near_the_cramer_rao_bound():
 
 
 def test_online_agrees_with_batch():
+    """The fixed-lag online answer is statistically indistinguishable from the batch one: the
+    two differ by less than the batch's own sigma3d, and online errors are not much worse."""
+    fl = flight("default", **SHORT)
+    truth = emitter_truth(fl.records)
     batch = cached_run("batch", "default", **SHORT)
     online = cached_run("online", "default", **SHORT)
+    err_b, err_o = [], []
     for e, b in batch.emitters.items():
         o = online.emitters[e]
         assert o.status == b.status == "ok"
-        sigma = float(np.sqrt(np.trace(b.covariance_m2)))
-        assert np.linalg.norm(o.base_p_emitter_m - b.base_p_emitter_m) < max(0.5 * sigma, 1.0)
+        sigma3d = float(np.sqrt(np.trace(b.covariance_m2)))
+        assert np.linalg.norm(o.base_p_emitter_m - b.base_p_emitter_m) < sigma3d
+        err_b.append(np.linalg.norm(b.base_p_emitter_m - truth[e]))
+        err_o.append(np.linalg.norm(o.base_p_emitter_m - truth[e]))
+    assert np.sqrt(np.mean(np.square(err_o))) < 1.5 * np.sqrt(np.mean(np.square(err_b))) + 1.0
 
 
 def test_range_only_planar_robot_reaches_the_optimum(method):
@@ -132,7 +140,10 @@ def test_unobservable_emitter_is_reported_and_spoils_nothing(method):
     assert result.emitters["ghost"].base_p_emitter_m is None
     reference = cached_run(method, "default", **SHORT)
     for e, est in reference.emitters.items():
-        assert np.linalg.norm(result.emitters[e].base_p_emitter_m - est.base_p_emitter_m) < 0.5
+        # Batch: the same optimum. Online: the path (when what is placed) shifts a fixed-lag
+        # answer a little, so within a fraction of the emitter's own sigma3d.
+        tol = 0.5 if method == "batch" else 0.5 * float(np.sqrt(np.trace(est.covariance_m2)))
+        assert np.linalg.norm(result.emitters[e].base_p_emitter_m - est.base_p_emitter_m) < tol
 
 
 @pytest.mark.parametrize("outlier_fraction", [0.05])
