@@ -589,6 +589,23 @@ def plot_all(summary: dict[str, Any], outcomes: Sequence[dict], outdir: Path) ->
     return [p for p in written if p is not None]
 
 
+def git_state() -> dict[str, Any]:
+    """The commit and the modified tracked files of the checkout the benchmark ran from."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+
+    def git(*args: str) -> str:
+        done = subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, timeout=10)
+        return done.stdout.rstrip("\n") if done.returncode == 0 else ""
+
+    try:
+        dirty = [line[3:] for line in git("status", "--porcelain", "-uno").splitlines()]
+        return {"commit": git("rev-parse", "--short", "HEAD") or None, "modified": dirty}
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "modified": []}
+
+
 def main(argv: list[str] | None = None) -> int:
     """Parse the command line, run the plan, write the outputs, print the table."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -601,6 +618,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=120.0, help="flight length, s")
     args = ap.parse_args(argv)
     specs = plan(args.quick, args.seeds, args.duration)
+    git = git_state()
     t0 = time.perf_counter()
     print(f"{len(specs)} runs on {args.workers} worker(s)", file=sys.stderr)
     progress = Progress(len(specs))
@@ -611,6 +629,7 @@ def main(argv: list[str] | None = None) -> int:
     summary["wall_s"] = wall
     summary["workers"] = args.workers
     summary["quick"] = args.quick
+    summary["git"] = git
     args.out.mkdir(parents=True, exist_ok=True)
     write_json(args.out / "accuracy.json", summary)
     write_json(
@@ -618,7 +637,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     plot_all(summary, outcomes, args.out)
     print(table(summary))
+    modified = f", modified: {' '.join(git['modified'])}" if git["modified"] else ""
     print(f"\nwall time {wall:.0f} s on {args.workers} worker(s); outputs in {args.out}")
+    print(f"code: commit {git['commit']}{modified}")
     return 0
 
 

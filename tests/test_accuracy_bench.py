@@ -180,3 +180,9 @@ def test_outputs_from_real_runs(tiny_outcomes, tmp_path: Path) -> None:
     names = {p.name for p in written}
     assert {"error_cdf.png", "example_flight.png"} <= names  # one sigma: no sigma plot
     assert all(p.stat().st_size > 1000 for p in written)
+
+
+def test_git_state_names_the_commit() -> None:
+    state = accuracy.git_state()
+    assert set(state) == {"commit", "modified"}
+    assert all(not m.startswith(" ") and Path(m).name for m in state["modified"])
