@@ -33,7 +33,7 @@ from rfgraph.graph import (
     drone_index_of,
     is_emitter_key,
 )
-from rfgraph.init import place_emitter
+from rfgraph.init import place_emitter, worth_trying
 from rfgraph.model import Odometry, PosePrior, Record, Truth
 from rfgraph.params import SmootherParams
 from rfgraph.results import (
@@ -127,7 +127,11 @@ def smooth(
     t_build = time.perf_counter()
     for r in records:
         if r.stamp > horizon:
-            _solve_window(st, force=False)
+            # A window is solved only while some emitter waits to be placed: once all are in,
+            # the final solve starts from the last corrected window (the drift after it is
+            # pinned by the emitters), which saves half the cost on long flights.
+            if _placement_due(st):
+                _solve_window(st, force=False)
             horizon = t0 + 2.0 * (horizon - t0)
             if progress:
                 progress("solving", (r.stamp - t0) / max(t_end - t0, 1e-9))
@@ -150,6 +154,14 @@ def smooth(
     timing["wall_s"] = time.perf_counter() - t_start
     result.timing_s.update(timing)
     return result
+
+
+def _placement_due(st: _State) -> bool:
+    return any(
+        worth_trying(st.asm.held_measurements(e), st.params.init)
+        for e in st.asm.unplaced()
+        if e not in st.dropped_emitters
+    )
 
 
 def _solve_window(st: _State, *, force: bool) -> None:

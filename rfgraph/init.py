@@ -111,6 +111,13 @@ def _starts(
     return starts
 
 
+def worth_trying(held: Sequence[Measurement], params: InitParams) -> bool:
+    """Whether an emitter has enough measurements for a placement attempt (cheap: counts)."""
+    n_tdoa = sum(m.kind == "tdoa" for m in held)
+    n_range = sum(m.kind == "range" for m in held)
+    return n_tdoa >= params.min_tdoa or n_range >= params.min_ranges
+
+
 def place_emitter(
     measurements: Sequence[Measurement],
     position_of: Callable[[int], np.ndarray],

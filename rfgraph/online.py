@@ -26,7 +26,7 @@ import gtsam
 import numpy as np
 
 from rfgraph.graph import Assembled, GraphAssembler, Measurement
-from rfgraph.init import place_emitter
+from rfgraph.init import place_emitter, worth_trying
 from rfgraph.model import Odometry, PosePrior, Record, Truth
 from rfgraph.params import SmootherParams
 from rfgraph.results import (
@@ -358,7 +358,7 @@ class OnlineEstimator:
             if force
             or (
                 self._processed - self._tried.get(e, -math.inf) >= self.online.place_interval_s
-                and _enough_to_try(self.asm.held.get(e, []), ip)
+                and worth_trying(self.asm.held.get(e, []), ip)
             )
         ]
         due.sort(key=lambda e: self._tried.get(e, -math.inf))
@@ -450,13 +450,6 @@ class OnlineEstimator:
         )
         warnings = [f"{r} (x{n})" if n > 1 else r for r, n in self.asm.warnings.items()]
         return Result(drones, emitters, solver, warnings, list(self.rejected), {})
-
-
-def _enough_to_try(held: list[Measurement], p) -> bool:
-    """Whether an emitter has enough measurements to be worth a placement attempt (so an
-    emitter heard a few times does not take the attempts the others need)."""
-    n_tdoa = sum(m.kind == "tdoa" for m in held)
-    return n_tdoa >= p.min_tdoa or len(held) - n_tdoa >= p.min_ranges
 
 
 RETIRED_SIGMA_M = 1e4
