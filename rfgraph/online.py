@@ -66,6 +66,9 @@ class OnlineParams:
     relinearize_skip: int = 10
     factorization: str = "CHOLESKY"
     """iSAM2 factorisation ("CHOLESKY" or "QR")."""
+    iterations_after_placement: int = 3
+    """Extra iSAM2 iterations right after an emitter is placed (one step per update is not
+    enough to pull a fresh placement tens of metres to its place)."""
     replace_window: int = 20
     replace_fraction: float = 0.5
     """An emitter whose last ``replace_window`` gated measurements were rejected at least
@@ -193,11 +196,17 @@ class OnlineEstimator:
             stamps = dict(self._new_stamps)
             for e in self._placed_at:  # emitters stay in the window for good
                 stamps[self.asm.emitter_key_of(e)] = self._processed
+            placed_now = any(
+                self.asm.emitter_key_of(e) in self._new_stamps for e in self._placed_at
+            )
             self.smoother.update(self._pending_graph, self._pending_values, stamps, remove)
             indices = self.smoother.getISAM2Result().getNewFactorsIndices()
             for owner, index in zip(self._pending_owner, indices, strict=True):
                 if owner is not None:
                     self._factor_indices.setdefault(owner[0], []).append((int(index), owner[1]))
+            if placed_now:  # a new emitter moves a lot: iterate to convergence now
+                for _ in range(self.online.iterations_after_placement):
+                    self.smoother.update()
             self._pending_owner = []
             self._new_stamps = {}
             self._pending_graph = gtsam.NonlinearFactorGraph()
