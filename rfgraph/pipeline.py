@@ -41,6 +41,10 @@ def solve_log(
     truths = [r for r in records if isinstance(r, Truth)]
     crlb_m = _crlb_m(records, params) if truths else None
     evaluation = None
+    if truths:
+        from rfgraph.metrics import evaluate
+
+        evaluation = evaluate(result, truths)
     paths = write_outputs(
         result,
         Path(outdir),
@@ -49,11 +53,8 @@ def solve_log(
         crlb_m=crlb_m,
         extra=extra,
         log_warnings=list(log.warnings),
+        evaluation=evaluation,
     )
-    if truths:
-        from rfgraph.metrics import evaluate
-
-        evaluation = evaluate(result, truths)
     table = summary_table(result, evaluation, crlb_m)
     return {"result": result, "paths": paths, "table": table, "crlb_m": crlb_m}
 

@@ -243,6 +243,7 @@ def write_outputs(
     crlb_m: Mapping[str, float] | None = None,
     extra: Mapping[str, Any] | None = None,
     log_warnings: Iterable[str] | None = None,
+    evaluation: Mapping[str, Any] | None = None,
 ) -> dict[str, Path]:
     """Write every output of a solve into ``outdir`` (created if needed).
 
@@ -254,6 +255,8 @@ def write_outputs(
         crlb_m: {emitter: RMS CRLB position sigma, m}, stored per emitter.
         extra: more top-level keys of report.json (e.g. ``online``).
         log_warnings: warnings of the log reader, appended to the result's.
+        evaluation: :func:`rfgraph.metrics.evaluate` of ``result`` against ``truths``, if
+            the caller has it already (computed here otherwise).
 
     Returns:
         {file name: path} of every file written (``trajectories.csv``,
@@ -280,9 +283,9 @@ def write_outputs(
     add(write_emitters_csv(result, out / "emitters.csv"))
     add(write_foxglove_mcap(result, out / "estimate.mcap", truths=truth_list))
     add(plot_top_view(result, out / "top_view.png", truths=truth_list))
-    evaluation = None
     if truth_list is not None:
-        evaluation = evaluate(result, truth_list)
+        if evaluation is None:
+            evaluation = evaluate(result, truth_list)
         add(plot_errors_over_time(result, truth_list, out / "errors_over_time.png"))
     report = build_report(
         result,

@@ -1,0 +1,85 @@
+"""What only the online path has: a reorder window, and emitters that appear mid-flight."""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+from scenes import cached_run, flight
+
+from rfgraph.model import Tdoa, Truth
+from rfgraph.online import OnlineEstimator
+
+SHORT = {"duration": 60.0, "seed": 11}
+
+
+def _feed(records, est: OnlineEstimator, period_s: float = 1.0):
+    """Feed records in the given order, updating every period_s of newest stamp."""
+    estimates = []
+    next_update = None
+    for r in records:
+        est.add(r)
+        if next_update is None:
+            next_update = r.stamp + period_s
+        if r.stamp > next_update:
+            estimates.append(est.update())
+            next_update += period_s
+    estimates.append(est.update(flush=True))
+    return estimates
+
+
+def test_out_of_order_records_inside_the_window_change_nothing():
+    records = sorted(flight("default", **SHORT).records, key=lambda r: r.stamp)
+    shuffled = list(records)
+    rng = random.Random(3)
+    # Swap neighbours up to 0.2 s apart: well inside the 0.5 s reorder window.
+    for i in range(0, len(shuffled) - 1, 2):
+        if shuffled[i + 1].stamp - shuffled[i].stamp < 0.2 and rng.random() < 0.5:
+            shuffled[i], shuffled[i + 1] = shuffled[i + 1], shuffled[i]
+    assert shuffled != records
+    est = OnlineEstimator()
+    final = _feed(shuffled, est)[-1]
+    reference = cached_run("online", "default", **SHORT)
+    assert not any("reorder window" in w for w in est.result().warnings)
+    for e, ref in reference.emitters.items():
+        assert final.emitters[e].status == "ok"
+        tol = 0.5 * float(np.sqrt(np.trace(ref.covariance_m2)))
+        assert np.linalg.norm(final.emitters[e].position - ref.base_p_emitter_m) < tol
+
+
+def test_a_record_later_than_the_window_is_dropped_and_counted():
+    records = sorted(flight("default", **SHORT).records, key=lambda r: r.stamp)
+    late = next(r for r in records if isinstance(r, Tdoa) and r.stamp > 5.0)
+    est = OnlineEstimator()
+    for r in records:
+        if r is not late:
+            est.add(r)
+        if r.stamp > 20.0:
+            break
+    est.update()
+    est.add(late)  # 15 s late: far outside the reorder window
+    assert any("reorder window" in w for w in est.result().warnings)
+
+
+def test_an_emitter_that_becomes_observable_late():
+    records = sorted(flight("default", **SHORT).records, key=lambda r: r.stamp)
+    # e3 is only heard from 30 s on.
+    records = [
+        r for r in records if not (isinstance(r, Tdoa) and r.emitter == "e3" and r.stamp < 30)
+    ]
+    truth = next(
+        np.asarray(r.base_p_m) for r in records if isinstance(r, Truth) and r.emitter == "e3"
+    )
+    est = OnlineEstimator()
+    estimates = _feed(records, est)
+    early = [x for x in estimates if 15.0 < x.stamp < 30.0]
+    assert early and all(
+        x.emitters.get("e3") is None or x.emitters["e3"].status == "unobservable" for x in early
+    )
+    assert all(x.emitters["e3"].position is None for x in early if "e3" in x.emitters)
+    final = estimates[-1].emitters["e3"]
+    assert final.status == "ok"
+    err = np.linalg.norm(final.position - truth)
+    assert err**2 < 16.27 * np.max(np.linalg.eigvalsh(final.covariance))  # within its covariance
+    stamps, poses = est.trajectory("d0")
+    assert len(stamps) == len(poses) > 500
