@@ -61,11 +61,18 @@ class OnlineParams:
     """Fixed lag of the smoother (s): poses older than this are marginalised, which keeps
     the cost of an update flat however long the flight; emitters are never marginalised.
     A marginalised pose keeps the estimate it had then (the batch smoother revisits all)."""
+    settle_s: float = 60.0
+    max_hold_s: float = 120.0
+    """While an emitter is unsettled the lag grows (up to lag_s + max_hold_s); see
+    OnlineEstimator._effective_lag."""
     marginalise_every_s: float = 10.0
     """Poses leave the window in chunks of this many seconds of flight (s)."""
     relinearize_skip: int = 10
     factorization: str = "CHOLESKY"
     """iSAM2 factorisation ("CHOLESKY" or "QR")."""
+    confirm_sigmas: float = 1.0
+    """Two consecutive placement attempts must agree within this many sigmas (of the
+    placement fit) before an emitter enters the graph."""
     iterations_after_placement: int = 3
     """Extra iSAM2 iterations right after an emitter is placed (one step per update is not
     enough to pull a fresh placement tens of metres to its place)."""
@@ -154,6 +161,8 @@ class OnlineEstimator:
         self._emitter_cov: dict[str, np.ndarray] = {}
         self._reasons: dict[str, str] = {}
         self._positions_for_placement: dict[int, np.ndarray] = {}
+        self._candidates: dict[str, tuple[np.ndarray, float]] = {}
+        self._lag = self.online.lag_s
         self.rejected: list[RejectedMeasurement] = []
         self._late = 0
         self.counters = _Counters()
@@ -192,6 +201,8 @@ class OnlineEstimator:
         self._place_emitters(force=flush)
         remove = self._misplaced_factor_indices()
         if self._pending_graph.size() or self._pending_values.size() or remove:
+            self._lag = self._effective_lag()
+            self.smoother.setSmootherLag(self._lag)
             self._save_leaving_poses()
             stamps = dict(self._new_stamps)
             for e in self._placed_at:  # emitters stay in the window for good
@@ -247,10 +258,27 @@ class OnlineEstimator:
         owner = None if m is None or m.emitter is None else (m.emitter, m.pose_keys)
         self._pending_owner.append(owner)
 
+    def _effective_lag(self) -> float:
+        """The lag, held open (no marginalisation, up to ``max_hold_s`` more) while an
+        emitter is unsettled: placed less than ``settle_s`` ago, or waiting with enough data
+        to be placed. Marginalising the factors of an emitter that is still far from its
+        place bakes the wrong linearisation in for good; its held measurements would also
+        leave the window before they could be added."""
+        o = self.online
+        now = self._processed
+        waiting = [t for t in self._placed_at.values() if now - t < o.settle_s]
+        for e in self.asm.unplaced():
+            held = self.asm.held.get(e, [])
+            if worth_trying(held, self.params.init):
+                waiting.append(min(m.stamp for m in held))
+        if not waiting:
+            return o.lag_s
+        return min(max(o.lag_s, now - min(waiting) + o.lag_s), o.lag_s + o.max_hold_s)
+
     def _save_leaving_poses(self) -> None:
         """Keep the estimates of the poses the next update marginalises (older than the lag):
         they are the online answer for that part of the trajectory from then on."""
-        cut = self._processed - self.online.lag_s
+        cut = self._processed - self._lag
         while self._window and self._window[0][0] < cut:
             _, key = heapq.heappop(self._window)
             self._final[key] = self._pose_estimate(key)
@@ -297,7 +325,13 @@ class OnlineEstimator:
             self.rejected = [r for r in self.rejected if r.ids.get("emitter") != e]
             self.asm.replace_emitter(e, self._emitter_meas.get(e, []))
             self._emitter_meas[e] = []
-            for name in (self._placed_at, self._emitter_cov, self._decisions, self._tried):
+            for name in (
+                self._placed_at,
+                self._emitter_cov,
+                self._decisions,
+                self._tried,
+                self._candidates,
+            ):
                 name.pop(e, None)
             self._retired += 1
             self.asm.warn(f"emitter {e} re-initialised: its measurements kept failing the gate")
@@ -359,6 +393,17 @@ class OnlineEstimator:
             )
         return p
 
+    def _confirmed(self, emitter: str, position: np.ndarray, sigma: float) -> bool:
+        """Online placements are taken at the first moment the data allow, which is the
+        least reliable one: a candidate counts only when the next attempt, with more data,
+        lands within ``confirm_sigmas`` of it (a spurious minimum moves, a real one stays)."""
+        previous = self._candidates.get(emitter)
+        self._candidates[emitter] = (position, sigma)
+        if previous is None:
+            return False
+        p0, s0 = previous
+        return bool(np.linalg.norm(position - p0) <= self.online.confirm_sigmas * max(sigma, s0))
+
     def _place_emitters(self, *, force: bool) -> None:
         ip = self.params.init
         due = [
@@ -385,6 +430,9 @@ class OnlineEstimator:
             )
             if pl.position_m is None:
                 self._reasons[emitter] = pl.reason
+                continue
+            if not force and not self._confirmed(emitter, pl.position_m, pl.sigma_m):
+                self._reasons[emitter] = "placed once, waiting for a second attempt to agree"
                 continue
             self._pending_values.insert(self.asm.emitter_key_of(emitter), pl.position_m)
             self._placed_at[emitter] = self._processed
