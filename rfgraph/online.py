@@ -266,7 +266,12 @@ class OnlineEstimator:
         leave the window before they could be added."""
         o = self.online
         now = self._processed
-        waiting = [t for t in self._placed_at.values() if now - t < o.settle_s]
+        # From the first measurement of each unsettled emitter on, nothing is marginalised.
+        waiting = [
+            min((m.stamp for m in self._emitter_meas.get(e, [])), default=t)
+            for e, t in self._placed_at.items()
+            if now - t < o.settle_s
+        ]
         for e in self.asm.unplaced():
             held = self.asm.held.get(e, [])
             if worth_trying(held, self.params.init):
