@@ -151,7 +151,7 @@ class GraphAssembler:
         self.priors: dict[str, PosePrior] = {}
         self.emitter_priors: dict[str, list[EmitterPrior]] = {}
         self.gauge_drone: str | None = None
-        self._waiting: list[Record] = []
+        self._waiting: dict[str, list[Record]] = {}  # drone -> records waiting on its odometry
         self._any_prior_expected: bool | None = None
 
     # ----------------------------------------------------------------- bookkeeping
@@ -191,7 +191,7 @@ class GraphAssembler:
             return out
         if isinstance(record, Odometry):
             out.extend(self._odometry(record))
-            out.extend(self._retry_waiting())
+            out.extend(self._retry_waiting(record.drone))
             return out
         if isinstance(record, PosePrior):
             self.priors.setdefault(record.drone, record)
@@ -201,16 +201,21 @@ class GraphAssembler:
             if record.emitter in self.placed:
                 out.factors.append(_emitter_prior_factor(key, record))
             return out
-        status = self._attach_status(record)
+        self._route(record, out)
+        return out
+
+    def _route(self, record: Record, out: Assembled) -> None:
+        """Attach a measurement now, park it on the drone whose odometry it waits for, or
+        drop it (warned)."""
+        status, drone = self._attach_status(record)
         if status == "ready":
             out.extend(self._measurement(record))
         elif status == "wait":
-            self._waiting.append(record)
-        return out
+            self._waiting.setdefault(drone, []).append(record)
 
     def finish(self) -> None:
         """Drop what still waits for odometry that will never come (end of the log)."""
-        for r in self._waiting:
+        for r in (r for waiting in self._waiting.values() for r in waiting):
             silent = [d for d in _drones(r) if not self.tracks[d].started]
             if silent:
                 self.warn(f"dropped {r.SCHEMA}: drone {silent[0]} has no Odometry")
@@ -221,7 +226,7 @@ class GraphAssembler:
             del self.tracks[d]
 
     # ----------------------------------------------------------------- odometry
-    def _alignment(self, track: _Track, first: Odometry, odom_pose: gtsam.Pose3) -> gtsam.Pose3:
+    def _alignment(self, track: _Track, odom_pose: gtsam.Pose3) -> gtsam.Pose3:
         prior = self.priors.get(track.drone)
         if prior is not None:
             return pose3(prior.base_p_body_m, prior.base_q_body_xyzw).compose(odom_pose.inverse())
@@ -251,7 +256,7 @@ class GraphAssembler:
         tr = self.track(msg.drone)
         odom_pose = pose3(msg.odom_p_body_m, msg.odom_q_body_xyzw)
         if not tr.started:
-            tr.base_T_odom = self._alignment(tr, msg, odom_pose)
+            tr.base_T_odom = self._alignment(tr, odom_pose)
             key = self._new_key(tr, msg.stamp)
             out.poses.append(
                 NewPose(key, tr.drone, msg.stamp, None, tr.base_T_odom.compose(odom_pose))
@@ -345,56 +350,42 @@ class GraphAssembler:
         return key
 
     # ----------------------------------------------------------------- measurements
-    def _attach_status(self, record: Record) -> str:
-        """ "ready" when every drone has a keyframe at the stamp, "wait" for odometry to come,
-        "drop" (warned) when the stamp is outside a drone's odometry span."""
+    def _attach_status(self, record: Record) -> tuple[str, str | None]:
+        """("ready", None) when every drone has a keyframe at the stamp; ("wait", drone)
+        when the odometry of ``drone`` has not reached the stamp yet (the stamp is then
+        registered with every such drone, so each inserts a keyframe there); ("drop", None),
+        warned, when the stamp is outside a drone's odometry span."""
         tol = self.params.attach.snap_tolerance_s
-        status = "ready"
+        waiting_on: list[_Track] = []
         for drone in _drones(record):
-            tr = self.tracks.get(drone)
-            if tr is None or not tr.started:
-                if tr is None:
-                    self.track(drone)
-                tr = self.tracks[drone]
-                tr.pending_stamps.append(record.stamp)
-                status = "wait"
+            tr = self.track(drone)
+            if not tr.started:
+                waiting_on.append(tr)
                 continue
             if record.stamp < tr.key_stamps[0] - tol:
                 self.warn(f"dropped {record.SCHEMA}: stamp before the first Odometry of its drone")
-                return "drop"
+                return "drop", None
             if tr.key_at(record.stamp, tol) is not None:
                 continue
             if record.stamp < tr.last_odom_stamp:
                 self.warn(
                     f"dropped {record.SCHEMA}: arrived after its drone's trajectory moved past it"
                 )
-                return "drop"
-            tr.pending_stamps.append(record.stamp)
-            status = "wait"
-        return status
+                return "drop", None
+            waiting_on.append(tr)
+        if not waiting_on:
+            return "ready", None
+        for tr in waiting_on:
+            if record.stamp not in tr.pending_stamps[-4:]:
+                tr.pending_stamps.append(record.stamp)
+        return "wait", waiting_on[0].drone
 
-    def _retry_waiting(self) -> Assembled:
+    def _retry_waiting(self, drone: str) -> Assembled:
+        """Re-route the records that waited on ``drone``'s odometry (now advanced)."""
         out = Assembled()
-        if not self._waiting:
-            return out
-        still: list[Record] = []
-        tol = self.params.attach.snap_tolerance_s
-        for r in self._waiting:
-            ready = True
-            for d in _drones(r):
-                tr = self.tracks[d]
-                if not tr.started or tr.key_at(r.stamp, tol) is None:
-                    ready = False
-                    if tr.started and r.stamp < tr.key_stamps[0] - tol:
-                        ready = None  # before the first odometry: drop
-                        break
-            if ready is None:
-                self.warn(f"dropped {r.SCHEMA}: stamp before the first Odometry of its drone")
-            elif ready:
-                out.extend(self._measurement(r))
-            else:
-                still.append(r)
-        self._waiting = still
+        waiting = self._waiting.pop(drone, None)
+        for r in waiting or ():
+            self._route(r, out)
         return out
 
     def _measurement(self, r: Record) -> Assembled:
