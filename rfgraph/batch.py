@@ -32,6 +32,7 @@ from rfgraph.graph import (
     Measurement,
     drone_index_of,
     is_emitter_key,
+    xyzw,
 )
 from rfgraph.init import place_emitter, worth_trying
 from rfgraph.model import Odometry, PosePrior, Record, Truth
@@ -362,7 +363,7 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
             continue
         poses = [st.values.atPose3(k) for k in tr.odometry_keys]
         xyz = np.array([q.translation() for q in poses])
-        quat = np.array([_xyzw(q.rotation()) for q in poses])
+        quat = np.array([xyzw(q.rotation()) for q in poses])
         sig = None
         if marginals is not None and p.covariances:
             sig = np.array(
@@ -403,8 +404,3 @@ def _position_sigma(marginals: gtsam.Marginals, key: int, pose: gtsam.Pose3) -> 
     cov = np.asarray(marginals.marginalCovariance(key))[3:, 3:]
     R = pose.rotation().matrix()
     return np.sqrt(np.clip(np.diag(R @ cov @ R.T), 0.0, None))
-
-
-def _xyzw(rot: gtsam.Rot3) -> np.ndarray:
-    q = rot.toQuaternion()
-    return np.array([q.x(), q.y(), q.z(), q.w()])

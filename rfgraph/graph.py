@@ -37,6 +37,7 @@ from rfgraph.model import (
     Record,
     Tdoa,
     Truth,
+    drones_of,
 )
 from rfgraph.params import SmootherParams
 
@@ -65,8 +66,15 @@ def drone_index_of(key: int) -> int:
 
 
 def pose3(position: tuple[float, ...], quat_xyzw: tuple[float, ...]) -> gtsam.Pose3:
+    """A Pose3 from a position and a quaternion (qx, qy, qz, qw)."""
     qx, qy, qz, qw = quat_xyzw
     return gtsam.Pose3(gtsam.Rot3.Quaternion(qw, qx, qy, qz), np.asarray(position, dtype=float))
+
+
+def xyzw(rot: gtsam.Rot3) -> np.ndarray:
+    """The quaternion (qx, qy, qz, qw) of a rotation (the inverse of :func:`pose3`'s)."""
+    q = rot.toQuaternion()
+    return np.array([q.x(), q.y(), q.z(), q.w()])
 
 
 @dataclass(frozen=True)
@@ -216,7 +224,7 @@ class GraphAssembler:
     def finish(self) -> None:
         """Drop what still waits for odometry that will never come (end of the log)."""
         for r in (r for waiting in self._waiting.values() for r in waiting):
-            silent = [d for d in _drones(r) if not self.tracks[d].started]
+            silent = [d for d in drones_of(r) if not self.tracks[d].started]
             if silent:
                 self.warn(f"dropped {r.SCHEMA}: drone {silent[0]} has no Odometry")
             else:
@@ -357,7 +365,7 @@ class GraphAssembler:
         warned, when the stamp is outside a drone's odometry span."""
         tol = self.params.attach.snap_tolerance_s
         waiting_on: list[_Track] = []
-        for drone in _drones(record):
+        for drone in drones_of(record):
             tr = self.track(drone)
             if not tr.started:
                 waiting_on.append(tr)
@@ -391,7 +399,7 @@ class GraphAssembler:
     def _measurement(self, r: Record) -> Assembled:
         out = Assembled()
         tol = self.params.attach.snap_tolerance_s
-        keys = tuple(self.tracks[d].key_at(r.stamp, tol) for d in _drones(r))
+        keys = tuple(self.tracks[d].key_at(r.stamp, tol) for d in drones_of(r))
         if isinstance(r, Tdoa):
             ids = {"emitter": r.emitter, "receiver_a": r.receiver_a, "receiver_b": r.receiver_b}
             m = Measurement("tdoa", r.stamp, ids, keys, r.emitter, r.range_difference_m, r.sigma_m)
@@ -466,14 +474,6 @@ class GraphAssembler:
     def held_measurements(self, emitter: str) -> list[Measurement]:
         """The measurements of an emitter that wait for it to be placed."""
         return list(self.held.get(emitter, []))
-
-
-def _drones(record: Record) -> tuple[str, ...]:
-    if isinstance(record, Tdoa):
-        return (record.receiver_a, record.receiver_b)
-    if isinstance(record, Range) and record.peer is not None:
-        return (record.drone, record.peer)
-    return (record.drone,)  # type: ignore[union-attr]
 
 
 def _pose_prior_factor(key: int, r: PosePrior) -> gtsam.NonlinearFactor:

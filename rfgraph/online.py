@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from rfgraph.graph import Assembled, GraphAssembler, Measurement
+from rfgraph.graph import Assembled, GraphAssembler, Measurement, xyzw
 from rfgraph.init import place_emitter, worth_trying
 from rfgraph.model import Odometry, PosePrior, Record, Truth
 from rfgraph.params import SmootherParams
@@ -494,7 +494,7 @@ class OnlineEstimator:
                 continue
             stamps, poses = self.trajectory(d)
             xyz = np.array([p.translation() for p in poses]).reshape(-1, 3)
-            quat = np.array([_xyzw(p.rotation()) for p in poses]).reshape(-1, 4)
+            quat = np.array([xyzw(p.rotation()) for p in poses]).reshape(-1, 4)
             drones[d] = DroneTrajectory(d, "ok", stamps, xyz, quat)
         emitters = {}
         for e, s in est.emitters.items():
@@ -524,11 +524,6 @@ def _thresholds(p: OnlineParams) -> gtsam.ISAM2ThresholdMap:
     m.insert(("x", np.array([rot, rot, rot, trans, trans, trans])))
     m.insert(("l", np.full(3, p.emitter_relinearize_threshold_m)))
     return m
-
-
-def _xyzw(rot: gtsam.Rot3) -> np.ndarray:
-    q = rot.toQuaternion()
-    return np.array([q.x(), q.y(), q.z(), q.w()])
 
 
 def replay(
