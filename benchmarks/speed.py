@@ -68,7 +68,7 @@ class SpeedConfig:
     """Swarm sizes of the batch-cost curve."""
     swarm_minutes: float = 1.0
     """Flight length of the swarm-size curve, min."""
-    online_minutes: float = 4.0
+    online_minutes: float = 10.0  # issue 6: flat over a 10-minute flight
     """Flight length replayed through the online estimator, min."""
     scaling_repeats: int = 3
     """Child runs per batch-scaling point; the fastest counts (the machine is shared)."""
