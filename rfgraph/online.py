@@ -5,13 +5,17 @@ Records are added as they arrive; they may come out of order within ``reorder_wi
 processes what is due through the same :class:`~rfgraph.graph.GraphAssembler` as the batch
 smoother, places emitters that have become observable (same initialiser, from the current
 estimate of the trajectories), gates measurements against the current estimate, and runs one
-iSAM2 step.
+step of GTSAM's ``IncrementalFixedLagSmoother`` (iSAM2 underneath).
+
+Cost per update stays flat: poses older than ``lag_s`` are marginalised (in chunks of
+``marginalise_every_s``; emitters never are), and the lag is held open while an emitter is
+unsettled, so the factors of an emitter still far from its place are not marginalised at a
+wrong linearisation. A marginalised pose keeps the estimate it had when it left the window.
 
 The Values-copy trap (``shared/notes/gtsam-python.md``): iSAM2 hands Python CustomFactors a
 copy of its whole linearisation point on every callback unless Python holds a reference to
-it. We take ``getLinearizationPoint()`` once right after building ISAM2 and keep it for the
-object's life, so per-update cost stays flat. Per-update reads use the per-key
-``calculateEstimatePose3/Point3`` (not ``calculateEstimate()``, which copies everything).
+it. We take ``getLinearizationPoint()`` once right after building the smoother and keep it
+for the object's life. Per-update reads use the per-key ``calculateEstimatePose3/Point3``.
 """
 
 from __future__ import annotations
@@ -152,7 +156,6 @@ class OnlineEstimator:
         self._factor_indices: dict[str, list[tuple[int, tuple[int, ...]]]] = {}
         self._emitter_meas: dict[str, list[Measurement]] = {}  # every TDOA/range, kept
         self._decisions: dict[str, list[bool]] = {}  # recent gate outcomes (True: rejected)
-        self._retired = 0
         self._pending_values = gtsam.Values()
         self._latest: dict[int, gtsam.Pose3] = {}
         self._last_key: dict[str, int] = {}
@@ -164,7 +167,6 @@ class OnlineEstimator:
         self._candidates: dict[str, tuple[np.ndarray, float]] = {}
         self._lag = self.online.lag_s
         self.rejected: list[RejectedMeasurement] = []
-        self._late = 0
         self.counters = _Counters()
 
     # ------------------------------------------------------------------ input
@@ -338,7 +340,6 @@ class OnlineEstimator:
                 self._candidates,
             ):
                 name.pop(e, None)
-            self._retired += 1
             self.asm.warn(f"emitter {e} re-initialised: its measurements kept failing the gate")
         return remove
 
