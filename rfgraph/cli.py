@@ -96,7 +96,9 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     for name, n in sorted(summary["counts"].items()):
         print(f"  {n:>9}  {name}")
     for reason, n in summary["warnings"].items():
-        print(f"  warning: {reason}" + (f" (x{n})" if n > 1 else ""))
+        detail = next((w for w in log.warnings if w.startswith(reason + ":")), None)
+        line = detail if reason == "truncated" and detail else reason
+        print(f"  warning: {line}" + (f" (x{n})" if n > 1 else ""))
     return 0
 
 

@@ -50,7 +50,8 @@ class LogWriter:
 
     Args:
         output: a path, or a binary file object open for writing.
-        chunk_size: bytes of messages per chunk (a cut file loses at most the last chunk).
+        chunk_size: bytes of messages per chunk (a cut file loses at most the last chunk;
+            64 KiB is about 10 s of a 3-drone flight).
         compression: chunk compression, ``"zstd"``, ``"lz4"`` or ``"none"``.
     """
 
@@ -58,7 +59,7 @@ class LogWriter:
         self,
         output: str | os.PathLike[str] | IO[bytes],
         *,
-        chunk_size: int = 1024 * 1024,
+        chunk_size: int = 64 * 1024,
         compression: Literal["zstd", "lz4", "none"] = "zstd",
     ) -> None:
         if isinstance(output, str | os.PathLike):
