@@ -509,7 +509,7 @@ class OnlineEstimator:
             len(lat),
             math.nan,
             math.nan,
-            "iSAM2 incremental updates",
+            "iSAM2 fixed-lag smoother",
         )
         warnings = [f"{r} (x{n})" if n > 1 else r for r, n in self.asm.warnings.items()]
         return Result(drones, emitters, solver, warnings, list(self.rejected), {})

@@ -338,11 +338,14 @@ def summary_table(
         )
     lines.append("")
     s = result.solver
-    lines.append(
-        f"solver: {s.status} after {s.iterations} iterations "
-        f"(error {s.initial_error:.4g} -> {s.final_error:.4g}); "
-        f"solve time {_cell(solve_time_s(result), '{:.2f}')} s"
-    )
+    if math.isnan(s.initial_error):  # incremental: no single error to report
+        what = f"{s.message or s.status}, {s.iterations} updates"
+    else:
+        what = (
+            f"{s.status} after {s.iterations} iterations "
+            f"(error {s.initial_error:.4g} -> {s.final_error:.4g})"
+        )
+    lines.append(f"solver: {what}; solve time {_cell(solve_time_s(result), '{:.2f}')} s")
     if ev.get("mean_nees") is not None:
         lo, hi = ev["nees_bounds_95"]
         lines.append(f"mean emitter NEES {ev['mean_nees']:.2f} (95% bounds {lo:.2f}..{hi:.2f})")
