@@ -32,6 +32,7 @@ from mcap_ros2.decoder import DecoderFactory
 
 from rfgraph.errors import LogError, RecordError
 from rfgraph.io.codec import decoder, odometry_from_ros
+from rfgraph.io.schema import schema as schema_of
 from rfgraph.model import SCHEMA_NAMES, Odometry, Record, drones_of, emitter_of
 
 ROS2_ODOMETRY = "nav_msgs/msg/Odometry"
@@ -324,7 +325,7 @@ class _Scan:
         if channel.decode is None:
             return
         try:
-            record = channel.decode(message.data)
+            record = channel.decode(message.data, message.log_time)
         except RecordError as exc:
             self.notes.skip(channel.schema, channel.topic, message.log_time, str(exc))
             return
@@ -354,7 +355,16 @@ class _Scan:
         schema = self.schemas.get(channel.schema_id)
         name = NO_SCHEMA if schema is None else schema.name
         if name in SCHEMA_NAMES:
-            return _Channel(name, channel.topic, _json_decoder(name, channel.message_encoding))
+
+            def ignored(field: str, log_time: int, topic: str = channel.topic) -> None:
+                self.notes.add(
+                    f"ignored unknown field {field} of {name}",
+                    f"ignored unknown field {field} of {name} on {topic} at "
+                    f"{log_time * 1e-9:.3f} s (the message is kept)",
+                )
+
+            decode = _json_decoder(name, channel.message_encoding, ignored)
+            return _Channel(name, channel.topic, decode)
         if name == ROS2_ODOMETRY:
             return _Channel(name, channel.topic, self._ros_decoder(channel, schema))
         return _Channel(name, channel.topic, None)
@@ -368,7 +378,7 @@ class _Scan:
             return None
         topic = channel.topic
 
-        def from_cdr(data: bytes) -> Record:
+        def from_cdr(data: bytes, log_time: int) -> Record:
             try:
                 msg = ros_decode(data)
             except Exception as exc:  # a bad CDR blob raises anything
@@ -387,7 +397,8 @@ class _Scan:
         self.notes.add("truncated", f"truncated: {self.read} messages recovered ({where})")
 
 
-_Decoder = Callable[[bytes], Record]
+_Decoder = Callable[[bytes, int], Record]
+"""(message data, log time in ns) -> record."""
 
 
 class _Channel(NamedTuple):
@@ -396,23 +407,32 @@ class _Channel(NamedTuple):
     decode: _Decoder | None  # None: a foreign schema, counted and skipped
 
 
-def _json_decoder(name: str, message_encoding: str) -> _Decoder:
+def _json_decoder(
+    name: str, message_encoding: str, ignored: Callable[[str, int], None]
+) -> _Decoder:
+    """Decode a JSON message of schema ``name``. Fields the spec does not list are ignored
+    (a third-party logger may add e.g. ``frame_id``) and reported through ``ignored``: the
+    message is kept, and a misspelt optional field still shows up as a counted warning."""
     if message_encoding != "json":
         return _failing(f"message encoding is {message_encoding!r}, not 'json'")
     build = decoder(name)
+    known = frozenset(schema_of(name)["properties"])
 
-    def from_json(data: bytes) -> Record:
+    def from_json(data: bytes, log_time: int) -> Record:
         try:
             obj = json.loads(data)
         except ValueError as exc:  # JSONDecodeError and UnicodeDecodeError
             raise RecordError(f"not JSON ({exc})") from None
-        return build(obj)
+        record = build(obj)
+        if not known.issuperset(obj):
+            ignored(sorted(set(obj) - known)[0], log_time)
+        return record
 
     return from_json
 
 
 def _failing(reason: str) -> _Decoder:
-    def fail(data: bytes) -> Record:
+    def fail(data: bytes, log_time: int) -> Record:
         raise RecordError(reason)
 
     return fail

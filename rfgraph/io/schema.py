@@ -71,9 +71,6 @@ def _reason(name: str, exc: fastjsonschema.JsonSchemaValueException, obj: Any) -
         if exc.rule == "oneOf":
             names = [branch["required"][0] for branch in top["oneOf"]]
             return f"needs exactly one of {' or '.join(names)}"
-        if exc.rule == "additionalProperties":
-            unknown = sorted(set(obj) - set(top["properties"]))
-            return f"unknown field {unknown[0]}"
     if exc.name == "data" and exc.rule == "type":
         return "not a JSON object"
     field = exc.name.removeprefix("data").removeprefix(".")

@@ -217,7 +217,6 @@ BAD_MESSAGES = [
         "needs exactly one of emitter or peer",
     ),
     ("rfgraph.Range", rng(1.0) | {"range": "5"}, "range must be number", "range must be number"),
-    ("rfgraph.Range", rng(1.0) | {"frame": "map"}, "unknown field frame", "unknown field frame"),
     (
         "rfgraph.Odometry",
         odo(1.0) | {"orientation": [0, 0, 0, 2]},
@@ -474,3 +473,16 @@ def test_reading_speed(tmp_path):
     rate = len(log) / (time.perf_counter() - t0)
     assert len(log) == 10_000
     assert rate > 5_000, f"{rate:.0f} messages/s"
+
+
+def test_a_field_the_spec_does_not_list_is_ignored_and_counted(tmp_path):
+    """Third-party loggers add fields (frame_id, seq): the message is kept, the field is
+    reported once per message class so a misspelt optional field is still noticed."""
+    path = tmp_path / "extra.mcap"
+    write_with_bad(path, "rfgraph.Range", rng(1.0) | {"frame_id": "map"})
+    log = open_log(path)
+    ranges = [r for r in log.records() if isinstance(r, Range)]
+    assert len(ranges) == 2  # the good one and the one with the extra field
+    assert log.summary().warnings == {"ignored unknown field frame_id of rfgraph.Range": 1}
+    [line] = log.warnings
+    assert line.startswith("ignored unknown field frame_id of rfgraph.Range on /uwb at 12.300 s")

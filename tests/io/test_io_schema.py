@@ -155,7 +155,6 @@ def test_range_to_a_peer_and_truth_of_an_emitter_are_valid():
         ("rfgraph.Altitude", {"stamp": True}, "stamp must be number"),
         ("rfgraph.Altitude", {"drone": ""}, "drone must be longer than or equal to 1 characters"),
         ("rfgraph.Altitude", {"drone": 7}, "drone must be string"),
-        ("rfgraph.Altitude", {"frame_id": "map"}, "unknown field frame_id"),
         ("rfgraph.Range", {"range": -1}, "range must be bigger than or equal to 0"),
         ("rfgraph.Odometry", {"position": [0, 0]}, "position must contain at least 3 items"),
         (
