@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
+from rfgraph.errors import ConfigError
 from rfgraph.graph import Assembled, GraphAssembler, Measurement, xyzw
 from rfgraph.init import place_emitter, worth_trying
 from rfgraph.model import Odometry, PosePrior, Record, Truth
@@ -45,6 +46,15 @@ from rfgraph.results import (
 @dataclass(frozen=True)
 class OnlineParams:
     """Online-only settings; the rest comes from :class:`SmootherParams`."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.lag_s:
+            raise ConfigError(f"online lag_s must be positive, got {self.lag_s}")
+        if not 0.0 <= self.marginalise_every_s < self.lag_s:
+            raise ConfigError(
+                f"online marginalise_every_s must be in [0, lag_s = {self.lag_s}), "
+                f"got {self.marginalise_every_s}"
+            )
 
     reorder_window_s: float = 0.5
     """Records are processed once the newest stamp is this far past them (s)."""
@@ -237,6 +247,15 @@ class OnlineEstimator:
             else:
                 init = self._pose_estimate(p.prev_key).compose(p.increment)
             self._pending_values.insert(p.key, init)
+            if p.prev_key is not None and p.prev_key in self._final:
+                # The drone's odometry stalled for longer than the lag: its last pose was
+                # marginalised, so re-anchor the track where dead reckoning puts it.
+                noise = gtsam.noiseModel.Isotropic.Sigma(6, STALL_SIGMA)
+                self._push(gtsam.PriorFactorPose3(p.key, init, noise), None)
+                self.asm.warn(
+                    f"drone {p.drone}: odometry resumed after the smoother lag; re-anchored "
+                    f"with a {STALL_SIGMA:g} m / rad prior"
+                )
             # Poses are marginalised in chunks of marginalise_every_s: one costly update per
             # chunk instead of a costly update every time.
             step = self.online.marginalise_every_s
@@ -249,6 +268,9 @@ class OnlineEstimator:
             self._add_factor(f, m)
 
     def _add_factor(self, f: gtsam.NonlinearFactor, m: Measurement) -> None:
+        if any(k in self._final for k in m.pose_keys):
+            self.asm.warn(f"dropped a {m.kind} measurement: its pose left the smoother window")
+            return
         if m.emitter is not None and m.kind in ("tdoa", "range"):
             self._emitter_meas.setdefault(m.emitter, []).append(m)
             if self._gate(m):
@@ -387,7 +409,10 @@ class OnlineEstimator:
 
     def _refresh_latest(self) -> None:
         """Keep only each drone's newest pose cached, at its updated estimate."""
-        self._latest = {k: self.smoother.calculateEstimatePose3(k) for k in self._last_key.values()}
+        self._latest = {
+            k: self._final[k] if k in self._final else self.smoother.calculateEstimatePose3(k)
+            for k in self._last_key.values()
+        }
 
     def _placement_position(self, key: int) -> np.ndarray:
         """A pose's position for placement, cached: per-key iSAM2 reads cost ~0.1 ms each
@@ -514,6 +539,9 @@ class OnlineEstimator:
         warnings = [f"{r} (x{n})" if n > 1 else r for r, n in self.asm.warnings.items()]
         return Result(drones, emitters, solver, warnings, list(self.rejected), {})
 
+
+STALL_SIGMA = 1.0
+"""Sigma (m and rad) of the prior that re-anchors a drone whose odometry stalled past the lag."""
 
 RETIRED_SIGMA_M = 1e4
 """Prior that keeps a retired emitter variable determinate once its factors are removed."""

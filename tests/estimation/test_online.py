@@ -83,3 +83,22 @@ def test_an_emitter_that_becomes_observable_late():
     assert err**2 < 16.27 * np.max(np.linalg.eigvalsh(final.covariance))  # within its covariance
     stamps, poses = est.trajectory("d0")
     assert len(stamps) == len(poses) > 500
+
+
+def test_odometry_that_stalls_longer_than_the_lag_is_re_anchored():
+    from rfgraph.model import Odometry
+    from rfgraph.online import OnlineParams
+
+    records = sorted(flight("default", duration=90.0, seed=11).records, key=lambda r: r.stamp)
+    stalled = [
+        r
+        for r in records
+        if not (isinstance(r, Odometry) and r.drone == "d2" and 20.0 < r.stamp < 70.0)
+    ]
+    est = OnlineEstimator(online=OnlineParams(lag_s=30.0, max_hold_s=0.0))
+    final = _feed(stalled, est)[-1]
+    warnings = est.result().warnings
+    assert any("odometry resumed after the smoother lag" in w for w in warnings)
+    assert any("left the smoother window" in w for w in warnings)
+    assert final.poses["d2"] is not None
+    assert all(s.status == "ok" for s in final.emitters.values())
