@@ -44,7 +44,7 @@ class _Progress:
 
 
 def _load_params(path: str | None, robust: str | None):
-    from rfgraph.params import RobustParams, SmootherParams, params_from_dict
+    from rfgraph.params import SmootherParams, params_from_dict
 
     params = SmootherParams()
     if path is not None:
@@ -61,7 +61,6 @@ def _load_params(path: str | None, robust: str | None):
         params = dataclasses.replace(
             params, robust=dataclasses.replace(params.robust, kernel=robust)
         )
-        RobustParams(kernel=robust)  # validates
     return params
 
 

@@ -81,6 +81,14 @@ class RobustParams:
     """An emitter with more than this fraction of its measurements rejected is placed again
     from all of them (it is likely in a wrong minimum, not surrounded by outliers)."""
 
+    def __post_init__(self) -> None:
+        if self.kernel not in ("huber", "cauchy", "tukey", "none"):
+            raise ConfigError(
+                f"robust kernel must be huber, cauchy, tukey or none, got {self.kernel!r}"
+            )
+        if self.kernel_k is not None and not self.kernel_k > 0:
+            raise ConfigError(f"robust kernel_k must be positive, got {self.kernel_k}")
+
 
 @dataclass(frozen=True)
 class SolverParams:

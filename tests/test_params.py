@@ -1,0 +1,32 @@
+"""Parameters from plain dicts (the CLI's TOML): nesting, defaults, one-line errors."""
+
+from __future__ import annotations
+
+import pytest
+
+from rfgraph.errors import ConfigError
+from rfgraph.params import RobustParams, SmootherParams, params_from_dict
+
+
+def test_nested_tables_override_only_what_they_name():
+    p = params_from_dict(SmootherParams, {"robust": {"kernel": "cauchy"}, "covariances": False})
+    assert p.robust.kernel == "cauchy" and p.covariances is False
+    assert p.robust.gate_sigmas == RobustParams().gate_sigmas
+    assert p.solver == SmootherParams().solver
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"solver": {"max_iteration": 3}}, "unknown key 'max_iteration'"),
+        ({"covariances": 1}, "expected bool"),
+        ({"robust": {"gate_sigmas": "five"}}, "expected float"),
+        ({"robust": {"kernel": "welsch"}}, "robust kernel must be"),
+        ({"robust": {"kernel_k": -1.0}}, "kernel_k must be positive"),
+        ({"robust": "huber"}, "expected a table"),
+    ],
+)
+def test_bad_values_are_one_line_config_errors(data, message):
+    with pytest.raises(ConfigError, match=message) as err:
+        params_from_dict(SmootherParams, data, where="params.toml")
+    assert "\n" not in str(err.value)
