@@ -29,11 +29,10 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from rfgraph.errors import ConfigError
 from rfgraph.graph import Assembled, GraphAssembler, Measurement, xyzw
 from rfgraph.init import place_emitter, worth_trying
 from rfgraph.model import Odometry, PosePrior, Record, Truth
-from rfgraph.params import SmootherParams
+from rfgraph.params import OnlineParams, SmootherParams
 from rfgraph.results import (
     DroneTrajectory,
     EmitterEstimate,
@@ -41,64 +40,6 @@ from rfgraph.results import (
     Result,
     SolverReport,
 )
-
-
-@dataclass(frozen=True)
-class OnlineParams:
-    """Online-only settings; the rest comes from :class:`SmootherParams`."""
-
-    def __post_init__(self) -> None:
-        if not 0.0 < self.lag_s:
-            raise ConfigError(f"online lag_s must be positive, got {self.lag_s}")
-        if not 0.0 <= self.marginalise_every_s < self.lag_s:
-            raise ConfigError(
-                f"online marginalise_every_s must be in [0, lag_s = {self.lag_s}), "
-                f"got {self.marginalise_every_s}"
-            )
-
-    reorder_window_s: float = 0.5
-    """Records are processed once the newest stamp is this far past them (s)."""
-    place_interval_s: float = 2.0
-    """How often (stamp time, s) an unplaced emitter is tried again."""
-    gate_sigmas: float = 8.0
-    """A TDOA/range whose innovation (residual at the current estimate, over the square
-    root of its predicted variance: the measurement's plus the emitter's, projected) exceeds
-    this many sigmas is rejected. Held measurements are gated the same way when their
-    emitter is placed."""
-    pose_relinearize_threshold: tuple[float, float] = (0.05, 1.0)
-    """A pose is relinearised when its update exceeds (rotation rad, translation m)."""
-    emitter_relinearize_threshold_m: float = 1.0
-    """An emitter is relinearised when it moved more than this (m). Every TDOA of an emitter
-    touches it, so relinearising it costs O(flight); 1 m at hundreds of metres changes the
-    linearisation by far less than the noise."""
-    lag_s: float = 45.0
-    """Fixed lag of the smoother (s): poses older than this are marginalised, which keeps
-    the cost of an update flat however long the flight; emitters are never marginalised.
-    A marginalised pose keeps the estimate it had then (the batch smoother revisits all)."""
-    settle_s: float = 60.0
-    max_hold_s: float = 120.0
-    """While an emitter is unsettled the lag grows (up to lag_s + max_hold_s); see
-    OnlineEstimator._effective_lag."""
-    marginalise_every_s: float = 10.0
-    """Poses leave the window in chunks of this many seconds of flight (s)."""
-    relinearize_skip: int = 10
-    factorization: str = "CHOLESKY"
-    """iSAM2 factorisation ("CHOLESKY" or "QR")."""
-    confirm_sigmas: float = 1.0
-    """Two consecutive placement attempts must agree within this many sigmas (of the
-    placement fit) before an emitter enters the graph."""
-    iterations_after_placement: int = 3
-    """Extra iSAM2 iterations right after an emitter is placed (one step per update is not
-    enough to pull a fresh placement tens of metres to its place)."""
-    replace_window: int = 20
-    replace_fraction: float = 0.5
-    """An emitter whose last ``replace_window`` gated measurements were rejected at least
-    this often is re-initialised from all of its measurements."""
-    max_placements_per_update: int = 1
-    """Placement attempts per update (the emitter tried longest ago goes first), which
-    bounds the latency an update can have."""
-    covariance_every: int = 1
-    """Compute emitter covariances every n-th update (1: every update)."""
 
 
 @dataclass(frozen=True)
@@ -143,7 +84,7 @@ class OnlineEstimator:
 
     def __init__(self, params: SmootherParams | None = None, online: OnlineParams | None = None):
         self.params = params or SmootherParams()
-        self.online = online or OnlineParams()
+        self.online = online or self.params.online
         self.asm = GraphAssembler(self.params)
         ip = gtsam.ISAM2Params()
         ip.setRelinearizeThreshold(_thresholds(self.online))

@@ -30,3 +30,10 @@ def test_bad_values_are_one_line_config_errors(data, message):
     with pytest.raises(ConfigError, match=message) as err:
         params_from_dict(SmootherParams, data, where="params.toml")
     assert "\n" not in str(err.value)
+
+
+def test_online_settings_come_from_the_same_file():
+    p = params_from_dict(SmootherParams, {"online": {"lag_s": 60.0, "marginalise_every_s": 5.0}})
+    assert p.online.lag_s == 60.0 and p.online.marginalise_every_s == 5.0
+    with pytest.raises(ConfigError, match="marginalise_every_s"):
+        params_from_dict(SmootherParams, {"online": {"lag_s": 10.0, "marginalise_every_s": 20.0}})
