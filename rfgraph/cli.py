@@ -101,7 +101,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
-def _solve_to(log_path: Path, outdir: Path, params, online: bool, quiet: bool = False) -> dict:
+def _solve_to(log_path: Path, outdir: Path, params, online: bool) -> dict:
     from rfgraph.io import open_log
     from rfgraph.pipeline import solve_log
 

@@ -12,7 +12,7 @@ import dataclasses
 import gtsam
 import numpy as np
 
-from rfgraph.graph import GraphAssembler, pose3
+from rfgraph.graph import GraphAssembler, interpolate_pose, pose3
 from rfgraph.model import PosePrior, Record, Truth
 from rfgraph.params import RobustParams, SmootherParams
 
@@ -21,8 +21,7 @@ def _truth_pose_at(stamps: np.ndarray, poses: list[gtsam.Pose3], t: float) -> gt
     i = int(np.clip(np.searchsorted(stamps, t), 1, len(stamps) - 1))
     t0, t1 = stamps[i - 1], stamps[i]
     a = 0.0 if t1 == t0 else float(np.clip((t - t0) / (t1 - t0), 0.0, 1.0))
-    p0, p1 = poses[i - 1], poses[i]
-    return p0.compose(gtsam.Pose3.Expmap(a * gtsam.Pose3.Logmap(p0.between(p1))))
+    return interpolate_pose(poses[i - 1], poses[i], a)
 
 
 def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[str, np.ndarray]:
@@ -43,6 +42,7 @@ def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[st
             s, ps = drone_truth.setdefault(t.drone, ([], []))
             s.append(t.stamp)
             ps.append(pose3(t.base_p_m, t.base_q_xyzw))
+    stamps_of = {d: np.asarray(s) for d, (s, _) in drone_truth.items()}  # once, not per pose
     asm = GraphAssembler(p)
     asm.expect_priors([r for r in records if isinstance(r, PosePrior)])
     for e in emitter_truth:
@@ -53,8 +53,8 @@ def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[st
     for r in meas:
         out = asm.add(r)
         for np_ in out.poses:
-            s, ps = drone_truth[np_.drone]
-            values.insert(np_.key, _truth_pose_at(np.asarray(s), ps, np_.stamp))
+            truth = drone_truth[np_.drone][1]
+            values.insert(np_.key, _truth_pose_at(stamps_of[np_.drone], truth, np_.stamp))
         for f, m in out.factors:
             if m.emitter is None or m.emitter in emitter_truth:
                 graph.push_back(f)

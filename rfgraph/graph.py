@@ -71,6 +71,11 @@ def pose3(position: tuple[float, ...], quat_xyzw: tuple[float, ...]) -> gtsam.Po
     return gtsam.Pose3(gtsam.Rot3.Quaternion(qw, qx, qy, qz), np.asarray(position, dtype=float))
 
 
+def interpolate_pose(p0: gtsam.Pose3, p1: gtsam.Pose3, alpha: float) -> gtsam.Pose3:
+    """The pose a fraction ``alpha`` of the way from ``p0`` to ``p1`` at constant twist."""
+    return p0.compose(gtsam.Pose3.Expmap(alpha * gtsam.Pose3.Logmap(p0.between(p1))))
+
+
 def xyzw(rot: gtsam.Rot3) -> np.ndarray:
     """The quaternion (qx, qy, qz, qw) of a rotation (the inverse of :func:`pose3`'s)."""
     q = rot.toQuaternion()
@@ -307,16 +312,11 @@ class GraphAssembler:
         inner = sorted({s for s in tr.pending_stamps if t0 + tol < s < t1 - tol})
         tr.pending_stamps = [s for s in tr.pending_stamps if s > t1 + tol]
         sig_p, sig_r = self._increment_sigmas(msg, dt)
-        delta = gtsam.Pose3.Logmap(tr.last_odom_pose.between(odom_pose))
         out = Assembled()
         prev_pose, prev_stamp = tr.last_odom_pose, t0
         for s in [*inner, t1]:
             alpha = (s - t0) / dt
-            pose = (
-                tr.last_odom_pose.compose(gtsam.Pose3.Expmap(alpha * delta))
-                if s != t1
-                else odom_pose
-            )
+            pose = interpolate_pose(tr.last_odom_pose, odom_pose, alpha) if s != t1 else odom_pose
             frac = (s - prev_stamp) / dt
             prev_key = tr.keys[-1]
             key = self._new_key(tr, s)
@@ -383,9 +383,8 @@ class GraphAssembler:
             waiting_on.append(tr)
         if not waiting_on:
             return "ready", None
-        for tr in waiting_on:
-            if record.stamp not in tr.pending_stamps[-4:]:
-                tr.pending_stamps.append(record.stamp)
+        for tr in waiting_on:  # repeats are harmless: _advance takes the set
+            tr.pending_stamps.append(record.stamp)
         return "wait", waiting_on[0].drone
 
     def _retry_waiting(self, drone: str) -> Assembled:
