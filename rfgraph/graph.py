@@ -490,22 +490,11 @@ def _pose_prior_factor(key: int, r: PosePrior) -> gtsam.NonlinearFactor:
 
 
 def _emitter_prior_factor(key: int, r: EmitterPrior) -> tuple[gtsam.NonlinearFactor, Measurement]:
-    """Prior on an emitter's position; axes with a null sigma carry no information at all."""
-    known = [i for i, s in enumerate(r.sigma_m) if s is not None]
-    sig = np.array([r.sigma_m[i] for i in known], dtype=float)
+    """Prior on an emitter's position; axes with a null sigma carry no information at all
+    (an infinite sigma: GTSAM whitens that row to exactly zero, and the factor stays C++)."""
+    sig = np.array([math.inf if s is None else s for s in r.sigma_m], dtype=float)
     mean = np.asarray(r.base_p_emitter_m, dtype=float)
     meas = Measurement(
         "emitter_prior", r.stamp, {"emitter": r.emitter}, (), r.emitter, 0.0, float(sig.min())
     )
-    if len(known) == 3:
-        return gtsam.PriorFactorPoint3(key, mean, gtsam.noiseModel.Diagonal.Sigmas(sig)), meas
-    rows = np.eye(3)[known]
-
-    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
-        e = values.atPoint3(this.keys()[0])
-        if H is not None:
-            H[0] = rows
-        return rows @ (np.asarray(e) - mean)
-
-    noise = gtsam.noiseModel.Diagonal.Sigmas(sig)
-    return gtsam.CustomFactor(noise, [key], error), meas
+    return gtsam.PriorFactorPoint3(key, mean, gtsam.noiseModel.Diagonal.Sigmas(sig)), meas

@@ -92,7 +92,8 @@ class RobustParams:
 
 @dataclass(frozen=True)
 class SolverParams:
-    """Python-driven Levenberg-Marquardt (linear in the graph size; see solver.py)."""
+    """Levenberg-Marquardt: Python-driven when the graph has Python factors, GTSAM's C++ one
+    otherwise; same rule either way (linear in the graph size; see solver.py)."""
 
     max_iterations: int = 100
     relative_tolerance: float = 1e-7

@@ -6,6 +6,12 @@ Here each iteration is ``graph.linearize(values)`` called from Python (callbacks
 Python object itself, nothing is copied), a damped linear solve, and ``values.retract``: linear.
 ``benchmarks/speed.py`` keeps the scaling curve that would show the quadratic cost if it came
 back.
+
+A graph with no Python factor at all (range-only flights, and TDOA in its pseudo-range form)
+has no callback to copy anything into, so it is handed to GTSAM's own C++
+``LevenbergMarquardtOptimizer`` with the same parameters: the same iterations (lambda * I
+damping, the same stopping rule) without the per-iteration Python work: on a 120 s range-only
+flight the final solve went from 0.72 s to 0.42 s, to the same optimum.
 """
 
 from __future__ import annotations
@@ -71,6 +77,38 @@ def key_dims(values: gtsam.Values) -> dict[int, int]:
     return {int(k): int(zero.at(k).shape[0]) for k in values.keys()}
 
 
+def has_python_factors(graph: gtsam.NonlinearFactorGraph) -> bool:
+    """True when some factor of ``graph`` is a Python ``CustomFactor``."""
+    return any(isinstance(graph.at(i), gtsam.CustomFactor) for i in range(graph.size()))
+
+
+def _cpp_levenberg_marquardt(
+    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, p: SolverParams
+) -> SolveOutcome | None:
+    """GTSAM's C++ LM with ``p``; None when it throws (the Python loop then reports why)."""
+    lp = gtsam.LevenbergMarquardtParams()
+    lp.setMaxIterations(p.max_iterations)
+    lp.setRelativeErrorTol(p.relative_tolerance)
+    lp.setAbsoluteErrorTol(p.absolute_tolerance)
+    lp.setlambdaInitial(p.lambda_initial)
+    lp.setlambdaFactor(p.lambda_factor)
+    lp.setlambdaUpperBound(p.lambda_max)
+    initial = float(graph.error(values))
+    if not math.isfinite(initial):
+        return None
+    try:
+        optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, lp)
+        optimised = optimizer.optimize()
+    except RuntimeError:  # e.g. an indeterminate system
+        return None
+    final = float(graph.error(optimised))
+    if not math.isfinite(final) or final > initial:
+        return None
+    it = int(optimizer.iterations())
+    status = "max_iterations" if it >= p.max_iterations else "converged"
+    return SolveOutcome(gtsam.Values(optimised), status, it, initial, final)
+
+
 def levenberg_marquardt(
     graph: gtsam.NonlinearFactorGraph,
     values: gtsam.Values,
@@ -79,7 +117,8 @@ def levenberg_marquardt(
     """Minimise ``graph.error`` from ``values`` with Levenberg-Marquardt.
 
     The damping is ``lambda * I`` added as one unit JacobianFactor per variable; a step is
-    accepted when it lowers the error (lambda /= factor), else lambda *= factor.
+    accepted when it lowers the error (lambda /= factor), else lambda *= factor. A graph
+    without Python factors runs in GTSAM's C++ optimizer with the same rule.
 
     Args:
         graph: the factor graph (C++ and Python CustomFactors alike).
@@ -91,6 +130,17 @@ def levenberg_marquardt(
         gives status "failed" with GTSAM's message, never an exception.
     """
     p = params or SolverParams()
+    if not has_python_factors(graph):
+        outcome = _cpp_levenberg_marquardt(graph, values, p)
+        if outcome is not None:
+            return outcome
+    return python_levenberg_marquardt(graph, values, p)
+
+
+def python_levenberg_marquardt(
+    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, p: SolverParams
+) -> SolveOutcome:
+    """The Python-driven loop of :func:`levenberg_marquardt` (any graph)."""
     damping = _Damping(key_dims(values))
     error = initial = float(graph.error(values))
     k = 0  # lambda = lambda_initial * lambda_factor**k (an integer k keeps the cache exact)

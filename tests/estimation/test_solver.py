@@ -1,0 +1,75 @@
+"""The LM solver: C++ path for graphs without Python factors, Python loop otherwise."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+
+from rfgraph.graph import _emitter_prior_factor
+from rfgraph.model import EmitterPrior
+from rfgraph.params import SolverParams
+from rfgraph.solver import has_python_factors, levenberg_marquardt, python_levenberg_marquardt
+
+
+def _range_chain(n: int = 30, seed: int = 0) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+    """A pose chain with ranges to two beacons, started off the optimum."""
+    rng = np.random.default_rng(seed)
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    beacons = [np.array([30.0, 5.0, 2.0]), np.array([-10.0, 25.0, 8.0])]
+    odo = gtsam.noiseModel.Diagonal.Sigmas(np.array([0.01] * 3 + [0.1] * 3))
+    graph.add(gtsam.PriorFactorPose3(0, gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 1e-3)))
+    step = gtsam.Pose3(gtsam.Rot3.Yaw(0.1), np.array([1.0, 0.0, 0.1]))
+    truth = gtsam.Pose3()
+    for i in range(n):
+        if i:
+            truth = truth.compose(step)
+            graph.add(gtsam.BetweenFactorPose3(i - 1, i, step, odo))
+        values.insert(i, truth.compose(gtsam.Pose3.Expmap(rng.normal(0, 0.05, 6))))
+        for j, b in enumerate(beacons):
+            r = np.linalg.norm(b - truth.translation()) + rng.normal(0, 0.2)
+            graph.add(gtsam.RangeFactor3D(i, 1000 + j, r, gtsam.noiseModel.Isotropic.Sigma(1, 0.2)))
+    for j, b in enumerate(beacons):
+        values.insert(1000 + j, b + rng.normal(0, 2.0, 3))
+    return graph, values
+
+
+def test_cpp_and_python_paths_reach_the_same_optimum() -> None:
+    graph, values = _range_chain()
+    assert not has_python_factors(graph)
+    cpp = levenberg_marquardt(graph, values)
+    py = python_levenberg_marquardt(graph, values, SolverParams())
+    assert cpp.status == py.status == "converged"
+    assert cpp.final_error < 1e-2 * cpp.initial_error
+    assert cpp.final_error == pytest.approx(py.final_error, rel=1e-6)
+    for k in (1000, 1001):
+        np.testing.assert_allclose(cpp.values.atPoint3(k), py.values.atPoint3(k), atol=1e-4)
+
+
+def test_a_python_factor_is_detected() -> None:
+    graph, _ = _range_chain(3)
+    graph.add(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), [0], lambda f, v, H: np.zeros(1)))
+    assert has_python_factors(graph)
+
+
+def test_an_indeterminate_graph_fails_with_a_status_not_an_exception() -> None:
+    graph, values = _range_chain(3)
+    values.insert(5000, np.zeros(3))  # a variable no factor constrains
+    graph.add(gtsam.RangeFactor3D(0, 5000, 5.0, gtsam.noiseModel.Isotropic.Sigma(1, 0.1)))
+    out = levenberg_marquardt(graph, values, SolverParams(lambda_max=1e-2))
+    assert out.status in ("failed", "converged")  # never raises
+    assert np.isfinite(out.final_error)
+
+
+def test_a_partial_emitter_prior_is_a_cpp_factor_blind_to_unknown_axes() -> None:
+    prior = EmitterPrior(0.0, "e1", (1.0, 2.0, 3.0), (None, None, 0.5))
+    factor, meta = _emitter_prior_factor(7, prior)
+    assert not isinstance(factor, gtsam.CustomFactor)
+    assert meta.sigma_m == 0.5
+    a, b = gtsam.Values(), gtsam.Values()
+    a.insert(7, np.array([1.0, 2.0, 4.0]))
+    b.insert(7, np.array([-50.0, 80.0, 4.0]))  # only x, y differ: no information there
+    assert factor.error(a) == pytest.approx(0.5 * (1.0 / 0.5) ** 2)
+    assert factor.error(b) == pytest.approx(factor.error(a))
+    jac, _ = factor.linearize(a).jacobian()
+    np.testing.assert_allclose(jac[:2], 0.0)
