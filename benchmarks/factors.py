@@ -11,10 +11,11 @@ Prints two tables and writes ``OUTDIR/factors.json`` and ``OUTDIR/factors.png``:
    ``RangeFactor3D``. Goal: TDOA within 10x of that baseline.
 2. Solve time of 3 drones' pose chains (between factors, one prior per drone) plus a few
    emitters, against the number of TDOA measurements (1k, 4k, 16k; ``--quick``: 1k, 2k, 4k),
-   solved by a Python-driven Levenberg-Marquardt (``rfgraph.solver.levenberg_marquardt`` when
-   it exists, else the loop below), never by GTSAM's C++ optimizers (they copy the whole Values
-   into every Python callback, see ``shared/notes/gtsam-python.md``). The fitted exponent of
-   time vs count should be ~1 (linear).
+   by ``rfgraph.solver.levenberg_marquardt``, for both TDOA forms: the pseudo-range pair (all
+   C++, so GTSAM's C++ LM runs it) and the Python ``tdoa_factor`` (Python-driven LM; GTSAM's
+   C++ optimizers would copy the whole Values into every callback, see
+   ``shared/notes/gtsam-python.md``). Same optimum; the fitted exponent of time vs count
+   should be ~1 (linear).
 """
 
 from __future__ import annotations
@@ -36,7 +37,10 @@ from rfgraph.factors import (
     range_factor,
     tdoa_emission_factor,
     tdoa_factor,
+    tdoa_offset_initial,
+    tdoa_pseudorange_factors,
 )
+from rfgraph.solver import levenberg_marquardt
 
 N_DRONES = 3
 N_EMITTERS = 4
@@ -89,7 +93,6 @@ def linearisation_table(n_steps: int, reps: int) -> list[dict]:
     for s in range(n_steps):  # nuisance offsets of the pseudo-range formulation (see below)
         values.insert(B(s), 0.0)
     unit = gtsam.noiseModel.Isotropic.Sigma(1, SIGMA_TDOA_M)
-    half = gtsam.noiseModel.Isotropic.Sigma(1, SIGMA_TDOA_M / math.sqrt(2))
     k0, k1, k2 = (lambda s, d=d: _pose_key(d, s) for d in range(3))
 
     def emitter(s):
@@ -103,11 +106,17 @@ def linearisation_table(n_steps: int, reps: int) -> list[dict]:
         return add
 
     def pseudo_range_pair(g, s):
-        # TDOA as two C++ range-plus-offset factors sharing a free offset b: eliminating b
-        # gives exactly the TDOA residual with sigma^2 = 2 (sigma/sqrt 2)^2. One extra variable.
-        ident = gtsam.Pose3()
-        g.add(gtsam.RangeFactorWithTransformBias3D(k0(s), emitter(s), B(s), 0.0, half, ident))
-        g.add(gtsam.RangeFactorWithTransformBias3D(k1(s), emitter(s), B(s), -1.0, half, ident))
+        # TDOA as two C++ range-plus-offset factors sharing a free offset b (what the
+        # estimators use): minimising over b gives exactly the pair residual's cost.
+        g.push_back(tdoa_pseudorange_factors(k0(s), k1(s), emitter(s), B(s), 1.0, SIGMA_TDOA_M))
+        return 1
+
+    def pseudo_range_arms(g, s):
+        g.push_back(
+            tdoa_pseudorange_factors(
+                k0(s), k1(s), emitter(s), B(s), 1.0, SIGMA_TDOA_M, body_t_antenna=ARM
+            )
+        )
         return 1
 
     def emission(g, s):
@@ -131,7 +140,8 @@ def linearisation_table(n_steps: int, reps: int) -> list[dict]:
             lambda s: tdoa_factor(k0(s), k1(s), emitter(s), 1.0, SIGMA_TDOA_M, body_t_antenna=ARM)
         ),
         "tdoa_emission_factor n=2 (Python)": emission,
-        "TDOA as 2 C++ range+offset factors": pseudo_range_pair,
+        "tdoa_pseudorange_factors (C++ x 2)": pseudo_range_pair,
+        "tdoa_pseudorange_factors, lever arms": pseudo_range_arms,
         "peer_range_factor (C++)": add_one(lambda s: peer_range_factor(k0(s), k1(s), 5.0, 0.1)),
         "peer_range_factor, 2 arms (Python)": add_one(
             lambda s: peer_range_factor(k0(s), k1(s), 5.0, 0.1, body_t_antenna=ARM)
@@ -156,8 +166,9 @@ def linearisation_table(n_steps: int, reps: int) -> list[dict]:
 # --- 2. solve-time scaling ---------------------------------------------------------------------
 
 
-def _scaling_problem(n_meas: int, rng: np.random.Generator):
-    """Graph and perturbed initial values with ``n_meas`` TDOA pairs (3 per time step)."""
+def _scaling_problem(n_meas: int, rng: np.random.Generator, form: str = "pseudorange"):
+    """Graph and perturbed initial values with ``n_meas`` TDOA pairs (3 per time step), TDOA
+    as ``tdoa_pseudorange_factors`` (form "pseudorange") or ``tdoa_factor`` ("python")."""
     n_steps = math.ceil(n_meas / 3)
     truth, emitters = _truth(n_steps, rng)
     graph = gtsam.NonlinearFactorGraph()
@@ -190,68 +201,51 @@ def _scaling_problem(n_meas: int, rng: np.random.Generator):
         pb = truth.atPose3(_pose_key(b, s)).translation()
         tdoa = np.linalg.norm(emitters[j] - pa) - np.linalg.norm(emitters[j] - pb)
         tdoa += rng.normal(0, SIGMA_TDOA_M)
-        graph.add(tdoa_factor(_pose_key(a, s), _pose_key(b, s), L(j), tdoa, SIGMA_TDOA_M))
+        ka, kb = _pose_key(a, s), _pose_key(b, s)
+        if form == "python":
+            graph.add(tdoa_factor(ka, kb, L(j), tdoa, SIGMA_TDOA_M))
+            continue
+        graph.push_back(tdoa_pseudorange_factors(ka, kb, L(j), B(m), tdoa, SIGMA_TDOA_M))
+        e0 = initial.atPoint3(L(j))
+        da = np.linalg.norm(e0 - initial.atPose3(ka).translation())
+        db = np.linalg.norm(e0 - initial.atPose3(kb).translation())
+        initial.insert(B(m), tdoa_offset_initial(da, db, tdoa))
     return graph, initial
 
 
-def _simple_lm(graph, values, max_iterations=50, rtol=1e-7):
-    """Fallback Levenberg-Marquardt driven from Python (used if rfgraph.solver is missing)."""
-    dims = {k: values.zeroVectors().at(k).shape[0] for k in values.keys()}
-    error, lam, it = graph.error(values), 1e-4, 0
-    for it in range(1, max_iterations + 1):  # noqa: B007
-        gfg = graph.linearize(values)
-        while lam < 1e10:
-            damped = gfg.clone()
-            for k, d in dims.items():
-                damped.push_back(
-                    gtsam.JacobianFactor(
-                        k, math.sqrt(lam) * np.eye(d), np.zeros(d), gtsam.noiseModel.Unit.Create(d)
-                    )
-                )
-            candidate = values.retract(damped.optimize())
-            new_error = graph.error(candidate)
-            if new_error <= error:
-                break
-            lam *= 10
-        else:
-            break
-        decrease, values, error, lam = error - new_error, candidate, new_error, lam / 10
-        if decrease <= rtol * error:
-            break
-    return values, it, error
+FORMS = {
+    "pseudorange": "tdoa_pseudorange_factors, rfgraph's LM (GTSAM C++ LM: no Python factor)",
+    "python": "tdoa_factor (Python CustomFactor), rfgraph's Python-driven LM",
+}
 
 
-def _solve(graph, values):
-    try:
-        from rfgraph.solver import levenberg_marquardt
-    except ImportError:
-        return _simple_lm(graph, values)
-    out = levenberg_marquardt(graph, values)
-    return out.values, out.iterations, out.final_error
-
-
-def scaling_series(counts: list[int]) -> dict:
+def scaling_series(counts: list[int], form: str) -> dict:
     """Solve time (s) per TDOA count, and the fitted exponent of time vs count."""
     rows = []
     for n in counts:
-        graph, initial = _scaling_problem(n, np.random.default_rng(n))
+        graph, initial = _scaling_problem(n, np.random.default_rng(n), form)
         t0 = time.perf_counter()
-        _, iterations, final_error = _solve(graph, initial)
+        out = levenberg_marquardt(graph, initial)
         seconds = time.perf_counter() - t0
         rows.append(
             {
                 "tdoa_measurements": n,
                 "seconds": seconds,
-                "iterations": iterations,
-                "seconds_per_iteration": seconds / max(iterations, 1),
-                "final_error": final_error,
-                "initial_error": graph.error(initial),
+                "iterations": out.iterations,
+                "seconds_per_iteration": seconds / max(out.iterations, 1),
+                "final_error": out.final_error,
+                "initial_error": out.initial_error,
             }
         )
     x = np.log([r["tdoa_measurements"] for r in rows])
     exponent = float(np.polyfit(x, np.log([r["seconds"] for r in rows]), 1)[0])
     exponent_it = float(np.polyfit(x, np.log([r["seconds_per_iteration"] for r in rows]), 1)[0])
-    return {"rows": rows, "exponent": exponent, "exponent_per_iteration": exponent_it}
+    return {
+        "form": FORMS[form],
+        "rows": rows,
+        "exponent": exponent,
+        "exponent_per_iteration": exponent_it,
+    }
 
 
 # --- output ------------------------------------------------------------------------------------
@@ -261,17 +255,21 @@ def _print(lin: list[dict], scaling: dict) -> None:
     print(f"{'factor':40s} {'us/meas':>9s} {'x C++ range':>12s}")
     for r in lin:
         print(f"{r['factor']:40s} {r['us_per_measurement']:9.2f} {r['x_cpp_range']:12.1f}")
-    print()
-    print(f"{'TDOA meas':>10s} {'solve s':>9s} {'iters':>6s} {'s/iter':>8s}")
-    for r in scaling["rows"]:
+    for series in scaling.values():
+        print()
+        print(series["form"])
         print(
-            f"{r['tdoa_measurements']:10d} {r['seconds']:9.3f} {r['iterations']:6d} "
-            f"{r['seconds_per_iteration']:8.4f}"
+            f"{'TDOA meas':>10s} {'solve s':>9s} {'iters':>6s} {'s/iter':>8s} {'final error':>12s}"
         )
-    print(
-        f"fitted exponent: total time {scaling['exponent']:.2f}, "
-        f"per iteration {scaling['exponent_per_iteration']:.2f}"
-    )
+        for r in series["rows"]:
+            print(
+                f"{r['tdoa_measurements']:10d} {r['seconds']:9.3f} {r['iterations']:6d} "
+                f"{r['seconds_per_iteration']:8.4f} {r['final_error']:12.4f}"
+            )
+        print(
+            f"fitted exponent: total time {series['exponent']:.2f}, "
+            f"per iteration {series['exponent_per_iteration']:.2f}"
+        )
 
 
 def _plot(lin: list[dict], scaling: dict, path: Path) -> None:
@@ -280,20 +278,21 @@ def _plot(lin: list[dict], scaling: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 5))
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(14, 5))
     names = [r["factor"] for r in lin]
     ax1.barh(names, [r["us_per_measurement"] for r in lin], color="tab:blue")
     ax1.axvline(10 * lin[0]["us_per_measurement"], color="tab:red", ls="--", label="10x C++ range")
     ax1.invert_yaxis()
     ax1.set_xlabel("linearisation cost per measurement (µs)")
     ax1.legend()
-    rows = scaling["rows"]
-    n = np.array([r["tdoa_measurements"] for r in rows], float)
-    t = np.array([r["seconds"] for r in rows])
-    ax2.loglog(n, t, "o-", label=f"solve (exponent {scaling['exponent']:.2f})")
-    ax2.loglog(n, t[0] * n / n[0], "k:", label="linear")
+    for name, series in scaling.items():
+        rows = series["rows"]
+        n = np.array([r["tdoa_measurements"] for r in rows], float)
+        t = np.array([r["seconds"] for r in rows])
+        ax2.loglog(n, t, "o-", label=f"{name} (exponent {series['exponent']:.2f})")
+        ax2.loglog(n, t[0] * n / n[0], ":", color="grey")
     ax2.set_xlabel("TDOA measurements")
-    ax2.set_ylabel("Python-driven LM solve time (s)")
+    ax2.set_ylabel("LM solve time (s); dotted: linear")
     ax2.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -306,7 +305,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     counts = [1000, 2000, 4000] if args.quick else [1000, 4000, 16000]
     lin = linearisation_table(n_steps=1000 if args.quick else 4000, reps=3 if args.quick else 7)
-    scaling = scaling_series(counts)
+    scaling = {form: scaling_series(counts, form) for form in FORMS}
     _print(lin, scaling)
     args.outdir.mkdir(parents=True, exist_ok=True)
     (args.outdir / "factors.json").write_text(

@@ -5,15 +5,20 @@ Variables: drone poses are ``gtsam.Pose3`` (tangent ``[rotation, translation]``)
 (metres, body frame) is given. Every residual is in metres and ``sigma_m`` is its standard
 deviation; ``robust`` / ``robust_k`` select an optional kernel (:mod:`.noise`).
 
-===============================  ==========================================  ===============
-constructor                      residual (metres)                           implementation
-===============================  ==========================================  ===============
-``tdoa_factor``                  ``(|e - p_a| - |e - p_b|) - tdoa_m``        Python
-``tdoa_emission_factor``         the same for (ref, other_i), i = 1..n       Python, 1 call
-``range_factor``                 ``|e - p| - range_m``                       C++ (GTSAM)
-``peer_range_factor``            ``|p_a - p_b| - range_m``                   C++ unless 2 arms
-``altitude_factor``              ``p_z - altitude_m``                        C++ unless arm
-===============================  ==========================================  ===============
+===============================  ================================================  ===============
+constructor                      residual (metres)                                 implementation
+===============================  ================================================  ===============
+``tdoa_pseudorange_factors``     ``|e - p_a| + b - tdoa_m`` and ``|e - p_b| + b``  C++ (GTSAM) x 2
+                                 (offset ``b`` minimised out: the next line)
+``tdoa_factor``                  ``(|e - p_a| - |e - p_b|) - tdoa_m``              Python
+``tdoa_emission_factor``         the same for (ref, other_i), i = 1..n             Python, 1 call
+``range_factor``                 ``|e - p| - range_m``                             C++ (GTSAM)
+``peer_range_factor``            ``|p_a - p_b| - range_m``                         C++ unless 2 arms
+``altitude_factor``              ``p_z - altitude_m``                              C++ unless arm
+===============================  ================================================  ===============
+
+The estimators use ``tdoa_pseudorange_factors`` (the same cost as ``tdoa_factor``, without a
+Python callback; see its docstring and ``benchmarks/factors.py``).
 
 Each model also has a pure NumPy ``*_residual(s)_and_jacobian(s)`` function (no GTSAM needed;
 poses as 4x4 matrices) so that other code, e.g. an emitter initialiser, reuses the exact model.
@@ -28,6 +33,8 @@ from rfgraph.factors.tdoa import (
     tdoa_emission_factor,
     tdoa_emission_residuals_and_jacobians,
     tdoa_factor,
+    tdoa_offset_initial,
+    tdoa_pseudorange_factors,
     tdoa_residual_and_jacobians,
 )
 
@@ -45,5 +52,7 @@ __all__ = [
     "tdoa_emission_factor",
     "tdoa_emission_residuals_and_jacobians",
     "tdoa_factor",
+    "tdoa_offset_initial",
+    "tdoa_pseudorange_factors",
     "tdoa_residual_and_jacobians",
 ]

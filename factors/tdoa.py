@@ -5,9 +5,12 @@ receivers a and b (see :mod:`rfgraph.factors.antenna`) and ``tdoa_m = c * tdoa_s
 closer to a than to b makes ``|e - p_a| - |e - p_b|`` negative, as a negative ``tdoa_s`` does
 (arrival at a minus arrival at b).
 
-Two GTSAM wrappers share the NumPy model:
+Three GTSAM forms of the model:
 
-- :func:`tdoa_factor`: one pair, one residual.
+- :func:`tdoa_pseudorange_factors`: one pair as two GTSAM C++ range-plus-offset factors and a
+  scalar offset variable; exactly the same cost once the offset is minimised out. This is what
+  the estimators use: C++ linearisation, no Python callback.
+- :func:`tdoa_factor`: one pair, one residual (Python ``CustomFactor``).
 - :func:`tdoa_emission_factor`: every pair (ref, other_i) of one emission, ``n`` residuals in
   one Python callback. Fewer callbacks is what makes TDOA cheap from Python (see
   ``benchmarks/factors.py``): prefer it whenever an emission was heard by three receivers or
@@ -16,6 +19,7 @@ Two GTSAM wrappers share the NumPy model:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import gtsam
@@ -24,7 +28,7 @@ import numpy as np
 from rfgraph.errors import ConfigError, RecordError
 from rfgraph.factors._checks import distinct_keys, finite, finite_vector
 from rfgraph.factors.antenna import Matrix4, Vec3, as_point, as_rows, lever_arms, range_terms
-from rfgraph.factors.noise import RobustKernel, noise_model
+from rfgraph.factors.noise import DEFAULT_ROBUST_K, RobustKernel, noise_model
 
 LeverArms = np.ndarray | Sequence[float] | Sequence[Sequence[float] | None] | None
 """``None``, one (3,) lever arm shared by every receiver, or one row (or ``None``) each."""
@@ -223,3 +227,79 @@ def tdoa_emission_factor(
         return np.array(r)
 
     return gtsam.CustomFactor(noise_model(sigmas, robust, robust_k), keys, error)
+
+
+def tdoa_pseudorange_factors(
+    key_a: int,
+    key_b: int,
+    key_emitter: int,
+    key_offset: int,
+    tdoa_m: float,
+    sigma_m: float,
+    *,
+    robust: RobustKernel | None = None,
+    robust_k: float | None = None,
+    body_t_antenna: LeverArms = None,
+) -> gtsam.NonlinearFactorGraph:
+    """One TDOA pair as two GTSAM C++ factors sharing a scalar offset variable.
+
+    With ``b`` the offset (a ``float`` variable at ``key_offset``, metres) the two residuals
+    are GTSAM's ``RangeFactorWithTransformBias3D``::
+
+        f_a = |e - p_a| + b - tdoa_m        f_b = |e - p_b| + b
+
+    each with sigma ``sigma_m / sqrt(2)``. ``f_a - f_b`` is the TDOA residual of
+    :func:`tdoa_factor`, and minimising ``f_a^2 + f_b^2`` over ``b`` (at
+    ``b = (tdoa_m - |e - p_a| - |e - p_b|) / 2``, where ``f_a = -f_b``) leaves exactly
+    ``((|e - p_a| - |e - p_b|) - tdoa_m)^2 / sigma_m^2``: the same cost, the same Gauss-Newton
+    step once ``b`` is eliminated, the same marginals. ``b`` is a nuisance, like an unknown
+    emission time. A kernel acts on each half with its threshold divided by sqrt(2), which for
+    Huber (the default) is again exactly the kernel of the pair residual; redescending kernels
+    (Cauchy, Tukey) agree with it up to their threshold and weigh a gross outlier a little less.
+
+    This costs two C++ linearisations (under 1 us each) instead of a Python callback, and lets
+    a graph with TDOA run in GTSAM's C++ optimisers; the price is one extra 1-D variable per
+    pair. Initialise ``b`` with :func:`tdoa_offset_initial`.
+
+    Args:
+        key_a, key_b: Keys of the receivers' ``gtsam.Pose3``.
+        key_emitter: Key of the emitter's ``gtsam.Point3``.
+        key_offset: Key of the pair's offset (a ``float``).
+        tdoa_m: ``c * tdoa_s`` (arrival at a minus arrival at b), metres.
+        sigma_m: Standard deviation of the pair residual, metres.
+        robust: Optional kernel; robust_k: its threshold in sigmas of the pair residual.
+        body_t_antenna: ``None``, (3,) shared lever arm, or (2, 3) for (a, b); metres, body.
+
+    Returns:
+        A ``gtsam.NonlinearFactorGraph`` of the two factors (a, then b).
+
+    Raises:
+        RecordError: Non-finite measurement, bad sigma, or a repeated key.
+        ConfigError: Bad kernel or lever arm.
+    """
+    where = "tdoa factor"
+    distinct_keys([key_a, key_b, key_emitter, key_offset], where)
+    m = finite("tdoa_m", tdoa_m, where)
+    sigma = finite("sigma_m", sigma_m, where)
+    noise_model(sigma, robust, robust_k)  # validates the kernel and threshold as given
+    half_k = None
+    if robust is not None:
+        half_k = (DEFAULT_ROBUST_K[robust] if robust_k is None else robust_k) / math.sqrt(2.0)
+    model = noise_model(sigma / math.sqrt(2.0), robust, half_k)
+    graph = gtsam.NonlinearFactorGraph()
+    for key, arm, measured in zip(
+        (key_a, key_b), lever_arms(body_t_antenna, 2, where), (m, 0.0), strict=True
+    ):
+        body_T_antenna = gtsam.Pose3(gtsam.Rot3(), np.zeros(3) if arm is None else np.array(arm))
+        graph.add(
+            gtsam.RangeFactorWithTransformBias3D(
+                key, key_emitter, key_offset, measured, model, body_T_antenna
+            )
+        )
+    return graph
+
+
+def tdoa_offset_initial(distance_a_m: float, distance_b_m: float, tdoa_m: float) -> float:
+    """The offset of :func:`tdoa_pseudorange_factors` that minimises its two residuals for
+    the given antenna-emitter distances: ``(tdoa_m - d_a - d_b) / 2`` (then ``f_a = -f_b``)."""
+    return 0.5 * (tdoa_m - distance_a_m - distance_b_m)

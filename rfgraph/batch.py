@@ -32,6 +32,8 @@ from rfgraph.graph import (
     Measurement,
     drone_index_of,
     is_emitter_key,
+    is_offset_key,
+    is_pose_key,
     xyzw,
 )
 from rfgraph.init import place_emitter, worth_trying
@@ -50,6 +52,8 @@ Progress = Callable[[str, float], None]
 """progress(stage, fraction done in [0, 1])."""
 
 GATED_KINDS = ("tdoa", "range", "peer_range")
+_OFFSET_NOISE = gtsam.noiseModel.Isotropic.Sigma(1, 1.0)
+"""Prior keeping the offset of a rejected TDOA determinate (it touches nothing else)."""
 
 
 @dataclass
@@ -74,14 +78,42 @@ class _State:
             else:
                 init = self.values.atPose3(new.prev_key).compose(new.increment)
             self.values.insert(new.key, init)
-        self.factors.extend(assembled.factors)
+        self.add_factors(assembled.factors)
+
+    def add_factors(self, factors: list[tuple[gtsam.NonlinearFactor, Measurement]]) -> None:
+        """Add factors, with the offset variable of each TDOA (initialised at the estimate)."""
+        for _, m in factors:
+            if m.offset_key is not None:
+                self.values.insert(m.offset_key, self.asm.offset_initial(m, self.point_of))
+        self.factors.extend(factors)
+
+    def drop_factors(self, gone: Callable[[Measurement], bool]) -> None:
+        """Remove the factors whose measurement ``gone`` selects, with their offsets; the
+        gate's rejections are reset (indices change)."""
+        keep = []
+        for f, m in self.factors:
+            if not gone(m):
+                keep.append((f, m))
+            elif m.offset_key is not None and self.values.exists(m.offset_key):
+                self.values.erase(m.offset_key)
+        self.factors = keep
+        self.rejected = set()
 
     def graph(self) -> gtsam.NonlinearFactorGraph:
         g = gtsam.NonlinearFactorGraph()
-        for i, (f, _) in enumerate(self.factors):
+        for i, (f, m) in enumerate(self.factors):
             if i not in self.rejected:
                 g.push_back(f)
+            elif m.offset_key is not None:  # a rejected TDOA's offset: keep it determinate
+                b = m.offset_key
+                g.add(gtsam.PriorFactorDouble(b, self.values.atDouble(b), _OFFSET_NOISE))
         return g
+
+    def point_of(self, key: int) -> np.ndarray:
+        """An emitter's position or a pose's translation in the current values."""
+        if is_emitter_key(key):
+            return np.asarray(self.values.atPoint3(key))
+        return self.position_of(key)
 
     def position_of(self, key: int) -> np.ndarray:
         return np.asarray(self.values.atPose3(key).translation())
@@ -182,7 +214,7 @@ def _solve_window(st: _State, *, force: bool) -> None:
                 st.dropped_emitters[emitter] = pl.reason
             continue
         st.values.insert(st.asm.emitter_key_of(emitter), pl.position_m)
-        st.factors.extend(st.asm.place_emitter(emitter))
+        st.add_factors(st.asm.place_emitter(emitter))
     if st.values.size() == 0:
         return
     _optimise(st, final=force)
@@ -256,8 +288,7 @@ def _replace_misplaced(st: _State) -> bool:
             continue
         measurements = [st.factors[i][1] for i in idx]
         old = st.asm.replace_emitter(emitter, measurements)
-        st.factors = [(f, m) for f, m in st.factors if m.emitter != emitter]
-        st.rejected = set()
+        st.drop_factors(lambda m, e=emitter: m.emitter == e)
         if st.values.exists(old):
             st.values.erase(old)
         st.warnings.append(
@@ -270,8 +301,7 @@ def _replace_misplaced(st: _State) -> bool:
 def _remove_emitter(st: _State, emitter: str, reason: str) -> None:
     key = st.asm.emitter_key_of(emitter)
     st.dropped_emitters[emitter] = reason
-    st.factors = [(f, m) for f, m in st.factors if m.emitter != emitter]
-    st.rejected = set()
+    st.drop_factors(lambda m: m.emitter == emitter)
     if st.values.exists(key):
         st.values.erase(key)
 
@@ -279,15 +309,9 @@ def _remove_emitter(st: _State, emitter: str, reason: str) -> None:
 def _remove_drone(st: _State, drone: str, reason: str) -> None:
     index = st.asm.tracks[drone].index
     st.dropped_drones[drone] = reason
-    keep = []
-    for f, m in st.factors:
-        if any(not is_emitter_key(k) and drone_index_of(k) == index for k in m.pose_keys):
-            continue
-        keep.append((f, m))
-    st.factors = keep
-    st.rejected = set()
+    st.drop_factors(lambda m: any(drone_index_of(k) == index for k in m.pose_keys))
     for k in list(st.values.keys()):
-        if not is_emitter_key(k) and drone_index_of(k) == index:
+        if is_pose_key(k) and drone_index_of(k) == index:
             st.values.erase(k)
 
 
@@ -304,6 +328,10 @@ def _observable_marginals(st: _State) -> gtsam.Marginals | None:
             if key is None:
                 st.warnings.append(f"covariances unavailable: {str(exc).splitlines()[0]}")
                 return None
+            if is_offset_key(key):  # a TDOA's offset: its emitter is what is not fixed
+                key = next(
+                    st.asm.emitter_key_of(m.emitter) for _, m in st.factors if m.offset_key == key
+                )
             if is_emitter_key(key):
                 name = _emitter_name(st, key)
                 _remove_emitter(st, name, "unobservable: the measurements do not fix its position")

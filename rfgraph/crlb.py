@@ -12,7 +12,7 @@ import dataclasses
 import gtsam
 import numpy as np
 
-from rfgraph.graph import GraphAssembler, interpolate_pose, pose3
+from rfgraph.graph import GraphAssembler, interpolate_pose, is_emitter_key, pose3
 from rfgraph.model import PosePrior, Record, Truth
 from rfgraph.params import RobustParams, SmootherParams
 
@@ -49,6 +49,7 @@ def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[st
         asm.emitter_key_of(e)
         asm.place_emitter(e)
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    tdoas = []
     meas = sorted((r for r in records if not isinstance(r, Truth)), key=lambda r: r.stamp)
     for r in meas:
         out = asm.add(r)
@@ -58,11 +59,21 @@ def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[st
         for f, m in out.factors:
             if m.emitter is None or m.emitter in emitter_truth:
                 graph.push_back(f)
+                if m.offset_key is not None:
+                    tdoas.append(m)
     asm.finish()
     for e, pos in emitter_truth.items():
         values.insert(asm.emitter_key_of(e), pos)
+    for m in tdoas:  # the offsets do not change the bound (they enter linearly)
+        values.insert(m.offset_key, asm.offset_initial(m, lambda k: _point(values, k)))
     marg = gtsam.Marginals(graph, values)
     return {e: np.asarray(marg.marginalCovariance(asm.emitter_key_of(e))) for e in emitter_truth}
+
+
+def _point(values: gtsam.Values, key: int) -> np.ndarray:
+    if is_emitter_key(key):
+        return np.asarray(values.atPoint3(key))
+    return np.asarray(values.atPose3(key).translation())
 
 
 def crlb_sigma_m(cov: np.ndarray) -> float:

@@ -1,7 +1,11 @@
 """Turning records into GTSAM factors: keys, keyframes, noise models.
 
 Keys (``gtsam.symbol``): ``x`` = a drone pose (Pose3, base frame), index
-``drone_index << 32 | keyframe_index``; ``l`` = an emitter position (Point3, base frame).
+``drone_index << 32 | keyframe_index``; ``l`` = an emitter position (Point3, base frame);
+``b`` = the offset (float, metres) of one TDOA pair in its pseudo-range form
+(:func:`rfgraph.factors.tdoa_pseudorange_factors`): a nuisance the solve minimises out, which
+makes TDOA two C++ factors instead of a Python callback. Whoever adds a TDOA's factors also
+inserts its offset (:meth:`GraphAssembler.offset_initial`) and removes it with them.
 
 Keyframes. Every Odometry message of a drone is a keyframe. A measurement whose stamp is
 within ``snap_tolerance_s`` of a keyframe uses it; otherwise a keyframe is inserted at the
@@ -20,6 +24,7 @@ are held back until :meth:`GraphAssembler.place_emitter` releases them.
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import math
 from collections import Counter
 from dataclasses import dataclass, field
@@ -43,6 +48,7 @@ from rfgraph.params import SmootherParams
 
 POSE_CHAR = "x"
 EMITTER_CHAR = "l"
+OFFSET_CHAR = "b"
 GAUGE_SIGMA = 1e-3
 """Sigma (m and rad) of the gauge prior put on the first pose when a log has no PosePrior."""
 
@@ -57,8 +63,21 @@ def emitter_key(emitter_index: int) -> int:
     return gtsam.symbol(EMITTER_CHAR, emitter_index)
 
 
+def offset_key(tdoa_index: int) -> int:
+    """Key of the offset of TDOA measurement number ``tdoa_index``."""
+    return gtsam.symbol(OFFSET_CHAR, tdoa_index)
+
+
 def is_emitter_key(key: int) -> bool:
     return chr(gtsam.Symbol(key).chr()) == EMITTER_CHAR
+
+
+def is_offset_key(key: int) -> bool:
+    return chr(gtsam.Symbol(key).chr()) == OFFSET_CHAR
+
+
+def is_pose_key(key: int) -> bool:
+    return chr(gtsam.Symbol(key).chr()) == POSE_CHAR
 
 
 def drone_index_of(key: int) -> int:
@@ -95,6 +114,8 @@ class Measurement:
     value: float
     """tdoa in metres (c * tdoa_s), range or altitude in metres; 0 for priors."""
     sigma_m: float
+    offset_key: int | None = None
+    """TDOA only: the key of the pair's offset variable (see the module docstring)."""
 
 
 @dataclass(frozen=True)
@@ -152,14 +173,18 @@ class Assembled:
 class GraphAssembler:
     """Builds keyframes and factors from records fed in stamp order."""
 
-    def __init__(self, params: SmootherParams | None = None) -> None:
+    def __init__(self, params: SmootherParams | None = None, *, pseudorange_tdoa: bool = True):
+        """``pseudorange_tdoa``: TDOA as two C++ factors and an offset variable (default; the
+        caller inserts the offsets), else as one Python ``tdoa_factor``."""
         self.params = params or SmootherParams()
+        self.pseudorange_tdoa = pseudorange_tdoa
         self.tracks: dict[str, _Track] = {}
         self.emitter_index: dict[str, int] = {}
         self.placed: set[str] = set()
         self.held: dict[str, list[Measurement]] = {}
         self._next_emitter_index = 0
         self._next_track_index = 0
+        self._next_offset_index = 0
         self.warnings: Counter[str] = Counter()
         self.priors: dict[str, PosePrior] = {}
         self.emitter_priors: dict[str, list[EmitterPrior]] = {}
@@ -402,6 +427,8 @@ class GraphAssembler:
         if isinstance(r, Tdoa):
             ids = {"emitter": r.emitter, "receiver_a": r.receiver_a, "receiver_b": r.receiver_b}
             m = Measurement("tdoa", r.stamp, ids, keys, r.emitter, r.range_difference_m, r.sigma_m)
+            if self.pseudorange_tdoa:
+                m = self._new_offset(m)
         elif isinstance(r, Range) and r.emitter is not None:
             ids = {"drone": r.drone, "emitter": r.emitter}
             m = Measurement("range", r.stamp, ids, keys, r.emitter, r.range_m, r.sigma_m)
@@ -426,16 +453,24 @@ class GraphAssembler:
         out.factors.append((self.factor(m), m))
         return out
 
-    def factor(self, m: Measurement) -> gtsam.NonlinearFactor:
+    def factor(self, m: Measurement) -> gtsam.NonlinearFactor | gtsam.NonlinearFactorGraph:
         """The GTSAM factor of a TDOA, range, peer-range or altitude measurement (emitter
-        measurements use the emitter's current key)."""
+        measurements use the emitter's current key). A TDOA gives a graph of its two
+        pseudo-range factors, on ``m.offset_key`` too (one Python factor when the assembler
+        was made with ``pseudorange_tdoa=False``)."""
         rb = self.params.robust
         kernel = None if rb.kernel == "none" else rb.kernel
         robust = {"robust": kernel, "robust_k": rb.kernel_k}
         k = m.pose_keys
+        if m.kind == "tdoa" and m.offset_key is None:
+            return F.tdoa_factor(
+                k[0], k[1], self.emitter_key_of(m.emitter), m.value, m.sigma_m, **robust
+            )
         if m.kind == "tdoa":
             ek = self.emitter_key_of(m.emitter)
-            return F.tdoa_factor(k[0], k[1], ek, m.value, m.sigma_m, **robust)
+            return F.tdoa_pseudorange_factors(
+                k[0], k[1], ek, m.offset_key, m.value, m.sigma_m, **robust
+            )
         if m.kind == "range":
             return F.range_factor(
                 k[0], self.emitter_key_of(m.emitter), m.value, m.sigma_m, **robust
@@ -464,8 +499,26 @@ class GraphAssembler:
         self.placed.discard(emitter)
         self.emitter_index[emitter] = self._next_emitter_index
         self._next_emitter_index += 1
-        self.held[emitter] = [m for m in measurements if m.kind in ("tdoa", "range")]
+        self.held[emitter] = [
+            self._new_offset(m) if m.offset_key is not None else m
+            for m in measurements
+            if m.kind in ("tdoa", "range")
+        ]
         return old
+
+    def _new_offset(self, m: Measurement) -> Measurement:
+        """The same TDOA on a fresh offset key (an iSAM2 key is never reused)."""
+        b = offset_key(self._next_offset_index)
+        self._next_offset_index += 1
+        return dataclasses.replace(m, offset_key=b)
+
+    def offset_initial(self, m: Measurement, position_of) -> float:
+        """Initial value of a TDOA's offset given ``position_of(key) -> (3,)`` of the poses
+        and the emitter: the offset that splits the pair residual evenly."""
+        e = position_of(self.emitter_key_of(m.emitter))
+        da = float(np.linalg.norm(e - position_of(m.pose_keys[0])))
+        db = float(np.linalg.norm(e - position_of(m.pose_keys[1])))
+        return F.tdoa_offset_initial(da, db, m.value)
 
     def unplaced(self) -> list[str]:
         return [e for e in self.emitter_index if e not in self.placed]

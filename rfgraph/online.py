@@ -85,7 +85,11 @@ class OnlineEstimator:
     def __init__(self, params: SmootherParams | None = None, online: OnlineParams | None = None):
         self.params = params or SmootherParams()
         self.online = online or self.params.online
-        self.asm = GraphAssembler(self.params)
+        # TDOA as one Python factor here, not in its pseudo-range form: iSAM2 puts the newest
+        # variables last, so an offset would be eliminated after its poses, and Cholesky then
+        # loses it to cancellation on very precise flights (measured: an indeterminate system
+        # on a 3 mm TDOA flight); the batch's COLAMD eliminates offsets first.
+        self.asm = GraphAssembler(self.params, pseudorange_tdoa=False)
         ip = gtsam.ISAM2Params()
         ip.setRelinearizeThreshold(_thresholds(self.online))
         ip.relinearizeSkip = self.online.relinearize_skip

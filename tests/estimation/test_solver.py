@@ -73,3 +73,36 @@ def test_a_partial_emitter_prior_is_a_cpp_factor_blind_to_unknown_axes() -> None
     assert factor.error(b) == pytest.approx(factor.error(a))
     jac, _ = factor.linearize(a).jacobian()
     np.testing.assert_allclose(jac[:2], 0.0)
+
+
+def test_batch_tdoa_in_pseudorange_form_equals_the_pair_form(monkeypatch) -> None:
+    """The batch smoother's TDOA (two C++ factors + an offset) reaches the pair factor's
+    optimum (converged tightly: at the default tolerance they stop centimetres apart on a
+    cost that is flat over metres)."""
+    import dataclasses
+    import functools
+
+    from scenes import flight
+
+    import rfgraph.batch as batch
+    from rfgraph.graph import GraphAssembler
+    from rfgraph.params import SmootherParams
+
+    fl = flight("default", duration=40.0, seed=5)
+    p = SmootherParams()
+    p = dataclasses.replace(p, solver=dataclasses.replace(p.solver, relative_tolerance=1e-12))
+    pseudo = batch.smooth(fl.records, p)
+    monkeypatch.setattr(
+        batch, "GraphAssembler", functools.partial(GraphAssembler, pseudorange_tdoa=False)
+    )
+    pair = batch.smooth(fl.records, p)
+    assert {e: s.status for e, s in pseudo.emitters.items()} == {
+        e: s.status for e, s in pair.emitters.items()
+    }
+    ok = [e for e, s in pseudo.emitters.items() if s.status == "ok"]
+    assert len(ok) >= 3
+    for e in ok:
+        a, b = pseudo.emitters[e], pair.emitters[e]
+        np.testing.assert_allclose(a.base_p_emitter_m, b.base_p_emitter_m, atol=5e-3)
+        np.testing.assert_allclose(a.covariance_m2, b.covariance_m2, rtol=1e-3)
+    assert pseudo.solver.final_error == pytest.approx(pair.solver.final_error, rel=1e-9)

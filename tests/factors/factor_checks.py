@@ -7,12 +7,20 @@ import numpy as np
 from gtsam.utils.numerical_derivative import numericalDerivative11
 
 
-def value_at(values: gtsam.Values, key: int) -> gtsam.Pose3 | np.ndarray:
-    """The Pose3 or Point3 stored at ``key`` (the two variable types of rfgraph)."""
-    try:
-        return values.atPose3(key)
-    except RuntimeError:
-        return values.atPoint3(key)
+def value_at(values: gtsam.Values, key: int) -> gtsam.Pose3 | np.ndarray | float:
+    """The Pose3, Point3 or float stored at ``key`` (the variable types of rfgraph)."""
+    for read in (values.atPose3, values.atPoint3, values.atDouble):
+        try:
+            return read(key)
+        except RuntimeError:
+            continue
+    raise KeyError(key)
+
+
+def dim_of(value: gtsam.Pose3 | np.ndarray | float) -> int:
+    if isinstance(value, gtsam.Pose3):
+        return 6
+    return 1 if isinstance(value, float) else 3
 
 
 def numerical_jacobians(
@@ -27,14 +35,18 @@ def numerical_jacobians(
             v.update(key, x)
             return factor.whitenedError(v)
 
-        blocks.append(numericalDerivative11(err, value_at(values, key), delta))
+        x0 = value_at(values, key)
+        if isinstance(x0, float):  # a scalar variable: central differences by hand
+            blocks.append(((err(x0 + delta) - err(x0 - delta)) / (2 * delta)).reshape(-1, 1))
+            continue
+        blocks.append(numericalDerivative11(err, x0, delta))
     return blocks
 
 
 def analytic_jacobians(factor: gtsam.NonlinearFactor, values: gtsam.Values) -> list[np.ndarray]:
     """The whitened Jacobian blocks of ``factor.linearize(values)``, in key order."""
     a, _ = factor.linearize(values).jacobian()
-    dims = [6 if isinstance(value_at(values, k), gtsam.Pose3) else 3 for k in factor.keys()]
+    dims = [dim_of(value_at(values, k)) for k in factor.keys()]
     return np.split(a, np.cumsum(dims)[:-1], axis=1)
 
 
