@@ -102,12 +102,18 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def _solve_to(log_path: Path, outdir: Path, params, online: bool) -> dict:
-    from rfgraph.io import open_log
-    from rfgraph.pipeline import solve_log
+    from rfgraph.output_worker import OutputWorker
 
-    progress = _Progress("rfgraph")
-    log = open_log(log_path, progress=progress.messages)
-    return solve_log(log, outdir, params, online=online, progress=progress)
+    with OutputWorker.start() as worker:  # first: forked before GTSAM is imported
+        from rfgraph.io import open_log
+        from rfgraph.pipeline import solve_log
+
+        progress = _Progress("rfgraph")
+        log = open_log(log_path, progress=progress.messages)
+        out = solve_log(log, outdir, params, online=online, progress=progress, worker=worker)
+    for line in out["warnings"]:
+        print(f"rfgraph: warning: {line}", file=sys.stderr)
+    return out
 
 
 def cmd_solve(args: argparse.Namespace) -> int:

@@ -7,10 +7,13 @@ objects) so scripts and benchmarks can call it too.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rfgraph.model import Truth
 from rfgraph.params import SmootherParams
+
+if TYPE_CHECKING:  # pragma: no cover
+    from rfgraph.output_worker import OutputWorker
 
 
 def solve_log(
@@ -20,12 +23,21 @@ def solve_log(
     *,
     online: bool = False,
     progress: Any = None,
+    worker: OutputWorker | None = None,
 ) -> dict[str, Any]:
     """Estimate a :class:`~rfgraph.io.FlightLog` and write every output into ``outdir``.
 
+    Args:
+        worker: an :class:`~rfgraph.output_worker.OutputWorker` started before GTSAM was
+            imported: it writes the Foxglove MCAP and the plots while this process computes
+            the CRLB and the other outputs. None writes everything here.
+
     Returns:
-        ``{"result": Result, "paths": {name: Path}, "table": str, "crlb_m": {...}}``.
+        ``{"result": Result, "paths": {name: Path}, "table": str, "crlb_m": {...},
+        "warnings": [...]}``; ``warnings`` are the outputs that could not be written (also
+        in report.json).
     """
+    from rfgraph.output_worker import OutputWorker
     from rfgraph.report import summary_table, write_outputs
 
     records = list(log.records())
@@ -39,12 +51,16 @@ def solve_log(
 
         result = smooth(records, params, progress=progress)
     truths = [r for r in records if isinstance(r, Truth)]
+    worker = worker or OutputWorker()  # inline unless the caller forked one early
+    Path(outdir).mkdir(parents=True, exist_ok=True)
+    worker.submit(result, Path(outdir), truths or None)  # a forked worker starts now
     crlb_m = _crlb_m(records, params) if truths else None
     evaluation = None
     if truths:
         from rfgraph.metrics import evaluate
 
         evaluation = evaluate(result, truths)
+    rendered = worker.collect()
     paths = write_outputs(
         result,
         Path(outdir),
@@ -54,9 +70,16 @@ def solve_log(
         extra=extra,
         log_warnings=list(log.warnings),
         evaluation=evaluation,
+        rendered=rendered,
     )
     table = summary_table(result, evaluation, crlb_m)
-    return {"result": result, "paths": paths, "table": table, "crlb_m": crlb_m}
+    return {
+        "result": result,
+        "paths": paths,
+        "table": table,
+        "crlb_m": crlb_m,
+        "warnings": rendered[1],
+    }
 
 
 def _crlb_m(records: list, params: SmootherParams | None) -> dict[str, float] | None:

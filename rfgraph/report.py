@@ -30,14 +30,16 @@ import time
 from collections import Counter
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rfgraph.foxglove import write_foxglove_mcap
 from rfgraph.metrics import evaluate
 from rfgraph.model import Truth
 from rfgraph.results import EmitterEstimate, RejectedMeasurement, Result
+
+if TYPE_CHECKING:  # pragma: no cover
+    from rfgraph.output_worker import Rendered
 
 TRAJECTORY_HEADER = ("drone", "stamp", "x", "y", "z", "qx", "qy", "qz", "qw")
 EMITTER_HEADER = ("emitter", "x", "y", "z", "sigma_x", "sigma_y", "sigma_z", "status")
@@ -244,6 +246,7 @@ def write_outputs(
     extra: Mapping[str, Any] | None = None,
     log_warnings: Iterable[str] | None = None,
     evaluation: Mapping[str, Any] | None = None,
+    rendered: Rendered | None = None,
 ) -> dict[str, Path]:
     """Write every output of a solve into ``outdir`` (created if needed).
 
@@ -257,6 +260,11 @@ def write_outputs(
         log_warnings: warnings of the log reader, appended to the result's.
         evaluation: :func:`rfgraph.metrics.evaluate` of ``result`` against ``truths``, if
             the caller has it already (computed here otherwise).
+        rendered: what :func:`rfgraph.output_worker.render` returned when the caller has
+            had ``estimate.mcap`` and the plots written already (by an
+            :class:`~rfgraph.output_worker.OutputWorker`); None writes them here. An output
+            that could not be written is a warning in ``report.json`` and missing from the
+            returned paths.
 
     Returns:
         {file name: path} of every file written (``trajectories.csv``,
@@ -264,7 +272,7 @@ def write_outputs(
         ``report.json``, ``estimate.mcap``, ``top_view.png``, and ``errors_over_time.png``
         when truth is given).
     """
-    from rfgraph.plot import plot_errors_over_time, plot_top_view  # matplotlib is heavy
+    from rfgraph.output_worker import render
 
     start = time.perf_counter()
     out = Path(outdir)
@@ -281,19 +289,17 @@ def write_outputs(
             tum = out / f"trajectory_{drone}.tum"
             add(write_tum(traj.stamps_s, traj.base_p_body_m, traj.base_q_body_xyzw, tum))
     add(write_emitters_csv(result, out / "emitters.csv"))
-    add(write_foxglove_mcap(result, out / "estimate.mcap", truths=truth_list))
-    add(plot_top_view(result, out / "top_view.png", truths=truth_list))
-    if truth_list is not None:
-        if evaluation is None:
-            evaluation = evaluate(result, truth_list)
-        add(plot_errors_over_time(result, truth_list, out / "errors_over_time.png"))
+    if truth_list is not None and evaluation is None:
+        evaluation = evaluate(result, truth_list)
+    rendered_paths, render_warnings = rendered or render(result, out, truth_list)
+    paths.update(rendered_paths)
     report = build_report(
         result,
         evaluation=evaluation,
         log_summary=log_summary,
         crlb_m=crlb_m,
         extra=extra,
-        warnings=[*(log_warnings or []), *_omitted_warnings(result)],
+        warnings=[*(log_warnings or []), *_omitted_warnings(result), *render_warnings],
     )
     report["timing"]["outputs_s"] = time.perf_counter() - start
     report_path = out / "report.json"

@@ -1,0 +1,208 @@
+"""The slow outputs of a solve (Foxglove MCAP, PNG plots), written in a worker process.
+
+Importing matplotlib and rendering two figures takes about as long as reading and solving a
+two-minute range-only log, and none of it depends on GTSAM. :meth:`OutputWorker.start`
+therefore forks a worker at the very start of ``rfgraph solve``, *before* GTSAM is imported
+(a fork after GTSAM has started its TBB threads is not safe). The worker imports matplotlib
+and the MCAP writer while the parent reads and solves; once the estimate is known the parent
+:meth:`~OutputWorker.submit`\\ s it, and the worker writes ``estimate.mcap`` and the plots
+while the parent computes the CRLB and writes the CSV files and ``report.json``;
+:meth:`~OutputWorker.collect` then waits for it.
+
+Where fork is unavailable (Windows, macOS defaults aside), or GTSAM is already imported, the
+same outputs are written inline by :meth:`~OutputWorker.collect`, with the same files and the
+same warnings. A failed output never loses the others: it becomes a warning line
+(``could not write top_view.png (ValueError: ...)``) and is missing from the paths; a worker
+that dies or hangs becomes a warning too, and the worker process is always reaped.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import signal
+import sys
+import threading
+from collections.abc import Callable
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+from rfgraph.model import Truth
+from rfgraph.results import Result
+
+TIMEOUT_S = 300.0
+"""How long :meth:`OutputWorker.collect` waits for the worker before killing it, seconds."""
+
+Rendered = tuple[dict[str, Path], list[str]]
+"""({file name: path} of the files written, warning lines)."""
+
+
+def render(result: Result, outdir: Path, truths: list[Truth] | None) -> Rendered:
+    """Write ``estimate.mcap``, ``top_view.png`` and (with truth) ``errors_over_time.png``.
+
+    Each output is independent: one that fails is a warning line, and the others are still
+    written.
+    """
+    from rfgraph.foxglove import write_foxglove_mcap
+    from rfgraph.plot import plot_errors_over_time, plot_top_view  # matplotlib is heavy
+
+    jobs: list[tuple[str, Callable[[Path], Path]]] = [
+        ("estimate.mcap", lambda p: write_foxglove_mcap(result, p, truths=truths)),
+        ("top_view.png", lambda p: plot_top_view(result, p, truths=truths)),
+    ]
+    if truths is not None:
+        jobs.append(("errors_over_time.png", lambda p: plot_errors_over_time(result, truths, p)))
+    paths: dict[str, Path] = {}
+    warnings: list[str] = []
+    for name, write in jobs:
+        try:
+            paths[name] = write(outdir / name)
+        except Exception as exc:  # an output that fails must not lose the others
+            warnings.append(f"could not write {name} ({_describe(exc)})")
+    return paths, warnings
+
+
+def _describe(exc: BaseException) -> str:
+    text = str(exc).splitlines()[0] if str(exc) else ""
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _warm_up() -> None:
+    """Import what :func:`render` needs, while the parent is busy reading and solving."""
+    try:
+        import rfgraph.foxglove  # noqa: F401
+        import rfgraph.plot  # noqa: F401
+    except Exception:  # reported by render(), where the import is tried again
+        pass
+
+
+def _serve(conn: Connection) -> None:
+    """The worker: warm up, wait for one job, render it, send back what it wrote."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    _warm_up()
+    try:
+        job = conn.recv()
+    except (EOFError, OSError):  # the parent stopped before it had an estimate
+        return
+    try:
+        rendered = render(*job)
+    except Exception as exc:  # render() catches per output; this is a last resort
+        rendered = ({}, [f"output worker failed ({_describe(exc)})"])
+    try:
+        conn.send(rendered)
+    except OSError:  # the parent gave up waiting: nobody to tell
+        pass
+
+
+class OutputWorker:
+    """Writes the slow outputs of one solve, in a forked process when that is safe.
+
+    Use as a context manager (the worker is stopped and reaped on exit)::
+
+        with OutputWorker.start() as worker:   # before GTSAM is imported
+            ...                                 # read, solve
+            worker.submit(result, outdir, truths)
+            ...                                 # other outputs
+            paths, warnings = worker.collect()
+    """
+
+    def __init__(self, process: Any = None, conn: Connection | None = None) -> None:
+        self._process = process
+        self._conn = conn
+        self._job: tuple[Result, Path, list[Truth] | None] | None = None
+        self._sender: threading.Thread | None = None
+        self._collected = False
+
+    @classmethod
+    def start(cls, *, fork: bool | None = None) -> OutputWorker:
+        """Fork the worker now, or make an inline one.
+
+        Args:
+            fork: None forks when the ``fork`` start method exists and GTSAM is not imported
+                yet; False never forks; True forks whenever the start method exists.
+        """
+        available = "fork" in multiprocessing.get_all_start_methods()
+        if fork is None:
+            fork = available and "gtsam" not in sys.modules
+        if not (fork and available):
+            return cls()
+        for stream in (sys.stdout, sys.stderr):  # or the child flushes a copy of the buffers
+            stream.flush()
+        ctx = multiprocessing.get_context("fork")
+        parent, child = ctx.Pipe()
+        process = ctx.Process(target=_serve, args=(child,), name="rfgraph-outputs", daemon=True)
+        try:
+            process.start()
+        except OSError:  # no more processes: write inline
+            parent.close()
+            child.close()
+            return cls()
+        child.close()
+        return cls(process, parent)
+
+    @property
+    def forked(self) -> bool:
+        """Whether the outputs are written by a worker process."""
+        return self._process is not None
+
+    def submit(self, result: Result, outdir: Path, truths: list[Truth] | None) -> None:
+        """Start writing the slow outputs of ``result`` into ``outdir`` (which must exist)."""
+        self._job = (result, outdir, truths)
+        if self._conn is not None:
+            # From a thread: the pipe holds less than one job, and the worker may still be
+            # importing matplotlib, which would block this process until it is done.
+            self._sender = threading.Thread(target=self._send, args=(self._conn, self._job))
+            self._sender.start()
+
+    @staticmethod
+    def _send(conn: Connection, job: tuple[Result, Path, list[Truth] | None]) -> None:
+        try:
+            conn.send(job)
+        except OSError:  # the worker is gone: collect() reports it
+            pass
+
+    def collect(self, timeout_s: float = TIMEOUT_S) -> Rendered:
+        """Wait for the outputs of the submitted job (or write them inline).
+
+        Returns:
+            ({file name: path} written, warning lines).
+        """
+        if self._job is None:
+            raise RuntimeError("collect() before submit()")
+        if self._conn is None:
+            return render(*self._job)
+        try:
+            if self._conn.poll(timeout_s):
+                rendered: Rendered = self._conn.recv()
+                self._collected = True
+                return rendered
+            warning = f"output worker did not finish within {timeout_s:g} s"
+        except (EOFError, OSError):
+            self._process.join(timeout=5.0)
+            warning = f"output worker died (exit code {self._process.exitcode})"
+        finally:
+            self.close()
+        return {}, [f"{warning}: estimate.mcap and plots not written"]
+
+    def close(self) -> None:
+        """Stop the worker and reap it: let it exit after a collected job, else kill it."""
+        if self._process is not None:
+            if self._collected:
+                self._process.join(timeout=5.0)
+            if self._process.is_alive():
+                self._process.kill()
+            self._process.join()
+            self._process.close()
+            self._process = None
+        if self._sender is not None:  # fails at once if the worker was killed mid-job
+            self._sender.join()
+            self._sender = None
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+
+    def __enter__(self) -> OutputWorker:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

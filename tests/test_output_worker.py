@@ -1,0 +1,144 @@
+"""The output worker: the same files forked or inline; failures are warnings, never hangs."""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from test_report import make_scene
+
+from rfgraph import output_worker
+from rfgraph.cli import main
+from rfgraph.output_worker import OutputWorker, render
+from rfgraph.report import write_outputs
+
+SLOW = {"estimate.mcap", "top_view.png", "errors_over_time.png"}
+FORK = "fork" in multiprocessing.get_all_start_methods()
+needs_fork = pytest.mark.skipif(not FORK, reason="no fork start method on this platform")
+
+
+@pytest.fixture(scope="module")
+def short_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("worker") / "flight.mcap"
+    assert main(["simulate", "-o", str(path), "--duration", "30", "--seed", "5"]) == 0
+    return path
+
+
+def _no_children_left() -> None:
+    assert multiprocessing.active_children() == []
+
+
+def test_render_writes_the_slow_outputs(tmp_path: Path) -> None:
+    result, truths = make_scene()
+    paths, warnings = render(result, tmp_path, truths)
+    assert set(paths) == SLOW and warnings == []
+    (tmp_path / "no_truth").mkdir()
+    paths, warnings = render(result, tmp_path / "no_truth", None)
+    assert set(paths) == {"estimate.mcap", "top_view.png"} and warnings == []
+
+
+def test_a_failed_output_is_a_warning_and_the_others_are_written(tmp_path: Path) -> None:
+    result, truths = make_scene()
+    (tmp_path / "top_view.png").mkdir()  # savefig cannot write over a directory
+    paths = write_outputs(result, tmp_path, truths=truths)
+    assert "top_view.png" not in paths
+    assert {"estimate.mcap", "errors_over_time.png", "report.json"} <= set(paths)
+    warnings = json.loads(paths["report.json"].read_text())["warnings"]
+    lines = [w for w in warnings if w.startswith("could not write top_view.png (")]
+    assert len(lines) == 1 and "\n" not in lines[0]
+
+
+@needs_fork
+def test_forked_worker_writes_what_inline_writes(tmp_path: Path) -> None:
+    result, truths = make_scene()
+    with OutputWorker.start(fork=True) as worker:
+        assert worker.forked
+        worker.submit(result, tmp_path, truths)
+        paths, warnings = worker.collect()
+    assert set(paths) == SLOW and warnings == []
+    assert all(p.is_file() and p.parent == tmp_path for p in paths.values())
+    _no_children_left()
+
+
+def test_without_fork_the_outputs_are_written_inline(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setattr(multiprocessing, "get_all_start_methods", lambda: ["spawn"])
+    result, truths = make_scene()
+    with OutputWorker.start(fork=True) as worker:
+        assert not worker.forked
+        worker.submit(result, tmp_path, truths)
+        paths, warnings = worker.collect()
+    assert set(paths) == SLOW and warnings == []
+
+
+def test_gtsam_imported_means_inline() -> None:
+    import gtsam  # noqa: F401
+
+    with OutputWorker.start() as worker:
+        assert not worker.forked
+
+
+@needs_fork
+def test_a_dying_worker_is_a_warning_and_is_reaped(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setattr(output_worker, "render", lambda *job: os._exit(3))
+    with OutputWorker.start(fork=True) as worker:
+        result, truths = make_scene()
+        worker.submit(result, tmp_path, truths)
+        paths, warnings = worker.collect()
+    assert paths == {}
+    assert warnings == ["output worker died (exit code 3): estimate.mcap and plots not written"]
+    _no_children_left()
+
+
+@needs_fork
+def test_a_hanging_worker_is_killed_after_the_timeout(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setattr(output_worker, "render", lambda *job: time.sleep(60))
+    result, truths = make_scene()
+    start = time.perf_counter()
+    with OutputWorker.start(fork=True) as worker:
+        worker.submit(result, tmp_path, truths)
+        paths, warnings = worker.collect(timeout_s=0.5)
+    assert time.perf_counter() - start < 10.0
+    assert paths == {} and len(warnings) == 1 and "did not finish within 0.5 s" in warnings[0]
+    _no_children_left()
+
+
+@needs_fork
+def test_a_worker_without_a_job_is_stopped_on_exit() -> None:
+    with OutputWorker.start(fork=True) as worker:
+        assert worker.forked
+    _no_children_left()
+
+
+def _run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "rfgraph.cli", *args], capture_output=True, text=True, timeout=300
+    )
+
+
+@needs_fork
+def test_solve_forks_and_a_failed_plot_is_one_warning_line(short_log: Path, tmp_path: Path):
+    out = tmp_path / "out"
+    (out / "errors_over_time.png").mkdir(parents=True)
+    proc = _run_cli("solve", str(short_log), "-o", str(out))
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr
+    warning = [line for line in proc.stderr.splitlines() if "could not write" in line]
+    assert len(warning) == 1 and warning[0].startswith("rfgraph: warning: could not write")
+    names = {p.name for p in out.iterdir() if p.is_file()}
+    assert {"estimate.mcap", "top_view.png", "report.json", "trajectories.csv"} <= names
+    report = json.loads((out / "report.json").read_text())
+    assert any(w.startswith("could not write errors_over_time.png") for w in report["warnings"])
+
+
+def test_solve_with_a_bad_log_leaves_no_worker_behind(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    start = time.perf_counter()
+    proc = _run_cli("solve", str(bad), "-o", str(tmp_path / "out"))
+    assert proc.returncode == 1 and len(proc.stderr.strip().splitlines()) == 1
+    assert time.perf_counter() - start < 30.0  # the worker did not keep the process alive
