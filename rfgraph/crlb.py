@@ -7,6 +7,7 @@ unbiased estimator's covariance.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 
 import gtsam
@@ -17,10 +18,12 @@ from rfgraph.model import PosePrior, Record, Truth
 from rfgraph.params import RobustParams, SmootherParams
 
 
-def _truth_pose_at(stamps: np.ndarray, poses: list[gtsam.Pose3], t: float) -> gtsam.Pose3:
-    i = int(np.clip(np.searchsorted(stamps, t), 1, len(stamps) - 1))
+def _truth_pose_at(stamps: list[float], poses: list[gtsam.Pose3], t: float) -> gtsam.Pose3:
+    """The truth at ``t``, interpolated between the truth poses around it (clamped at the
+    ends); plain Python scalars, since NumPy's per-call overhead dominated the CRLB."""
+    i = min(max(bisect.bisect_left(stamps, t), 1), len(stamps) - 1)
     t0, t1 = stamps[i - 1], stamps[i]
-    a = 0.0 if t1 == t0 else float(np.clip((t - t0) / (t1 - t0), 0.0, 1.0))
+    a = 0.0 if t1 == t0 else min(max((t - t0) / (t1 - t0), 0.0), 1.0)
     return interpolate_pose(poses[i - 1], poses[i], a)
 
 
@@ -42,7 +45,6 @@ def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[st
             s, ps = drone_truth.setdefault(t.drone, ([], []))
             s.append(t.stamp)
             ps.append(pose3(t.base_p_m, t.base_q_xyzw))
-    stamps_of = {d: np.asarray(s) for d, (s, _) in drone_truth.items()}  # once, not per pose
     asm = GraphAssembler(p)
     asm.expect_priors([r for r in records if isinstance(r, PosePrior)])
     for e in emitter_truth:
@@ -53,8 +55,8 @@ def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[st
     for r in meas:
         out = asm.add(r)
         for np_ in out.poses:
-            truth = drone_truth[np_.drone][1]
-            values.insert(np_.key, _truth_pose_at(stamps_of[np_.drone], truth, np_.stamp))
+            stamps, truth = drone_truth[np_.drone]
+            values.insert(np_.key, _truth_pose_at(stamps, truth, np_.stamp))
         for f, m in out.factors:
             if m.emitter is None or m.emitter in emitter_truth:
                 graph.push_back(f)
