@@ -109,7 +109,7 @@ def _solve_to(log_path: Path, outdir: Path, params, online: bool) -> dict:
         from rfgraph.pipeline import solve_log
 
         progress = _Progress("rfgraph")
-        log = open_log(log_path, progress=progress.messages)
+        log = open_log(log_path, progress=progress.messages if progress.enabled else None)
         out = solve_log(log, outdir, params, online=online, progress=progress, worker=worker)
     for line in out["warnings"]:
         print(f"rfgraph: warning: {line}", file=sys.stderr)

@@ -48,6 +48,11 @@ def _positive(name: str, value: float) -> float:
 
 def _vec(name: str, value: Sequence[float], n: int) -> tuple[float, ...]:
     if type(value) in (list, tuple) and len(value) == n:
+        v = tuple(value)
+        # The common case (finite floats), without naming each element: x - x is 0.0 unless
+        # x is NaN or infinite. Anything else takes the element-wise path below.
+        if all(type(x) is float and x - x == 0.0 for x in v):
+            return v
         return tuple(_finite(f"{name}[{i}]", x) for i, x in enumerate(value))
     if isinstance(value, str) or not isinstance(value, Sequence) or len(value) != n:
         raise RecordError(f"{name} must be a list of {n} numbers, got {value!r}")

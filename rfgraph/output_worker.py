@@ -25,10 +25,11 @@ import threading
 from collections.abc import Callable
 from multiprocessing.connection import Connection
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from rfgraph.model import Truth
-from rfgraph.results import Result
+if TYPE_CHECKING:  # pragma: no cover  (not imported: the fork should come before NumPy's)
+    from rfgraph.model import Truth
+    from rfgraph.results import Result
 
 TIMEOUT_S = 300.0
 """How long :meth:`OutputWorker.collect` waits for the worker before killing it, seconds."""

@@ -24,16 +24,17 @@ from pathlib import Path
 from typing import IO, Any, NamedTuple
 
 from mcap.exceptions import RecordLengthLimitExceeded
-from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
-from mcap.writer import MCAP0_MAGIC
-from mcap_ros2.decoder import DecoderFactory
 
 from rfgraph.errors import LogError, RecordError
 from rfgraph.io.codec import decoder, odometry_from_ros
 from rfgraph.io.schema import schema as schema_of
 from rfgraph.model import SCHEMA_NAMES, Odometry, Record, drones_of, emitter_of
+
+MCAP0_MAGIC = b"\x89MCAP0\r\n"
+"""The first (and last) 8 bytes of an MCAP file (``mcap.writer`` has it too, but importing
+the writer costs more than reading a short log)."""
 
 ROS2_ODOMETRY = "nav_msgs/msg/Odometry"
 """The one foreign schema that is read (as :class:`rfgraph.model.Odometry`)."""
@@ -239,6 +240,8 @@ def _open_mcap(path: Path) -> IO[bytes]:
 
 def _message_total(f: IO[bytes]) -> int | None:
     """The message count of the file's summary, or None (no summary, or a damaged tail)."""
+    from mcap.reader import make_reader  # only for progress: its import is not free
+
     try:
         summary = make_reader(f).get_summary()
     except Exception:  # a cut file has garbage where the footer should be: no total, no error
@@ -258,7 +261,7 @@ class _Scan:
         self.total = total
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, _Channel] = {}
-        self.ros = DecoderFactory()
+        self.ros: Any = None  # mcap_ros2's DecoderFactory, made when a ROS 2 channel shows up
         self.entries: list[_Entry] = []
         self.orphans: list[Message] = []
         self.waiting: dict[int, Channel] = {}
@@ -370,6 +373,10 @@ class _Scan:
         return _Channel(name, channel.topic, None)
 
     def _ros_decoder(self, channel: Channel, schema: Schema | None) -> _Decoder | None:
+        if self.ros is None:
+            from mcap_ros2.decoder import DecoderFactory
+
+            self.ros = DecoderFactory()
         try:
             ros_decode = self.ros.decoder_for(channel.message_encoding, schema)
         except Exception as exc:  # mcap_ros2 raises several kinds on bad schemas
@@ -420,7 +427,7 @@ def _json_decoder(
 
     def from_json(data: bytes, log_time: int) -> Record:
         try:
-            obj = json.loads(data)
+            obj = _loads(data)
         except ValueError as exc:  # JSONDecodeError and UnicodeDecodeError
             raise RecordError(f"not JSON ({exc})") from None
         record = build(obj)
@@ -429,6 +436,18 @@ def _json_decoder(
         return record
 
     return from_json
+
+
+_decode_json = json.JSONDecoder().decode
+
+
+def _loads(data: bytes) -> Any:
+    """``json.loads(data)``, without its encoding detection when the data starts like a UTF-8
+    object: ``json.loads`` picks UTF-8 for any data whose first two bytes are ``{`` and not
+    NUL (no BOM, no UTF-16/32) and decodes it as below."""
+    if data[:1] == b"{" and len(data) >= 4 and data[1]:
+        return _decode_json(data.decode("utf-8", "surrogatepass"))
+    return json.loads(data)
 
 
 def _failing(reason: str) -> _Decoder:
