@@ -13,9 +13,11 @@ from __future__ import annotations
 import bisect
 import dataclasses
 import gc
+import io
 import json
 import os
 import re
+import struct
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -23,9 +25,11 @@ from operator import itemgetter
 from pathlib import Path
 from typing import IO, Any, NamedTuple
 
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import RecordLengthLimitExceeded
+from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
 
 from rfgraph.errors import LogError, RecordError
 from rfgraph.io.codec import decoder, odometry_from_ros
@@ -294,7 +298,7 @@ class _Scan:
 
     def _chunk(self, chunk: Chunk) -> None:
         try:
-            inner = breakup_chunk(chunk, validate_crc=True)
+            inner = _chunk_records(chunk)
         except Exception as exc:  # bad CRC, bad compressed data, cut record
             self.notes.add(
                 "damaged chunk",
@@ -402,6 +406,56 @@ class _Scan:
         else:
             where = _describe(exc)
         self.notes.add("truncated", f"truncated: {self.read} messages recovered ({where})")
+
+
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+class _Malformed(Exception):
+    """A chunk record the fast path leaves to ``mcap``."""
+
+
+def _chunk_records(chunk: Chunk) -> list[Any]:
+    """``mcap``'s ``breakup_chunk(chunk, validate_crc=True)``, with Message records unpacked
+    in one step each instead of five reads.
+
+    Channels and schemas are read by ``mcap`` itself, from where the chunk's stream stands.
+    At the first record that is not well formed (cut, or shorter than its fields) the whole
+    chunk is handed to ``breakup_chunk``, so damage gives exactly its records or its error.
+    """
+    stream, size = get_chunk_data_stream(chunk, validate_crc=True)  # decompress, check CRC
+    buf = stream.read(size) if size else b""
+    records: list[Any] = []
+    pos = 0
+    try:
+        while pos < size:
+            if pos + 9 > size:
+                raise _Malformed
+            opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
+            body, end = pos + 9, pos + 9 + length
+            if opcode == Opcode.MESSAGE:
+                if length < 22 or end > size:
+                    raise _Malformed
+                channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(buf, body)
+                records.append(
+                    Message(channel_id, log_time, buf[body + 22 : end], publish_time, sequence)
+                )
+                pos = end
+            elif opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
+                rest = io.BytesIO(buf)  # shares buf; no copy
+                rest.seek(body)
+                record_stream = ReadDataStream(rest)
+                kind = Channel if opcode == Opcode.CHANNEL else Schema
+                records.append(kind.read(record_stream))
+                pos = body + record_stream.count
+            else:  # a record type chunks do not hold here: skipped, as mcap does
+                if end > size:
+                    raise _Malformed
+                pos = end
+    except Exception:  # _Malformed, or a cut channel or schema: mcap's own reading decides
+        return breakup_chunk(chunk, validate_crc=True)
+    return records
 
 
 _Decoder = Callable[[bytes, int], Record]
