@@ -13,9 +13,11 @@ from __future__ import annotations
 import bisect
 import dataclasses
 import gc
+import io
 import json
 import os
 import re
+import struct
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -23,17 +25,20 @@ from operator import itemgetter
 from pathlib import Path
 from typing import IO, Any, NamedTuple
 
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import RecordLengthLimitExceeded
-from mcap.reader import make_reader
+from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
-from mcap.writer import MCAP0_MAGIC
-from mcap_ros2.decoder import DecoderFactory
+from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
 
 from rfgraph.errors import LogError, RecordError
 from rfgraph.io.codec import decoder, odometry_from_ros
 from rfgraph.io.schema import schema as schema_of
 from rfgraph.model import SCHEMA_NAMES, Odometry, Record, drones_of, emitter_of
+
+MCAP0_MAGIC = b"\x89MCAP0\r\n"
+"""The first (and last) 8 bytes of an MCAP file (``mcap.writer`` has it too, but importing
+the writer costs more than reading a short log)."""
 
 ROS2_ODOMETRY = "nav_msgs/msg/Odometry"
 """The one foreign schema that is read (as :class:`rfgraph.model.Odometry`)."""
@@ -239,6 +244,8 @@ def _open_mcap(path: Path) -> IO[bytes]:
 
 def _message_total(f: IO[bytes]) -> int | None:
     """The message count of the file's summary, or None (no summary, or a damaged tail)."""
+    from mcap.reader import make_reader  # only for progress: its import is not free
+
     try:
         summary = make_reader(f).get_summary()
     except Exception:  # a cut file has garbage where the footer should be: no total, no error
@@ -258,7 +265,7 @@ class _Scan:
         self.total = total
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, _Channel] = {}
-        self.ros = DecoderFactory()
+        self.ros: Any = None  # mcap_ros2's DecoderFactory, made when a ROS 2 channel shows up
         self.entries: list[_Entry] = []
         self.orphans: list[Message] = []
         self.waiting: dict[int, Channel] = {}
@@ -291,7 +298,7 @@ class _Scan:
 
     def _chunk(self, chunk: Chunk) -> None:
         try:
-            inner = breakup_chunk(chunk, validate_crc=True)
+            inner = _chunk_records(chunk)
         except Exception as exc:  # bad CRC, bad compressed data, cut record
             self.notes.add(
                 "damaged chunk",
@@ -370,6 +377,10 @@ class _Scan:
         return _Channel(name, channel.topic, None)
 
     def _ros_decoder(self, channel: Channel, schema: Schema | None) -> _Decoder | None:
+        if self.ros is None:
+            from mcap_ros2.decoder import DecoderFactory
+
+            self.ros = DecoderFactory()
         try:
             ros_decode = self.ros.decoder_for(channel.message_encoding, schema)
         except Exception as exc:  # mcap_ros2 raises several kinds on bad schemas
@@ -397,6 +408,56 @@ class _Scan:
         self.notes.add("truncated", f"truncated: {self.read} messages recovered ({where})")
 
 
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+class _Malformed(Exception):
+    """A chunk record the fast path leaves to ``mcap``."""
+
+
+def _chunk_records(chunk: Chunk) -> list[Any]:
+    """``mcap``'s ``breakup_chunk(chunk, validate_crc=True)``, with Message records unpacked
+    in one step each instead of five reads.
+
+    Channels and schemas are read by ``mcap`` itself, from where the chunk's stream stands.
+    At the first record that is not well formed (cut, or shorter than its fields) the whole
+    chunk is handed to ``breakup_chunk``, so damage gives exactly its records or its error.
+    """
+    stream, size = get_chunk_data_stream(chunk, validate_crc=True)  # decompress, check CRC
+    buf = stream.read(size) if size else b""
+    records: list[Any] = []
+    pos = 0
+    try:
+        while pos < size:
+            if pos + 9 > size:
+                raise _Malformed
+            opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
+            body, end = pos + 9, pos + 9 + length
+            if opcode == Opcode.MESSAGE:
+                if length < 22 or end > size:
+                    raise _Malformed
+                channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(buf, body)
+                records.append(
+                    Message(channel_id, log_time, buf[body + 22 : end], publish_time, sequence)
+                )
+                pos = end
+            elif opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
+                rest = io.BytesIO(buf)  # shares buf; no copy
+                rest.seek(body)
+                record_stream = ReadDataStream(rest)
+                kind = Channel if opcode == Opcode.CHANNEL else Schema
+                records.append(kind.read(record_stream))
+                pos = body + record_stream.count
+            else:  # a record type chunks do not hold here: skipped, as mcap does
+                if end > size:
+                    raise _Malformed
+                pos = end
+    except Exception:  # _Malformed, or a cut channel or schema: mcap's own reading decides
+        return breakup_chunk(chunk, validate_crc=True)
+    return records
+
+
 _Decoder = Callable[[bytes, int], Record]
 """(message data, log time in ns) -> record."""
 
@@ -420,7 +481,7 @@ def _json_decoder(
 
     def from_json(data: bytes, log_time: int) -> Record:
         try:
-            obj = json.loads(data)
+            obj = _loads(data)
         except ValueError as exc:  # JSONDecodeError and UnicodeDecodeError
             raise RecordError(f"not JSON ({exc})") from None
         record = build(obj)
@@ -429,6 +490,18 @@ def _json_decoder(
         return record
 
     return from_json
+
+
+_decode_json = json.JSONDecoder().decode
+
+
+def _loads(data: bytes) -> Any:
+    """``json.loads(data)``, without its encoding detection when the data starts like a UTF-8
+    object: ``json.loads`` picks UTF-8 for any data whose first two bytes are ``{`` and not
+    NUL (no BOM, no UTF-16/32) and decodes it as below."""
+    if data[:1] == b"{" and len(data) >= 4 and data[1]:
+        return _decode_json(data.decode("utf-8", "surrogatepass"))
+    return json.loads(data)
 
 
 def _failing(reason: str) -> _Decoder:
