@@ -163,6 +163,10 @@ class OnlineParams:
                 f"online marginalise_every_s must be in [0, lag_s = {self.lag_s}), "
                 f"got {self.marginalise_every_s}"
             )
+        if self.factorization not in ("CHOLESKY", "QR"):
+            raise ConfigError(
+                f'online factorization must be "CHOLESKY" or "QR", got {self.factorization!r}'
+            )
 
 
 @dataclass(frozen=True)

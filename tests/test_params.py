@@ -37,3 +37,15 @@ def test_online_settings_come_from_the_same_file():
     assert p.online.lag_s == 60.0 and p.online.marginalise_every_s == 5.0
     with pytest.raises(ConfigError, match="marginalise_every_s"):
         params_from_dict(SmootherParams, {"online": {"lag_s": 10.0, "marginalise_every_s": 20.0}})
+
+
+@pytest.mark.parametrize(
+    "online, message",
+    [
+        ({"factorization": "LU"}, "factorization"),
+    ],
+)
+def test_bad_isam2_settings_are_one_line_errors(online, message):
+    with pytest.raises(ConfigError, match=message) as err:
+        params_from_dict(SmootherParams, {"online": online})
+    assert "\n" not in str(err.value)
