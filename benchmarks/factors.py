@@ -16,6 +16,9 @@ Prints two tables and writes ``OUTDIR/factors.json`` and ``OUTDIR/factors.png``:
    C++ optimizers would copy the whole Values into every callback, see
    ``shared/notes/gtsam-python.md``). Same optimum; the fitted exponent of time vs count
    should be ~1 (linear).
+3. For reference, GTSAM's own linear solve of a C++-only pose chain, alone and with 4
+   landmarks ranged all along it (4k, 16k, 64k poses): whether superlinear growth in 2. comes
+   from GTSAM's elimination itself.
 """
 
 from __future__ import annotations
@@ -248,6 +251,59 @@ def scaling_series(counts: list[int], form: str) -> dict:
     }
 
 
+# --- 3. GTSAM's own elimination, for reference -------------------------------------------------
+
+
+def _chain(n_poses: int, landmarks: int) -> gtsam.GaussianFactorGraph:
+    """A C++-only pose chain, each pose ranged to one of ``landmarks`` landmarks (round
+    robin), linearised: what elimination costs without any rfgraph code."""
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    odo = gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-3] * 3 + [0.1] * 3))
+    graph.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(), odo))
+    step = gtsam.Pose3(gtsam.Rot3.Yaw(0.01), np.array([1.0, 0.0, 0.0]))
+    pose = gtsam.Pose3()
+    for i in range(n_poses):
+        values.insert(X(i), pose)
+        if i:
+            graph.add(gtsam.BetweenFactorPose3(X(i - 1), X(i), step, odo))
+        if landmarks:
+            graph.add(gtsam.RangeFactor3D(X(i), L(i % landmarks), 100.0, _UNIT_RANGE))
+        pose = pose.compose(step)
+    for j in range(landmarks):
+        where = np.array([50.0 * j, 100.0, 0.0])
+        values.insert(L(j), where)
+        graph.add(gtsam.PriorFactorPoint3(L(j), where, gtsam.noiseModel.Isotropic.Sigma(3, 100)))
+    return graph.linearize(values)
+
+
+_UNIT_RANGE = gtsam.noiseModel.Isotropic.Sigma(1, 1.0)
+
+
+def elimination_baseline(sizes: list[int], reps: int) -> dict:
+    """Linear solve time (best of ``reps``) of a pose chain alone and with 4 landmarks seen
+    all along it: shows whether a superlinear solve comes from GTSAM's elimination itself."""
+    rows = []
+    for n in sizes:
+        row: dict[str, float | int] = {"poses": n}
+        for name, landmarks in (("chain_s", 0), ("chain_with_4_landmarks_s", 4)):
+            gfg = _chain(n, landmarks)
+            best = math.inf
+            for _ in range(reps):
+                t0 = time.perf_counter()
+                gfg.optimize()
+                best = min(best, time.perf_counter() - t0)
+            row[name] = best
+        rows.append(row)
+    x = np.log([r["poses"] for r in rows])
+    return {
+        "rows": rows,
+        "exponent_chain": float(np.polyfit(x, np.log([r["chain_s"] for r in rows]), 1)[0]),
+        "exponent_with_landmarks": float(
+            np.polyfit(x, np.log([r["chain_with_4_landmarks_s"] for r in rows]), 1)[0]
+        ),
+    }
+
+
 # --- output ------------------------------------------------------------------------------------
 
 
@@ -270,6 +326,18 @@ def _print(lin: list[dict], scaling: dict) -> None:
             f"fitted exponent: total time {series['exponent']:.2f}, "
             f"per iteration {series['exponent_per_iteration']:.2f}"
         )
+
+
+def _print_baseline(base: dict) -> None:
+    print()
+    print("GTSAM elimination alone (C++ factors, one linear solve, best of repeats)")
+    print(f"{'poses':>8s} {'chain s':>9s} {'+4 landmarks s':>15s}")
+    for r in base["rows"]:
+        print(f"{r['poses']:8d} {r['chain_s']:9.4f} {r['chain_with_4_landmarks_s']:15.4f}")
+    print(
+        f"fitted exponent: chain {base['exponent_chain']:.2f}, "
+        f"with landmarks {base['exponent_with_landmarks']:.2f}"
+    )
 
 
 def _plot(lin: list[dict], scaling: dict, path: Path) -> None:
@@ -306,10 +374,15 @@ def main(argv: list[str] | None = None) -> None:
     counts = [1000, 2000, 4000] if args.quick else [1000, 4000, 16000]
     lin = linearisation_table(n_steps=1000 if args.quick else 4000, reps=3 if args.quick else 7)
     scaling = {form: scaling_series(counts, form) for form in FORMS}
+    sizes = [2000, 4000, 8000] if args.quick else [4000, 16000, 64000]
+    baseline = elimination_baseline(sizes, reps=2 if args.quick else 3)
     _print(lin, scaling)
+    _print_baseline(baseline)
     args.outdir.mkdir(parents=True, exist_ok=True)
     (args.outdir / "factors.json").write_text(
-        json.dumps({"linearisation": lin, "scaling": scaling}, indent=2)
+        json.dumps(
+            {"linearisation": lin, "scaling": scaling, "elimination_baseline": baseline}, indent=2
+        )
     )
     _plot(lin, scaling, args.outdir / "factors.png")
     print(f"wrote {args.outdir / 'factors.json'} and {args.outdir / 'factors.png'}")

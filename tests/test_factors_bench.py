@@ -1,0 +1,37 @@
+"""Smoke tests of benchmarks/factors.py on tiny sizes (a couple of seconds)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+sys.path.insert(0, str(BENCH))
+
+import factors as bench  # noqa: E402
+
+
+def test_linearisation_table_has_the_baseline_first_and_every_tdoa_form() -> None:
+    rows = bench.linearisation_table(n_steps=40, reps=1)
+    assert rows[0]["x_cpp_range"] == pytest.approx(1.0)
+    names = [r["factor"] for r in rows]
+    assert any(n.startswith("tdoa_pseudorange_factors") for n in names)
+    assert any(n.startswith("tdoa_factor") for n in names)
+    assert all(r["us_per_measurement"] > 0 for r in rows)
+
+
+def test_both_tdoa_forms_reach_the_same_optimum() -> None:
+    a = bench.scaling_series([60, 120], "pseudorange")
+    b = bench.scaling_series([60, 120], "python")
+    for ra, rb in zip(a["rows"], b["rows"], strict=True):
+        assert ra["tdoa_measurements"] == rb["tdoa_measurements"]
+        assert ra["final_error"] == pytest.approx(rb["final_error"], rel=1e-3)  # stopping rules
+        assert ra["final_error"] < ra["initial_error"]
+
+
+def test_elimination_baseline_reports_both_graphs() -> None:
+    out = bench.elimination_baseline([100, 200], reps=1)
+    assert [r["poses"] for r in out["rows"]] == [100, 200]
+    assert all(r["chain_s"] > 0 and r["chain_with_4_landmarks_s"] > 0 for r in out["rows"])
