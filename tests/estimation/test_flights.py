@@ -163,3 +163,34 @@ def test_late_arrivals_are_rejected(method, outlier_fraction):
     assert len(late) > 5
     assert len(rejected & late) >= 0.9 * len(late)
     assert len(rejected - late) <= 0.02 * (n_tdoa - len(late))
+
+
+def test_batch_re_places_an_emitter_the_gate_mostly_rejects(monkeypatch):
+    """When the gate rejects most of an emitter's measurements (forced here on e1: the
+    smoother recovers from any wrong start this scene offers), the emitter is re-placed on
+    a new key with new TDOA offsets, solved again, and ends where it ends without the fault."""
+    import rfgraph.batch as batch
+
+    fl = flight("default", **SHORT)
+    reference = cached_run("batch", "default", **SHORT)
+    original = batch._gate
+    forced: list[int] = []
+
+    def gate_rejecting_e1_once(st):
+        original(st)
+        if not forced:
+            e1 = [
+                i for i, (_, m) in enumerate(st.factors) if m.emitter == "e1" and m.kind == "tdoa"
+            ]
+            forced.extend(e1)
+            st.rejected = set(e1)
+
+    monkeypatch.setattr(batch, "_gate", gate_rejecting_e1_once)
+    result = batch.smooth(fl.records)
+    assert forced
+    assert any("emitter e1 re-placed" in w for w in result.warnings)
+    assert not any(r.ids.get("emitter") == "e1" for r in result.rejected)
+    for e, est in reference.emitters.items():
+        assert result.emitters[e].status == "ok"
+        assert np.linalg.norm(result.emitters[e].base_p_emitter_m - est.base_p_emitter_m) < 1.0
+        np.testing.assert_allclose(result.emitters[e].covariance_m2, est.covariance_m2, rtol=0.05)
