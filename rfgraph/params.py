@@ -126,10 +126,14 @@ class OnlineParams:
     """An emitter is relinearised when it moved more than this (m). Every TDOA of an emitter
     touches it, so relinearising it costs O(flight); 1 m at hundreds of metres changes the
     linearisation by far less than the noise."""
-    lag_s: float = 45.0
+    lag_s: float = 15.0
     """Fixed lag of the smoother (s): poses older than this are marginalised, which keeps
     the cost of an update flat however long the flight; emitters are never marginalised.
-    A marginalised pose keeps the estimate it had then (the batch smoother revisits all)."""
+    A marginalised pose keeps the estimate it had then (the batch smoother revisits all), and
+    a measurement on it, arriving later than this, is dropped and counted. 15 s against 45 s
+    on a 10-minute 3-drone flight: the same emitter errors, ATE and NEES (to 0.01), the same
+    Monte Carlo efficiency, and ~105x instead of ~66x real time (the window is what every
+    update back-substitutes)."""
     settle_s: float = 60.0
     max_hold_s: float = 120.0
     """While an emitter is unsettled the lag grows (up to lag_s + max_hold_s); see
