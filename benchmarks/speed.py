@@ -91,9 +91,13 @@ GOALS = {
     "tdoa_window_ratio_max": 1.0,
     "length_exponent_max": 1.2,
     "online_exponent_max": 0.2,
+    "online_realtime_min": 100.0,
+    "online_p99_max_ms": 20.0,
 }
 """rfgraph/hand-written wall time, rfgraph/scipy solve time, batch cost exponent in flight
-length, online latency exponent in time into the flight ("flat": within +-0.2)."""
+length, online latency exponent in time into the flight ("flat": within +-0.2, judged after
+the bootstrap in which the lag is held open), online real-time factor and p99 latency over
+the whole flight (issue 6: 3 drones, 4 emitters, 10 Hz odometry, 1 Hz emissions)."""
 
 
 # --- helpers ---------------------------------------------------------------------------------
@@ -501,12 +505,26 @@ def online_scaling(cfg: SpeedConfig, work: Path, settle_s: float = 10.0, bin_s: 
             medians.append(float(np.median(lat[sel])))
     after = lat[t >= start]
     q = max(after.size // 4, 1)
+    # The lag is held open until the last emitter has settled (OnlineParams.settle_s after its
+    # placement): a bootstrap with a wider window. Flatness (no growth with the flight) is
+    # judged after it; the figures over the whole flight are reported too.
+    from rfgraph.params import OnlineParams
+
+    steady = all_placed + OnlineParams().settle_s
+    sel = [i for i, c in enumerate(centres) if c - 0.5 * bin_s >= steady]
+    steady_lat = lat[t >= steady]
     return {
         **o,
         "all_placed_s": all_placed,
         "bin_centres_s": centres,
         "bin_median_ms": medians,
         "exponent": fit_exponent(centres, medians),
+        "steady_from_s": steady,
+        "steady_exponent": fit_exponent([centres[i] for i in sel], [medians[i] for i in sel]),
+        "steady_p99_ms": float(np.percentile(steady_lat, 99)) if steady_lat.size else math.nan,
+        "steady_max_ms": float(steady_lat.max()) if steady_lat.size else math.nan,
+        "mean_ms": float(lat.mean()),
+        "realtime_factor": o["span_s"] / o["wall_s"],
         "first_quarter_p50_ms": float(np.median(after[:q])),
         "last_quarter_p50_ms": float(np.median(after[-q:])),
         "p99_ms": float(np.percentile(lat, 99)),
@@ -579,19 +597,31 @@ def table(res: dict[str, Any]) -> str:
         f"(ru_maxrss; {pm['maxrss_before_solve_mib']:.0f} MiB before the solve)"
     )
     lines.append("-" * 90)
-    flat = abs(on["exponent"]) <= g["online_exponent_max"]
+    flat = abs(on["steady_exponent"]) <= g["online_exponent_max"]
     lines.append(
         f"online, {res['config']['online_minutes']:g} min, {len(on['latency_ms'])} updates, "
-        f"all emitters in by {on['all_placed_s']:.0f} s; p99 {on['p99_ms']:.1f} ms, "
-        f"max {on['max_ms']:.0f} ms"
+        f"all emitters in by {on['all_placed_s']:.0f} s, lag held open until "
+        f"{on['steady_from_s']:.0f} s"
     )
     lines.append(
-        f"  after that: p50 first/last quarter {on['first_quarter_p50_ms']:.1f}/"
-        f"{on['last_quarter_p50_ms']:.1f} ms"
+        f"  real time / processing time {on['realtime_factor']:.1f}x (mean update "
+        f"{on['mean_ms']:.1f} ms)   goal >= {g['online_realtime_min']:g}x "
+        f"{ok(on['realtime_factor'] >= g['online_realtime_min'])}"
     )
     lines.append(
-        f"  latency exponent in time into the flight {on['exponent']:.2f}   goal flat "
-        f"(|exp| <= {g['online_exponent_max']}) {ok(flat)}"
+        f"  p99 {on['p99_ms']:.1f} ms, max {on['max_ms']:.0f} ms over the flight   goal p99 <= "
+        f"{g['online_p99_max_ms']:g} ms {ok(on['p99_ms'] <= g['online_p99_max_ms'])}"
+    )
+    lines.append(
+        f"  from {on['steady_from_s']:.0f} s on: p99 {on['steady_p99_ms']:.1f} ms, max "
+        f"{on['steady_max_ms']:.0f} ms; p50 first/last quarter after placement "
+        f"{on['first_quarter_p50_ms']:.1f}/{on['last_quarter_p50_ms']:.1f} ms"
+    )
+    lines.append(
+        f"  latency exponent in time into the flight: {on['exponent']:.2f} from "
+        f"{on['all_placed_s'] + 10:.0f} s, {on['steady_exponent']:.2f} from "
+        f"{on['steady_from_s']:.0f} s   goal flat (|exp| <= {g['online_exponent_max']}) "
+        f"{ok(flat)}"
     )
     return "\n".join(lines)
 
