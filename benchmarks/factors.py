@@ -160,6 +160,12 @@ def linearisation_table(n_steps: int, reps: int) -> list[dict]:
         rows.append(
             {"factor": name, "us_per_measurement": _per_measurement_us(graph, values, count, reps)}
         )
+    # The baseline is measured first and last (best of both): the first graph of a run can
+    # pay for warming caches that the others do not.
+    graph, count = _family(values, n_steps, next(iter(families.values())))
+    rows[0]["us_per_measurement"] = min(
+        rows[0]["us_per_measurement"], _per_measurement_us(graph, values, count, reps)
+    )
     base = rows[0]["us_per_measurement"]
     for row in rows:
         row["x_cpp_range"] = row["us_per_measurement"] / base
