@@ -2,7 +2,9 @@
 
 The file is read front to back in one pass (``mcap``'s stream reader), which reads a finished
 file, a file cut mid-write and a file whose writer never finished alike: every complete chunk
-in front of the damage is kept. Messages are dispatched on their channel's schema name, never
+in front of the damage is kept, and so are the complete messages at the start of a chunk the
+file ends inside (zstd and lz4 decode block by block), so a crash while a 1 MiB chunk was
+being written loses its end, not all of it. Messages are dispatched on their channel's schema name, never
 on the topic; a bad message is skipped with a warning, never an error. A second pass over the
 records in memory drops those that name a drone without Odometry, or use a drone id as an
 emitter id. ``strict=True`` turns the first warning into a :class:`LogError`.
@@ -280,12 +282,15 @@ class _Scan:
         stream = StreamReader(f, emit_chunks=True, record_size_limit=size)
         records = stream.records
         while True:
+            start = f.tell()
             try:
                 record = next(records)
             except StopIteration:
                 break
             except Exception as exc:  # damage shows as struct, zstd, ValueError...
-                self._damage(exc, f.tell() >= size)
+                at_end = f.tell() >= size
+                cut = at_end or isinstance(exc, RecordLengthLimitExceeded)  # ends inside it
+                self._damage(exc, at_end, self._salvage(f, start, size) if cut else 0)
                 break
             if isinstance(record, Chunk):
                 self._chunk(record)
@@ -398,13 +403,26 @@ class _Scan:
 
         return from_cdr
 
-    def _damage(self, exc: Exception, at_end: bool) -> None:
+    def _salvage(self, f: IO[bytes], start: int, size: int) -> int:
+        """Read the complete messages of the chunk the file ends inside; how many."""
+        f.seek(start)
+        tail = f.read(min(size - start, _SALVAGE_LIMIT))
+        if start == 0 and tail.startswith(MCAP0_MAGIC):
+            tail = tail[len(MCAP0_MAGIC) :]
+        before = self.read
+        for record in _cut_chunk_records(tail):
+            self._record(record)
+        return self.read - before
+
+    def _damage(self, exc: Exception, at_end: bool, salvaged: int = 0) -> None:
         if at_end:
             where = "the file ends before its footer"
         elif isinstance(exc, RecordLengthLimitExceeded):
             where = f"a record is longer than the rest of the file: {exc}"
         else:
             where = _describe(exc)
+        if salvaged:
+            where += f"; {salvaged} of them from the cut last chunk"
         self.notes.add("truncated", f"truncated: {self.read} messages recovered ({where})")
 
 
@@ -426,35 +444,90 @@ def _chunk_records(chunk: Chunk) -> list[Any]:
     """
     stream, size = get_chunk_data_stream(chunk, validate_crc=True)  # decompress, check CRC
     buf = stream.read(size) if size else b""
+    try:
+        records, complete = _parse_records(buf)
+    except Exception:  # a cut channel or schema: mcap's own reading decides
+        complete = False
+    if not complete:
+        return breakup_chunk(chunk, validate_crc=True)
+    return records
+
+
+def _parse_records(buf: bytes) -> tuple[list[Any], bool]:
+    """The records of a chunk's (decompressed) content, up to the first one that is not
+    complete; and whether every byte was a complete record."""
+    size = len(buf)
     records: list[Any] = []
     pos = 0
+    while pos < size:
+        if pos + 9 > size:
+            return records, False
+        opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
+        body, end = pos + 9, pos + 9 + length
+        if end > size:
+            return records, False
+        if opcode == Opcode.MESSAGE:
+            if length < 22:
+                return records, False
+            channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(buf, body)
+            records.append(
+                Message(channel_id, log_time, buf[body + 22 : end], publish_time, sequence)
+            )
+        elif opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
+            rest = io.BytesIO(buf)  # shares buf; no copy
+            rest.seek(body)
+            record_stream = ReadDataStream(rest)
+            kind = Channel if opcode == Opcode.CHANNEL else Schema
+            records.append(kind.read(record_stream))
+            if body + record_stream.count != end:
+                return records[:-1], False
+        # any other record type is not expected in a chunk: skipped, as mcap does
+        pos = end
+    return records, True
+
+
+_SALVAGE_LIMIT = 256 * 1024 * 1024
+"""At most this much of a cut chunk is read back (a chunk is 64 KiB to a few MiB; a larger
+"chunk" is a damaged length field, and its start is all that could be meaningful)."""
+
+_CHUNK_HEAD = struct.Struct("<QQQII")
+"""Chunk record fields up to the compression name: message start and end time, uncompressed
+size, uncompressed CRC, length of the compression name."""
+
+
+def _cut_chunk_records(tail: bytes) -> list[Any]:
+    """The complete records at the start of a Chunk record the file ends inside (``tail``
+    starts at its opcode): a crash mid-chunk loses the chunk's end, not all of it.
+
+    The compressed data is decompressed as far as it goes (zstd and lz4 decode block by
+    block; an uncompressed chunk is already readable). Its CRC covers the whole chunk and
+    cannot be checked; every message is still validated like any other. Returns [] when
+    ``tail`` is not the start of a chunk.
+    """
+    if len(tail) < 9 + _CHUNK_HEAD.size or tail[0] != Opcode.CHUNK:
+        return []
+    pos = 9
+    *_, name_length = _CHUNK_HEAD.unpack_from(tail, pos)
+    pos += _CHUNK_HEAD.size
+    compression = tail[pos : pos + name_length].decode("utf-8", "replace")
+    pos += name_length + 8  # the name, then the records' byte length
+    data = tail[pos:]
     try:
-        while pos < size:
-            if pos + 9 > size:
-                raise _Malformed
-            opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
-            body, end = pos + 9, pos + 9 + length
-            if opcode == Opcode.MESSAGE:
-                if length < 22 or end > size:
-                    raise _Malformed
-                channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(buf, body)
-                records.append(
-                    Message(channel_id, log_time, buf[body + 22 : end], publish_time, sequence)
-                )
-                pos = end
-            elif opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
-                rest = io.BytesIO(buf)  # shares buf; no copy
-                rest.seek(body)
-                record_stream = ReadDataStream(rest)
-                kind = Channel if opcode == Opcode.CHANNEL else Schema
-                records.append(kind.read(record_stream))
-                pos = body + record_stream.count
-            else:  # a record type chunks do not hold here: skipped, as mcap does
-                if end > size:
-                    raise _Malformed
-                pos = end
-    except Exception:  # _Malformed, or a cut channel or schema: mcap's own reading decides
-        return breakup_chunk(chunk, validate_crc=True)
+        if compression == "":
+            content = data
+        elif compression == "zstd":
+            import zstandard
+
+            content = zstandard.ZstdDecompressor().decompressobj().decompress(data)
+        elif compression == "lz4":
+            import lz4.frame
+
+            content = lz4.frame.LZ4FrameDecompressor().decompress(data)
+        else:
+            return []
+        records, _ = _parse_records(content)
+    except Exception:  # damaged, not just cut: nothing to salvage
+        return []
     return records
 
 

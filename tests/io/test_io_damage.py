@@ -168,3 +168,40 @@ def test_progress_has_no_total_for_a_cut_file(tmp_path):
     calls = []
     open_bytes(tmp_path, FULL[: CUTS["in chunk 5"]], progress=lambda n, t: calls.append(t))
     assert calls and set(calls) == {None}
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_a_file_cut_inside_a_big_chunk_keeps_its_complete_records(tmp_path, compression):
+    """Third-party writers default to 1 MiB chunks: a crash while one is written must not
+    lose all of it. zstd and lz4 decode block by block, so the cut chunk's start is read."""
+    records = odometry_track(2500)  # 5000 messages: one chunk of about 1 MiB
+    full = log_bytes(records, chunk_size=1 << 20, compression=compression)
+    [(end, n)] = complete_messages(full)[:1]
+    cut = end * 2 // 3  # inside the first chunk's records
+    log = open_bytes(tmp_path, full[:cut])
+    got = list(log.records())
+    assert 0 < len(got) < n
+    assert got == records[: len(got)]
+    [line] = log.warnings
+    assert line.startswith(f"truncated: {len(got)} messages recovered (")
+    assert line.endswith(f"; {len(got)} of them from the cut last chunk)")
+
+
+def test_a_cut_chunk_after_complete_ones_adds_to_them(tmp_path):
+    records = odometry_track(2500)
+    full = log_bytes(records, chunk_size=64 * 1024, compression="none")
+    chunks = complete_messages(full)
+    whole = sum(n for _, n in chunks[:3])
+    cut = (chunks[2][0] + chunks[3][0]) // 2  # half way into the fourth chunk
+    log = open_bytes(tmp_path, full[:cut])
+    got = list(log.records())
+    assert whole < len(got) < whole + chunks[3][1]
+    assert got == records[: len(got)]
+
+
+def test_garbage_after_the_last_chunk_is_not_read_as_records(tmp_path):
+    full = log_bytes(RECORDS, **CHUNKED)
+    cut = CHUNK_ENDS[2]
+    data = full[:cut] + b"\x06" + bytes(range(200))  # a chunk opcode, then noise
+    log = open_bytes(tmp_path, data)
+    assert list(log.records()) == RECORDS[: expected_after_cut(FULL, cut)]
