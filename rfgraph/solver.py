@@ -9,9 +9,10 @@ back.
 
 A graph with no Python factor at all (range-only flights, and TDOA in its pseudo-range form)
 has no callback to copy anything into, so it is handed to GTSAM's own C++
-``LevenbergMarquardtOptimizer`` with the same parameters: the same iterations (lambda * I
-damping, the same stopping rule) without the per-iteration Python work: on a 120 s range-only
-flight the final solve went from 0.72 s to 0.42 s, to the same optimum.
+``LevenbergMarquardtOptimizer`` with the same parameters (lambda * I damping, the same
+tolerances; its stopping test differs in detail, and the two stop within ~1e-7 of each other's
+error), without the per-iteration Python work: on a 120 s range-only flight the final solve
+went from 0.72 s to 0.42 s, to the same optimum.
 """
 
 from __future__ import annotations
@@ -118,7 +119,7 @@ def levenberg_marquardt(
 
     The damping is ``lambda * I`` added as one unit JacobianFactor per variable; a step is
     accepted when it lowers the error (lambda /= factor), else lambda *= factor. A graph
-    without Python factors runs in GTSAM's C++ optimizer with the same rule.
+    without Python factors runs in GTSAM's C++ optimizer with the same parameters.
 
     Args:
         graph: the factor graph (C++ and Python CustomFactors alike).

@@ -4,10 +4,10 @@ The file is read front to back in one pass (``mcap``'s stream reader), which rea
 file, a file cut mid-write and a file whose writer never finished alike: every complete chunk
 in front of the damage is kept, and so are the complete messages at the start of a chunk the
 file ends inside (zstd and lz4 decode block by block), so a crash while a 1 MiB chunk was
-being written loses its end, not all of it. Messages are dispatched on their channel's schema name, never
-on the topic; a bad message is skipped with a warning, never an error. A second pass over the
-records in memory drops those that name a drone without Odometry, or use a drone id as an
-emitter id. ``strict=True`` turns the first warning into a :class:`LogError`.
+being written loses its end, not all of it. Messages are dispatched on their channel's schema
+name, never on the topic; a bad message is skipped with a warning, never an error. A second
+pass over the records in memory drops those that name a drone without Odometry, or use a drone
+id as an emitter id. ``strict=True`` turns the first warning into a :class:`LogError`.
 """
 
 from __future__ import annotations
