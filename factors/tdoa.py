@@ -8,9 +8,10 @@ closer to a than to b makes ``|e - p_a| - |e - p_b|`` negative, as a negative ``
 Three GTSAM forms of the model:
 
 - :func:`tdoa_pseudorange_factors`: one pair as two GTSAM C++ range-plus-offset factors and a
-  scalar offset variable; exactly the same cost once the offset is minimised out. This is what
-  the estimators use: C++ linearisation, no Python callback.
-- :func:`tdoa_factor`: one pair, one residual (Python ``CustomFactor``).
+  scalar offset variable; exactly the same cost once the offset is minimised out. The batch
+  smoother uses it: C++ linearisation, no Python callback.
+- :func:`tdoa_factor`: one pair, one residual (Python ``CustomFactor``); the online estimator
+  uses it (see ``rfgraph.online`` for why).
 - :func:`tdoa_emission_factor`: every pair (ref, other_i) of one emission, ``n`` residuals in
   one Python callback. Fewer callbacks is what makes TDOA cheap from Python (see
   ``benchmarks/factors.py``): prefer it whenever an emission was heard by three receivers or
