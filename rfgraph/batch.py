@@ -34,6 +34,7 @@ from rfgraph.graph import (
     is_emitter_key,
     is_offset_key,
     is_pose_key,
+    point_in,
     xyzw,
 )
 from rfgraph.init import place_emitter, worth_trying
@@ -84,7 +85,8 @@ class _State:
         """Add factors, with the offset variable of each TDOA (initialised at the estimate)."""
         for _, m in factors:
             if m.offset_key is not None:
-                self.values.insert(m.offset_key, self.asm.offset_initial(m, self.point_of))
+                point = self.asm.offset_initial(m, lambda k: point_in(self.values, k))
+                self.values.insert(m.offset_key, point)
         self.factors.extend(factors)
 
     def drop_factors(self, gone: Callable[[Measurement], bool]) -> None:
@@ -108,12 +110,6 @@ class _State:
                 b = m.offset_key
                 g.add(gtsam.PriorFactorDouble(b, self.values.atDouble(b), _OFFSET_NOISE))
         return g
-
-    def point_of(self, key: int) -> np.ndarray:
-        """An emitter's position or a pose's translation in the current values."""
-        if is_emitter_key(key):
-            return np.asarray(self.values.atPoint3(key))
-        return self.position_of(key)
 
     def position_of(self, key: int) -> np.ndarray:
         return np.asarray(self.values.atPose3(key).translation())

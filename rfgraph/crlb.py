@@ -13,7 +13,7 @@ import dataclasses
 import gtsam
 import numpy as np
 
-from rfgraph.graph import GraphAssembler, interpolate_pose, is_emitter_key, pose3
+from rfgraph.graph import GraphAssembler, interpolate_pose, point_in, pose3
 from rfgraph.model import PosePrior, Record, Truth
 from rfgraph.params import RobustParams, SmootherParams
 
@@ -67,15 +67,9 @@ def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[st
     for e, pos in emitter_truth.items():
         values.insert(asm.emitter_key_of(e), pos)
     for m in tdoas:  # the offsets do not change the bound (they enter linearly)
-        values.insert(m.offset_key, asm.offset_initial(m, lambda k: _point(values, k)))
+        values.insert(m.offset_key, asm.offset_initial(m, lambda k: point_in(values, k)))
     marg = gtsam.Marginals(graph, values)
     return {e: np.asarray(marg.marginalCovariance(asm.emitter_key_of(e))) for e in emitter_truth}
-
-
-def _point(values: gtsam.Values, key: int) -> np.ndarray:
-    if is_emitter_key(key):
-        return np.asarray(values.atPoint3(key))
-    return np.asarray(values.atPose3(key).translation())
 
 
 def crlb_sigma_m(cov: np.ndarray) -> float:

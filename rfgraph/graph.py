@@ -80,6 +80,13 @@ def is_pose_key(key: int) -> bool:
     return chr(gtsam.Symbol(key).chr()) == POSE_CHAR
 
 
+def point_in(values: gtsam.Values, key: int) -> np.ndarray:
+    """The base-frame position at ``key``: an emitter's point or a pose's translation."""
+    if is_emitter_key(key):
+        return np.asarray(values.atPoint3(key))
+    return np.asarray(values.atPose3(key).translation())
+
+
 def drone_index_of(key: int) -> int:
     return gtsam.Symbol(key).index() >> 32
 
