@@ -212,11 +212,25 @@ def _subsample(rows: _Rows, n: int) -> _Rows:
     return _Rows(rows.kind[i], rows.a[i], rows.b[i], rows.value[i], rows.sigma[i])
 
 
+DESCENT_RTOL = 1e-9
+"""A descent stops early once two steps in a row lower no start's cost by more than this
+(relative): the starts have converged, and further steps only cost time (an online
+placement attempt is one of the slowest parts of an update)."""
+
+
 def _descend(rows: _Rows, pri: tuple, e: np.ndarray, iterations: int):
     cost = np.full(len(e), np.inf)
     lam = np.full(len(e), 1e-3)
+    still = 0
     for _ in range(iterations):
+        before = cost
         e, cost, lam = _lm_step(rows, pri, e, cost, lam)
+        if np.all(np.isfinite(before)) and np.all(before - cost <= DESCENT_RTOL * (1.0 + cost)):
+            still += 1
+            if still == 2:
+                break
+        else:
+            still = 0
     return e, cost
 
 

@@ -1,0 +1,143 @@
+"""rfgraph.init: placing an unknown emitter from its measurements, on scenes with known truth.
+
+Receivers are plain positions (keys 0..n-1), so each test controls the geometry exactly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import rfgraph.init as init
+from rfgraph.graph import Measurement
+from rfgraph.init import place_emitter, worth_trying
+from rfgraph.model import EmitterPrior
+from rfgraph.params import InitParams
+
+EMITTER = np.array([420.0, -260.0, 12.0])
+
+
+def _receivers(n: int, rng: np.random.Generator, spread_m: float = 150.0) -> np.ndarray:
+    """n receiver positions on a loop with height variation (a team's flight)."""
+    t = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    xyz = np.column_stack([spread_m * np.cos(t), spread_m * np.sin(1.3 * t), 30 + 5 * np.sin(t)])
+    return xyz + rng.normal(0.0, 1.0, xyz.shape)
+
+
+def _tdoa(p: np.ndarray, pairs, sigma_m: float, rng, emitter=EMITTER) -> list[Measurement]:
+    out = []
+    for i, (a, b) in enumerate(pairs):
+        z = np.linalg.norm(emitter - p[a]) - np.linalg.norm(emitter - p[b])
+        out.append(
+            Measurement(
+                "tdoa", float(i), {}, (a, b), "e", float(z + rng.normal(0, sigma_m)), sigma_m
+            )
+        )
+    return out
+
+
+def _ranges(p: np.ndarray, sigma_m: float, rng, emitter=EMITTER) -> list[Measurement]:
+    return [
+        Measurement(
+            "range",
+            float(i),
+            {},
+            (i,),
+            "e",
+            float(np.linalg.norm(emitter - q) + rng.normal(0, sigma_m)),
+            sigma_m,
+        )
+        for i, q in enumerate(p)
+    ]
+
+
+def _at(p: np.ndarray):
+    return lambda key: p[key]
+
+
+def test_tdoa_placement_lands_near_the_truth_with_an_honest_sigma() -> None:
+    rng = np.random.default_rng(3)
+    p = _receivers(90, rng)
+    pairs = [(i, (i + 30) % 90) for i in range(90)] + [(i, (i + 60) % 90) for i in range(90)]
+    pl = place_emitter(_tdoa(p, pairs, 3.0, rng), _at(p))
+    assert pl.reason == "" and pl.position_m is not None
+    err = np.linalg.norm(pl.position_m - EMITTER)
+    assert err < 4.0 * pl.sigma_m  # the sigma covers the error
+    assert err < 60.0  # and the fit is good enough for the smoother to start from
+
+
+def test_range_only_placement() -> None:
+    rng = np.random.default_rng(4)
+    p = _receivers(40, rng)
+    pl = place_emitter(_ranges(p, 1.0, rng), _at(p))
+    assert pl.position_m is not None
+    assert np.linalg.norm(pl.position_m[:2] - EMITTER[:2]) < 10.0
+
+
+def test_too_few_measurements_wait_and_say_so() -> None:
+    rng = np.random.default_rng(5)
+    p = _receivers(10, rng)
+    meas = _tdoa(p, [(i, (i + 3) % 10) for i in range(5)], 3.0, rng)
+    assert not worth_trying(meas, InitParams())
+    pl = place_emitter(meas, _at(p))
+    assert pl.position_m is None and pl.reason.startswith("too few measurements (5 TDOA")
+
+
+def test_mirror_geometry_is_ambiguous_unless_forced() -> None:
+    """Receivers all at one height: the emitter and its mirror about that plane fit equally
+    well, so the placement waits (or, forced at the end of a log, picks one of the two)."""
+    rng = np.random.default_rng(6)
+    p = _receivers(40, rng)
+    p[:, 2] = 30.0
+    emitter = np.array([300.0, 100.0, -40.0])
+    mirror = np.array([300.0, 100.0, 100.0])
+    pl = place_emitter(_ranges(p, 0.5, rng, emitter), _at(p))
+    assert pl.position_m is None
+    assert "ambiguous" in pl.reason and pl.hypotheses >= 2
+    forced = place_emitter(_ranges(p, 0.5, rng, emitter), _at(p), force=True)
+    assert forced.position_m is not None
+    assert min(np.linalg.norm(forced.position_m - q) for q in (emitter, mirror)) < 10.0
+
+
+def test_receivers_on_a_line_leave_the_emitter_unconstrained() -> None:
+    """On a line, the emitter can be anywhere on a circle about it: refused, even forced."""
+    rng = np.random.default_rng(9)
+    x = np.linspace(-200.0, 200.0, 40)
+    p = np.column_stack([x, np.zeros_like(x), np.full_like(x, 30.0)])
+    emitter = np.array([100.0, 300.0, 30.0])
+    for force in (False, True):
+        pl = place_emitter(_ranges(p, 0.5, rng, emitter), _at(p), force=force)
+        assert pl.position_m is None and pl.reason == "geometry leaves the emitter unconstrained"
+
+
+def test_a_full_prior_places_without_measurements() -> None:
+    prior = EmitterPrior(0.0, "e", (1.0, 2.0, 3.0), (5.0, 5.0, 5.0))
+    pl = place_emitter([], _at(np.zeros((0, 3))), [prior])
+    assert np.allclose(pl.position_m, [1.0, 2.0, 3.0]) and pl.sigma_m == 5.0
+
+
+def test_a_partial_prior_fixes_its_axis() -> None:
+    """Ranges from receivers at one height leave z's sign open; a prior on z alone fixes it."""
+    rng = np.random.default_rng(7)
+    p = _receivers(40, rng)
+    p[:, 2] = 30.0
+    emitter = np.array([300.0, 100.0, -40.0])
+    prior = EmitterPrior(0.0, "e", (0.0, 0.0, -40.0), (None, None, 2.0))
+    pl = place_emitter(_ranges(p, 0.5, rng, emitter), _at(p), [prior])
+    assert pl.position_m is not None
+    assert abs(pl.position_m[2] + 40.0) < 5.0
+    assert np.linalg.norm(pl.position_m - emitter) < 10.0
+
+
+def test_early_stop_of_the_descent_keeps_the_minimum(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The descent stops once two steps change nothing; running every step finds the same
+    placement."""
+    rng = np.random.default_rng(8)
+    p = _receivers(90, rng)
+    meas = _tdoa(p, [(i, (i + 30) % 90) for i in range(90)], 3.0, rng)
+    early = place_emitter(meas, _at(p))
+    monkeypatch.setattr(init, "DESCENT_RTOL", -np.inf)  # never counts as converged
+    full = place_emitter(meas, _at(p))
+    assert early.position_m is not None and full.position_m is not None
+    assert np.linalg.norm(early.position_m - full.position_m) < 1e-3 * early.sigma_m
+    assert early.sigma_m == pytest.approx(full.sigma_m, rel=1e-3)
