@@ -16,9 +16,14 @@ Prints two tables and writes ``OUTDIR/factors.json`` and ``OUTDIR/factors.png``:
    C++ optimizers would copy the whole Values into every callback, see
    ``shared/notes/gtsam-python.md``). Same optimum; the fitted exponent of time vs count
    should be ~1 (linear).
+   Each row also has the time of one linear solve (linearise + eliminate in an ordering
+   computed beforehand, as an LM iteration does): how the cost of a step grows, apart from
+   how many steps a longer drifting flight needs.
 3. For reference, GTSAM's own linear solve of a C++-only pose chain, alone and with 4
    landmarks ranged all along it (4k, 16k, 64k poses): whether superlinear growth in 2. comes
-   from GTSAM's elimination itself.
+   from GTSAM's elimination itself, split into the COLAMD ordering, the solve in a given COLAMD
+   ordering, and the solve in a nested-dissection ordering (METIS without the landmarks,
+   landmarks last).
 """
 
 from __future__ import annotations
@@ -228,20 +233,35 @@ FORMS = {
 }
 
 
-def scaling_series(counts: list[int], form: str) -> dict:
-    """Solve time (s) per TDOA count, and the fitted exponent of time vs count."""
+def _linear_solve_s(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, reps: int) -> float:
+    """One Gauss-Newton step as LM takes it (best of ``reps``): linearise, eliminate in an
+    ordering computed once beforehand (as GTSAM's LM does), back-substitute."""
+    ordering = gtsam.Ordering.ColamdNonlinearFactorGraph(graph)
+    best = math.inf
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        graph.linearize(values).optimize(ordering)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def scaling_series(counts: list[int], form: str, reps: int = 3) -> dict:
+    """Solve time (s) per TDOA count, the time of one linear solve, and the fitted exponents
+    of both against the count."""
     rows = []
     for n in counts:
         graph, initial = _scaling_problem(n, np.random.default_rng(n), form)
         t0 = time.perf_counter()
         out = levenberg_marquardt(graph, initial)
         seconds = time.perf_counter() - t0
+        step_s = _linear_solve_s(graph, out.values, reps)
         rows.append(
             {
                 "tdoa_measurements": n,
                 "seconds": seconds,
                 "iterations": out.iterations,
                 "seconds_per_iteration": seconds / max(out.iterations, 1),
+                "seconds_per_linear_solve": step_s,
                 "final_error": out.final_error,
                 "initial_error": out.initial_error,
             }
@@ -249,11 +269,15 @@ def scaling_series(counts: list[int], form: str) -> dict:
     x = np.log([r["tdoa_measurements"] for r in rows])
     exponent = float(np.polyfit(x, np.log([r["seconds"] for r in rows]), 1)[0])
     exponent_it = float(np.polyfit(x, np.log([r["seconds_per_iteration"] for r in rows]), 1)[0])
+    exponent_solve = float(
+        np.polyfit(x, np.log([r["seconds_per_linear_solve"] for r in rows]), 1)[0]
+    )
     return {
         "form": FORMS[form],
         "rows": rows,
         "exponent": exponent,
         "exponent_per_iteration": exponent_it,
+        "exponent_per_linear_solve": exponent_solve,
     }
 
 
@@ -285,28 +309,72 @@ def _chain(n_poses: int, landmarks: int) -> gtsam.GaussianFactorGraph:
 _UNIT_RANGE = gtsam.noiseModel.Isotropic.Sigma(1, 1.0)
 
 
+def _nested_dissection(gfg: gtsam.GaussianFactorGraph) -> gtsam.Ordering:
+    """METIS nested dissection of the graph without its landmarks, then the landmarks: a
+    flight cut into time slices, an elimination tree of logarithmic depth."""
+    symbolic, landmarks = gtsam.SymbolicFactorGraph(), set()
+    for i in range(gfg.size()):
+        keys = [int(k) for k in gfg.at(i).keys()]
+        landmarks.update(k for k in keys if gtsam.Symbol(k).chr() == ord("l"))
+        rest = [k for k in keys if k not in landmarks]
+        if rest:
+            symbolic.push_back(gtsam.SymbolicFactor.FromKeys(gtsam.KeyVector(rest)))
+    nested = gtsam.Ordering.MetisSymbolicFactorGraph(symbolic)
+    ordering = gtsam.Ordering()
+    for i in range(nested.size()):
+        ordering.push_back(nested.at(i))
+    for k in sorted(landmarks):
+        ordering.push_back(k)
+    return ordering
+
+
+def _best_s(run: Callable[[], object], reps: int) -> float:
+    best = math.inf
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        run()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
 def elimination_baseline(sizes: list[int], reps: int) -> dict:
     """Linear solve time (best of ``reps``) of a pose chain alone and with 4 landmarks seen
-    all along it: shows whether a superlinear solve comes from GTSAM's elimination itself."""
+    all along it: shows whether a superlinear solve comes from GTSAM's elimination itself.
+
+    ``gfg.optimize()`` runs COLAMD on every call; the chain with landmarks is also solved in
+    a COLAMD ordering computed beforehand (what an LM iteration pays) and in a nested-
+    dissection ordering (also computed beforehand), which separates the ordering, the depth
+    of the elimination tree and the numerical work."""
     rows = []
     for n in sizes:
         row: dict[str, float | int] = {"poses": n}
-        for name, landmarks in (("chain_s", 0), ("chain_with_4_landmarks_s", 4)):
-            gfg = _chain(n, landmarks)
-            best = math.inf
-            for _ in range(reps):
-                t0 = time.perf_counter()
-                gfg.optimize()
-                best = min(best, time.perf_counter() - t0)
-            row[name] = best
+        chain = _chain(n, 0)
+        row["chain_s"] = _best_s(chain.optimize, reps)
+        gfg = _chain(n, 4)
+        row["chain_with_4_landmarks_s"] = _best_s(gfg.optimize, reps)
+        t0 = time.perf_counter()
+        colamd = gtsam.Ordering.ColamdGaussianFactorGraph(gfg)
+        row["colamd_ordering_s"] = time.perf_counter() - t0
+        row["landmarks_colamd_given_s"] = _best_s(lambda g=gfg, o=colamd: g.optimize(o), reps)
+        t0 = time.perf_counter()
+        nested = _nested_dissection(gfg)
+        row["nested_dissection_ordering_s"] = time.perf_counter() - t0
+        row["landmarks_nested_dissection_given_s"] = _best_s(
+            lambda g=gfg, o=nested: g.optimize(o), reps
+        )
         rows.append(row)
     x = np.log([r["poses"] for r in rows])
+
+    def fit(name: str) -> float:
+        return float(np.polyfit(x, np.log([r[name] for r in rows]), 1)[0])
+
     return {
         "rows": rows,
-        "exponent_chain": float(np.polyfit(x, np.log([r["chain_s"] for r in rows]), 1)[0]),
-        "exponent_with_landmarks": float(
-            np.polyfit(x, np.log([r["chain_with_4_landmarks_s"] for r in rows]), 1)[0]
-        ),
+        "exponent_chain": fit("chain_s"),
+        "exponent_with_landmarks": fit("chain_with_4_landmarks_s"),
+        "exponent_colamd_ordering": fit("colamd_ordering_s"),
+        "exponent_landmarks_colamd_given": fit("landmarks_colamd_given_s"),
+        "exponent_landmarks_nested_dissection_given": fit("landmarks_nested_dissection_given_s"),
     }
 
 
@@ -321,29 +389,40 @@ def _print(lin: list[dict], scaling: dict) -> None:
         print()
         print(series["form"])
         print(
-            f"{'TDOA meas':>10s} {'solve s':>9s} {'iters':>6s} {'s/iter':>8s} {'final error':>12s}"
+            f"{'TDOA meas':>10s} {'solve s':>9s} {'iters':>6s} {'s/iter':>8s} "
+            f"{'s/lin.solve':>11s} {'final error':>12s}"
         )
         for r in series["rows"]:
             print(
                 f"{r['tdoa_measurements']:10d} {r['seconds']:9.3f} {r['iterations']:6d} "
-                f"{r['seconds_per_iteration']:8.4f} {r['final_error']:12.4f}"
+                f"{r['seconds_per_iteration']:8.4f} {r['seconds_per_linear_solve']:11.4f} "
+                f"{r['final_error']:12.4f}"
             )
         print(
             f"fitted exponent: total time {series['exponent']:.2f}, "
-            f"per iteration {series['exponent_per_iteration']:.2f}"
+            f"per iteration {series['exponent_per_iteration']:.2f}, "
+            f"per linear solve {series['exponent_per_linear_solve']:.2f}"
         )
 
 
 def _print_baseline(base: dict) -> None:
     print()
-    print("GTSAM elimination alone (C++ factors, one linear solve, best of repeats)")
-    print(f"{'poses':>8s} {'chain s':>9s} {'+4 landmarks s':>15s}")
-    for r in base["rows"]:
-        print(f"{r['poses']:8d} {r['chain_s']:9.4f} {r['chain_with_4_landmarks_s']:15.4f}")
-    print(
-        f"fitted exponent: chain {base['exponent_chain']:.2f}, "
-        f"with landmarks {base['exponent_with_landmarks']:.2f}"
+    print("GTSAM elimination alone (C++ factors, one linear solve, best of repeats; s)")
+    cols = (
+        ("chain_s", "chain", "exponent_chain"),
+        ("chain_with_4_landmarks_s", "+4 landmarks", "exponent_with_landmarks"),
+        ("colamd_ordering_s", "COLAMD order", "exponent_colamd_ordering"),
+        ("landmarks_colamd_given_s", "solve, COLAMD given", "exponent_landmarks_colamd_given"),
+        (
+            "landmarks_nested_dissection_given_s",
+            "solve, ND given",
+            "exponent_landmarks_nested_dissection_given",
+        ),
     )
+    print(f"{'poses':>8s} " + " ".join(f"{label:>20s}" for _, label, _ in cols))
+    for r in base["rows"]:
+        print(f"{r['poses']:8d} " + " ".join(f"{r[name]:20.4f}" for name, _, _ in cols))
+    print(f"{'exponent':>8s} " + " ".join(f"{base[e]:20.2f}" for _, _, e in cols))
 
 
 def _plot(lin: list[dict], scaling: dict, path: Path) -> None:

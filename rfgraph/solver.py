@@ -149,14 +149,17 @@ def python_levenberg_marquardt(
     status, message, it = "max_iterations", "", 0
     if not math.isfinite(error):
         return SolveOutcome(values, "failed", 0, error, error, "initial error is not finite")
+    ordering = None  # COLAMD once, as GTSAM's LM does: per solve it grows superlinearly
     for it in range(1, p.max_iterations + 1):  # noqa: B007 - the count is reported
         gfg = graph.linearize(values)
         accepted = False
         while k <= k_max:
             damped = gfg.clone()
             damped.push_back(damping.graph(k, p.lambda_initial * p.lambda_factor**k))
+            if ordering is None:
+                ordering = gtsam.Ordering.ColamdGaussianFactorGraph(damped)
             try:
-                delta = damped.optimize()
+                delta = damped.optimize(ordering)
             except RuntimeError as exc:  # indeterminate even with damping: raise damping
                 message = str(exc).splitlines()[0]
                 k += 1

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
+import gtsam
 import pytest
 
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
@@ -29,9 +31,28 @@ def test_both_tdoa_forms_reach_the_same_optimum() -> None:
         assert ra["tdoa_measurements"] == rb["tdoa_measurements"]
         assert ra["final_error"] == pytest.approx(rb["final_error"], rel=1e-3)  # stopping rules
         assert ra["final_error"] < ra["initial_error"]
+        assert 0 < ra["seconds_per_linear_solve"] < ra["seconds"]
 
 
 def test_elimination_baseline_reports_both_graphs() -> None:
     out = bench.elimination_baseline([100, 200], reps=1)
     assert [r["poses"] for r in out["rows"]] == [100, 200]
-    assert all(r["chain_s"] > 0 and r["chain_with_4_landmarks_s"] > 0 for r in out["rows"])
+    for r in out["rows"]:
+        for name in (
+            "chain_s",
+            "chain_with_4_landmarks_s",
+            "colamd_ordering_s",
+            "landmarks_colamd_given_s",
+            "landmarks_nested_dissection_given_s",
+        ):
+            assert r[name] > 0, name
+    assert math.isfinite(out["exponent_landmarks_nested_dissection_given"])
+
+
+def test_nested_dissection_orders_every_variable_with_the_landmarks_last() -> None:
+    gfg = bench._chain(300, 4)
+    ordering = bench._nested_dissection(gfg)
+    keys = [ordering.at(i) for i in range(ordering.size())]
+    assert sorted(keys) == sorted(int(k) for k in gfg.keys())
+    assert {gtsam.Symbol(k).chr() for k in keys[-4:]} == {ord("l")}
+    assert gfg.optimize(ordering).equals(gfg.optimize(), 1e-6)
