@@ -33,7 +33,10 @@ def _finite(name: str, value: float) -> float:
         return value
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise RecordError(f"{name} is not a number ({value!r})")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # a JSON integer beyond the float range (1e400 written out)
+        raise RecordError(f"{name} is infinite (an integer beyond the float range)") from None
     if not math.isfinite(v):
         raise RecordError(f"{name} is {'NaN' if math.isnan(v) else 'infinite'}")
     return v

@@ -1,0 +1,53 @@
+"""Logs written by someone who only read log-format-v1.md, with the stock ``mcap`` writer:
+what the spec allows must read, and what it does not must be a counted warning."""
+
+from __future__ import annotations
+
+import pytest
+from io_samples import ThirdPartyLog
+
+from rfgraph.io import open_log
+
+Q = [0.0, 0.0, 0.0, 1.0]
+
+
+def odo(stamp, drone="d1", **extra):
+    return {"stamp": stamp, "drone": drone, "position": [stamp, 0, 0], "orientation": Q, **extra}
+
+
+def with_one(path, schema, message, stamp=1.0):
+    """d1's odometry over 0..2 s, then ``message`` (a dict, or raw bytes) at ``stamp``."""
+    log = ThirdPartyLog(path)
+    for t in (0.0, 1.0, 2.0):
+        log.add("rfgraph.Odometry", "/odom", odo(t), t)
+    log.add(schema, "/theirs", message, stamp)
+    log.finish()
+    return open_log(path)
+
+
+HUGE = 10**400  # JSON allows integers of any length; Python's float() overflows on this one
+
+
+@pytest.mark.parametrize(
+    ("schema", "message", "key"),
+    [
+        ("rfgraph.Altitude", {"stamp": HUGE, "drone": "d1", "altitude": 1, "sigma": 1}, "stamp"),
+        (
+            "rfgraph.Range",
+            {"stamp": 1, "drone": "d1", "emitter": "e1", "range": HUGE, "sigma": 1},
+            "range",
+        ),
+        ("rfgraph.Odometry", odo(1.5, position=[HUGE, 0, 0]), "position[0]"),
+        ("rfgraph.Odometry", odo(1.5, sigma_position=HUGE), "sigma_position"),
+        (
+            "rfgraph.EmitterPrior",
+            {"stamp": 0, "emitter": "e1", "position": [0, 0, 0], "sigma": [HUGE, None, 1]},
+            "sigma[0]",
+        ),
+    ],
+    ids=["stamp", "range", "position", "sigma", "emitter-prior-sigma"],
+)
+def test_an_integer_beyond_the_float_range_is_a_skipped_message(tmp_path, schema, message, key):
+    log = with_one(tmp_path / "huge.mcap", schema, message)
+    assert log.summary().warnings == {f"skipped {schema}: {key} is infinite": 1}
+    assert len(log) == 3
