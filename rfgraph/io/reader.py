@@ -557,6 +557,8 @@ def _json_decoder(
             obj = _loads(data)
         except ValueError as exc:  # JSONDecodeError and UnicodeDecodeError
             raise RecordError(f"not JSON ({exc})") from None
+        except RecursionError:  # json gives up on deep nesting by recursing out of stack
+            raise RecordError("not JSON (nested too deeply)") from None
         record = build(obj)
         if not known.issuperset(obj):
             ignored(sorted(set(obj) - known)[0], log_time)

@@ -51,3 +51,15 @@ def test_an_integer_beyond_the_float_range_is_a_skipped_message(tmp_path, schema
     log = with_one(tmp_path / "huge.mcap", schema, message)
     assert log.summary().warnings == {f"skipped {schema}: {key} is infinite": 1}
     assert len(log) == 3
+
+
+@pytest.mark.parametrize(
+    "data",
+    [b'{"a":' * 100_000 + b"1" + b"}" * 100_000, b"[" * 100_000],
+    ids=["objects", "arrays"],
+)
+def test_deeply_nested_json_is_a_skipped_message(tmp_path, data):
+    log = with_one(tmp_path / "deep.mcap", "rfgraph.Tdoa", data)
+    assert log.summary().warnings == {"skipped rfgraph.Tdoa: not JSON": 1}
+    assert log.warnings[0].endswith("not JSON (nested too deeply)")
+    assert len(log) == 3
