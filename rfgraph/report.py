@@ -7,7 +7,10 @@ seconds):
 - ``trajectories.csv``: ``drone,stamp,x,y,z,qx,qy,qz,qw``, one row per pose (one per
   Odometry message) of every drone with status ok;
 - ``trajectory_<drone>.tum``: the same per drone in TUM format (``stamp x y z qx qy qz qw``,
-  space separated), for evo users;
+  space separated), for evo users; an id that is not a plain file name (``uav1/base_link``,
+  300 characters, a NUL) is written as its letters, digits, ``.``, ``-``, ``_`` with the rest
+  replaced by ``_``, cut to 64 and followed by ``-`` and 8 hex digits of its hash, so two ids
+  never share a file (see :func:`file_stem`);
 - ``emitters.csv``: ``emitter,x,y,z,sigma_x,sigma_y,sigma_z,status``, one row per emitter
   (position and sigma fields empty when unobservable);
 - ``report.json``: statuses, errors, timing, solver, warnings, rejected measurements (see
@@ -24,8 +27,10 @@ order (a link has no direction): ``tdoa:<emitter>:<drone>-<drone>``,
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
+import re
 import time
 from collections import Counter
 from collections.abc import Iterable, Mapping
@@ -228,6 +233,21 @@ def build_report(
     return to_json_value(report)
 
 
+_PLAIN_STEM = re.compile(r"[\w.-]{1,64}")
+_UNSAFE = re.compile(r"[^\w.-]")
+
+
+def file_stem(name: str) -> str:
+    """``name`` (a drone id) as a file name stem: itself when it is 1 to 64 letters, digits,
+    ``.``, ``-`` or ``_``; otherwise those characters (the rest as ``_``), cut to 64, then
+    ``-`` and the first 8 hex digits of its SHA-1, so distinct ids keep distinct files and
+    none can reach outside the output directory."""
+    if _PLAIN_STEM.fullmatch(name):
+        return name
+    digest = hashlib.sha1(name.encode("utf-8", "surrogatepass")).hexdigest()[:8]
+    return f"{_UNSAFE.sub('_', name)[:64]}-{digest}"
+
+
 def _omitted_warnings(result: Result) -> list[str]:
     return [
         f"drone {d} is unobservable: omitted from trajectories.csv, TUM files and plots"
@@ -286,7 +306,7 @@ def write_outputs(
     add(write_trajectories_csv(result, out / "trajectories.csv"))
     for drone, traj in sorted(result.drones.items()):
         if traj.status == "ok":
-            tum = out / f"trajectory_{drone}.tum"
+            tum = out / f"trajectory_{file_stem(drone)}.tum"
             add(write_tum(traj.stamps_s, traj.base_p_body_m, traj.base_q_body_xyzw, tum))
     add(write_emitters_csv(result, out / "emitters.csv"))
     if truth_list is not None and evaluation is None:

@@ -6,7 +6,9 @@ from __future__ import annotations
 import pytest
 from io_samples import ThirdPartyLog
 
+from rfgraph.batch import smooth
 from rfgraph.io import open_log
+from rfgraph.report import file_stem, write_outputs
 
 Q = [0.0, 0.0, 0.0, 1.0]
 
@@ -63,3 +65,29 @@ def test_deeply_nested_json_is_a_skipped_message(tmp_path, data):
     assert log.summary().warnings == {"skipped rfgraph.Tdoa: not JSON": 1}
     assert log.warnings[0].endswith("not JSON (nested too deeply)")
     assert len(log) == 3
+
+
+def two_drones(path, ids, stamps=(0.0, 1.0, 2.0, 3.0)):
+    """Odometry and a PosePrior for each of ``ids``, nothing else."""
+    log = ThirdPartyLog(path)
+    for i, drone in enumerate(ids):
+        prior = {"position": [0, 10.0 * i, 0], "orientation": Q}
+        prior |= {"stamp": stamps[0], "drone": drone, "sigma_position": 0.1}
+        log.add("rfgraph.PosePrior", "/prior", prior | {"sigma_rotation": 0.01}, stamps[0])
+        for t in stamps:
+            log.add("rfgraph.Odometry", f"/{drone}/odom", odo(t, drone, sigma_position=0.05), t)
+    log.finish()
+    return open_log(path)
+
+
+def test_drone_ids_that_are_not_file_names_still_get_their_tum_files(tmp_path):
+    ids = ["uav1/base_link", "../up", "D" * 300, "a_b", "a:b", "nul\x00id", "d1"]
+    log = two_drones(tmp_path / "ids.mcap", ids)
+    result = smooth(log)
+    paths = write_outputs(result, tmp_path / "out", rendered=({}, []))
+    tums = sorted(p for name, p in paths.items() if name.endswith(".tum"))
+    assert len(tums) == len(ids)
+    assert all(p.parent == tmp_path / "out" and p.is_file() for p in tums)
+    assert "trajectory_d1.tum" in paths and "trajectory_a_b.tum" in paths
+    assert file_stem("uav1/base_link").startswith("uav1_base_link-")
+    assert len(file_stem("D" * 300)) == 64 + 9
