@@ -86,6 +86,12 @@ def _quat(name: str, value: Sequence[float]) -> Quat:
 def _id(name: str, value: object) -> str:
     if not isinstance(value, str) or not value.strip():
         raise RecordError(f"{name} must be a non-empty string id, got {value!r}")
+    if not value.isascii():  # JSON's "\ud800" escape gives a lone surrogate: no UTF-8 for it
+        try:
+            value.encode("utf-8")
+        except UnicodeEncodeError:
+            msg = f"{name} is not valid Unicode (a lone surrogate), got {value!r}"
+            raise RecordError(msg) from None
     return value
 
 

@@ -91,3 +91,15 @@ def test_drone_ids_that_are_not_file_names_still_get_their_tum_files(tmp_path):
     assert "trajectory_d1.tum" in paths and "trajectory_a_b.tum" in paths
     assert file_stem("uav1/base_link").startswith("uav1_base_link-")
     assert len(file_stem("D" * 300)) == 64 + 9
+
+
+def test_an_id_with_a_lone_surrogate_is_a_skipped_message(tmp_path):
+    # "\ud800" is valid JSON syntax, but no UTF-8 text (CSV, terminal) can hold the id
+    data = b'{"stamp": 1, "drone": "d1", "emitter": "e\\ud800", "range": 5, "sigma": 1}'
+    log = with_one(tmp_path / "surrogate.mcap", "rfgraph.Range", data)
+    assert log.summary().warnings == {
+        "skipped rfgraph.Range: emitter is not valid Unicode (a lone surrogate)": 1
+    }
+    assert len(log) == 3
+    log = with_one(tmp_path / "unicode.mcap", "rfgraph.Range", data.replace(b"ud800", b"u00fc"))
+    assert log.summary().emitters == ["eü"]
