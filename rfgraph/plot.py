@@ -7,8 +7,10 @@ stamp of the flight.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import functools
+from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import ParamSpec, TypeVar
 
 import matplotlib
 
@@ -24,6 +26,21 @@ from rfgraph.model import Truth  # noqa: E402
 from rfgraph.results import Result  # noqa: E402
 
 _DPI = 120
+
+_P = ParamSpec("_P")
+_R = TypeVar("_R")
+
+
+def _plain_text(plot: Callable[_P, _R]) -> Callable[_P, _R]:
+    """Run ``plot`` with mathtext off: ids are the log's strings, and one like ``tx$1$`` or
+    ``a$b^$`` must be drawn as written, not parsed as TeX (a parse error loses the figure)."""
+
+    @functools.wraps(plot)
+    def wrapper(*args: _P.args, **kwargs: _P.kwargs) -> _R:
+        with plt.rc_context({"text.parse_math": False}):
+            return plot(*args, **kwargs)
+
+    return wrapper
 
 
 def ellipse_xy(covariance_m2: np.ndarray, n_sigma: float = 2.0) -> tuple[float, float, float]:
@@ -76,6 +93,7 @@ def _draw_emitters(ax: Axes, result: Result, truth_emitters: dict[str, np.ndarra
             first_truth = False
 
 
+@_plain_text
 def plot_top_view(
     result: Result, path: str | Path, *, truths: Iterable[Truth] | None = None
 ) -> Path:
@@ -193,6 +211,7 @@ def _plot_emitter_errors(ax: Axes, result: Result, truth_emitters: dict) -> None
     ax.grid(True, axis="y", alpha=0.3)
 
 
+@_plain_text
 def plot_errors_over_time(result: Result, truths: Iterable[Truth], path: str | Path) -> Path:
     """Plot each drone's position error over time and each emitter's final error.
 

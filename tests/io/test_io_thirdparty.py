@@ -8,6 +8,7 @@ from io_samples import ThirdPartyLog
 
 from rfgraph.batch import smooth
 from rfgraph.io import open_log
+from rfgraph.plot import plot_top_view
 from rfgraph.report import file_stem, write_outputs
 
 Q = [0.0, 0.0, 0.0, 1.0]
@@ -103,3 +104,9 @@ def test_an_id_with_a_lone_surrogate_is_a_skipped_message(tmp_path):
     assert len(log) == 3
     log = with_one(tmp_path / "unicode.mcap", "rfgraph.Range", data.replace(b"ud800", b"u00fc"))
     assert log.summary().emitters == ["eü"]
+
+
+def test_ids_with_dollar_signs_are_drawn_as_written(tmp_path):
+    log = two_drones(tmp_path / "tex.mcap", ["drone $x^$", "$\\frac{"])
+    path = plot_top_view(smooth(log), tmp_path / "top_view.png")  # mathtext: a ValueError
+    assert path.stat().st_size > 0
