@@ -7,13 +7,16 @@ Keys (``gtsam.symbol``): ``x`` = a drone pose (Pose3, base frame), index
 makes TDOA two C++ factors instead of a Python callback. Whoever adds a TDOA's factors also
 inserts its offset (:meth:`GraphAssembler.offset_initial`) and removes it with them.
 
-Keyframes. Every Odometry message of a drone is a keyframe. A measurement whose stamp is
-within ``snap_tolerance_s`` of a keyframe uses it; otherwise a keyframe is inserted at the
-measurement's stamp by splitting the odometry increment that spans it: the pose is
-interpolated on SE(3) and the increment's sigmas are shared as sqrt(fraction) (a random walk),
-so the association error is that of constant-twist motion between odometry messages, far
-below the measurement noise. Measurements before a drone's first or after its last Odometry
-stamp are dropped with a counted warning.
+Keyframes. Every Odometry message of a drone is a keyframe, except one whose stamp repeats
+the last keyframe's or is within ``snap_tolerance_s`` after it: that one shares the keyframe,
+and the next increment is taken from the keyframe's own message (so the odometry chain loses
+nothing; the merged increment's sigmas are added to the next one's). A measurement whose
+stamp is within ``snap_tolerance_s`` of a keyframe uses the nearest; otherwise a keyframe is
+inserted at the measurement's stamp by splitting the odometry increment that spans it: the
+pose is interpolated on SE(3) and the increment's sigmas are shared as sqrt(fraction) (a
+random walk), so the association error is that of constant-twist motion between odometry
+messages, far below the measurement noise. Measurements before a drone's first or after its
+last Odometry stamp are dropped with a counted warning.
 
 The assembler consumes records in stamp order (the batch smoother feeds the whole log, the
 online estimator a reordered stream) and hands back new poses (with how to initialise them)
@@ -153,14 +156,21 @@ class _Track:
     odometry_stamps: list[float] = field(default_factory=list)
     odometry_keys: list[int] = field(default_factory=list)
     pending_stamps: list[float] = field(default_factory=list)
+    carried_var: tuple[np.ndarray, np.ndarray] | None = None
+    """Position and rotation variances (per axis) of the increments of the messages merged
+    into the last keyframe (see :meth:`GraphAssembler._odometry`), added to the next one's."""
 
     @property
     def started(self) -> bool:
         return bool(self.keys)
 
     def key_at(self, stamp: float, tol: float) -> int | None:
-        i = bisect.bisect_left(self.key_stamps, stamp - tol)
-        if i < len(self.key_stamps) and abs(self.key_stamps[i] - stamp) <= tol:
+        """The keyframe nearest to ``stamp`` when it is within ``tol``, else None."""
+        stamps = self.key_stamps
+        i = bisect.bisect_left(stamps, stamp)
+        if i > 0 and (i == len(stamps) or stamp - stamps[i - 1] <= stamps[i] - stamp):
+            i -= 1
+        if i < len(stamps) and abs(stamps[i] - stamp) <= tol:
             return self.keys[i]
         return None
 
@@ -328,7 +338,15 @@ class GraphAssembler:
             self.warn(f"dropped rfgraph.Odometry: stamp goes back in time (drone {msg.drone})")
             return out
         elif msg.stamp <= tr.last_odom_stamp + tol:
-            key = tr.keys[-1]  # a repeated stamp: a zero-length increment
+            # A repeated stamp (a zero-length increment), or one within the tolerance of the
+            # last keyframe (odometry faster than 1/tol): the same keyframe. The next
+            # increment still starts from the keyframe's own message, so the chain of
+            # odometry loses nothing, and a non-zero increment's sigmas carry over to it.
+            if msg.stamp > tr.last_odom_stamp:
+                self._carry(tr, msg)
+            tr.odometry_stamps.append(msg.stamp)
+            tr.odometry_keys.append(tr.keys[-1])
+            return out
         else:
             out.extend(self._advance(tr, msg, odom_pose))
             key = tr.keys[-1]
@@ -344,6 +362,10 @@ class GraphAssembler:
         inner = sorted({s for s in tr.pending_stamps if t0 + tol < s < t1 - tol})
         tr.pending_stamps = [s for s in tr.pending_stamps if s > t1 + tol]
         sig_p, sig_r = self._increment_sigmas(msg, dt)
+        if tr.carried_var is not None:
+            sig_p = np.sqrt(np.square(sig_p) + tr.carried_var[0])
+            sig_r = np.sqrt(np.square(sig_r) + tr.carried_var[1])
+            tr.carried_var = None
         out = Assembled()
         prev_pose, prev_stamp = tr.last_odom_pose, t0
         for s in [*inner, t1]:
@@ -382,6 +404,19 @@ class GraphAssembler:
         else:
             sr = np.full(3, p.rotation_density_rad_per_sqrt_s * math.sqrt(dt))
         return np.maximum(sp, p.min_sigma_position_m), np.maximum(sr, p.min_sigma_rotation_rad)
+
+    def _carry(self, tr: _Track, msg: Odometry) -> None:
+        """Keep the given sigmas of a message merged into the last keyframe for the next
+        increment (variances add: a random walk). Default sigmas need nothing: they come
+        from the whole time step of the next increment."""
+        if msg.sigma_position_m is None and msg.sigma_rotation_rad is None:
+            return
+        var_p, var_r = tr.carried_var or (np.zeros(3), np.zeros(3))
+        if msg.sigma_position_m is not None:
+            var_p = var_p + np.square(msg.sigma_position_m)
+        if msg.sigma_rotation_rad is not None:
+            var_r = var_r + np.square(msg.sigma_rotation_rad)
+        tr.carried_var = (var_p, var_r)
 
     def _new_key(self, tr: _Track, stamp: float) -> int:
         key = pose_key(tr.index, len(tr.keys))

@@ -3,11 +3,14 @@ what the spec allows must read, and what it does not must be a counted warning."
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from io_samples import ThirdPartyLog
 
 from rfgraph.batch import smooth
+from rfgraph.graph import GraphAssembler
 from rfgraph.io import open_log
+from rfgraph.model import Altitude, Odometry
 from rfgraph.plot import plot_top_view
 from rfgraph.report import file_stem, write_outputs
 
@@ -110,3 +113,43 @@ def test_ids_with_dollar_signs_are_drawn_as_written(tmp_path):
     log = two_drones(tmp_path / "tex.mcap", ["drone $x^$", "$\\frac{"])
     path = plot_top_view(smooth(log), tmp_path / "top_view.png")  # mathtext: a ValueError
     assert path.stat().st_size > 0
+
+
+def odometry_log(path, stamps_and_x):
+    """d1 flying along x (odometry ``(stamp, x)``), with a PosePrior at the origin."""
+    log = ThirdPartyLog(path)
+    t0 = stamps_and_x[0][0]
+    prior = {"stamp": t0, "drone": "d1", "position": [0, 0, 0], "orientation": Q}
+    log.add(
+        "rfgraph.PosePrior", "/prior", prior | {"sigma_position": 0.01, "sigma_rotation": 1e-3}, t0
+    )
+    for t, x in stamps_and_x:
+        odom = {"stamp": t, "drone": "d1", "position": [x, 0, 0], "orientation": Q}
+        log.add("rfgraph.Odometry", "/odom", odom | {"sigma_position": 0.01}, t)
+    log.finish()
+    return open_log(path)
+
+
+def test_odometry_faster_than_the_snap_tolerance_keeps_its_whole_path(tmp_path):
+    # 2 kHz (0.5 ms apart, under the 1 ms tolerance): 10 m along x in one second
+    track = [(i / 2000, i / 200) for i in range(2001)]
+    d1 = smooth(odometry_log(tmp_path / "fast.mcap", track)).drones["d1"]
+    assert len(d1.stamps_s) == 2001
+    # a message merged into a keyframe (1 ms at most before it) has the keyframe's pose
+    np.testing.assert_allclose(d1.base_p_body_m[:, 0], [x for _, x in track], atol=0.01)
+    np.testing.assert_allclose(d1.base_p_body_m[:, 1:], 0.0, atol=1e-6)
+
+
+def test_a_repeated_stamp_with_another_pose_keeps_the_odometry_chain(tmp_path):
+    track = [(0.0, 0.0), (1.0, 1.0), (1.0, 1.5), (2.0, 2.5)]  # 2.5 m from the start at 2 s
+    d1 = smooth(odometry_log(tmp_path / "repeat.mcap", track)).drones["d1"]
+    np.testing.assert_allclose(d1.base_p_body_m[:, 0], [0.0, 1.0, 1.0, 2.5], atol=1e-6)
+
+
+def test_a_measurement_attaches_to_the_nearest_keyframe_within_the_tolerance():
+    asm = GraphAssembler()
+    for t in (0.0, 1.0, 1.0015, 2.0):
+        asm.add(Odometry(t, "d1", (t, 0.0, 0.0), tuple(Q)))
+    [(_, m)] = asm.add(Altitude(1.0009, "d1", 5.0, 0.5)).factors
+    track = asm.tracks["d1"]
+    assert track.key_stamps[track.keys.index(m.pose_keys[0])] == 1.0015
