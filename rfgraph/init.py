@@ -161,9 +161,12 @@ def place_emitter(
     e, cost = _descend(coarse, pri, e, 10)
     keep = [i for i, _ in _distinct_minima(e, cost)[:6]]
     fine = _subsample(rows, 400)
-    e, cost = _descend(fine, pri, e[keep], 25)
+    if keep:
+        e, cost = _descend(fine, pri, e[keep], 25)
+    if not keep or not np.isfinite(cost).any():  # sigmas so small their squares overflow
+        return Placement(None, np.inf, "no finite fit (a measurement sigma too small?)")
     rows = fine
-    best = int(np.argmin(cost))
+    best = int(np.nanargmin(np.where(np.isfinite(cost), cost, np.nan)))
     minima = _distinct_minima(e, cost)
     rivals = [c for i, c in minima if i != best and c < p.ambiguity_ratio * cost[best] + 1.0]
     H = _information(rows, pri, e[best])

@@ -153,3 +153,33 @@ def test_a_measurement_attaches_to_the_nearest_keyframe_within_the_tolerance():
     [(_, m)] = asm.add(Altitude(1.0009, "d1", 5.0, 0.5)).factors
     track = asm.tracks["d1"]
     assert track.key_stamps[track.keys.index(m.pose_keys[0])] == 1.0015
+
+
+def test_a_tdoa_sigma_whose_square_overflows_leaves_the_emitter_unplaced(tmp_path):
+    log = ThirdPartyLog(tmp_path / "tiny.mcap")
+    emitter = np.array([40.0, 30.0, 0.0])
+    start = {"a": np.array([0.0, 0.0, 5.0]), "b": np.array([0.0, 80.0, 5.0])}
+    start["c"] = np.array([80.0, 0.0, 5.0])
+    prior = {"stamp": 0, "emitter": "e1", "position": [0, 0, 0], "sigma": [None, None, 0.1]}
+    log.add("rfgraph.EmitterPrior", "/ep", prior, 0)
+    for d, p in start.items():
+        prior = {"stamp": 0, "drone": d, "position": list(p), "orientation": Q}
+        log.add(
+            "rfgraph.PosePrior", "/p", prior | {"sigma_position": 0.1, "sigma_rotation": 0.01}, 0
+        )
+    for k in range(40):
+        t = 0.5 * k
+        pos = {
+            d: p + [20 * np.sin(0.2 * t), 20 * np.cos(0.2 * t) - 20, 0] for d, p in start.items()
+        }
+        for d, p in pos.items():
+            log.add("rfgraph.Odometry", f"/{d}", odo(t, d) | {"position": list(p - start[d])}, t)
+        for a, b in (("a", "b"), ("a", "c")):
+            d_m = np.linalg.norm(emitter - pos[a]) - np.linalg.norm(emitter - pos[b])
+            msg = {"stamp": t, "emitter": "e1", "receiver_a": a, "receiver_b": b}
+            log.add("rfgraph.Tdoa", "/tdoa", msg | {"tdoa": d_m / 299792458.0, "sigma": 1e-300}, t)
+    log.finish()
+    with np.errstate(over="ignore"):
+        result = smooth(open_log(tmp_path / "tiny.mcap"))  # was: ValueError from np.argmin
+    assert result.emitters["e1"].status == "unobservable"
+    assert "no finite fit" in result.emitters["e1"].reason
