@@ -592,8 +592,22 @@ def _describe(exc: Exception) -> str:
 
 
 def _check_ids(entries: list[_Entry], notes: _Warnings) -> list[_Entry]:
-    """Drop records naming a drone without Odometry, or using a drone id as an emitter id."""
-    drones = {e.record.drone for e in entries if isinstance(e.record, Odometry)}
+    """Drop records naming a drone without Odometry, or using a drone id as an emitter id;
+    warn (and keep them) when one drone's Odometry comes on several topics: increments
+    between two sources mix their odometry frames (several ROS 2 drones whose
+    ``child_frame_id`` is ``base_link`` all become drone ``base_link``)."""
+    topics: dict[str, set[str]] = {}
+    for e in entries:
+        if isinstance(e.record, Odometry):
+            topics.setdefault(e.record.drone, set()).add(e.topic)
+    drones = set(topics)
+    for drone, on in sorted(topics.items()):
+        if len(on) > 1:
+            notes.add(
+                "drone has Odometry on several topics",
+                f"drone {drone} has Odometry on {len(on)} topics ({', '.join(sorted(on)[:3])}"
+                f"{', ...' if len(on) > 3 else ''}): increments between them mix odometry frames",
+            )
     kept = []
     for e in entries:
         record = e.record

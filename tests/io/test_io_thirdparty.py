@@ -183,3 +183,19 @@ def test_a_tdoa_sigma_whose_square_overflows_leaves_the_emitter_unplaced(tmp_pat
         result = smooth(open_log(tmp_path / "tiny.mcap"))  # was: ValueError from np.argmin
     assert result.emitters["e1"].status == "unobservable"
     assert "no finite fit" in result.emitters["e1"].reason
+
+
+def test_one_drone_with_odometry_on_several_topics_is_a_counted_warning(tmp_path):
+    # e.g. ROS 2 drones that all say child_frame_id "base_link": one drone, three sources
+    log = ThirdPartyLog(tmp_path / "merged.mcap")
+    for t in (0.0, 1.0):
+        for topic in ("/uav1/odom", "/uav2/odom", "/uav3/odom", "/uav4/odom"):
+            log.add("rfgraph.Odometry", topic, odo(t, "base_link"), t)
+    log.finish()
+    log = open_log(tmp_path / "merged.mcap")
+    assert len(log) == 8  # kept: the warning says what is wrong
+    assert log.summary().warnings == {"drone has Odometry on several topics": 1}
+    assert log.warnings == [
+        "drone base_link has Odometry on 4 topics (/uav1/odom, /uav2/odom, /uav3/odom, ...): "
+        "increments between them mix odometry frames"
+    ]
