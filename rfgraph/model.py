@@ -33,7 +33,10 @@ def _finite(name: str, value: float) -> float:
         return value
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise RecordError(f"{name} is not a number ({value!r})")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # a JSON integer beyond the float range (1e400 written out)
+        raise RecordError(f"{name} is infinite (an integer beyond the float range)") from None
     if not math.isfinite(v):
         raise RecordError(f"{name} is {'NaN' if math.isnan(v) else 'infinite'}")
     return v
@@ -83,6 +86,12 @@ def _quat(name: str, value: Sequence[float]) -> Quat:
 def _id(name: str, value: object) -> str:
     if not isinstance(value, str) or not value.strip():
         raise RecordError(f"{name} must be a non-empty string id, got {value!r}")
+    if not value.isascii():  # JSON's "\ud800" escape gives a lone surrogate: no UTF-8 for it
+        try:
+            value.encode("utf-8")
+        except UnicodeEncodeError:
+            msg = f"{name} is not valid Unicode (a lone surrogate), got {value!r}"
+            raise RecordError(msg) from None
     return value
 
 
