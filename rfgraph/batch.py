@@ -309,6 +309,11 @@ def _remove_drone(st: _State, drone: str, reason: str) -> None:
     for k in list(st.values.keys()):
         if is_pose_key(k) and drone_index_of(k) == index:
             st.values.erase(k)
+    measured = {m.emitter for _, m in st.factors if m.emitter is not None and m.pose_keys}
+    for emitter in list(st.asm.emitter_index):
+        key = st.asm.emitter_key_of(emitter)
+        if emitter not in measured and emitter not in st.dropped_emitters and st.values.exists(key):
+            _remove_emitter(st, emitter, "unobservable: every drone that measured it was dropped")
 
 
 def _observable_marginals(st: _State) -> gtsam.Marginals | None:
@@ -365,7 +370,8 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
         pos = np.asarray(st.values.atPoint3(key))
         cov = None
         if marginals is not None and p.covariances:
-            cov = np.asarray(marginals.marginalCovariance(key))
+            cov = _covariance(st, marginals, key)
+        if cov is not None:
             if np.sqrt(np.max(np.linalg.eigvalsh(cov))) > p.max_emitter_sigma_m:
                 emitters[name] = EmitterEstimate(
                     name, "unobservable", reason="position sigma above max_emitter_sigma_m"
@@ -390,12 +396,12 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
         quat = np.array([xyzw(q.rotation()) for q in poses])
         sig = None
         if marginals is not None and p.covariances:
-            sig = np.array(
-                [
-                    _position_sigma(marginals, k, q)
-                    for k, q in zip(tr.odometry_keys, poses, strict=True)
-                ]
-            )
+            rows = [
+                _position_sigma(st, marginals, k, q)
+                for k, q in zip(tr.odometry_keys, poses, strict=True)
+            ]
+            if all(r is not None for r in rows):
+                sig = np.array(rows)
         drones[name] = DroneTrajectory(name, "ok", np.asarray(tr.odometry_stamps), xyz, quat, sig)
     o = st.last_outcome
     solver = (
@@ -423,8 +429,26 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
     return Result(drones, emitters, solver, warnings, rejected, {})
 
 
-def _position_sigma(marginals: gtsam.Marginals, key: int, pose: gtsam.Pose3) -> np.ndarray:
+def _covariance(st: _State, marginals: gtsam.Marginals, key: int) -> np.ndarray | None:
+    """A variable's marginal covariance; None, with one warning per flight, when GTSAM cannot
+    compute it (a numerically indeterminate system shows up only in some marginals)."""
+    try:
+        return np.asarray(marginals.marginalCovariance(key))
+    except (RuntimeError, IndexError) as exc:
+        line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        warning = f"some covariances unavailable ({line})"
+        if warning not in st.warnings:
+            st.warnings.append(warning)
+        return None
+
+
+def _position_sigma(
+    st: _State, marginals: gtsam.Marginals, key: int, pose: gtsam.Pose3
+) -> np.ndarray | None:
     """Base-axes position sigmas of a pose (GTSAM's covariance is in the body frame)."""
-    cov = np.asarray(marginals.marginalCovariance(key))[3:, 3:]
+    full = _covariance(st, marginals, key)
+    if full is None:
+        return None
+    cov = full[3:, 3:]
     R = pose.rotation().matrix()
     return np.sqrt(np.clip(np.diag(R @ cov @ R.T), 0.0, None))

@@ -54,6 +54,9 @@ EMITTER_CHAR = "l"
 OFFSET_CHAR = "b"
 GAUGE_SIGMA = 1e-3
 """Sigma (m and rad) of the gauge prior put on the first pose when a log has no PosePrior."""
+WEAK_ANCHOR_SIGMAS = np.array([1.0, 1.0, 1.0, 1000.0, 1000.0, 1000.0])
+"""Sigmas (rad x3, m x3) of the weak prior on the start of a drone without a PosePrior, when
+the assembler is made with ``weak_anchor`` (the online estimator)."""
 
 
 def pose_key(drone_index: int, keyframe_index: int) -> int:
@@ -190,11 +193,22 @@ class Assembled:
 class GraphAssembler:
     """Builds keyframes and factors from records fed in stamp order."""
 
-    def __init__(self, params: SmootherParams | None = None, *, pseudorange_tdoa: bool = True):
+    def __init__(
+        self,
+        params: SmootherParams | None = None,
+        *,
+        pseudorange_tdoa: bool = True,
+        weak_anchor: bool = False,
+    ):
         """``pseudorange_tdoa``: TDOA as two C++ factors and an offset variable (default; the
-        caller inserts the offsets), else as one Python ``tdoa_factor``."""
+        caller inserts the offsets), else as one Python ``tdoa_factor``. ``weak_anchor``: a
+        drone without a PosePrior (other than the gauge drone) gets a weak prior at its
+        assumed start (:data:`WEAK_ANCHOR_SIGMAS`), which keeps a solver without damping
+        (iSAM2) determinate before its TDOA and ranges tie it to the others; the batch's LM is
+        damped and reports such a drone unobservable instead."""
         self.params = params or SmootherParams()
         self.pseudorange_tdoa = pseudorange_tdoa
+        self.weak_anchor = weak_anchor
         self.tracks: dict[str, _Track] = {}
         self.emitter_index: dict[str, int] = {}
         self.placed: set[str] = set()
@@ -316,6 +330,24 @@ class GraphAssembler:
             out.poses.append(
                 NewPose(key, tr.drone, msg.stamp, None, tr.base_T_odom.compose(odom_pose))
             )
+            if self.weak_anchor and tr.drone not in self.priors and tr.drone != self.gauge_drone:
+                noise = gtsam.noiseModel.Diagonal.Sigmas(WEAK_ANCHOR_SIGMAS)
+                start = out.poses[-1].increment
+                anchor = gtsam.PriorFactorPose3(key, start, noise)
+                out.factors.append(
+                    (
+                        anchor,
+                        Measurement(
+                            "pose_prior",
+                            msg.stamp,
+                            {"drone": tr.drone},
+                            (key,),
+                            None,
+                            0.0,
+                            float(WEAK_ANCHOR_SIGMAS[3]),
+                        ),
+                    )
+                )
             if self.gauge_drone == tr.drone and len(tr.keys) == 1:
                 noise = gtsam.noiseModel.Isotropic.Sigma(6, GAUGE_SIGMA)
                 gauge = gtsam.PriorFactorPose3(key, gtsam.Pose3(), noise)
@@ -363,8 +395,13 @@ class GraphAssembler:
         tr.pending_stamps = [s for s in tr.pending_stamps if s > t1 + tol]
         sig_p, sig_r = self._increment_sigmas(msg, dt)
         if tr.carried_var is not None:
-            sig_p = np.sqrt(np.square(sig_p) + tr.carried_var[0])
-            sig_r = np.sqrt(np.square(sig_r) + tr.carried_var[1])
+            o = self.params.odometry
+            sig_p = np.minimum(
+                np.sqrt(np.square(sig_p) + tr.carried_var[0]), o.max_sigma_position_m
+            )
+            sig_r = np.minimum(
+                np.sqrt(np.square(sig_r) + tr.carried_var[1]), o.max_sigma_rotation_rad
+            )
             tr.carried_var = None
         out = Assembled()
         prev_pose, prev_stamp = tr.last_odom_pose, t0
@@ -403,7 +440,14 @@ class GraphAssembler:
             sr = np.asarray(msg.sigma_rotation_rad)
         else:
             sr = np.full(3, p.rotation_density_rad_per_sqrt_s * math.sqrt(dt))
-        return np.maximum(sp, p.min_sigma_position_m), np.maximum(sr, p.min_sigma_rotation_rad)
+        if np.any(sp > p.max_sigma_position_m) or np.any(sr > p.max_sigma_rotation_rad):
+            self.warn(
+                f"Odometry sigmas above {p.max_sigma_position_m:g} m / "
+                f"{p.max_sigma_rotation_rad:g} rad taken as those (odometry.max_sigma_*)"
+            )
+        sp = np.clip(sp, p.min_sigma_position_m, p.max_sigma_position_m)
+        sr = np.clip(sr, p.min_sigma_rotation_rad, p.max_sigma_rotation_rad)
+        return sp, sr
 
     def _carry(self, tr: _Track, msg: Odometry) -> None:
         """Keep the given sigmas of a message merged into the last keyframe for the next
@@ -487,6 +531,13 @@ class GraphAssembler:
             return out
         else:  # pragma: no cover - every v1 kind is handled above
             return out
+        floor = self.params.attach.min_measurement_sigma_m
+        if m.sigma_m < floor:
+            self.warn(
+                f"{r.SCHEMA} sigma below {floor:g} m taken as {floor:g} m "
+                "(attach.min_measurement_sigma_m)"
+            )
+            m = dataclasses.replace(m, sigma_m=floor)
         if m.emitter is not None:
             self.emitter_key_of(m.emitter)
             if m.emitter not in self.placed:

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
+from rfgraph.errors import EstimationError
 from rfgraph.graph import Assembled, GraphAssembler, Measurement, xyzw
 from rfgraph.init import place_emitter, worth_trying
 from rfgraph.model import Odometry, PosePrior, Record, Truth
@@ -89,7 +90,7 @@ class OnlineEstimator:
         # variables last, so an offset would be eliminated after its poses, and Cholesky then
         # loses it to cancellation on very precise flights (measured: an indeterminate system
         # on a 3 mm TDOA flight); the batch's COLAMD eliminates offsets first.
-        self.asm = GraphAssembler(self.params, pseudorange_tdoa=False)
+        self.asm = GraphAssembler(self.params, pseudorange_tdoa=False, weak_anchor=True)
         ip = gtsam.ISAM2Params()
         ip.setRelinearizeThreshold(_thresholds(self.online))
         ip.relinearizeSkip = self.online.relinearize_skip
@@ -167,7 +168,14 @@ class OnlineEstimator:
             placed_now = any(
                 self.asm.emitter_key_of(e) in self._new_stamps for e in self._placed_at
             )
-            self.smoother.update(self._pending_graph, self._pending_values, stamps, remove)
+            try:
+                self.smoother.update(self._pending_graph, self._pending_values, stamps, remove)
+            except RuntimeError as exc:  # iSAM2 cannot go on from a failed update
+                first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                raise EstimationError(
+                    f"online: iSAM2 failed at stamp {self._processed:.3f} s ({first}); the "
+                    "batch smoother (rfgraph solve without --online) is damped and may cope"
+                ) from exc
             indices = self.smoother.getISAM2Result().getNewFactorsIndices()
             for owner, index in zip(self._pending_owner, indices, strict=True):
                 if owner is not None:

@@ -33,6 +33,24 @@ class OdometryParams:
     """Floor of any position increment sigma (m), so zero-length increments stay regular."""
     min_sigma_rotation_rad: float = 1e-5
     """Floor of any rotation increment sigma (rad)."""
+    max_sigma_position_m: float = 100.0
+    """Ceiling of any position increment sigma (m), with a counted warning. A log may say
+    "nothing known" with a huge sigma (wheel odometry with z at 1e6 m); taken as is, the
+    trajectory falls apart into pieces nothing ties together, and the solve is numerically
+    indeterminate. 100 m per increment still carries no information that matters."""
+    max_sigma_rotation_rad: float = 1.0
+    """Ceiling of any rotation increment sigma (rad), with a counted warning: beyond ~1 rad
+    a Gaussian on the rotation tangent space no longer describes anything (it wraps at pi)."""
+
+    def __post_init__(self) -> None:
+        for lo, hi, what in (
+            (self.min_sigma_position_m, self.max_sigma_position_m, "position"),
+            (self.min_sigma_rotation_rad, self.max_sigma_rotation_rad, "rotation"),
+        ):
+            if not 0.0 < lo <= hi:
+                raise ConfigError(
+                    f"odometry {what} sigmas need 0 < min <= max, got min {lo}, max {hi}"
+                )
 
 
 @dataclass(frozen=True)
@@ -42,6 +60,17 @@ class AttachParams:
     snap_tolerance_s: float = 1e-3
     """A measurement within this of a keyframe uses that keyframe (1 ms: 2 cm at 20 m/s);
     otherwise a keyframe is inserted at its stamp by splitting the odometry increment."""
+    min_measurement_sigma_m: float = 1e-4
+    """Floor of a TDOA (as c x sigma), range or altitude sigma (m), with a counted warning.
+    0.1 mm (0.3 ps of TDOA) is far below any radio; an absurdly small sigma in a log (1e-20 s)
+    would outweigh the whole flight and make the solve numerically indeterminate."""
+
+    def __post_init__(self) -> None:
+        if not self.min_measurement_sigma_m > 0.0:
+            raise ConfigError(
+                f"attach min_measurement_sigma_m must be positive, got "
+                f"{self.min_measurement_sigma_m}"
+            )
 
 
 @dataclass(frozen=True)

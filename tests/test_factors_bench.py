@@ -53,6 +53,6 @@ def test_nested_dissection_orders_every_variable_with_the_landmarks_last() -> No
     gfg = bench._chain(300, 4)
     ordering = bench._nested_dissection(gfg)
     keys = [ordering.at(i) for i in range(ordering.size())]
-    assert sorted(keys) == sorted(int(k) for k in gfg.keys())
+    assert sorted(keys) == sorted(int(k) for k in gfg.keyVector())
     assert {gtsam.Symbol(k).chr() for k in keys[-4:]} == {ord("l")}
     assert gfg.optimize(ordering).equals(gfg.optimize(), 1e-6)

@@ -81,3 +81,66 @@ def test_peer_range_to_a_drone_without_odometry_is_dropped():
     result = run("batch", sorted(records, key=lambda r: r.stamp))
     assert any("drone ghost has no Odometry" in w for w in result.warnings)
     assert "ghost" not in result.drones
+
+
+def test_odometry_saying_nothing_known_on_an_axis_is_clamped(method):
+    """Wheel-odometry style: z 'unknown' as a 1e6 m sigma on every increment. Taken as is,
+    nothing ties the poses' heights together and the solve is numerically indeterminate;
+    clamped to odometry.max_sigma_position_m (counted), the barometer and TDOA carry z."""
+    records = [
+        dataclasses.replace(r, sigma_position_m=(0.02, 0.02, 1e6), sigma_rotation_rad=(0.01,) * 3)
+        if isinstance(r, Odometry)
+        else r
+        for r in flight("default", **SHORT).records
+    ]
+    result = run(method, records)
+    assert any("Odometry sigmas above 100 m" in w for w in result.warnings)
+    assert all(d.status == "ok" for d in result.drones.values())
+    assert all(np.all(np.isfinite(d.base_p_body_m)) for d in result.drones.values())
+
+
+def test_an_absurdly_small_tdoa_sigma_is_floored(method):
+    """A few TDOA claiming 1e-20 s (3e-12 m) would outweigh the flight; they are taken at
+    attach.min_measurement_sigma_m (counted) and the solve goes through."""
+    records = []
+    for i, r in enumerate(flight("default", **SHORT).records):
+        if isinstance(r, Tdoa) and i % 50 == 0:
+            r = dataclasses.replace(r, sigma_s=1e-20)
+        records.append(r)
+    result = run(method, records)
+    assert any("rfgraph.Tdoa sigma below 0.0001 m taken as 0.0001 m" in w for w in result.warnings)
+    assert all(np.all(np.isfinite(d.base_p_body_m)) for d in result.drones.values())
+
+
+def test_no_pose_prior_at_all(method):
+    """Without any PosePrior the answer is in the first drone's frame (gauge prior); the
+    other drones' starts are assumed, and online they get a weak prior so that iSAM2 (no
+    damping) stays determinate until TDOA ties them to the first."""
+    records = [r for r in flight("default", **SHORT).records if type(r).__name__ != "PosePrior"]
+    result = run(method, records)
+    assert any("no PosePrior in the log" in w for w in result.warnings)
+    assert set(result.drones) == {"d0", "d1", "d2"}
+    assert all(np.all(np.isfinite(d.base_p_body_m)) for d in result.drones.values())
+
+
+def test_a_covariance_gtsam_cannot_compute_is_missing_not_fatal():
+    """Marginals of a numerically indeterminate system fail only for some keys: those get no
+    covariance, and one warning says so."""
+    from rfgraph.batch import _covariance, _State
+    from rfgraph.graph import GraphAssembler
+    from rfgraph.params import SmootherParams
+
+    st = _State(SmootherParams(), GraphAssembler())
+
+    class Marginals:
+        def marginalCovariance(self, key):  # noqa: N802 - GTSAM's name
+            if key == 2:
+                raise RuntimeError("\nIndeterminate linear system detected near variable 2")
+            return np.eye(3)
+
+    assert np.array_equal(_covariance(st, Marginals(), 1), np.eye(3))
+    assert _covariance(st, Marginals(), 2) is None
+    assert _covariance(st, Marginals(), 2) is None
+    assert st.warnings == [
+        "some covariances unavailable (Indeterminate linear system detected near variable 2)"
+    ]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import random
 
 import numpy as np
+import pytest
 from scenes import cached_run, flight
 
 from rfgraph.model import Tdoa, Truth
@@ -102,3 +103,25 @@ def test_odometry_that_stalls_longer_than_the_lag_is_re_anchored():
     assert any("left the smoother window" in w for w in warnings)
     assert final.poses["d2"] is not None
     assert all(s.status == "ok" for s in final.emitters.values())
+
+
+def test_a_failed_isam2_update_is_one_clear_error() -> None:
+    """iSAM2 cannot continue from an update that threw (an indeterminate system): the caller
+    gets one EstimationError naming the stamp and the way out, not GTSAM's page of text."""
+    from rfgraph.errors import EstimationError
+
+    est = OnlineEstimator()
+
+    class Failing:
+        def setSmootherLag(self, lag):  # noqa: N802 - GTSAM's name
+            pass
+
+        def update(self, *args):
+            raise RuntimeError("\nIndeterminate linear system detected near variable 7\nmore")
+
+    records = flight("default", duration=20.0, seed=3).records
+    for r in records[:200]:
+        est.add(r)
+    est.smoother = Failing()
+    with pytest.raises(EstimationError, match=r"^online: iSAM2 failed at stamp .*Indeterminate"):
+        est.update(flush=True)

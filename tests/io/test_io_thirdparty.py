@@ -8,7 +8,8 @@ import pytest
 from io_samples import ThirdPartyLog
 
 from rfgraph.batch import smooth
-from rfgraph.graph import GraphAssembler
+from rfgraph.graph import GraphAssembler, Measurement
+from rfgraph.init import place_emitter
 from rfgraph.io import open_log
 from rfgraph.model import Altitude, Odometry
 from rfgraph.plot import plot_top_view
@@ -179,10 +180,19 @@ def test_a_tdoa_sigma_whose_square_overflows_leaves_the_emitter_unplaced(tmp_pat
             msg = {"stamp": t, "emitter": "e1", "receiver_a": a, "receiver_b": b}
             log.add("rfgraph.Tdoa", "/tdoa", msg | {"tdoa": d_m / 299792458.0, "sigma": 1e-300}, t)
     log.finish()
+    result = smooth(open_log(tmp_path / "tiny.mcap"))  # was: ValueError from np.argmin
+    # The sigma is floored when the graph is built (attach.min_measurement_sigma_m), counted.
+    assert any("rfgraph.Tdoa sigma below" in w for w in result.warnings)
+    assert result.emitters["e1"].status in ("ok", "unobservable")
+    # Below the floor (a caller's own Measurement), the placement itself refuses it.
+    tdoa = [
+        Measurement("tdoa", 0.0, {}, (0, 1), "e1", 1.0, 1e-300),
+        Measurement("tdoa", 1.0, {}, (0, 2), "e1", 2.0, 1e-300),
+    ] * 8
+    positions = [start["a"], start["b"], start["c"]]
     with np.errstate(over="ignore"):
-        result = smooth(open_log(tmp_path / "tiny.mcap"))  # was: ValueError from np.argmin
-    assert result.emitters["e1"].status == "unobservable"
-    assert "no finite fit" in result.emitters["e1"].reason
+        pl = place_emitter(tdoa, lambda k: positions[k], force=True)
+    assert pl.position_m is None and "no finite fit" in pl.reason
 
 
 def test_one_drone_with_odometry_on_several_topics_is_a_counted_warning(tmp_path):
