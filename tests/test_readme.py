@@ -22,3 +22,14 @@ def test_the_api_example_runs(tmp_path, monkeypatch, capsys):
     assert scope["result"].solver.status == "converged"
     assert set(scope["now"].emitters) == {"e0", "e1", "e2", "e3"}
     assert "counts" in capsys.readouterr().out
+
+
+def test_the_configuration_example_is_a_valid_config():
+    import tomllib
+
+    from rfgraph.params import SmootherParams, params_from_dict
+
+    text = README.read_text()
+    block = text.split("```toml\n", 1)[1].split("```", 1)[0]
+    params = params_from_dict(SmootherParams, tomllib.loads(block), where="README")
+    assert params.online.lag_s == 15.0
