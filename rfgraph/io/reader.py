@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import bisect
 import dataclasses
+import difflib
 import gc
 import io
 import json
@@ -198,6 +199,22 @@ class _Entry(NamedTuple):
 _DETAIL = re.compile(r"(, got .*| \(.*\))$")
 
 
+def _near_schema_name(name: str) -> str | None:
+    """The v1 schema name a foreign one was probably meant to be (``rfgraph.TDOA``,
+    ``rfgraph.odometry``, ``rfgraph/Range``), or None."""
+    if not name or name == NO_SCHEMA:
+        return None
+    known = sorted({*SCHEMA_NAMES, ROS2_ODOMETRY})
+    folded = {k.lower().replace("/", ".").replace("_", ""): k for k in known}
+    key = name.lower().replace("/", ".").replace("_", "")
+    if key in folded:
+        return folded[key]
+    if "." not in key and f"rfgraph.{key}" in folded:  # the package prefix left out
+        return folded[f"rfgraph.{key}"]
+    close = difflib.get_close_matches(name, known, n=1, cutoff=0.85)
+    return close[0] if close else None
+
+
 class _Warnings:
     """Warning lines (capped) and counts per class; raises instead when strict."""
 
@@ -271,6 +288,7 @@ class _Scan:
         self.entries: list[_Entry] = []
         self.orphans: list[Message] = []
         self.waiting: dict[int, Channel] = {}
+        self.hinted: set[tuple[str, str]] = set()  # (schema, topic) near a v1 name
         self.counts: dict[str, int] = {}
         self.read = 0
 
@@ -379,6 +397,14 @@ class _Scan:
             return _Channel(name, channel.topic, decode)
         if name == ROS2_ODOMETRY:
             return _Channel(name, channel.topic, self._ros_decoder(channel, schema))
+        near = _near_schema_name(name)
+        if near is not None and (name, channel.topic) not in self.hinted:
+            self.hinted.add((name, channel.topic))
+            self.notes.add(
+                "schema name close to a v1 name",
+                f"schema {name!r} on {channel.topic} is not a v1 schema name (did you mean "
+                f"{near!r}?): its messages are skipped as foreign",
+            )
         return _Channel(name, channel.topic, None)
 
     def _ros_decoder(self, channel: Channel, schema: Schema | None) -> _Decoder | None:

@@ -209,3 +209,28 @@ def test_one_drone_with_odometry_on_several_topics_is_a_counted_warning(tmp_path
         "drone base_link has Odometry on 4 topics (/uav1/odom, /uav2/odom, /uav3/odom, ...): "
         "increments between them mix odometry frames"
     ]
+
+
+@pytest.mark.parametrize(
+    ("written", "meant"),
+    [
+        ("rfgraph.TDOA", "rfgraph.Tdoa"),
+        ("rfgraph.odometry", "rfgraph.Odometry"),
+        ("rfgraph/Range", "rfgraph.Range"),
+        ("PosePrior", "rfgraph.PosePrior"),
+        ("rfgraph.Altitdue", "rfgraph.Altitude"),
+        ("nav_msgs/Odometry", "nav_msgs/msg/Odometry"),
+    ],
+)
+def test_a_misspelt_schema_name_is_skipped_with_a_hint(tmp_path, written, meant):
+    log = ThirdPartyLog(tmp_path / "typo.mcap")
+    log.add(written, "/x", odo(0.0, "d1"), 0.0)
+    log.add("foxglove.PosesInFrame", "/y", {"poses": []}, 0.0)  # foreign and far: no hint
+    log.finish()
+    log = open_log(tmp_path / "typo.mcap")
+    assert len(log) == 0
+    assert log.summary().warnings == {"schema name close to a v1 name": 1}
+    assert log.warnings == [
+        f"schema {written!r} on /x is not a v1 schema name (did you mean {meant!r}?): "
+        "its messages are skipped as foreign"
+    ]
