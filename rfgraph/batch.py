@@ -305,14 +305,17 @@ def _remove_emitter(st: _State, emitter: str, reason: str) -> None:
 def _remove_drone(st: _State, drone: str, reason: str) -> None:
     index = st.asm.tracks[drone].index
     st.dropped_drones[drone] = reason
+
+    def measured() -> set[str]:
+        return {m.emitter for _, m in st.factors if m.emitter is not None and m.pose_keys}
+
+    before = measured()
     st.drop_factors(lambda m: any(drone_index_of(k) == index for k in m.pose_keys))
     for k in list(st.values.keys()):
         if is_pose_key(k) and drone_index_of(k) == index:
             st.values.erase(k)
-    measured = {m.emitter for _, m in st.factors if m.emitter is not None and m.pose_keys}
-    for emitter in list(st.asm.emitter_index):
-        key = st.asm.emitter_key_of(emitter)
-        if emitter not in measured and emitter not in st.dropped_emitters and st.values.exists(key):
+    for emitter in sorted(before - measured()):  # only this drone measured them
+        if emitter not in st.dropped_emitters:
             _remove_emitter(st, emitter, "unobservable: every drone that measured it was dropped")
 
 

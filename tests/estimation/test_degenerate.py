@@ -144,3 +144,22 @@ def test_a_covariance_gtsam_cannot_compute_is_missing_not_fatal():
     assert st.warnings == [
         "some covariances unavailable (Indeterminate linear system detected near variable 2)"
     ]
+
+
+def test_emitters_of_dropped_drones_are_unobservable_not_an_exception():
+    """With the odometry cap lifted, a z-unknown log leaves every drone unobservable; the
+    emitters only those drones measured are then unobservable too (was an IndexError)."""
+    from rfgraph.params import OdometryParams, SmootherParams
+
+    records = [
+        dataclasses.replace(r, sigma_position_m=(0.02, 0.02, 1e6), sigma_rotation_rad=(0.01,) * 3)
+        if isinstance(r, Odometry)
+        else r
+        for r in flight("default", **SHORT).records
+    ]
+    no_cap = OdometryParams(max_sigma_position_m=1e12, max_sigma_rotation_rad=1e12)
+    result = run("batch", records, SmootherParams(odometry=no_cap))
+    assert {d.status for d in result.drones.values()} == {"unobservable"}
+    for e in result.emitters.values():
+        assert e.status == "unobservable" and e.base_p_emitter_m is None
+        assert e.reason == "unobservable: every drone that measured it was dropped"
