@@ -330,41 +330,11 @@ class GraphAssembler:
             out.poses.append(
                 NewPose(key, tr.drone, msg.stamp, None, tr.base_T_odom.compose(odom_pose))
             )
+            start = out.poses[-1].increment
             if self.weak_anchor and tr.drone not in self.priors and tr.drone != self.gauge_drone:
-                noise = gtsam.noiseModel.Diagonal.Sigmas(WEAK_ANCHOR_SIGMAS)
-                start = out.poses[-1].increment
-                anchor = gtsam.PriorFactorPose3(key, start, noise)
-                out.factors.append(
-                    (
-                        anchor,
-                        Measurement(
-                            "pose_prior",
-                            msg.stamp,
-                            {"drone": tr.drone},
-                            (key,),
-                            None,
-                            0.0,
-                            float(WEAK_ANCHOR_SIGMAS[3]),
-                        ),
-                    )
-                )
+                out.factors.append(_start_prior(msg, key, start, WEAK_ANCHOR_SIGMAS))
             if self.gauge_drone == tr.drone and len(tr.keys) == 1:
-                noise = gtsam.noiseModel.Isotropic.Sigma(6, GAUGE_SIGMA)
-                gauge = gtsam.PriorFactorPose3(key, gtsam.Pose3(), noise)
-                out.factors.append(
-                    (
-                        gauge,
-                        Measurement(
-                            "pose_prior",
-                            msg.stamp,
-                            {"drone": tr.drone},
-                            (key,),
-                            None,
-                            0.0,
-                            GAUGE_SIGMA,
-                        ),
-                    )
-                )
+                out.factors.append(_start_prior(msg, key, gtsam.Pose3(), np.full(6, GAUGE_SIGMA)))
             tr.pending_stamps = [s for s in tr.pending_stamps if s > msg.stamp + tol]
         elif msg.stamp < tr.last_odom_stamp - tol:
             self.warn(f"dropped rfgraph.Odometry: stamp goes back in time (drone {msg.drone})")
@@ -619,6 +589,18 @@ class GraphAssembler:
     def held_measurements(self, emitter: str) -> list[Measurement]:
         """The measurements of an emitter that wait for it to be placed."""
         return list(self.held.get(emitter, []))
+
+
+def _start_prior(
+    msg: Odometry, key: int, pose: gtsam.Pose3, sigmas: np.ndarray
+) -> tuple[gtsam.NonlinearFactor, Measurement]:
+    """A prior on a drone's first pose (the gauge, or the weak anchor), with its metadata;
+    ``sigmas`` are (rotation rad x3, position m x3)."""
+    factor = gtsam.PriorFactorPose3(key, pose, gtsam.noiseModel.Diagonal.Sigmas(sigmas))
+    meas = Measurement(
+        "pose_prior", msg.stamp, {"drone": msg.drone}, (key,), None, 0.0, float(sigmas[3])
+    )
+    return factor, meas
 
 
 def _pose_prior_factor(key: int, r: PosePrior) -> gtsam.NonlinearFactor:
