@@ -160,6 +160,13 @@ def open_log(
         kept = _check_ids(entries, notes)
         kept.sort(key=itemgetter(0, 1))  # stable: equal (stamp, log time) keep file order
         records = [e.record for e in kept]
+    if records and records[-1].stamp > NANOSECOND_LIKE_S:
+        notes.add(
+            "stamps look like nanoseconds",
+            f"stamps reach {records[-1].stamp:.4g} s (year {1970 + records[-1].stamp / 3.156e7:.0f}"
+            "): v1 stamps are seconds; nanoseconds would make every interval 1e9 times too "
+            "long",
+        )
     emitters = {e for r in records if (e := emitter_of(r)) is not None}
     summary = LogSummary(
         counts=counts,
@@ -213,6 +220,10 @@ def _near_schema_name(name: str) -> str | None:
         return folded[f"rfgraph.{key}"]
     close = difflib.get_close_matches(name, known, n=1, cutoff=0.85)
     return close[0] if close else None
+
+
+NANOSECOND_LIKE_S = 1e12
+"""A stamp above this (year ~33700 as Unix seconds) is taken as a sign of nanoseconds."""
 
 
 class _Warnings:

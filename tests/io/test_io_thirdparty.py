@@ -234,3 +234,15 @@ def test_a_misspelt_schema_name_is_skipped_with_a_hint(tmp_path, written, meant)
         f"schema {written!r} on /x is not a v1 schema name (did you mean {meant!r}?): "
         "its messages are skipped as foreign"
     ]
+
+
+def test_stamps_in_nanoseconds_get_a_hint(tmp_path):
+    log = ThirdPartyLog(tmp_path / "ns.mcap")
+    for k in range(3):
+        t = 1.7e18 + k * 1e8  # 0.1 s steps, written in ns
+        log.add("rfgraph.Odometry", "/d1", odo(t, "d1"), k * 0.1)
+    log.finish()
+    log = open_log(tmp_path / "ns.mcap")
+    assert len(log) == 3  # kept: the spec's unit is seconds, the hint says what is wrong
+    assert log.summary().warnings == {"stamps look like nanoseconds": 1}
+    assert log.warnings[0].startswith("stamps reach 1.7e+18 s (year ")
