@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from rfgraph.errors import EstimationError
+from rfgraph.errors import EstimationError, first_line
 from rfgraph.graph import (
     Assembled,
     GraphAssembler,
@@ -438,8 +438,7 @@ def _covariance(st: _State, marginals: gtsam.Marginals, key: int) -> np.ndarray 
     try:
         return np.asarray(marginals.marginalCovariance(key))
     except (RuntimeError, IndexError) as exc:
-        line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        warning = f"some covariances unavailable ({line})"
+        warning = f"some covariances unavailable ({first_line(exc)})"
         if warning not in st.warnings:
             st.warnings.append(warning)
         return None

@@ -30,3 +30,11 @@ class ConfigError(RfgraphError):
 
 class EstimationError(RfgraphError):
     """Input that leaves nothing to estimate (for example a log without any odometry)."""
+
+
+def first_line(exc: BaseException) -> str:
+    """The first line of an exception's message for a one-line report (GTSAM's messages
+    start with a newline and run on for a page), or the exception's type name if it has
+    none."""
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__

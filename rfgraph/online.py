@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from rfgraph.errors import EstimationError
+from rfgraph.errors import EstimationError, first_line
 from rfgraph.graph import Assembled, GraphAssembler, Measurement, xyzw
 from rfgraph.init import place_emitter, worth_trying
 from rfgraph.model import Odometry, PosePrior, Record, Truth
@@ -171,9 +171,9 @@ class OnlineEstimator:
             try:
                 self.smoother.update(self._pending_graph, self._pending_values, stamps, remove)
             except RuntimeError as exc:  # iSAM2 cannot go on from a failed update
-                first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
                 raise EstimationError(
-                    f"online: iSAM2 failed at stamp {self._processed:.3f} s ({first}); the "
+                    f"online: iSAM2 failed at stamp {self._processed:.3f} s "
+                    f"({first_line(exc)}); the "
                     "batch smoother (rfgraph solve without --online) is damped and may cope"
                 ) from exc
             indices = self.smoother.getISAM2Result().getNewFactorsIndices()
