@@ -330,7 +330,7 @@ def _observable_marginals(st: _State) -> gtsam.Marginals | None:
         except RuntimeError as exc:
             key = indeterminate_key(exc)
             if key is None:
-                st.warnings.append(f"covariances unavailable: {str(exc).splitlines()[0]}")
+                st.warnings.append(f"covariances unavailable: {first_line(exc)}")
                 return None
             if is_offset_key(key):  # a TDOA's offset: its emitter is what is not fixed
                 key = next(

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from rfgraph.errors import first_line
 from rfgraph.params import SolverParams
 
 _KEY_IN_MESSAGE = re.compile(r"variable\s+(\d+)")
@@ -161,7 +162,7 @@ def python_levenberg_marquardt(
             try:
                 delta = damped.optimize(ordering)
             except RuntimeError as exc:  # indeterminate even with damping: raise damping
-                message = str(exc).splitlines()[0]
+                message = first_line(exc)  # GTSAM's text starts with a newline
                 k += 1
                 continue
             candidate = values.retract(delta)

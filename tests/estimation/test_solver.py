@@ -106,3 +106,13 @@ def test_batch_tdoa_in_pseudorange_form_equals_the_pair_form(monkeypatch) -> Non
         np.testing.assert_allclose(a.base_p_emitter_m, b.base_p_emitter_m, atol=5e-3)
         np.testing.assert_allclose(a.covariance_m2, b.covariance_m2, rtol=1e-3)
     assert pseudo.solver.final_error == pytest.approx(pair.solver.final_error, rel=1e-9)
+
+
+def test_gtsam_messages_are_reported_by_their_first_real_line() -> None:
+    """GTSAM's exception text starts with a newline: taking the first line as is gave "",
+    which the LM loop read as "no error" (status converged instead of failed)."""
+    from rfgraph.errors import first_line
+
+    gtsam_like = RuntimeError("\nIndeterminate linear system detected near variable 7\nmore")
+    assert first_line(gtsam_like) == "Indeterminate linear system detected near variable 7"
+    assert first_line(RuntimeError()) == "RuntimeError"
