@@ -79,11 +79,22 @@ def _residuals(rows: _Rows, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     db = e[:, None, :] - rows.b[None]
     na = np.maximum(np.sqrt(np.einsum("kmi,kmi->km", da, da)), 1e-9)
     nb = np.maximum(np.sqrt(np.einsum("kmi,kmi->km", db, db)), 1e-9)
-    is_tdoa = (rows.kind == 0)[None, :]
-    pred = np.where(is_tdoa, na - nb, na)
-    jac = da / na[..., None] - np.where(is_tdoa[..., None], db / nb[..., None], 0.0)
-    w = 1.0 / rows.sigma[None, :]
-    return (pred - rows.value[None]) * w, jac * w[..., None]
+    is_tdoa = rows.kind == 0
+    w = 1.0 / rows.sigma
+    r = (na - is_tdoa * nb - rows.value) * w  # a range row has b = a and no second term
+    jac = da * (w / na)[..., None] - db * (is_tdoa * w / nb)[..., None]
+    return r, jac
+
+
+def _whitened(rows: _Rows, e: np.ndarray) -> np.ndarray:
+    """The residuals of :func:`_residuals` alone (k, m): costs need no Jacobian."""
+    da = e[:, None, :] - rows.a[None]
+    na = np.maximum(np.sqrt(np.einsum("kmi,kmi->km", da, da)), 1e-9)
+    tdoa = rows.kind == 0
+    if tdoa.any():
+        db = e[:, None, :] - rows.b[None]
+        na = na - tdoa * np.maximum(np.sqrt(np.einsum("kmi,kmi->km", db, db)), 1e-9)
+    return (na - rows.value) / rows.sigma
 
 
 def _prior_rows(priors: Sequence[EmitterPrior]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -238,7 +249,7 @@ def _descend(rows: _Rows, pri: tuple, e: np.ndarray, iterations: int):
 
 
 def _cost(rows: _Rows, pri: tuple, e: np.ndarray) -> np.ndarray:
-    r, _ = _residuals(rows, e)
+    r = _whitened(rows, e)
     c = np.sum(CAUCHY_C**2 * np.log1p((r / CAUCHY_C) ** 2), axis=1)
     axes, mean, sig = pri
     if axes.size:
@@ -252,8 +263,9 @@ def _lm_step(rows: _Rows, pri: tuple, e: np.ndarray, cost: np.ndarray, lam: np.n
         cost = _cost(rows, pri, e)
     r, J = _residuals(rows, e)
     w = 1.0 / (1.0 + (r / CAUCHY_C) ** 2)  # Cauchy IRLS weights
-    H = np.einsum("km,kmi,kmj->kij", w, J, J)
-    g = np.einsum("km,km,kmi->ki", w, r, J)
+    wJ = J * w[..., None]
+    H = np.matmul(wJ.transpose(0, 2, 1), J)
+    g = np.einsum("km,kmi->ki", r, wJ)
     axes, mean, sig = pri
     for ax, mu, s in zip(axes, mean, sig, strict=True):
         H[:, ax, ax] += 1.0 / s**2
@@ -284,9 +296,15 @@ def _distinct_minima(
     e: np.ndarray, cost: np.ndarray, sep_m: float = 10.0
 ) -> list[tuple[int, float]]:
     """Indices and costs of the distinct local minima the starts reached, best first."""
-    order = [i for i in np.argsort(cost) if np.isfinite(cost[i])]
+    order = np.array([i for i in np.argsort(cost) if np.isfinite(cost[i])], dtype=int)
+    if order.size == 0:
+        return []
+    pts = e[order]
+    near = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=2) <= sep_m
+    covered = np.zeros(order.size, dtype=bool)
     kept: list[int] = []
-    for i in order:
-        if not kept or np.min(np.linalg.norm(e[kept] - e[i], axis=1)) > sep_m:
-            kept.append(int(i))
+    for j in range(order.size):  # greedy, best first: a start near a kept minimum is its basin
+        if not covered[j]:
+            kept.append(int(order[j]))
+            covered |= near[j]
     return [(i, float(cost[i])) for i in kept]
