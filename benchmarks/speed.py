@@ -386,7 +386,7 @@ def child_online(log: str, update_period_s: float = 1.0) -> dict[str, Any]:
     (as ``rfgraph.online.replay`` does), and report every update's latency."""
     from rfgraph.io import open_log
     from rfgraph.model import Truth
-    from rfgraph.online import OnlineEstimator
+    from rfgraph.online import OnlineEstimator, frozen_heap
 
     recs = sorted(
         (r for r in open_log(log).records() if not isinstance(r, Truth)), key=lambda r: r.stamp
@@ -394,17 +394,18 @@ def child_online(log: str, update_period_s: float = 1.0) -> dict[str, Any]:
     est = OnlineEstimator()
     stamps, placed = [], []
     next_update = recs[0].stamp + update_period_s
-    t0 = time.perf_counter()
-    for r in recs:
-        if r.stamp > next_update:
-            now = est.update()
-            stamps.append(r.stamp - recs[0].stamp)
-            placed.append(sum(s.status == "ok" for s in now.emitters.values()))
-            next_update += update_period_s * math.ceil(
-                (r.stamp - next_update) / update_period_s + 1e-12
-            )
-        est.add(r)
-    wall = time.perf_counter() - t0
+    with frozen_heap():
+        t0 = time.perf_counter()
+        for r in recs:
+            if r.stamp > next_update:
+                now = est.update()
+                stamps.append(r.stamp - recs[0].stamp)
+                placed.append(sum(s.status == "ok" for s in now.emitters.values()))
+                next_update += update_period_s * math.ceil(
+                    (r.stamp - next_update) / update_period_s + 1e-12
+                )
+            est.add(r)
+        wall = time.perf_counter() - t0
     lat = est.counters.latencies_ms
     return {
         "stamps_s": stamps,

@@ -20,6 +20,8 @@ for the object's life. Per-update reads use the per-key ``calculateEstimatePose3
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import heapq
 import itertools
 import math
@@ -508,6 +510,20 @@ def _thresholds(p: OnlineParams) -> gtsam.ISAM2ThresholdMap:
     return m
 
 
+@contextlib.contextmanager
+def frozen_heap():
+    """Python's full (generation 2) garbage collections walk every object alive, and a replay
+    holds the whole log: on a 10-minute flight each one stalled an update by 26-40 ms. Inside
+    this context the objects that exist on entry (the records, the imports) are moved out of
+    the collector's reach (``gc.freeze``); objects made afterwards are collected as usual."""
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 def replay(
     records: list[Record],
     params: SmootherParams | None = None,
@@ -524,20 +540,21 @@ def replay(
     """
     recs = sorted((r for r in records if not isinstance(r, Truth)), key=lambda r: r.stamp)
     est = OnlineEstimator(params, online)
-    t0 = time.perf_counter()
     next_update = recs[0].stamp + update_period_s if recs else 0.0
     span = (recs[-1].stamp - recs[0].stamp) if recs else 0.0
-    for r in recs:
-        if r.stamp > next_update:
-            est.update()
-            next_update += update_period_s * math.ceil(
-                (r.stamp - next_update) / update_period_s + 1e-12
-            )
-            if progress:
-                progress("online", (r.stamp - recs[0].stamp) / max(span, 1e-9))
-        est.add(r)
-    est.update(flush=True)
-    wall = time.perf_counter() - t0
+    with frozen_heap():
+        t0 = time.perf_counter()
+        for r in recs:
+            if r.stamp > next_update:
+                est.update()
+                next_update += update_period_s * math.ceil(
+                    (r.stamp - next_update) / update_period_s + 1e-12
+                )
+                if progress:
+                    progress("online", (r.stamp - recs[0].stamp) / max(span, 1e-9))
+            est.add(r)
+        est.update(flush=True)
+        wall = time.perf_counter() - t0
     result = est.result()
     result.timing_s["wall_s"] = wall
     lat = np.asarray(est.counters.latencies_ms)

@@ -125,3 +125,22 @@ def test_a_failed_isam2_update_is_one_clear_error() -> None:
     est.smoother = Failing()
     with pytest.raises(EstimationError, match=r"^online: iSAM2 failed at stamp .*Indeterminate"):
         est.update(flush=True)
+
+
+def test_frozen_heap_freezes_what_exists_and_always_unfreezes() -> None:
+    import gc
+
+    from rfgraph.online import frozen_heap
+
+    assert gc.get_freeze_count() == 0
+    with frozen_heap():
+        frozen = gc.get_freeze_count()
+        assert frozen > 0  # the objects alive on entry are out of the collector's reach
+        cycle: list = []
+        cycle.append(cycle)  # made inside: still collected
+        del cycle
+        assert gc.collect() >= 1
+    assert gc.get_freeze_count() == 0
+    with pytest.raises(ValueError), frozen_heap():
+        raise ValueError("an update failed")
+    assert gc.get_freeze_count() == 0
