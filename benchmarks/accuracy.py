@@ -36,6 +36,7 @@ import argparse
 import math
 import sys
 import time
+import tomllib
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -108,6 +109,19 @@ def plan(
     return sorted(specs, key=lambda s: -s["drones"] * s["duration_s"])
 
 
+def select(specs: list[dict[str, Any]], methods: str, config: dict[str, Any]) -> list[dict]:
+    """The runs of the comma-separated ``methods`` (the ``crlb`` runs always), each carrying
+    ``config``: rfgraph parameters as a parsed TOML table (``rfgraph solve --config``).
+
+    Raises:
+        ValueError: a method that is not in METHODS.
+    """
+    wanted = {m for m in methods.split(",") if m}
+    if unknown := wanted - set(METHODS):
+        raise ValueError(f"unknown method(s) {sorted(unknown)}; known: {', '.join(METHODS)}")
+    return [{**s, "config": config} for s in specs if s["method"] in wanted | {"crlb"}]
+
+
 # --------------------------------------------------------------------------- one run
 
 
@@ -125,15 +139,18 @@ def _flight(spec: dict[str, Any], clean: bool = False):
     return simulate(sc)
 
 
-def _estimate(method: str, records: list) -> Any:
+def _estimate(method: str, records: list, config: dict[str, Any] | None = None) -> Any:
+    from rfgraph.params import SmootherParams, params_from_dict
+
+    params = params_from_dict(SmootherParams, config or {}, "--config")
     if method == "rfgraph-batch":
         from rfgraph.batch import smooth
 
-        return smooth(records)
+        return smooth(records, params)
     if method == "rfgraph-online":
         from rfgraph.online import replay
 
-        return replay(records)[0]
+        return replay(records, params)[0]
     if method == "seed-two-step":
         from rfgraph.twostep import two_step
 
@@ -220,7 +237,7 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
     truths = [r for r in flight.records if isinstance(r, Truth)]
     records = [r for r in flight.records if not isinstance(r, Truth)]
     t0 = time.perf_counter()
-    result = _estimate(spec["method"], records)
+    result = _estimate(spec["method"], records, spec.get("config"))
     elapsed = time.perf_counter() - t0
     ev = evaluate(result, truths)
     emitters: dict[str, Any] = {}
@@ -350,7 +367,7 @@ def aggregate(outcomes: Sequence[dict]) -> dict[str, Any]:
                 "tdoa_sigma_ns": sigma,
                 "outlier_fraction": outliers,
                 "duration_s": duration,
-                "seeds": len({o["spec"]["seed"] for o in groups[METHODS[0]]}),
+                "seeds": len({o["spec"]["seed"] for runs in groups.values() for o in runs}),
                 "methods": {m: summarise(runs, bounds) for m, runs in groups.items()},
             }
         )
@@ -616,8 +633,22 @@ def main(argv: list[str] | None = None) -> int:
         "--seeds", type=int, default=None, help="seeds per scenario (default 2, --quick; else 3)"
     )
     ap.add_argument("--duration", type=float, default=120.0, help="flight length, s")
+    ap.add_argument(
+        "--config", type=Path, help="TOML parameters for rfgraph (as `rfgraph solve --config`)"
+    )
+    ap.add_argument(
+        "--methods", default=",".join(METHODS), help=f"comma-separated subset of {METHODS}"
+    )
     args = ap.parse_args(argv)
-    specs = plan(args.quick, args.seeds, args.duration)
+    from rfgraph.errors import ConfigError
+    from rfgraph.params import SmootherParams, params_from_dict
+
+    try:
+        config = tomllib.loads(args.config.read_text()) if args.config else {}
+        params_from_dict(SmootherParams, config, str(args.config))  # fail here, not 100 times
+        specs = select(plan(args.quick, args.seeds, args.duration), args.methods, config)
+    except (OSError, ValueError, ConfigError) as exc:  # TOMLDecodeError is a ValueError
+        ap.error(str(exc))
     git = git_state()
     t0 = time.perf_counter()
     print(f"{len(specs)} runs on {args.workers} worker(s)", file=sys.stderr)

@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rfgraph.errors import ConfigError
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 import accuracy  # noqa: E402
@@ -56,6 +58,34 @@ def test_plan_is_a_flat_picklable_list_covering_the_ranges() -> None:
         runs = [s for s in specs if s["method"] in accuracy.METHODS]
         assert all((s["drones"], s["tdoa_sigma_ns"], s["seed"]) in set(keys) for s in runs)
     assert max(s["outlier_fraction"] for s in accuracy.plan(False)) == 0.10
+
+
+def test_select_keeps_the_bounds_and_carries_the_config() -> None:
+    specs = accuracy.plan(True)
+    chosen = accuracy.select(specs, "rfgraph-online", {"online": {"settle_s": 30.0}})
+    assert {s["method"] for s in chosen} == {"rfgraph-online", "crlb"}
+    assert len(chosen) == sum(s["method"] in ("rfgraph-online", "crlb") for s in specs)
+    assert all(s["config"] == {"online": {"settle_s": 30.0}} for s in chosen)
+    with pytest.raises(ValueError, match="unknown method"):
+        accuracy.select(specs, "rfgraph-batch,kalman", {})
+
+
+def test_a_run_uses_its_config() -> None:
+    plain = accuracy.run(_tiny("rfgraph-batch"))
+    no_cov = accuracy.run(_tiny("rfgraph-batch", config={"covariances": False}))
+    assert all(e["nees"] is not None for e in plain["emitters"].values() if e)
+    assert all(e["nees"] is None for e in no_cov["emitters"].values() if e)
+    with pytest.raises(ConfigError, match="lag_s"):
+        accuracy.run(_tiny("rfgraph-online", config={"online": {"lag_s": -1.0}}))
+
+
+def test_a_bad_config_stops_the_benchmark_in_one_line(tmp_path: Path, capsys) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[online]\nlag_s = -1.0\n")
+    with pytest.raises(SystemExit) as stop:
+        accuracy.main(["--quick", "-o", str(tmp_path), "--config", str(bad)])
+    assert stop.value.code == 2
+    assert "lag_s must be positive" in capsys.readouterr().err
 
 
 def test_runs_report_figures(tiny_outcomes) -> None:
