@@ -12,8 +12,11 @@ length and swarm size) and ``OUTDIR/online_latency.png``; prints a table. Logs g
    120 s): ``rfgraph solve`` against ``benchmarks/handwritten_gtsam.py`` (GTSAM C++ factors
    and C++ Levenberg-Marquardt), each a whole process started as a subprocess, alternating
    A B A B after one uncounted warm-up pair; the median of the per-pair wall-time ratios.
-   Both optima are compared (beacon errors against the log's Truth, final graph error), and
-   one extra ``rfgraph solve`` under cProfile says where its time goes.
+   The log is what a robot records: odometry, ranges, altitude, priors, and no Truth (with
+   Truth, ``rfgraph solve`` also computes the CRLB, evaluates and plots errors, which the
+   script does not; that run is timed too, ``with_truth``). Both optima are compared (beacon
+   errors against the simulation's truth, final graph error), and one extra
+   ``rfgraph solve`` under cProfile says where its time goes.
 2. TDOA window (``benchmarks/scipy_tdoa.py``): ``rfgraph.solver.levenberg_marquardt`` on
    rfgraph's TDOA factors against ``scipy.optimize.least_squares`` with ``jac_sparsity``,
    same start and relative tolerance; median of alternating runs, and both final costs.
@@ -142,12 +145,18 @@ def _checked(run: ProcessRun, what: str) -> ProcessRun:
     return run
 
 
-def write_log(name: str, logs: Path, preset_name: str, **overrides: Any):
-    """Simulate a preset into ``logs/name.mcap``; returns (path, SimulatedFlight)."""
-    from rfgraph.datasets import preset, simulate, write_flight
+def write_log(name: str, logs: Path, preset_name: str, *, truth: bool = True, **overrides: Any):
+    """Simulate a preset into ``logs/name.mcap`` (without its Truth records unless
+    ``truth``); returns (path, SimulatedFlight)."""
+    from rfgraph.datasets import preset, simulate
+    from rfgraph.io import write_log as write_mcap
+    from rfgraph.model import Truth
 
     flight = simulate(preset(preset_name, **overrides))
-    return write_flight(flight, logs / f"{name}.mcap"), flight
+    path = logs / f"{name}.mcap"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_mcap(path, [r for r in flight.records if truth or not isinstance(r, Truth)])
+    return path, flight
 
 
 # --- 1. range-only: rfgraph solve vs the hand-written GTSAM script ---------------------------
@@ -167,20 +176,23 @@ def _emitters_csv(path: Path) -> dict[str, np.ndarray]:
 
 
 def range_only(cfg: SpeedConfig, work: Path) -> dict[str, Any]:
-    log, flight = write_log(
-        "range_only", work / "logs", "range_only_planar", seed=cfg.seed, duration=cfg.range_only_s
-    )
+    sim = {"seed": cfg.seed, "duration": cfg.range_only_s}
+    log, flight = write_log("range_only", work / "logs", "range_only_planar", truth=False, **sim)
+    log_truth, _ = write_log("range_only_truth", work / "logs", "range_only_planar", **sim)
     out_a, out_b = work / "runs" / "range_only_rfgraph", work / "runs" / "range_only_handwritten"
-    a_times, b_times = [], []
+    out_t = work / "runs" / "range_only_rfgraph_truth"
+    a_times, b_times, t_times = [], [], []
     for i in range(cfg.pairs + 1):  # pair 0 warms the file cache and bytecode, not counted
         a = _checked(run_process(_rfgraph_cmd(log, out_a)), "rfgraph solve")
         b = _checked(
             run_process([sys.executable, str(HANDWRITTEN), str(log), "-o", str(out_b)]),
             "handwritten_gtsam.py",
         )
+        t = _checked(run_process(_rfgraph_cmd(log_truth, out_t)), "rfgraph solve (Truth)")
         if i:
             a_times.append(a.wall_s)
             b_times.append(b.wall_s)
+            t_times.append(t.wall_s)
     hand = json.loads(b.stdout.strip().splitlines()[-1])
     report = json.loads((out_a / "report.json").read_text())
     ours = _emitters_csv(out_a / "emitters.csv")
@@ -208,6 +220,14 @@ def range_only(cfg: SpeedConfig, work: Path) -> dict[str, Any]:
         "rfgraph_median_s": statistics.median(a_times),
         "handwritten_median_s": statistics.median(b_times),
         "median_ratio": statistics.median(ratios),
+        "with_truth": {
+            "log": str(log_truth),
+            "rfgraph_wall_s": t_times,
+            "rfgraph_median_s": statistics.median(t_times),
+            "median_ratio": statistics.median(
+                [x / y for x, y in zip(t_times, b_times, strict=True)]
+            ),
+        },
         "rfgraph_timing_s": report.get("timing", {}),
         "rfgraph_final_error": report["solver"]["final_error"],
         "handwritten_timing_s": hand["timing_s"],
@@ -554,6 +574,9 @@ def table(res: dict[str, Any]) -> str:
         f"{ro['rfgraph_median_s']:>9.2f}s {ro['handwritten_median_s']:>9.2f}s "
         f"{ro['median_ratio']:>7.2f}  <= {g['range_only_ratio_max']} "
         f"{ok(ro['median_ratio'] <= g['range_only_ratio_max'])}",
+        f"{'  same flight with Truth in the log (+ CRLB, errors)':<46} "
+        f"{ro['with_truth']['rfgraph_median_s']:>9.2f}s {'':>10} "
+        f"{ro['with_truth']['median_ratio']:>7.2f}",
         f"{'  smooth() / C++ LM solve inside the process':<46} "
         f"{inner_a:>9.2f}s {inner_b:>9.2f}s {inner_a / inner_b:>7.2f}",
         f"{'  final graph error (same optimum?)':<46} {ro['rfgraph_final_error']:>10.2f} "
