@@ -146,7 +146,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from rfgraph import __version__
 
-    ap = argparse.ArgumentParser(prog="rfgraph", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(
+        prog="rfgraph",
+        description="Drone trajectories and unknown RF emitters, jointly, from a flight log of "
+        "TDOA, ranges, odometry and altitude (GTSAM factor graphs).",
+        epilog="Start with `rfgraph demo`; `rfgraph solve LOG -o OUT` for a log of yours.",
+    )
     ap.add_argument("--version", action="version", version=f"rfgraph {__version__}")
     sub = ap.add_subparsers(dest="command", required=True)
 
@@ -170,7 +175,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("log")
     s.add_argument("-o", "--output", required=True, help="output directory")
     s.add_argument("--config", help="TOML file of parameters (see README)")
-    s.add_argument("--robust", choices=["huber", "cauchy", "tukey", "none"])
+    s.add_argument(
+        "--robust",
+        choices=["huber", "cauchy", "tukey", "none"],
+        help="robust kernel on TDOA and ranges (overrides the config; default huber)",
+    )
     s.add_argument("--online", action="store_true", help="replay through the iSAM2 estimator")
     s.set_defaults(func=cmd_solve)
 
