@@ -300,11 +300,10 @@ def _distinct_minima(
     if order.size == 0:
         return []
     pts = e[order]
-    near = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=2) <= sep_m
     covered = np.zeros(order.size, dtype=bool)
     kept: list[int] = []
     for j in range(order.size):  # greedy, best first: a start near a kept minimum is its basin
         if not covered[j]:
             kept.append(int(order[j]))
-            covered |= near[j]
+            covered |= np.linalg.norm(pts - pts[j], axis=1) <= sep_m
     return [(i, float(cost[i])) for i in kept]
