@@ -391,7 +391,9 @@ def aggregate(outcomes: Sequence[dict]) -> dict[str, Any]:
 
 
 def goals(outcomes: Sequence[dict], bounds: dict[tuple, dict[str, float]]) -> dict[str, Any]:
-    """Figures against the goals of issues 7 and 8 (value, target, met)."""
+    """Figures against the accuracy goals (value, target, met)."""
+    from rfgraph.metrics import nees_bounds
+
     out: dict[str, Any] = {}
     low = _by_method(outcomes, lambda s: s["outlier_fraction"] == 0 and s["tdoa_sigma_ns"] <= 10)
     for method, target in (("rfgraph-batch", 1.25), ("rfgraph-online", 1.5)):
@@ -408,12 +410,37 @@ def goals(outcomes: Sequence[dict], bounds: dict[tuple, dict[str, float]]) -> di
         out[f"{name}: efficiency vs clean CRLB"] = _goal(fig["efficiency"], "<=", 1.5)
         out[f"{name}: corrupted TDOA rejected"] = _goal(fig["corrupted_rejected"], ">=", 0.9)
         out[f"{name}: clean TDOA rejected"] = _goal(fig["clean_rejected"], "<", 0.02)
+    # Honest covariances (issue 6): the mean NEES of N emitters inside the 95 % band of
+    # chi-square(3N)/N. The band treats emitters as independent; those of one flight are not
+    # quite, so it is a strict test.
+    clean = _by_method(outcomes, lambda s: s["outlier_fraction"] == 0)
+    for method in ("rfgraph-batch", "rfgraph-online"):
+        for label, runs in (("sigma <= 10 ns", low[method]), ("all sigmas", clean[method])):
+            values = _nees_values(runs)
+            if values:
+                band = list(nees_bounds(len(values)))
+                out[f"{method} mean emitter NEES, {label}, no outliers"] = _goal(
+                    float(np.mean(values)), "in", band
+                )
     return out
 
 
-def _goal(value: float | None, op: str, target: float | None) -> dict[str, Any]:
+def _nees_values(runs: Sequence[dict]) -> list[float]:
+    return [
+        fig["nees"]
+        for o in runs
+        if o["status"] != "error"
+        for fig in o["emitters"].values()
+        if fig is not None and fig.get("nees") is not None
+    ]
+
+
+def _goal(value: float | None, op: str, target: Any) -> dict[str, Any]:
+    """``target`` is a number, or [low, high] for op "in"."""
     if value is None or target is None:
         met = None
+    elif op == "in":
+        met = target[0] <= value <= target[1]
     elif op == "<=":
         met = value <= target
     elif op == "<":
@@ -464,7 +491,12 @@ def table(summary: dict[str, Any]) -> str:
         )
     lines += ["", "| goal | value | target | met |", "|---|---|---|---|"]
     for name, g in summary["goals"].items():
-        target = "-" if g["target"] is None else f"{g['op']} {g['target']:g}"
+        if g["target"] is None:
+            target = "-"
+        elif g["op"] == "in":
+            target = f"in [{g['target'][0]:.2f}, {g['target'][1]:.2f}]"
+        else:
+            target = f"{g['op']} {g['target']:g}"
         met = {True: "yes", False: "NO", None: "-"}[g["met"]]
         lines.append(f"| {name} | {_f(g['value'], '.3f')} | {target} | {met} |")
     if summary["failures"]:

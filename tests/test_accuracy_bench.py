@@ -195,6 +195,26 @@ def test_aggregate_computes_efficiency_against_the_bound() -> None:
     assert "rfgraph-batch" in accuracy.table(summary)
 
 
+def test_nees_goal_is_the_chi_square_band_of_the_mean() -> None:
+    from rfgraph.metrics import nees_bounds
+
+    def runs(nees: float) -> list[dict]:
+        out = [_fake("rfgraph-batch", s, {"e0": 1.0, "e1": 2.0, "e2": None}) for s in range(4)]
+        for o in out:
+            for fig in o["emitters"].values():
+                if fig:
+                    fig["nees"] = nees
+        return out
+
+    name = "rfgraph-batch mean emitter NEES, sigma <= 10 ns, no outliers"
+    honest = accuracy.goals(runs(3.0), {})[name]
+    assert honest["value"] == pytest.approx(3.0) and honest["met"] is True
+    assert honest["target"] == pytest.approx(list(nees_bounds(8)))  # 8 located emitters
+    overconfident = accuracy.goals(runs(9.0), {})[name]
+    assert overconfident["met"] is False
+    assert "in [" in accuracy.table(accuracy.aggregate(runs(9.0)))
+
+
 def test_outputs_from_real_runs(tiny_outcomes, tmp_path: Path) -> None:
     summary = accuracy.aggregate(tiny_outcomes)
     batch = summary["methods"]["rfgraph-batch"]
