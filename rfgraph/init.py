@@ -20,6 +20,9 @@ from rfgraph.graph import Measurement
 from rfgraph.model import EmitterPrior
 from rfgraph.params import InitParams
 
+COARSE_ROWS, FINE_ROWS = 48, 400
+"""Measurements (evenly spread) of the placement's first stage (every start) and second."""
+
 CAUCHY_C = 3.0
 """Cauchy loss scale (sigmas) of the placement fit: late multipath arrivals barely pull it."""
 
@@ -168,10 +171,10 @@ def place_emitter(
         return Placement(None, np.inf, "no TDOA or range measurements")
     # Stage 1: every start on a subsample; stage 2: the distinct survivors on (more) rows.
     e = _starts(rows, pri, p)
-    coarse = _subsample(rows, 48)
+    coarse = _subsample(rows, COARSE_ROWS)
     e, cost = _descend(coarse, pri, e, 10)
     keep = [i for i, _ in _distinct_minima(e, cost)[:6]]
-    fine = _subsample(rows, 400)
+    fine = _subsample(rows, FINE_ROWS)
     if keep:
         e, cost = _descend(fine, pri, e[keep], 25)
     if not keep or not np.isfinite(cost).any():  # sigmas so small their squares overflow
@@ -199,6 +202,18 @@ def place_emitter(
             None, sigma, "ambiguous: mirror solutions fit equally well", hypotheses=1 + len(rivals)
         )
     return Placement(e[best].copy(), sigma, "", hypotheses=1 + len(rivals))
+
+
+def placement_cost(
+    measurements: Sequence[Measurement],
+    position_of: Callable[[int], np.ndarray],
+    priors: Sequence[EmitterPrior],
+    positions_m: np.ndarray,
+) -> np.ndarray:
+    """The placement fit's robust cost (:func:`place_emitter`'s, on the same rows) at each
+    of the emitter positions ``positions_m`` (k, 3): to compare a fit with an estimate."""
+    rows = _subsample(_rows(measurements, position_of), FINE_ROWS)
+    return _cost(rows, _prior_rows(priors), np.asarray(positions_m, dtype=float).reshape(-1, 3))
 
 
 RAY_SCALES = (0.5, 0.7, 1.4, 2.0, 3.0)

@@ -11,6 +11,8 @@ Cost per update stays flat: poses older than ``lag_s`` are marginalised (in chun
 ``marginalise_every_s``; emitters never are), and the lag is held open while an emitter is
 unsettled, so the factors of an emitter still far from its place are not marginalised at a
 wrong linearisation. A marginalised pose keeps the estimate it had when it left the window.
+While an emitter is unsettled its measurements are re-fitted now and then, and an emitter
+that iSAM2 holds far from where the data put it is moved (``_recheck_placements``).
 
 The Values-copy trap (``shared/notes/gtsam-python.md``): iSAM2 hands Python CustomFactors a
 copy of its whole linearisation point on every callback unless Python holds a reference to
@@ -33,7 +35,7 @@ import numpy as np
 
 from rfgraph.errors import EstimationError, first_line
 from rfgraph.graph import Assembled, GraphAssembler, Measurement, xyzw
-from rfgraph.init import place_emitter, worth_trying
+from rfgraph.init import Placement, place_emitter, placement_cost, worth_trying
 from rfgraph.model import Odometry, PosePrior, Record, Truth
 from rfgraph.params import OnlineParams, SmootherParams
 from rfgraph.results import (
@@ -123,6 +125,7 @@ class OnlineEstimator:
         self._reasons: dict[str, str] = {}
         self._positions_for_placement: dict[int, np.ndarray] = {}
         self._candidates: dict[str, tuple[np.ndarray, float]] = {}
+        self._rechecked: dict[str, float] = {}  # emitter -> stamp of its last re-check
         self._lag = self.online.lag_s
         self.rejected: list[RejectedMeasurement] = []
         self.counters = _Counters()
@@ -160,6 +163,8 @@ class OnlineEstimator:
             self.asm.finish()
         self._place_emitters(force=flush)
         remove = self._misplaced_factor_indices()
+        if not flush:
+            remove += self._recheck_placements()
         if self._pending_graph.size() or self._pending_values.size() or remove:
             self._lag = self._effective_lag()
             self.smoother.setSmootherLag(self._lag)
@@ -271,9 +276,8 @@ class OnlineEstimator:
         """Re-initialise emitters whose new measurements keep failing the gate.
 
         A misplaced emitter (a mirror solution, a local minimum) would otherwise reject the
-        good measurements that could correct it. Its factors are removed from iSAM2, its old
-        variable is retired under a weak prior (iSAM2 cannot delete a variable), and it is
-        placed again, on a new key, from all of its measurements.
+        good measurements that could correct it. It is retired (:meth:`_retire`) and placed
+        again, on a new key, from all of its measurements.
         """
         o = self.online
         remove: list[int] = []
@@ -281,44 +285,102 @@ class OnlineEstimator:
             recent = d[-o.replace_window :]
             if len(recent) < o.replace_window or sum(recent) < o.replace_fraction * len(recent):
                 continue
-            old_key = self.asm.emitter_key_of(e)
-            # Factors on poses that left the window are already marginalised: not removable.
-            remove += [
-                i
-                for i, keys in self._factor_indices.pop(e, [])
-                if not any(k in self._final for k in keys)
-            ]
-            pending = [i for i, owner in enumerate(self._pending_owner) if owner and owner[0] == e]
-            if pending:  # drop its not-yet-added factors too
-                g = gtsam.NonlinearFactorGraph()
-                owners = []
-                for i, owner in enumerate(self._pending_owner):
-                    if not owner or owner[0] != e:
-                        g.push_back(self._pending_graph.at(i))
-                        owners.append(owner)
-                self._pending_graph, self._pending_owner = g, owners
-            position = self._emitter_position(e)
-            if self._pending_values.exists(old_key):
-                self._pending_values.erase(old_key)
-                self._new_stamps.pop(old_key, None)
-            else:
-                retire = gtsam.PriorFactorPoint3(
-                    old_key, position, gtsam.noiseModel.Isotropic.Sigma(3, RETIRED_SIGMA_M)
-                )
-                self._push(retire, None)
-            self.rejected = [r for r in self.rejected if r.ids.get("emitter") != e]
-            self.asm.replace_emitter(e, self._emitter_meas.get(e, []))
-            self._emitter_meas[e] = []
-            for name in (
-                self._placed_at,
-                self._emitter_cov,
-                self._decisions,
-                self._tried,
-                self._candidates,
-            ):
-                name.pop(e, None)
+            remove += self._retire(e)
             self.asm.warn(f"emitter {e} re-initialised: its measurements kept failing the gate")
         return remove
+
+    def _retire(self, e: str) -> list[int]:
+        """Take emitter ``e`` out of the graph so that it can be placed again on a new key:
+        returns the iSAM2 indices of its factors to remove; its old variable is kept under a
+        weak prior (iSAM2 cannot delete a variable), and its measurements are held again."""
+        old_key = self.asm.emitter_key_of(e)
+        # Factors on poses that left the window are already marginalised: not removable.
+        remove = [
+            i
+            for i, keys in self._factor_indices.pop(e, [])
+            if not any(k in self._final for k in keys)
+        ]
+        pending = [i for i, owner in enumerate(self._pending_owner) if owner and owner[0] == e]
+        if pending:  # drop its not-yet-added factors too
+            g = gtsam.NonlinearFactorGraph()
+            owners = []
+            for i, owner in enumerate(self._pending_owner):
+                if not owner or owner[0] != e:
+                    g.push_back(self._pending_graph.at(i))
+                    owners.append(owner)
+            self._pending_graph, self._pending_owner = g, owners
+        position = self._emitter_position(e)
+        if self._pending_values.exists(old_key):
+            self._pending_values.erase(old_key)
+            self._new_stamps.pop(old_key, None)
+        else:
+            retire = gtsam.PriorFactorPoint3(
+                old_key, position, gtsam.noiseModel.Isotropic.Sigma(3, RETIRED_SIGMA_M)
+            )
+            self._push(retire, None)
+        self.rejected = [r for r in self.rejected if r.ids.get("emitter") != e]
+        self.asm.replace_emitter(e, self._emitter_meas.get(e, []))
+        self._emitter_meas[e] = []
+        for name in (
+            self._placed_at,
+            self._emitter_cov,
+            self._decisions,
+            self._tried,
+            self._candidates,
+            self._rechecked,
+        ):
+            name.pop(e, None)
+        return remove
+
+    def _recheck_placements(self) -> list[int]:
+        """Move an unsettled emitter that the data place far from where iSAM2 has it.
+
+        A placement taken early can sit in a flat valley of the cost (a far emitter, noisy
+        TDOA) far from the minimum, and iSAM2 walks out of it by one relinearisation every
+        ``relinearize_skip`` updates: measured, an emitter placed 147 m off was still 66 m
+        off a minute later while a fresh fit from the same measurements and trajectories was
+        at 20 m. Every ``recheck_every_s`` while it is unsettled, each emitter is fitted again
+        (the placement's multi-start); if the fit lands more than ``recheck_sigmas`` of its
+        sigma away at a cost lower by ``RECHECK_MIN_GAIN``, the emitter is retired and placed
+        there. At most one per
+        update (a fit costs ~8 ms); returns the indices of the factors to remove.
+        """
+        o = self.online
+        now = self._processed
+        if o.recheck_every_s <= 0:
+            return []
+        for e, placed in self._placed_at.items():
+            if now - placed >= o.settle_s or now - self._rechecked.get(e, placed) < (
+                o.recheck_every_s
+            ):
+                continue
+            self._rechecked[e] = now
+            meas = self._emitter_meas.get(e, [])
+            priors = self.asm.emitter_priors.get(e, [])
+
+            def position_of(k: int) -> np.ndarray:
+                return np.asarray(self._pose_estimate(k).translation())
+
+            # force: take the best of mirror hypotheses too; the costs decide below
+            pl = place_emitter(meas, position_of, priors, self.params.init, force=True)
+            if pl.position_m is None:
+                continue
+            current = self._emitter_position(e)
+            if np.linalg.norm(pl.position_m - current) <= o.recheck_sigmas * pl.sigma_m:
+                continue
+            cost_now, cost_fit = placement_cost(
+                meas, position_of, priors, np.vstack([current, pl.position_m])
+            )
+            if not cost_fit < cost_now - RECHECK_MIN_GAIN:
+                continue
+            remove = self._retire(e)
+            self._insert_placement(e, pl, position_of)
+            self.asm.warn(
+                f"emitter {e} moved: a new fit of its measurements put it "
+                f"{np.linalg.norm(pl.position_m - current):.0f} m from its estimate"
+            )
+            return remove
+        return []
 
     def _gate(self, m: Measurement, e: np.ndarray | None = None, position_of=None) -> bool:
         """True (and recorded) when a measurement is rejected against the estimate."""
@@ -420,24 +482,31 @@ class OnlineEstimator:
             if not force and not self._confirmed(emitter, pl.position_m, pl.sigma_m):
                 self._reasons[emitter] = "placed once, waiting for a second attempt to agree"
                 continue
-            self._pending_values.insert(self.asm.emitter_key_of(emitter), pl.position_m)
-            self._placed_at[emitter] = self._processed
-            self._emitter_cov[emitter] = pl.sigma_m**2 * np.eye(3)
-            self._new_stamps[self.asm.emitter_key_of(emitter)] = self._processed
-            for f, m in self.asm.place_emitter(emitter):
-                gated = m.kind in ("tdoa", "range")
-                if gated:
-                    self._emitter_meas.setdefault(emitter, []).append(m)
-                if any(k in self._final for k in m.pose_keys):
-                    self.asm.warn(
-                        "measurements older than the smoother lag placed their emitter but "
-                        "were not added to the window"
-                    )
-                    continue
-                if not (gated and self._gate(m, pl.position_m, self._placement_position)):
-                    self._push(f, m)
-            self._decisions[emitter] = []  # judge the placement on what comes next
-            self._positions_for_placement.clear()  # the next solve will move the trajectories
+            self._insert_placement(emitter, pl)
+
+    def _insert_placement(self, emitter: str, pl: Placement, position_of=None) -> None:
+        """Put a placed emitter into the graph with its held measurements, gated against
+        the placement (``position_of``: pose key -> position; the placement cache)."""
+        position_of = position_of or self._placement_position
+        key = self.asm.emitter_key_of(emitter)
+        self._pending_values.insert(key, pl.position_m)
+        self._placed_at[emitter] = self._processed
+        self._emitter_cov[emitter] = pl.sigma_m**2 * np.eye(3)
+        self._new_stamps[key] = self._processed
+        for f, m in self.asm.place_emitter(emitter):
+            gated = m.kind in ("tdoa", "range")
+            if gated:
+                self._emitter_meas.setdefault(emitter, []).append(m)
+            if any(k in self._final for k in m.pose_keys):
+                self.asm.warn(
+                    "measurements older than the smoother lag placed their emitter but "
+                    "were not added to the window"
+                )
+                continue
+            if not (gated and self._gate(m, pl.position_m, position_of)):
+                self._push(f, m)
+        self._decisions[emitter] = []  # judge the placement on what comes next
+        self._positions_for_placement.clear()  # the next solve will move the trajectories
 
     # ------------------------------------------------------------------ output
     def _estimate(self) -> Estimate:
@@ -494,6 +563,10 @@ class OnlineEstimator:
         warnings = [f"{r} (x{n})" if n > 1 else r for r, n in self.asm.warnings.items()]
         return Result(drones, emitters, solver, warnings, list(self.rejected), {})
 
+
+RECHECK_MIN_GAIN = 2.0
+"""A re-check moves an emitter only if the fit's robust cost (chi-square units) is lower by
+this much (a likelihood ratio of e): two hypotheses that tie do not trade places."""
 
 STALL_SIGMA = 1.0
 """Sigma (m and rad) of the prior that re-anchors a drone whose odometry stalled past the lag."""

@@ -175,6 +175,12 @@ class OnlineParams:
     confirm_sigmas: float = 1.0
     """Two consecutive placement attempts must agree within this many sigmas (of the
     placement fit) before an emitter enters the graph."""
+    recheck_every_s: float = 10.0
+    recheck_sigmas: float = 3.0
+    """While an emitter is unsettled, every ``recheck_every_s`` (stamp time, s) its
+    measurements are fitted again; a fit more than ``recheck_sigmas`` of its sigma from the
+    estimate, at a lower cost, moves the emitter there (OnlineEstimator._recheck_placements).
+    0 s turns it off."""
     iterations_after_placement: int = 3
     """Extra iSAM2 iterations right after an emitter is placed (one step per update is not
     enough to pull a fresh placement tens of metres to its place)."""
@@ -196,6 +202,8 @@ class OnlineParams:
                 f"online marginalise_every_s must be in [0, lag_s = {self.lag_s}), "
                 f"got {self.marginalise_every_s}"
             )
+        if self.recheck_sigmas <= 0.0:
+            raise ConfigError(f"online recheck_sigmas must be positive, got {self.recheck_sigmas}")
         if self.factorization not in ("CHOLESKY", "QR"):
             raise ConfigError(
                 f'online factorization must be "CHOLESKY" or "QR", got {self.factorization!r}'

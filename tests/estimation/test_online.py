@@ -144,3 +144,24 @@ def test_frozen_heap_freezes_what_exists_and_always_unfreezes() -> None:
     with pytest.raises(ValueError), frozen_heap():
         raise ValueError("an update failed")
     assert gc.get_freeze_count() == 0
+
+
+def test_an_emitter_placed_far_off_is_moved_by_a_recheck() -> None:
+    """On this noisy flight (30 ns, 3 drones) e2 is placed 147 m off its truth, in a flat
+    valley of the cost that iSAM2 leaves by one relinearisation every 10 updates: without
+    the re-check it ends 63 m off (the batch: 19 m); a re-fit moves it."""
+    from rfgraph.online import OnlineParams, replay
+    from rfgraph.params import SmootherParams
+
+    fl = flight("default", drones=3, tdoa_sigma_ns=30.0, duration=120.0, seed=1)
+    truth = fl.base_p_emitter_m["e2"]
+
+    def e2_error(online: OnlineParams) -> tuple[float, list[str]]:
+        res, _ = replay(list(fl.records), SmootherParams(online=online))
+        return float(np.linalg.norm(res.emitters["e2"].base_p_emitter_m - truth)), res.warnings
+
+    off, warnings_off = e2_error(OnlineParams(recheck_every_s=0.0))
+    on, warnings_on = e2_error(OnlineParams())
+    assert off > 50.0 and not any("moved" in w for w in warnings_off)
+    assert on < 30.0
+    assert any("emitter e2 moved" in w for w in warnings_on)
