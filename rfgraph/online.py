@@ -342,8 +342,8 @@ class OnlineEstimator:
         at 20 m. Every ``recheck_every_s`` while it is unsettled, each emitter is fitted again
         (the placement's multi-start); if the fit lands more than ``recheck_sigmas`` of its
         sigma away at a cost lower by ``RECHECK_MIN_GAIN``, the emitter is retired and placed
-        there. At most one per
-        update (a fit costs ~8 ms); returns the indices of the factors to remove.
+        there. At most one per update (a fit costs ~8 ms); returns the indices of the factors
+        to remove.
         """
         o = self.online
         now = self._processed
