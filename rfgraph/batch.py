@@ -148,7 +148,10 @@ def smooth(
     if not odometry_stamps:
         raise EstimationError("the log has no rfgraph.Odometry messages: nothing to smooth")
     asm = GraphAssembler(p)
-    asm.expect_priors([r for r in records if isinstance(r, PosePrior)])
+    asm.expect_priors(
+        [r for r in records if isinstance(r, PosePrior)],
+        [r for r in records if isinstance(r, Odometry)],
+    )
     st = _State(p, asm)
     t0, t_end = min(odometry_stamps), max(r.stamp for r in records)
     horizon = t0 + p.init.first_horizon_s

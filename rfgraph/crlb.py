@@ -14,7 +14,7 @@ import gtsam
 import numpy as np
 
 from rfgraph.graph import GraphAssembler, interpolate_pose, point_in, pose3
-from rfgraph.model import PosePrior, Record, Truth
+from rfgraph.model import Odometry, PosePrior, Record, Truth
 from rfgraph.params import RobustParams, SmootherParams
 
 
@@ -46,7 +46,10 @@ def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[st
             s.append(t.stamp)
             ps.append(pose3(t.base_p_m, t.base_q_xyzw))
     asm = GraphAssembler(p)
-    asm.expect_priors([r for r in records if isinstance(r, PosePrior)])
+    asm.expect_priors(
+        [r for r in records if isinstance(r, PosePrior)],
+        [r for r in records if isinstance(r, Odometry)],
+    )
     for e in emitter_truth:
         asm.emitter_key_of(e)
         asm.place_emitter(e)

@@ -222,13 +222,31 @@ class GraphAssembler:
         self.gauge_drone: str | None = None
         self._waiting: dict[str, list[Record]] = {}  # drone -> records waiting on its odometry
         self._any_prior_expected: bool | None = None
+        self._prior_odom: dict[str, gtsam.Pose3] = {}  # drone -> odometry pose at its prior
 
     # ----------------------------------------------------------------- bookkeeping
-    def expect_priors(self, priors: list[PosePrior]) -> None:
-        """Tell the assembler the PosePriors ahead of time (batch: the whole log's)."""
-        self._any_prior_expected = bool(priors)
-        for p in priors:
+    def expect_priors(
+        self, priors: list[PosePrior], odometry: list[Odometry] | None = None
+    ) -> None:
+        """Tell the assembler the PosePriors ahead of time (batch: the whole log's).
+
+        With the log's ``odometry`` too, only the priors that will attach count (stamp
+        within their drone's Odometry span; the others are dropped, warned, when they come),
+        and a drone's odometry frame is aligned with its first such prior at the prior's
+        own stamp (a GPS fix in mid-flight), its odometry pose there interpolated."""
+        tol = self.params.attach.snap_tolerance_s
+        by_drone: dict[str, list[Odometry]] = {}
+        for o in odometry or ():
+            by_drone.setdefault(o.drone, []).append(o)
+        for p in sorted(priors, key=lambda r: r.stamp):
+            if odometry is not None:
+                odo = by_drone.get(p.drone)
+                if not odo or not odo[0].stamp - tol <= p.stamp <= odo[-1].stamp + tol:
+                    continue
+                if p.drone not in self.priors:
+                    self._prior_odom[p.drone] = _odometry_pose_at(odo, p.stamp)
             self.priors.setdefault(p.drone, p)
+        self._any_prior_expected = bool(self.priors)
 
     def track(self, drone: str) -> _Track:
         t = self.tracks.get(drone)
@@ -295,12 +313,24 @@ class GraphAssembler:
             del self.tracks[d]
 
     # ----------------------------------------------------------------- odometry
-    def _alignment(self, track: _Track, odom_pose: gtsam.Pose3) -> gtsam.Pose3:
-        prior = self.priors.get(track.drone)
-        if prior is not None:
-            return pose3(prior.base_p_body_m, prior.base_q_body_xyzw).compose(odom_pose.inverse())
+    def _usable_prior(self, drone: str, first_stamp: float) -> PosePrior | None:
+        """The drone's PosePrior unless it lies before the drone's first Odometry stamp
+        ``first_stamp`` (it will be dropped, so it neither anchors nor aligns the drone)."""
+        prior = self.priors.get(drone)
+        if prior is None or prior.stamp < first_stamp - self.params.attach.snap_tolerance_s:
+            return None
+        return prior
+
+    def _alignment(self, track: _Track, msg: Odometry, odom_pose: gtsam.Pose3) -> gtsam.Pose3:
         if self._any_prior_expected is None:
-            self._any_prior_expected = bool(self.priors)
+            # The first drone starts now: a prior stamped before now, of any drone, is dropped.
+            self._any_prior_expected = any(
+                self._usable_prior(d, msg.stamp) is not None for d in self.priors
+            )
+        prior = self._usable_prior(track.drone, msg.stamp)
+        if prior is not None:
+            at_prior = self._prior_odom.get(track.drone, odom_pose)
+            return pose3(prior.base_p_body_m, prior.base_q_body_xyzw).compose(at_prior.inverse())
         if not self._any_prior_expected and self.gauge_drone is None:
             self.gauge_drone = track.drone
             self.warn(
@@ -325,13 +355,17 @@ class GraphAssembler:
         tr = self.track(msg.drone)
         odom_pose = pose3(msg.odom_p_body_m, msg.odom_q_body_xyzw)
         if not tr.started:
-            tr.base_T_odom = self._alignment(tr, odom_pose)
+            tr.base_T_odom = self._alignment(tr, msg, odom_pose)
             key = self._new_key(tr, msg.stamp)
             out.poses.append(
                 NewPose(key, tr.drone, msg.stamp, None, tr.base_T_odom.compose(odom_pose))
             )
             start = out.poses[-1].increment
-            if self.weak_anchor and tr.drone not in self.priors and tr.drone != self.gauge_drone:
+            prior = self._usable_prior(tr.drone, msg.stamp)
+            # A prior later in the flight (a GPS fix in mid-flight) leaves the solve windows
+            # before it with nothing tying the drone down: the weak anchor does until then.
+            later = prior is not None and prior.stamp > msg.stamp + tol
+            if (self.weak_anchor and prior is None and tr.drone != self.gauge_drone) or later:
                 out.factors.append(_start_prior(msg, key, start, WEAK_ANCHOR_SIGMAS))
             if self.gauge_drone == tr.drone and len(tr.keys) == 1:
                 out.factors.append(_start_prior(msg, key, gtsam.Pose3(), np.full(6, GAUGE_SIGMA)))
@@ -589,6 +623,22 @@ class GraphAssembler:
     def held_measurements(self, emitter: str) -> list[Measurement]:
         """The measurements of an emitter that wait for it to be placed."""
         return list(self.held.get(emitter, []))
+
+
+def _odometry_pose_at(odometry: list[Odometry], stamp: float) -> gtsam.Pose3:
+    """A drone's odometry-frame pose at ``stamp`` within its messages' span (stamp order),
+    interpolated at constant twist between the two messages around it."""
+    stamps = [o.stamp for o in odometry]
+    i = min(max(bisect.bisect_left(stamps, stamp), 1), len(stamps) - 1) if len(stamps) > 1 else 0
+    o1 = odometry[i]
+    p1 = pose3(o1.odom_p_body_m, o1.odom_q_body_xyzw)
+    if i == 0 or stamp >= o1.stamp:
+        return p1
+    o0 = odometry[i - 1]
+    p0 = pose3(o0.odom_p_body_m, o0.odom_q_body_xyzw)
+    if stamp <= o0.stamp:
+        return p0
+    return interpolate_pose(p0, p1, (stamp - o0.stamp) / (o1.stamp - o0.stamp))
 
 
 def _start_prior(

@@ -1,0 +1,91 @@
+"""Spec-valid logs of unusual flights (late take-offs, priors in mid-flight or outside the
+odometry span, ...): clear answers, counted warnings, and answers as good as the flight allows."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gtsam
+import numpy as np
+from scenes import flight, run
+
+from rfgraph.batch import smooth
+from rfgraph.graph import GraphAssembler
+from rfgraph.metrics import emitter_errors_m
+from rfgraph.model import Odometry, PosePrior, Truth, drones_of
+
+SHORT = {"duration": 60.0, "seed": 11}
+
+
+def _prior_at(fl, drone: str, stamp: float, sigma_m: float = 0.5) -> PosePrior:
+    """A PosePrior from the true pose of ``drone`` at ``stamp`` (no noise)."""
+    p, rot = fl.pose(drone, np.array([stamp]))
+    q = gtsam.Rot3(rot[0]).toQuaternion()
+    return PosePrior(stamp, drone, p[0].tolist(), (q.x(), q.y(), q.z(), q.w()), sigma_m, 0.02)
+
+
+def _truth_emitters(records) -> dict[str, np.ndarray]:
+    return {
+        r.emitter: np.asarray(r.base_p_m) for r in records if isinstance(r, Truth) and r.emitter
+    }
+
+
+def test_pose_priors_in_mid_flight_align_the_odometry_where_they_are():
+    """A GPS fix at 40 s (and none on the pad) ties the odometry frame to the base at 40 s:
+    the initial trajectory passes through the fix there. It was aligned as if the fix were at
+    the first odometry message, which started the solve hundreds of metres off (measured:
+    emitters 200-800 m wrong, converged and unwarned, with fixes at 45 s of 90)."""
+    fl = flight("default", **SHORT)
+    stamps = {
+        d: [r.stamp for r in fl.records if isinstance(r, Odometry) and r.drone == d]
+        for d in fl.drone_ids
+    }
+    priors = {d: _prior_at(fl, d, stamps[d][400] + 0.03) for d in fl.drone_ids}
+    records = [r for r in fl.records if not isinstance(r, PosePrior)]
+    records = sorted([*records, *priors.values()], key=lambda r: r.stamp)
+    asm = GraphAssembler()
+    asm.expect_priors(list(priors.values()), [r for r in records if isinstance(r, Odometry)])
+    initial: dict[int, gtsam.Pose3] = {}
+    for r in records:
+        for new in asm.add(r).poses:
+            prev = gtsam.Pose3() if new.prev_key is None else initial[new.prev_key]
+            initial[new.key] = prev.compose(new.increment)
+    for d, prior in priors.items():
+        key = asm.tracks[d].key_at(prior.stamp, 1e-6)
+        offset = np.linalg.norm(initial[key].translation() - np.asarray(prior.base_p_body_m))
+        assert offset < 0.05, (d, offset)
+    result = smooth(records)
+    errors = emitter_errors_m(result, _truth_emitters(fl.records))
+    assert len(errors) == 4 and max(errors.values()) < 30.0, errors
+    assert not any("PosePrior" in w for w in result.warnings)
+
+
+def test_pose_priors_before_the_first_odometry_are_dropped_not_fatal(method):
+    """Every PosePrior stamped before its drone's odometry starts: they are dropped (warned),
+    and the log is solved as one without priors; online, iSAM2 was left with no anchor at
+    all (an indeterminate system), and the batch declared every drone unobservable."""
+    fl = flight("default", **SHORT)
+    records = [
+        dataclasses.replace(r, stamp=-2.0) if isinstance(r, PosePrior) else r for r in fl.records
+    ]
+    result = run(method, sorted(records, key=lambda r: r.stamp))
+    assert any("dropped rfgraph.PosePrior: stamp before" in w for w in result.warnings)
+    assert any("no PosePrior in the log" in w for w in result.warnings)
+    assert all(d.status == "ok" for d in result.drones.values())
+
+
+def test_a_drone_taking_off_late_with_its_prior_before_its_odometry(method):
+    """d2 starts logging 30 s after the others; its pad prior is stamped before that (dropped,
+    warned). Online, the drone then had neither its prior nor the weak anchor: iSAM2 failed."""
+    fl = flight("default", **SHORT)
+    records = [
+        r
+        for r in fl.records
+        if not (r.stamp < 30.0 and "d2" in drones_of(r) and not isinstance(r, Truth))
+        or isinstance(r, PosePrior)
+    ]
+    result = run(method, records)
+    assert any("dropped rfgraph.PosePrior: stamp before" in w for w in result.warnings)
+    assert result.drones["d2"].status == "ok"
+    errors = emitter_errors_m(result, _truth_emitters(fl.records))
+    assert len(errors) == 4 and max(errors.values()) < 40.0, errors
