@@ -223,6 +223,7 @@ class GraphAssembler:
         self._waiting: dict[str, list[Record]] = {}  # drone -> records waiting on its odometry
         self._any_prior_expected: bool | None = None
         self._prior_odom: dict[str, gtsam.Pose3] = {}  # drone -> odometry pose at its prior
+        self._seen: set[Record] = set()  # measurements and priors consumed (duplicates)
 
     # ----------------------------------------------------------------- bookkeeping
     def expect_priors(
@@ -280,6 +281,12 @@ class GraphAssembler:
             out.extend(self._odometry(record))
             out.extend(self._retry_waiting(record.drone))
             return out
+        if record in self._seen:
+            # A logger that wrote a message twice: counting it twice would halve its
+            # variance (two independent measurements are never bit-identical).
+            self.warn(f"dropped a duplicate {record.SCHEMA} (identical to an earlier one)")
+            return out
+        self._seen.add(record)
         if isinstance(record, PosePrior):
             self.priors.setdefault(record.drone, record)
         if isinstance(record, EmitterPrior):

@@ -89,3 +89,15 @@ def test_a_drone_taking_off_late_with_its_prior_before_its_odometry(method):
     assert result.drones["d2"].status == "ok"
     errors = emitter_errors_m(result, _truth_emitters(fl.records))
     assert len(errors) == 4 and max(errors.values()) < 40.0, errors
+
+
+def test_a_log_with_every_record_written_twice_counts_each_once(method):
+    """A logger that writes every message twice: the duplicates are dropped (warned), so the
+    covariances are those of the log written once (counted twice, every variance halved)."""
+    records = list(flight("default", **SHORT).records)
+    once = run(method, records)
+    twice = run(method, sorted(records + records, key=lambda r: r.stamp))
+    assert any("dropped a duplicate rfgraph.Tdoa" in w for w in twice.warnings)
+    for name, est in once.emitters.items():
+        np.testing.assert_allclose(twice.emitters[name].base_p_emitter_m, est.base_p_emitter_m)
+        np.testing.assert_allclose(twice.emitters[name].covariance_m2, est.covariance_m2)
