@@ -220,6 +220,7 @@ class GraphAssembler:
         self.priors: dict[str, PosePrior] = {}
         self.emitter_priors: dict[str, list[EmitterPrior]] = {}
         self.gauge_drone: str | None = None
+        self.weakly_anchored: set[str] = set()  # drones given the weak start prior
         self._waiting: dict[str, list[Record]] = {}  # drone -> records waiting on its odometry
         self._any_prior_expected: bool | None = None
         self._prior_odom: dict[str, gtsam.Pose3] = {}  # drone -> odometry pose at its prior
@@ -374,6 +375,7 @@ class GraphAssembler:
             later = prior is not None and prior.stamp > msg.stamp + tol
             if (self.weak_anchor and prior is None and tr.drone != self.gauge_drone) or later:
                 out.factors.append(_start_prior(msg, key, start, WEAK_ANCHOR_SIGMAS))
+                self.weakly_anchored.add(tr.drone)
             if self.gauge_drone == tr.drone and len(tr.keys) == 1:
                 out.factors.append(_start_prior(msg, key, gtsam.Pose3(), np.full(6, GAUGE_SIGMA)))
             tr.pending_stamps = [s for s in tr.pending_stamps if s > msg.stamp + tol]

@@ -95,13 +95,9 @@ class OnlineEstimator:
         # loses it to cancellation on very precise flights (measured: an indeterminate system
         # on a 3 mm TDOA flight); the batch's COLAMD eliminates offsets first.
         self.asm = GraphAssembler(self.params, pseudorange_tdoa=False, weak_anchor=True)
-        ip = gtsam.ISAM2Params()
-        ip.setRelinearizeThreshold(_thresholds(self.online))
-        ip.relinearizeSkip = self.online.relinearize_skip
-        ip.setFactorization(self.online.factorization)
-        self.smoother = gtsam.IncrementalFixedLagSmoother(self.online.lag_s, ip)
-        # Keep a reference to the linearisation point: callbacks then get this object, not a copy.
-        self._lin = self.smoother.getISAM2().getLinearizationPoint()
+        # Built at the first update, when the factorisation can be chosen (see _build).
+        self.smoother: gtsam.IncrementalFixedLagSmoother | None = None
+        self.factorization = ""
         self._window: list[tuple[float, int]] = []  # heap of (stamp, key) of window poses
         self._final: dict[int, gtsam.Pose3] = {}  # estimates of poses that left the window
         self._new_stamps: dict[int, float] = {}
@@ -166,6 +162,8 @@ class OnlineEstimator:
         if not flush:
             remove += self._recheck_placements()
         if self._pending_graph.size() or self._pending_values.size() or remove:
+            if self.smoother is None:
+                self._build()
             self._lag = self._effective_lag()
             self.smoother.setSmootherLag(self._lag)
             self._save_leaving_poses()
@@ -178,10 +176,11 @@ class OnlineEstimator:
             try:
                 self.smoother.update(self._pending_graph, self._pending_values, stamps, remove)
             except RuntimeError as exc:  # iSAM2 cannot go on from a failed update
+                hint = ' or online.factorization = "QR"' if self.factorization != "QR" else ""
                 raise EstimationError(
                     f"online: iSAM2 failed at stamp {self._processed:.3f} s "
-                    f"({first_line(exc)}); the "
-                    "batch smoother (rfgraph solve without --online) is damped and may cope"
+                    f"({first_line(exc)}); the batch smoother (rfgraph solve without "
+                    f"--online) is damped and may cope{hint}"
                 ) from exc
             indices = self.smoother.getISAM2Result().getNewFactorsIndices()
             for owner, index in zip(self._pending_owner, indices, strict=True):
@@ -199,6 +198,27 @@ class OnlineEstimator:
         est = self._estimate()
         self.counters.latencies_ms.append(1e3 * (time.perf_counter() - t0))
         return est
+
+    def _build(self) -> None:
+        """Create the iSAM2 smoother. "AUTO" factorisation is Cholesky (measured ~20 % faster
+        on a 10-minute flight) unless a drone so far has only the weak start prior (no
+        PosePrior): a pose known to 1 km next to odometry known to 1 cm is, to GTSAM's
+        Cholesky, an indeterminate system (measured: a 2-pose chain fails at anchors above
+        30-100 m), and QR solves it. A drone without PosePrior that appears after the first
+        update leaves Cholesky in place."""
+        o = self.online
+        factorization = o.factorization
+        if factorization == "AUTO":
+            factorization = "QR" if self.asm.weakly_anchored else "CHOLESKY"
+        ip = gtsam.ISAM2Params()
+        ip.setRelinearizeThreshold(_thresholds(o))
+        ip.relinearizeSkip = o.relinearize_skip
+        ip.setFactorization(factorization)
+        self.factorization = factorization
+        self.smoother = gtsam.IncrementalFixedLagSmoother(o.lag_s, ip)
+        # Keep a reference to the linearisation point: callbacks then get this object, not
+        # a copy (the Values-copy trap, module docstring).
+        self._lin = self.smoother.getISAM2().getLinearizationPoint()
 
     def _take(self, out: Assembled) -> None:
         for p in out.poses:

@@ -170,8 +170,9 @@ class OnlineParams:
     marginalise_every_s: float = 10.0
     """Poses leave the window in chunks of this many seconds of flight (s)."""
     relinearize_skip: int = 10
-    factorization: str = "CHOLESKY"
-    """iSAM2 factorisation ("CHOLESKY" or "QR")."""
+    factorization: str = "AUTO"
+    """iSAM2 factorisation: "CHOLESKY", "QR", or "AUTO" (Cholesky, unless a drone has no
+    PosePrior at the first update: QR; see OnlineEstimator._build)."""
     confirm_sigmas: float = 1.0
     """Two consecutive placement attempts must agree within this many sigmas (of the
     placement fit) before an emitter enters the graph."""
@@ -204,9 +205,10 @@ class OnlineParams:
             )
         if self.recheck_sigmas <= 0.0:
             raise ConfigError(f"online recheck_sigmas must be positive, got {self.recheck_sigmas}")
-        if self.factorization not in ("CHOLESKY", "QR"):
+        if self.factorization not in ("AUTO", "CHOLESKY", "QR"):
             raise ConfigError(
-                f'online factorization must be "CHOLESKY" or "QR", got {self.factorization!r}'
+                'online factorization must be "AUTO", "CHOLESKY" or "QR", '
+                f"got {self.factorization!r}"
             )
 
 

@@ -165,3 +165,28 @@ def test_an_emitter_placed_far_off_is_moved_by_a_recheck() -> None:
     assert off > 50.0 and not any("moved" in w for w in warnings_off)
     assert on < 30.0
     assert any("emitter e2 moved" in w for w in warnings_on)
+
+
+def test_a_drone_without_pose_prior_gets_the_qr_factorisation() -> None:
+    """A drone with odometry only and no PosePrior has just its weak start prior (1 km): next
+    to 1 cm odometry, GTSAM's Cholesky calls that indeterminate. "AUTO" picks QR for it and
+    keeps Cholesky (faster) when every drone has a PosePrior."""
+    from rfgraph.errors import EstimationError
+    from rfgraph.model import Odometry, drones_of
+    from rfgraph.online import OnlineParams
+
+    fl = flight("default", duration=30.0, seed=11)
+    alone = sorted(
+        (r for r in fl.records if isinstance(r, Odometry | Truth) or "d2" not in drones_of(r)),
+        key=lambda r: r.stamp,
+    )
+    est = OnlineEstimator()
+    final = _feed(alone, est)[-1]
+    assert est.factorization == "QR"
+    assert final.poses["d2"] is not None
+    assert any("d2 has no PosePrior" in w for w in est.result().warnings)
+    with pytest.raises(EstimationError, match='factorization = "QR"'):
+        _feed(alone, OnlineEstimator(online=OnlineParams(factorization="CHOLESKY")))
+    with_priors = OnlineEstimator()
+    _feed(sorted(fl.records, key=lambda r: r.stamp)[:3000], with_priors)
+    assert with_priors.factorization == "CHOLESKY"
