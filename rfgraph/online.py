@@ -22,6 +22,7 @@ for the object's life. Per-update reads use the per-key ``calculateEstimatePose3
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import gc
 import heapq
@@ -34,7 +35,14 @@ import gtsam
 import numpy as np
 
 from rfgraph.errors import EstimationError, first_line
-from rfgraph.graph import Assembled, GraphAssembler, Measurement, xyzw
+from rfgraph.graph import (
+    Assembled,
+    GraphAssembler,
+    Measurement,
+    interpolate_pose,
+    pose3,
+    xyzw,
+)
 from rfgraph.init import Placement, place_emitter, placement_cost, worth_trying
 from rfgraph.model import Odometry, PosePrior, Record, Truth
 from rfgraph.params import OnlineParams, SmootherParams
@@ -122,6 +130,8 @@ class OnlineEstimator:
         self._positions_for_placement: dict[int, np.ndarray] = {}
         self._candidates: dict[str, tuple[np.ndarray, float]] = {}
         self._rechecked: dict[str, float] = {}  # emitter -> stamp of its last re-check
+        self._late_priors: list[PosePrior] = []  # base-frame priors after the gauge was set
+        self._base_T_internal: gtsam.Pose3 | None = None  # their alignment (see _alignment)
         self._lag = self.online.lag_s
         self.rejected: list[RejectedMeasurement] = []
         self.counters = _Counters()
@@ -154,6 +164,9 @@ class OnlineEstimator:
         while self._heap and self._heap[0][0] <= due:
             rec = heapq.heappop(self._heap)[-1]
             self._processed = max(self._processed, rec.stamp)
+            if isinstance(rec, PosePrior) and self.asm.gauge_drone is not None:
+                self._late_prior(rec)
+                continue
             self._take(self.asm.add(rec))
         if flush:
             self.asm.finish()
@@ -194,6 +207,7 @@ class OnlineEstimator:
             self._pending_graph = gtsam.NonlinearFactorGraph()
             self._pending_values = gtsam.Values()
             self._refresh_latest()
+        self._base_T_internal = self._alignment()
         self.counters.updates += 1
         est = self._estimate()
         self.counters.latencies_ms.append(1e3 * (time.perf_counter() - t0))
@@ -528,10 +542,61 @@ class OnlineEstimator:
         self._decisions[emitter] = []  # judge the placement on what comes next
         self._positions_for_placement.clear()  # the next solve will move the trajectories
 
+    # ------------------------------------------------------------------ frames
+    def _late_prior(self, prior: PosePrior) -> None:
+        """A PosePrior after the frame was fixed to the gauge drone's first pose (no prior
+        was known when the first drone started; online, the future is not). As a factor it
+        would pull against the gauge and bend the whole solution (measured: emitters 41-80 m
+        off where the batch, which knows every prior from the start, gives 3-7 m). Instead
+        the solve stays in the gauge frame and its answers are moved into the base frame by
+        the rigid transform these priors give (:meth:`_alignment`)."""
+        self._late_priors.append(prior)
+        self.asm.warn(
+            "PosePrior after the frame was fixed to the first pose of drone "
+            f"{self.asm.gauge_drone}: answers are moved into the base frame by a rigid "
+            "alignment to these priors, whose uncertainty the covariances leave out (the "
+            "batch smoother uses them as factors)"
+        )
+
+    def _pose_at(self, drone: str, stamp: float) -> gtsam.Pose3 | None:
+        """A drone's estimated pose at ``stamp`` (interpolated between its keyframes), or
+        None outside its keyframes' span."""
+        tr = self.asm.tracks.get(drone)
+        if tr is None or not tr.keys or not tr.key_stamps[0] <= stamp <= tr.key_stamps[-1]:
+            return None
+        i = bisect.bisect_left(tr.key_stamps, stamp)
+        if tr.key_stamps[i] == stamp or i == 0:
+            return self._pose_estimate(tr.keys[i])
+        t0, t1 = tr.key_stamps[i - 1], tr.key_stamps[i]
+        p0, p1 = self._pose_estimate(tr.keys[i - 1]), self._pose_estimate(tr.keys[i])
+        return interpolate_pose(p0, p1, (stamp - t0) / (t1 - t0))
+
+    def _alignment(self) -> gtsam.Pose3 | None:
+        """base_T_internal from the late priors: the rotation is the chordal mean of the
+        rotations each prior implies, the translation the mean residual under it."""
+        pairs = []
+        for prior in self._late_priors:
+            est = self._pose_at(prior.drone, prior.stamp)
+            if est is not None:
+                pairs.append((pose3(prior.base_p_body_m, prior.base_q_body_xyzw), est))
+        if not pairs:
+            return None
+        M = sum(p.rotation().matrix() @ e.rotation().matrix().T for p, e in pairs)
+        U, _, Vt = np.linalg.svd(M)
+        R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+        t = np.mean([p.translation() - R @ e.translation() for p, e in pairs], axis=0)
+        return gtsam.Pose3(gtsam.Rot3(R), t)
+
+    def _out(self, pose: gtsam.Pose3) -> gtsam.Pose3:
+        """A pose of the solve as reported (base frame)."""
+        T = self._base_T_internal
+        return pose if T is None else T.compose(pose)
+
     # ------------------------------------------------------------------ output
     def _estimate(self) -> Estimate:
-        poses = {d: self._pose_estimate(k) for d, k in self._last_key.items()}
+        poses = {d: self._out(self._pose_estimate(k)) for d, k in self._last_key.items()}
         emitters: dict[str, EmitterState] = {}
+        T = self._base_T_internal
         every = max(self.online.covariance_every, 1)
         fresh_cov = self.counters.updates % every == 0
         for e in self.asm.emitter_index:
@@ -546,14 +611,19 @@ class OnlineEstimator:
                     self._emitter_cov[e] = np.asarray(self.smoother.marginalCovariance(key))
                 except RuntimeError:
                     self._emitter_cov.pop(e, None)
-            emitters[e] = EmitterState("ok", self._emitter_position(e), self._emitter_cov.get(e))
+            position, cov = self._emitter_position(e), self._emitter_cov.get(e)
+            if T is not None:
+                R = T.rotation().matrix()
+                position = np.asarray(T.transformFrom(position))
+                cov = None if cov is None else R @ cov @ R.T
+            emitters[e] = EmitterState("ok", position, cov)
         return Estimate(self._processed, poses, emitters)
 
     def trajectory(self, drone: str) -> tuple[np.ndarray, list[gtsam.Pose3]]:
         """The smoothed trajectory so far: stamps (s) and base-frame poses, one per Odometry
         message processed."""
         stamps, keys = self.asm.odometry_keys(drone)
-        return np.asarray(stamps), [self._pose_estimate(k) for k in keys]
+        return np.asarray(stamps), [self._out(self._pose_estimate(k)) for k in keys]
 
     def result(self) -> Result:
         """Everything so far as a :class:`Result` (same shape as the batch smoother's)."""

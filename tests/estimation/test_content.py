@@ -101,3 +101,23 @@ def test_a_log_with_every_record_written_twice_counts_each_once(method):
     for name, est in once.emitters.items():
         np.testing.assert_allclose(twice.emitters[name].base_p_emitter_m, est.base_p_emitter_m)
         np.testing.assert_allclose(twice.emitters[name].covariance_m2, est.covariance_m2)
+
+
+def test_online_pose_priors_in_mid_flight_move_the_answer_into_the_base_frame():
+    """Online, no prior is known when the first drone starts, so the frame is fixed to its
+    first pose; a GPS fix at 20 s as a factor would pull against that gauge (measured:
+    emitters 41-80 m off, batch 3-7 m). The fixes align the answer instead."""
+    from rfgraph.online import replay
+
+    fl = flight("default", duration=90.0, seed=11)
+    fixes = [_prior_at(fl, d, 20.03) for d in fl.drone_ids]
+    records = [r for r in fl.records if not isinstance(r, PosePrior)]
+    records = sorted([*records, *fixes], key=lambda r: r.stamp)
+    result, _ = replay(records)
+    assert any("moved into the base frame" in w for w in result.warnings)
+    errors = emitter_errors_m(result, _truth_emitters(fl.records))
+    assert len(errors) == 4 and max(errors.values()) < 20.0, errors
+    for d in fl.drone_ids:  # the trajectories are in the base frame too
+        traj = result.drones[d]
+        truth, _ = fl.pose(d, np.asarray(traj.stamps_s))
+        assert np.median(np.linalg.norm(traj.base_p_body_m - truth, axis=1)) < 15.0, d
