@@ -575,7 +575,11 @@ class OnlineEstimator:
         """base_T_internal from the late priors: the rotation is the chordal mean of the
         rotations each prior implies, the translation the mean residual under it."""
         pairs = []
-        for prior in self._late_priors:
+        priors = self._late_priors
+        if len(priors) > MAX_ALIGNMENT_PRIORS:  # GPS at 10 Hz: the cost stays flat
+            pick = np.linspace(0, len(priors) - 1, MAX_ALIGNMENT_PRIORS).round().astype(int)
+            priors = [priors[i] for i in pick]
+        for prior in priors:
             est = self._pose_at(prior.drone, prior.stamp)
             if est is not None:
                 pairs.append((pose3(prior.base_p_body_m, prior.base_q_body_xyzw), est))
@@ -653,6 +657,9 @@ class OnlineEstimator:
         warnings = [f"{r} (x{n})" if n > 1 else r for r, n in self.asm.warnings.items()]
         return Result(drones, emitters, solver, warnings, list(self.rejected), {})
 
+
+MAX_ALIGNMENT_PRIORS = 100
+"""At most this many late PosePriors (evenly spread) enter the base-frame alignment."""
 
 RECHECK_MIN_GAIN = 2.0
 """A re-check moves an emitter only if the fit's robust cost (chi-square units) is lower by
