@@ -36,6 +36,7 @@ import numpy as np
 
 from rfgraph.errors import EstimationError, first_line
 from rfgraph.graph import (
+    WEAK_ANCHOR_SIGMAS,
     Assembled,
     GraphAssembler,
     Measurement,
@@ -130,6 +131,7 @@ class OnlineEstimator:
         self._positions_for_placement: dict[int, np.ndarray] = {}
         self._candidates: dict[str, tuple[np.ndarray, float]] = {}
         self._rechecked: dict[str, float] = {}  # emitter -> stamp of its last re-check
+        self._tied: set[str] = set()  # drones something other than odometry has touched
         self._late_priors: list[PosePrior] = []  # base-frame priors after the gauge was set
         self._base_T_internal: gtsam.Pose3 | None = None  # their alignment (see _alignment)
         self._lag = self.online.lag_s
@@ -273,6 +275,11 @@ class OnlineEstimator:
 
     def _push(self, f: gtsam.NonlinearFactor, m: Measurement | None) -> None:
         self._pending_graph.push_back(f)
+        if m is not None and (
+            m.kind in ("tdoa", "range", "peer_range")
+            or (m.kind == "pose_prior" and m.sigma_m < WEAK_ANCHOR_SIGMAS[3])
+        ):  # a factor that ties its drones to the others or to the base
+            self._tied.update(m.ids[k] for k in TIE_IDS if k in m.ids)
         owner = None if m is None or m.emitter is None else (m.emitter, m.pose_keys)
         self._pending_owner.append(owner)
 
@@ -591,6 +598,9 @@ class OnlineEstimator:
         t = np.mean([p.translation() - R @ e.translation() for p, e in pairs], axis=0)
         return gtsam.Pose3(gtsam.Rot3(R), t)
 
+    def _late_drones(self) -> set[str]:
+        return {p.drone for p in self._late_priors} if self._base_T_internal else set()
+
     def _out(self, pose: gtsam.Pose3) -> gtsam.Pose3:
         """A pose of the solve as reported (base frame)."""
         T = self._base_T_internal
@@ -633,10 +643,19 @@ class OnlineEstimator:
         """Everything so far as a :class:`Result` (same shape as the batch smoother's)."""
         est = self._estimate()
         drones = {}
+        untied = []
         for d, tr in self.asm.tracks.items():
             if not tr.odometry_keys:
                 continue
             stamps, poses = self.trajectory(d)
+            if d not in self._tied and d not in self._late_drones():
+                # Only odometry and the weak start prior: where it flew is a guess. The batch
+                # smoother finds such a drone indeterminate; both report it the same way.
+                untied.append(f"drone {d} unobservable: nothing ties its trajectory to the base")
+                drones[d] = DroneTrajectory(
+                    d, "unobservable", stamps, np.zeros((0, 3)), np.zeros((0, 4))
+                )
+                continue
             xyz = np.array([p.translation() for p in poses]).reshape(-1, 3)
             quat = np.array([xyzw(p.rotation()) for p in poses]).reshape(-1, 4)
             drones[d] = DroneTrajectory(d, "ok", stamps, xyz, quat)
@@ -655,8 +674,11 @@ class OnlineEstimator:
             "iSAM2 fixed-lag smoother",
         )
         warnings = [f"{r} (x{n})" if n > 1 else r for r, n in self.asm.warnings.items()]
-        return Result(drones, emitters, solver, warnings, list(self.rejected), {})
+        return Result(drones, emitters, solver, warnings + untied, list(self.rejected), {})
 
+
+TIE_IDS = ("drone", "peer", "receiver_a", "receiver_b")
+"""The Measurement ids that name drones."""
 
 MAX_ALIGNMENT_PRIORS = 100
 """At most this many late PosePriors (evenly spread) enter the base-frame alignment."""

@@ -183,8 +183,12 @@ def test_a_drone_without_pose_prior_gets_the_qr_factorisation() -> None:
     est = OnlineEstimator()
     final = _feed(alone, est)[-1]
     assert est.factorization == "QR"
-    assert final.poses["d2"] is not None
-    assert any("d2 has no PosePrior" in w for w in est.result().warnings)
+    assert final.poses["d2"] is not None  # live: dead reckoning from the assumed start
+    result = est.result()  # as the batch: nothing but odometry ties d2 to anything
+    assert result.drones["d2"].status == "unobservable"
+    assert result.drones["d0"].status == "ok"
+    assert any("d2 unobservable: nothing ties" in w for w in result.warnings)
+    assert any("d2 has no PosePrior" in w for w in result.warnings)
     with pytest.raises(EstimationError, match='factorization = "QR"'):
         _feed(alone, OnlineEstimator(online=OnlineParams(factorization="CHOLESKY")))
     with_priors = OnlineEstimator()
