@@ -176,6 +176,7 @@ def smooth(
     if _replace_misplaced(st):
         _solve_window(st, force=True)
         _gate(st)
+    _check_odometry(st)
     timing["final_solve_s"] = time.perf_counter() - t_final
     t_cov = time.perf_counter()
     marginals = _observable_marginals(st)
@@ -186,6 +187,46 @@ def smooth(
     timing["wall_s"] = time.perf_counter() - t_start
     result.timing_s.update(timing)
     return result
+
+
+ODOMETRY_BIAS_Z = 6.0
+"""An odometry residual component whose sum over a drone's flight exceeds this many sigmas
+(of the sum) is reported: a drift or bias the odometry's sigmas do not cover. Honest odometry
+gives |z| <= 1.5 on simulated flights; a 0.5 deg/s yaw drift of one drone gave 8-9 for it
+(and up to 7 for the others it pulls along, hence only the worst is named)."""
+
+_AXES = ("rotation x", "rotation y", "rotation z", "position x", "position y", "position z")
+
+
+def _check_odometry(st: _State) -> None:
+    """Warn when a drone's odometry disagrees systematically with the other measurements.
+
+    Each odometry factor's whitened residual is ~N(0, I) when its sigmas are honest, so the
+    sum over a drone's n increments divided by sqrt(n) is ~N(0, 1) per axis; a drift the
+    sigmas understate (VIO yaw drift, a scale error) adds up along the flight instead."""
+    sums: dict[str, np.ndarray] = {}
+    counts: dict[str, int] = {}
+    for i, (f, m) in enumerate(st.factors):
+        if m.kind != "odometry" or i in st.rejected:
+            continue
+        d = m.ids["drone"]
+        if d in st.dropped_drones:
+            continue
+        sums[d] = sums.get(d, 0.0) + np.asarray(f.whitenedError(st.values))
+        counts[d] = counts.get(d, 0) + 1
+    worst = None
+    for d, total in sums.items():
+        z = total / math.sqrt(counts[d])
+        axis = int(np.argmax(np.abs(z)))
+        if worst is None or abs(z[axis]) > abs(worst[2]):
+            worst = (d, axis, float(z[axis]))
+    if worst is not None and abs(worst[2]) > ODOMETRY_BIAS_Z:
+        d, axis, z = worst
+        st.warnings.append(
+            f"odometry of drone {d} disagrees systematically with the other measurements "
+            f"({_AXES[axis]}: its residuals sum to {z:+.1f} sigma over the flight): a drift "
+            "its sigmas do not cover? (other drones may be pulled along)"
+        )
 
 
 def _placement_due(st: _State) -> bool:

@@ -121,3 +121,29 @@ def test_online_pose_priors_in_mid_flight_move_the_answer_into_the_base_frame():
         traj = result.drones[d]
         truth, _ = fl.pose(d, np.asarray(traj.stamps_s))
         assert np.median(np.linalg.norm(traj.base_p_body_m - truth, axis=1)) < 15.0, d
+
+
+def test_odometry_drifting_beyond_its_sigmas_is_named():
+    """d0's odometry turns 2 deg/s more than it says (a VIO yaw drift) while claiming its
+    usual sigmas: the batch names the drone; the same flight without the drift does not."""
+    fl = flight("default", duration=40.0, seed=11)
+
+    def drifted(r):
+        if not (isinstance(r, Odometry) and r.drone == "d0"):
+            return r
+        x, y, z, w = r.odom_q_body_xyzw
+        pose = gtsam.Pose3(gtsam.Rot3.Quaternion(w, x, y, z), np.asarray(r.odom_p_body_m))
+        turned = gtsam.Pose3(gtsam.Rot3.Yaw(np.deg2rad(2.0) * r.stamp), np.zeros(3)) * pose
+        q = turned.rotation().toQuaternion()
+        return dataclasses.replace(
+            r,
+            odom_p_body_m=tuple(turned.translation()),
+            odom_q_body_xyzw=(q.x(), q.y(), q.z(), q.w()),
+        )
+
+    def named(records) -> list[str]:
+        return [w for w in smooth(records).warnings if "disagrees systematically" in w]
+
+    assert named(list(fl.records)) == []
+    found = named([drifted(r) for r in fl.records])
+    assert len(found) == 1 and "drone d0" in found[0] and "rotation z" in found[0]
