@@ -117,7 +117,10 @@ def _solve_to(log_path: Path, outdir: Path, params, online: bool) -> dict:
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
+    from rfgraph.outdir import prepare_outdir  # light: the output worker forks later
+
     params = _load_params(args.config, args.robust)
+    prepare_outdir(args.output)  # a bad -o now, not after the solve
     out = _solve_to(Path(args.log), Path(args.output), params, args.online)
     print(out["table"])
     print(f"outputs in {args.output}/: " + ", ".join(sorted(p.name for p in out["paths"].values())))
@@ -126,9 +129,9 @@ def cmd_solve(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from rfgraph.datasets import preset, write_scenario_log
+    from rfgraph.outdir import prepare_outdir
 
-    outdir = Path(args.output)
-    outdir.mkdir(parents=True, exist_ok=True)
+    outdir = prepare_outdir(args.output)
     log_path = outdir / "demo_flight.mcap"
     t0 = time.perf_counter()
     scenario = preset("default", seed=args.seed)

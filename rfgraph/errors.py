@@ -28,6 +28,11 @@ class ConfigError(RfgraphError):
     """A bad parameter or configuration file."""
 
 
+class OutputError(RfgraphError):
+    """An output directory or file that cannot be written (a file in the way, no permission,
+    a full disk)."""
+
+
 class EstimationError(RfgraphError):
     """Input that leaves nothing to estimate (for example a log without any odometry)."""
 

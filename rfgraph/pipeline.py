@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from rfgraph.errors import OutputError
 from rfgraph.model import Truth
 from rfgraph.params import SmootherParams
 
@@ -36,7 +37,11 @@ def solve_log(
         ``{"result": Result, "paths": {name: Path}, "table": str, "crlb_m": {...},
         "warnings": [...]}``; ``warnings`` are the outputs that could not be written (also
         in report.json).
+
+    Raises:
+        OutputError: ``outdir`` cannot be created or written to.
     """
+    from rfgraph.outdir import prepare_outdir
     from rfgraph.output_worker import OutputWorker
     from rfgraph.report import summary_table, write_outputs
 
@@ -52,7 +57,7 @@ def solve_log(
         result = smooth(records, params, progress=progress)
     truths = [r for r in records if isinstance(r, Truth)]
     worker = worker or OutputWorker()  # inline unless the caller forked one early
-    Path(outdir).mkdir(parents=True, exist_ok=True)
+    outdir = prepare_outdir(outdir)
     worker.submit(result, Path(outdir), truths or None)  # a forked worker starts now
     crlb_m = _crlb_m(records, params) if truths else None
     evaluation = None
@@ -61,17 +66,21 @@ def solve_log(
 
         evaluation = evaluate(result, truths)
     rendered = worker.collect()
-    paths = write_outputs(
-        result,
-        Path(outdir),
-        truths=truths or None,
-        log_summary=log.summary().to_dict(),
-        crlb_m=crlb_m,
-        extra=extra,
-        log_warnings=list(log.warnings),
-        evaluation=evaluation,
-        rendered=rendered,
-    )
+    try:
+        paths = write_outputs(
+            result,
+            outdir,
+            truths=truths or None,
+            log_summary=log.summary().to_dict(),
+            crlb_m=crlb_m,
+            extra=extra,
+            log_warnings=list(log.warnings),
+            evaluation=evaluation,
+            rendered=rendered,
+        )
+    except OSError as exc:  # a full disk, a file made read-only meanwhile
+        where = exc.filename or outdir
+        raise OutputError(f"cannot write {where}: {exc.strerror or exc}") from None
     table = summary_table(result, evaluation, crlb_m)
     return {
         "result": result,
