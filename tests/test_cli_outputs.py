@@ -53,3 +53,9 @@ def test_nested_output_path_is_created(log20, tmp_path, capsys) -> None:
     out = tmp_path / "a" / "b" / "c"
     assert main(["solve", str(log20), "-o", str(out)]) == 0
     assert (out / "report.json").is_file()
+
+
+def test_config_that_is_a_directory_is_one_line(log20, tmp_path, capsys) -> None:
+    args = ["solve", str(log20), "-o", str(tmp_path / "o"), "--config", str(tmp_path)]
+    assert main(args) == 1
+    assert "is a directory" in _one_error_line(capsys)
