@@ -707,8 +707,13 @@ def replay(
     Returns:
         The final Result and the ``online`` report section: updates, update latency
         percentiles (ms) and the realtime factor (log duration / processing time).
+
+    Raises:
+        EstimationError: the log has no Odometry at all (as :func:`rfgraph.batch.smooth`).
     """
     recs = sorted((r for r in records if not isinstance(r, Truth)), key=lambda r: r.stamp)
+    if not any(isinstance(r, Odometry) for r in recs):
+        raise EstimationError("the log has no rfgraph.Odometry messages: nothing to smooth")
     est = OnlineEstimator(params, online)
     next_update = recs[0].stamp + update_period_s if recs else 0.0
     span = (recs[-1].stamp - recs[0].stamp) if recs else 0.0

@@ -59,3 +59,17 @@ def test_config_that_is_a_directory_is_one_line(log20, tmp_path, capsys) -> None
     args = ["solve", str(log20), "-o", str(tmp_path / "o"), "--config", str(tmp_path)]
     assert main(args) == 1
     assert "is a directory" in _one_error_line(capsys)
+
+
+@pytest.mark.parametrize("online", [False, True])
+def test_log_cut_inside_its_first_chunk_is_one_line_in_both_modes(log20, tmp_path, capsys, online):
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(log20.read_bytes()[:2000])  # inside the first chunk: nothing recoverable
+    out = tmp_path / "o"
+    assert main(["solve", str(cut), "-o", str(out)] + (["--online"] if online else [])) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1] == (
+        "rfgraph: error: the log has no rfgraph.Odometry messages: nothing to smooth"
+    )
+    assert not (out / "report.json").exists()  # no "converged" report of nothing
