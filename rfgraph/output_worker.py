@@ -42,10 +42,12 @@ def render(result: Result, outdir: Path, truths: list[Truth] | None) -> Rendered
     """Write ``estimate.mcap``, ``top_view.png`` and (with truth) ``errors_over_time.png``.
 
     Each output is independent: one that fails is a warning line, and the others are still
-    written.
+    written. Each is written under a partial name and renamed when complete
+    (:func:`rfgraph.report.write_atomically`).
     """
     from rfgraph.foxglove import write_foxglove_mcap
     from rfgraph.plot import plot_errors_over_time, plot_top_view  # matplotlib is heavy
+    from rfgraph.report import write_atomically
 
     jobs: list[tuple[str, Callable[[Path], Path]]] = [
         ("estimate.mcap", lambda p: write_foxglove_mcap(result, p, truths=truths)),
@@ -57,7 +59,7 @@ def render(result: Result, outdir: Path, truths: list[Truth] | None) -> Rendered
     warnings: list[str] = []
     for name, write in jobs:
         try:
-            paths[name] = write(outdir / name)
+            paths[name] = write_atomically(outdir / name, write)  # whole, or not there
         except Exception as exc:  # an output that fails must not lose the others
             warnings.append(f"could not write {name} ({_describe(exc)})")
     return paths, warnings

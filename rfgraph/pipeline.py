@@ -43,7 +43,7 @@ def solve_log(
     """
     from rfgraph.outdir import prepare_outdir
     from rfgraph.output_worker import OutputWorker
-    from rfgraph.report import summary_table, write_outputs
+    from rfgraph.report import clear_outputs, summary_table, write_outputs
 
     records = list(log.records())
     extra: dict[str, Any] = {}
@@ -58,6 +58,7 @@ def solve_log(
     truths = [r for r in records if isinstance(r, Truth)]
     worker = worker or OutputWorker()  # inline unless the caller forked one early
     outdir = prepare_outdir(outdir)
+    clear_outputs(outdir)  # report.json first: what is left if interrupted is not "complete"
     worker.submit(result, Path(outdir), truths or None)  # a forked worker starts now
     crlb_m = _crlb_m(records, params) if truths else None
     evaluation = None

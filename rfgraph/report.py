@@ -27,9 +27,11 @@ order (a link has no direction): ``tdoa:<emitter>:<drone>-<drone>``,
 from __future__ import annotations
 
 import csv
+import functools
 import hashlib
 import json
 import math
+import os
 import re
 import time
 from collections import Counter
@@ -49,6 +51,61 @@ if TYPE_CHECKING:  # pragma: no cover
 TRAJECTORY_HEADER = ("drone", "stamp", "x", "y", "z", "qx", "qy", "qz", "qw")
 EMITTER_HEADER = ("emitter", "x", "y", "z", "sigma_x", "sigma_y", "sigma_z", "status")
 _TOTAL_KEYS = ("wall_s", "total_s", "total")
+
+
+OUTPUT_FILES = (
+    "trajectories.csv",
+    "emitters.csv",
+    "estimate.mcap",
+    "top_view.png",
+    "errors_over_time.png",
+)
+"""The outputs with fixed names besides ``report.json`` (``trajectory_<drone>.tum`` aside)."""
+
+PARTIAL_PREFIX = ".partial-"
+"""An output is written as ``.partial-<name>`` and renamed when complete, so a file under
+its own name is always whole (an interrupted solve leaves only hidden partial files)."""
+
+
+def clear_outputs(outdir: str | Path) -> list[Path]:
+    """Remove the outputs of an earlier solve from ``outdir``, before a new one is written.
+
+    ``report.json`` goes first: it is written last, so a directory holding it holds a
+    complete solve, never a new ``estimate.mcap`` beside an old report. Then the other
+    outputs (:data:`OUTPUT_FILES`, every ``trajectory_*.tum``, partial files), which would
+    otherwise outlive a rerun that does not write them (an older ``errors_over_time.png``
+    after a solve without truth, the TUM file of a drone no longer there). Nothing else in
+    the directory is touched.
+
+    Returns:
+        The files removed.
+    """
+    out = Path(outdir)
+    names = ["report.json", *OUTPUT_FILES]
+    stale = [out / n for n in names]
+    stale += sorted(out.glob("trajectory_*.tum")) + sorted(out.glob(PARTIAL_PREFIX + "*"))
+    removed = []
+    for path in stale:
+        if path.is_file() or path.is_symlink():
+            path.unlink()
+            removed.append(path)
+    return removed
+
+
+def write_atomically(path: Path, write: Any) -> Path:
+    """Call ``write(partial_path)`` and rename its file to ``path`` once it is complete.
+
+    The partial file (``.partial-<name>``, same suffix, so writers that go by the suffix
+    still work) is removed if ``write`` fails.
+    """
+    partial = path.with_name(PARTIAL_PREFIX + path.name)
+    try:
+        write(partial)
+        os.replace(partial, path)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
+    return path
 
 
 def to_json_value(value: Any) -> Any:
@@ -248,6 +305,10 @@ def file_stem(name: str) -> str:
     return f"{_UNSAFE.sub('_', name)[:64]}-{digest}"
 
 
+def _tum_columns(traj: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return traj.stamps_s, traj.base_p_body_m, traj.base_q_body_xyzw
+
+
 def _omitted_warnings(result: Result) -> list[str]:
     return [
         f"drone {d} is unobservable: omitted from trajectories.csv, TUM files and plots"
@@ -269,6 +330,11 @@ def write_outputs(
     rendered: Rendered | None = None,
 ) -> dict[str, Path]:
     """Write every output of a solve into ``outdir`` (created if needed).
+
+    Each file is written under a partial name and renamed when complete, ``report.json``
+    last: a directory with a ``report.json`` holds one whole solve. When this writes the
+    rendered outputs itself (``rendered`` None), the outputs of an earlier solve are removed
+    first (:func:`clear_outputs`); otherwise the caller did that before rendering.
 
     Args:
         result: the estimate.
@@ -297,18 +363,20 @@ def write_outputs(
     start = time.perf_counter()
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
+    if rendered is None:  # else the caller cleared it before the worker wrote its files
+        clear_outputs(out)
     truth_list = list(truths) if truths is not None else None
     paths: dict[str, Path] = {}
 
     def add(path: Path) -> None:
         paths[path.name] = path
 
-    add(write_trajectories_csv(result, out / "trajectories.csv"))
+    add(write_atomically(out / "trajectories.csv", lambda p: write_trajectories_csv(result, p)))
     for drone, traj in sorted(result.drones.items()):
         if traj.status == "ok":
             tum = out / f"trajectory_{file_stem(drone)}.tum"
-            add(write_tum(traj.stamps_s, traj.base_p_body_m, traj.base_q_body_xyzw, tum))
-    add(write_emitters_csv(result, out / "emitters.csv"))
+            add(write_atomically(tum, functools.partial(write_tum, *_tum_columns(traj))))
+    add(write_atomically(out / "emitters.csv", lambda p: write_emitters_csv(result, p)))
     if truth_list is not None and evaluation is None:
         evaluation = evaluate(result, truth_list)
     rendered_paths, render_warnings = rendered or render(result, out, truth_list)
@@ -322,9 +390,8 @@ def write_outputs(
         warnings=[*(log_warnings or []), *_omitted_warnings(result), *render_warnings],
     )
     report["timing"]["outputs_s"] = time.perf_counter() - start
-    report_path = out / "report.json"
-    report_path.write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
-    add(report_path)
+    text = json.dumps(report, indent=2, allow_nan=False) + "\n"
+    add(write_atomically(out / "report.json", lambda p: p.write_text(text)))
     return paths
 
 

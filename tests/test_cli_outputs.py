@@ -73,3 +73,55 @@ def test_log_cut_inside_its_first_chunk_is_one_line_in_both_modes(log20, tmp_pat
         "rfgraph: error: the log has no rfgraph.Odometry messages: nothing to smooth"
     )
     assert not (out / "report.json").exists()  # no "converged" report of nothing
+
+
+def _without_truth_and_d2(src: Path, dst: Path) -> Path:
+    from rfgraph.io import open_log
+    from rfgraph.io.writer import LogWriter
+    from rfgraph.model import Truth, drones_of
+
+    with LogWriter(dst) as w:
+        for r in open_log(src).records():
+            if not isinstance(r, Truth) and "d2" not in drones_of(r):
+                w.write(r)
+    return dst
+
+
+def test_rerun_into_the_same_directory_leaves_no_stale_outputs(log20, tmp_path) -> None:
+    out = tmp_path / "o"
+    assert main(["solve", str(log20), "-o", str(out)]) == 0
+    assert {"errors_over_time.png", "trajectory_d2.tum"} <= {p.name for p in out.iterdir()}
+    (out / "notes.txt").write_text("mine\n")
+    second = _without_truth_and_d2(log20, tmp_path / "two_drones.mcap")
+    assert main(["solve", str(second), "-o", str(out)]) == 0
+    names = {p.name for p in out.iterdir()}
+    assert "errors_over_time.png" not in names  # no truth this time: no error plot
+    assert "trajectory_d2.tum" not in names  # d2 is not in this log
+    assert {"report.json", "trajectory_d1.tum", "top_view.png", "notes.txt"} <= names
+    assert not any(n.startswith(".partial-") for n in names)
+
+
+def test_interrupted_rerun_leaves_no_report_that_looks_complete(log20, tmp_path, monkeypatch):
+    import rfgraph.report
+
+    out = tmp_path / "o"
+    assert main(["solve", str(log20), "-o", str(out)]) == 0
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(rfgraph.report, "write_outputs", interrupted)
+    assert main(["solve", str(log20), "-o", str(out)]) == 130
+    assert not (out / "report.json").exists()  # the old one would describe other files
+
+
+def test_an_output_is_whole_or_absent(tmp_path) -> None:
+    from rfgraph.report import write_atomically
+
+    def fails(path: Path) -> None:
+        path.write_text("half")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        write_atomically(tmp_path / "report.json", fails)
+    assert list(tmp_path.iterdir()) == []
