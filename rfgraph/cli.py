@@ -98,11 +98,26 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     print(f"  emitters {', '.join(summary['emitters']) or '-'}")
     for name, n in sorted(summary["counts"].items()):
         print(f"  {n:>9}  {name}")
-    for reason, n in summary["warnings"].items():
+    for line in _warning_lines(log):
+        print(f"  warning: {line}")
+    return 0
+
+
+MAX_WARNING_CLASSES = 10
+"""Warning classes ``rfgraph solve`` prints on stderr; the rest are counted in one line."""
+
+
+def _warning_lines(log: Any, limit: int | None = None) -> list[str]:
+    """One line per class of reader warning, with its count (``truncated`` in full)."""
+    lines = []
+    for reason, n in log.summary().warnings.items():
         detail = next((w for w in log.warnings if w.startswith(reason + ":")), None)
         line = detail if reason == "truncated" and detail else reason
-        print(f"  warning: {line}" + (f" (x{n})" if n > 1 else ""))
-    return 0
+        lines.append(line + (f" (x{n})" if n > 1 else ""))
+    if limit is not None and len(lines) > limit:
+        rest = len(lines) - limit
+        lines = [*lines[:limit], f"{rest} more kinds of warning (all in report.json)"]
+    return lines
 
 
 def _solve_to(log_path: Path, outdir: Path, params, online: bool) -> dict:
@@ -114,6 +129,8 @@ def _solve_to(log_path: Path, outdir: Path, params, online: bool) -> dict:
 
         progress = _Progress("rfgraph")
         log = open_log(log_path, progress=progress.messages if progress.enabled else None)
+        for line in _warning_lines(log, MAX_WARNING_CLASSES):  # a cut log says so at once
+            print(f"rfgraph: warning: {line}", file=sys.stderr)
         out = solve_log(log, outdir, params, online=online, progress=progress, worker=worker)
     for line in out["warnings"]:
         print(f"rfgraph: warning: {line}", file=sys.stderr)

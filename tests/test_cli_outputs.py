@@ -125,3 +125,14 @@ def test_an_output_is_whole_or_absent(tmp_path) -> None:
     with pytest.raises(KeyboardInterrupt):
         write_atomically(tmp_path / "report.json", fails)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_solve_of_a_cut_log_says_so_on_stderr(log20, tmp_path, capsys) -> None:
+    data = log20.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    assert main(["solve", str(cut), "-o", str(tmp_path / "o")]) == 0
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    warned = [line for line in err.splitlines() if line.startswith("rfgraph: warning: truncated")]
+    assert len(warned) == 1 and "messages recovered" in warned[0]
