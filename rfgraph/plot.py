@@ -57,6 +57,25 @@ def ellipse_xy(covariance_m2: np.ndarray, n_sigma: float = 2.0) -> tuple[float, 
     return 2.0 * float(half[1]), 2.0 * float(half[0]), angle
 
 
+def drone_colours(drones: Iterable[str]) -> dict[str, tuple[float, ...]]:
+    """One colour per drone, all distinct: the default 10-colour cycle up to 10 drones,
+    ``tab20`` up to 20, evenly spaced hues beyond (the cycle alone repeats from the 11th
+    drone, and two drones of one colour cannot be told apart). Same drone, same colour in
+    every figure of one result."""
+    names = sorted(drones)
+    n = len(names)
+    if n <= 10:
+        cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+        colours = [matplotlib.colors.to_rgba(c) for c in cycle[:n]]
+        if len(colours) < n:  # a user's style with a shorter cycle
+            colours = [plt.get_cmap("tab10")(i) for i in range(n)]
+    elif n <= 20:
+        colours = [plt.get_cmap("tab20")(i) for i in range(n)]
+    else:
+        colours = [plt.get_cmap("hsv")(i / n) for i in range(n)]
+    return dict(zip(names, colours, strict=True))
+
+
 def _t0(result: Result) -> float:
     stamps = [float(t.stamps_s[0]) for t in result.drones.values() if len(t.stamps_s)]
     return min(stamps) if stamps else 0.0
@@ -115,10 +134,8 @@ def plot_top_view(
     """
     truth_drones, truth_emitters = truth_tracks(truths or [])
     fig, ax = plt.subplots(figsize=(10, 7))
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    drones = sorted(set(result.drones) | set(truth_drones))
-    for i, drone in enumerate(drones):
-        colour = colours[i % len(colours)]
+    colours = drone_colours(set(result.drones) | set(truth_drones))
+    for drone, colour in colours.items():
         traj = result.drones.get(drone)
         if traj is not None and traj.status == "ok" and len(traj.stamps_s):
             p = np.asarray(traj.base_p_body_m, dtype=float)
@@ -152,22 +169,31 @@ def _save(fig: plt.Figure, path: str | Path) -> Path:
 def _plot_drone_errors(ax: Axes, result: Result, truth_drones: dict) -> None:
     t0 = _t0(result)
     plotted = False
+    colours = drone_colours(set(result.drones) | set(truth_drones))
+    with_sigma = False
     for drone, traj in sorted(result.drones.items()):
         if traj.status != "ok" or drone not in truth_drones or len(traj.stamps_s) == 0:
             continue
         errors = position_errors_m(traj.stamps_s, traj.base_p_body_m, *truth_drones[drone])
         t = np.asarray(traj.stamps_s, dtype=float) - t0
-        ax.plot(t, errors, lw=1.2, label=drone)
+        ax.plot(t, errors, lw=1.2, color=colours[drone], label=drone)
         if traj.position_sigma_m is not None:
             expected = np.linalg.norm(np.asarray(traj.position_sigma_m, dtype=float), axis=1)
-            ax.plot(t, expected, ":", lw=1.5, color=ax.lines[-1].get_color(),
-                    label=f"{drone} expected error sqrt(tr P)")  # fmt: skip
+            ax.plot(t, expected, ":", lw=1.5, color=colours[drone])
+            with_sigma = True
         plotted = True
     if not plotted:
         ax.text(0.5, 0.5, "no drone with both estimate and truth", ha="center",
                 transform=ax.transAxes)  # fmt: skip
     else:
-        ax.legend(loc="best", fontsize="small")
+        if with_sigma:  # one entry for every dotted line: the legend stays one per drone
+            ax.plot([], [], ":", color="gray", lw=1.5, label="expected error sqrt(tr P)")
+        n = len(ax.get_legend_handles_labels()[0])
+        if n > 7:  # outside, beside the axes, instead of over the curves
+            ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small",
+                      ncol=1 + n // 25, borderaxespad=0.0)  # fmt: skip
+        else:
+            ax.legend(loc="best", fontsize="small")
     ax.set_xlabel(f"time since first stamp [s] (t0 = {t0:.3f} s)")
     ax.set_ylabel("position error [m]")
     ax.set_title("Drone position error vs truth")
@@ -196,14 +222,16 @@ def _plot_emitter_errors(ax: Axes, result: Result, truth_emitters: dict) -> None
         expected = [_expected_error_m(result.emitters[n].covariance_m2) for n in names]
         ax.plot(x, expected, "_", color="black", ms=30, mew=2,
                 label="expected error sqrt(tr P)")  # fmt: skip
-        ax.bar_label(bars, fmt="%.2f m", fontsize="small")
+        if len(names) <= 12:  # beyond, the numbers overlap: the axis tells the height
+            ax.bar_label(bars, fmt="%.2f m", fontsize="small")
         ax.legend(loc="upper right", fontsize="small")
         top = np.nanmax([*[errors[n] for n in names], *expected, 0.0])
         ax.set_ylim(0.0, 1.3 * top if top > 0 else 1.0)
     for i in range(len(unobservable)):
         ax.text(len(names) + i, 0.0, "unobservable", ha="center", va="bottom", color="gray",
                 fontsize="small", rotation=90)  # fmt: skip
-    ax.set_xticks(range(len(names) + len(unobservable)), [*names, *unobservable])
+    ticks = [*names, *unobservable]
+    ax.set_xticks(range(len(ticks)), ticks, rotation=90 if len(ticks) > 12 else 0)
     ax.set_xlim(-0.6, max(len(names) + len(unobservable), 1) - 0.4)
     ax.set_xlabel("emitter")
     ax.set_ylabel("position error [m]")

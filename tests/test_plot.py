@@ -81,3 +81,31 @@ def test_ellipse_of_xy_block() -> None:
     width, height, angle = ellipse_xy(cov)
     assert width == pytest.approx(12.0) and height == pytest.approx(2.0)
     assert angle % 180.0 == pytest.approx(30.0)
+
+
+def test_twelve_drones_have_distinct_colours_and_a_legend_one_per_drone(tmp_path, monkeypatch):
+    import matplotlib.colors
+
+    import rfgraph.plot
+
+    t = np.linspace(0.0, 10.0, 20)
+    quats = np.tile([0.0, 0.0, 0.0, 1.0], (len(t), 1))
+    drones, truths = {}, []
+    for k in range(12):
+        p = np.stack([t * np.cos(k), t * np.sin(k), 5 + 0 * t], axis=1)
+        drones[f"d{k}"] = DroneTrajectory(f"d{k}", "ok", t, p, quats, np.full((len(t), 3), 0.3))
+        truths += [
+            Truth(stamp=s, base_p_m=tuple(x), drone=f"d{k}") for s, x in zip(t, p, strict=True)
+        ]
+    result = Result(drones, {}, SolverReport("converged", 4, 100.0, 1.0))
+    figures = []
+    real_save = rfgraph.plot._save
+    monkeypatch.setattr(
+        rfgraph.plot, "_save", lambda fig, path: figures.append(fig) or real_save(fig, path)
+    )
+    plot_top_view(result, tmp_path / "top.png", truths=truths)
+    plot_errors_over_time(result, truths, tmp_path / "err.png")
+    top, err = figures
+    solid = [ln for ln in top.axes[0].lines if ln.get_linestyle() == "-"]
+    assert len({matplotlib.colors.to_hex(ln.get_color()) for ln in solid}) == 12
+    assert len(err.axes[0].get_legend().get_texts()) <= 12 + 1
