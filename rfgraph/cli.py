@@ -49,9 +49,13 @@ def _load_params(path: str | None, robust: str | None):
     params = SmootherParams()
     if path is not None:
         try:
-            data = tomllib.loads(Path(path).read_text())
+            data = tomllib.loads(Path(path).read_bytes().decode("utf-8"))
         except FileNotFoundError:
             raise ConfigError(f"config file not found: {path}") from None
+        except IsADirectoryError:
+            raise ConfigError(f"config file {path} is a directory") from None
+        except OSError as exc:  # no permission, an I/O error
+            raise ConfigError(f"cannot read config file {path}: {exc.strerror}") from None
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise ConfigError(f"{path}: not valid TOML ({exc})") from None
         params = params_from_dict(SmootherParams, data, where=path)
@@ -94,11 +98,26 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     print(f"  emitters {', '.join(summary['emitters']) or '-'}")
     for name, n in sorted(summary["counts"].items()):
         print(f"  {n:>9}  {name}")
-    for reason, n in summary["warnings"].items():
+    for line in _warning_lines(log):
+        print(f"  warning: {line}")
+    return 0
+
+
+MAX_WARNING_CLASSES = 10
+"""Warning classes ``rfgraph solve`` prints on stderr; the rest are counted in one line."""
+
+
+def _warning_lines(log: Any, limit: int | None = None) -> list[str]:
+    """One line per class of reader warning, with its count (``truncated`` in full)."""
+    lines = []
+    for reason, n in log.summary().warnings.items():
         detail = next((w for w in log.warnings if w.startswith(reason + ":")), None)
         line = detail if reason == "truncated" and detail else reason
-        print(f"  warning: {line}" + (f" (x{n})" if n > 1 else ""))
-    return 0
+        lines.append(line + (f" (x{n})" if n > 1 else ""))
+    if limit is not None and len(lines) > limit:
+        rest = len(lines) - limit
+        lines = [*lines[:limit], f"{rest} more kinds of warning (all in report.json)"]
+    return lines
 
 
 def _solve_to(log_path: Path, outdir: Path, params, online: bool) -> dict:
@@ -110,6 +129,8 @@ def _solve_to(log_path: Path, outdir: Path, params, online: bool) -> dict:
 
         progress = _Progress("rfgraph")
         log = open_log(log_path, progress=progress.messages if progress.enabled else None)
+        for line in _warning_lines(log, MAX_WARNING_CLASSES):  # a cut log says so at once
+            print(f"rfgraph: warning: {line}", file=sys.stderr)
         out = solve_log(log, outdir, params, online=online, progress=progress, worker=worker)
     for line in out["warnings"]:
         print(f"rfgraph: warning: {line}", file=sys.stderr)
@@ -117,7 +138,10 @@ def _solve_to(log_path: Path, outdir: Path, params, online: bool) -> dict:
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
+    from rfgraph.outdir import prepare_outdir  # light: the output worker forks later
+
     params = _load_params(args.config, args.robust)
+    prepare_outdir(args.output)  # a bad -o now, not after the solve
     out = _solve_to(Path(args.log), Path(args.output), params, args.online)
     print(out["table"])
     print(f"outputs in {args.output}/: " + ", ".join(sorted(p.name for p in out["paths"].values())))
@@ -126,9 +150,9 @@ def cmd_solve(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from rfgraph.datasets import preset, write_scenario_log
+    from rfgraph.outdir import prepare_outdir
 
-    outdir = Path(args.output)
-    outdir.mkdir(parents=True, exist_ok=True)
+    outdir = prepare_outdir(args.output)
     log_path = outdir / "demo_flight.mcap"
     t0 = time.perf_counter()
     scenario = preset("default", seed=args.seed)
