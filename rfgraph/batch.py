@@ -165,12 +165,14 @@ def smooth(
             if _placement_due(st):
                 _solve_window(st, force=False)
             horizon = t0 + 2.0 * (horizon - t0)
-            if progress:
-                progress("solving", (r.stamp - t0) / max(t_end - t0, 1e-9))
+            if progress:  # the windows and the assembly: the first 60 % of the bar
+                progress("solving", 0.6 * (r.stamp - t0) / max(t_end - t0, 1e-9))
         st.take(asm.add(r))
     asm.finish()
     timing["windows_s"] = time.perf_counter() - t_build
     t_final = time.perf_counter()
+    if progress:
+        progress("final", 0.6)
     _solve_window(st, force=True)
     _gate(st)
     if _replace_misplaced(st):
@@ -179,6 +181,8 @@ def smooth(
     _check_odometry(st)
     timing["final_solve_s"] = time.perf_counter() - t_final
     t_cov = time.perf_counter()
+    if progress:
+        progress("covariance", 0.85)
     marginals = _observable_marginals(st)
     timing["covariance_s"] = time.perf_counter() - t_cov
     if progress:

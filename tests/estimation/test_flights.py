@@ -194,3 +194,19 @@ def test_batch_re_places_an_emitter_the_gate_mostly_rejects(monkeypatch):
         assert result.emitters[e].status == "ok"
         assert np.linalg.norm(result.emitters[e].base_p_emitter_m - est.base_p_emitter_m) < 1.0
         np.testing.assert_allclose(result.emitters[e].covariance_m2, est.covariance_m2, rtol=0.05)
+
+
+def test_batch_progress_moves_forward_to_done():
+    """The bar never goes back and does not sit still through the final solve and the
+    covariances (it used to stop where the assembly ended, ~55 %, until "done")."""
+    from rfgraph.batch import smooth
+
+    calls: list[tuple[str, float]] = []
+    smooth(
+        flight("default", duration=30.0, seed=3).records, progress=lambda s, f: calls.append((s, f))
+    )
+    fractions = [f for _, f in calls]
+    assert fractions == sorted(fractions) and fractions[-1] == 1.0
+    stages = [s for s, _ in calls]
+    assert stages.index("final") < stages.index("covariance") < stages.index("done")
+    assert max(f for s, f in calls if s == "solving") <= 0.6
