@@ -56,6 +56,11 @@ def solve_log(
 
         result = smooth(records, params, progress=progress)
     truths = [r for r in records if isinstance(r, Truth)]
+    unmeasured = sorted({t.emitter for t in truths if t.emitter} - set(result.emitters))
+    result.warnings.extend(
+        f"emitter {e} is in the log's Truth but no measurement names it: not estimated"
+        for e in unmeasured
+    )
     worker = worker or OutputWorker()  # inline unless the caller forked one early
     outdir = prepare_outdir(outdir)
     clear_outputs(outdir)  # report.json first: what is left if interrupted is not "complete"

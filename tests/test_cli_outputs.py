@@ -136,3 +136,23 @@ def test_solve_of_a_cut_log_says_so_on_stderr(log20, tmp_path, capsys) -> None:
     assert "Traceback" not in err
     warned = [line for line in err.splitlines() if line.startswith("rfgraph: warning: truncated")]
     assert len(warned) == 1 and "messages recovered" in warned[0]
+
+
+def test_an_emitter_only_truth_names_is_reported_missing(log20, tmp_path) -> None:
+    """An emitter nobody measured (here: its TDOA removed) is not in the estimate; the report
+    says that Truth names it, so that an evaluation does not silently skip it."""
+    import json
+
+    from rfgraph.io import open_log, write_log
+    from rfgraph.model import Tdoa
+
+    records = [
+        r for r in open_log(log20).records() if not (isinstance(r, Tdoa) and r.emitter == "e1")
+    ]
+    log = tmp_path / "no_e1.mcap"
+    write_log(log, records)
+    out = tmp_path / "o"
+    assert main(["solve", str(log), "-o", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert "e1" not in report["emitters"]
+    assert any("emitter e1 is in the log's Truth" in w for w in report["warnings"])
