@@ -249,8 +249,10 @@ def params_from_dict(cls: type[T], data: dict[str, Any], where: str = "config") 
         if dataclasses.is_dataclass(default):
             kwargs[name] = params_from_dict(type(default), value, f"{where}.{name}")
             continue
-        if isinstance(default, bool) != isinstance(value, bool) or (
-            isinstance(default, int | float) and not isinstance(value, int | float)
+        if (
+            isinstance(default, bool) != isinstance(value, bool)
+            or (isinstance(default, int | float) and not isinstance(value, int | float))
+            or (isinstance(default, str) and not isinstance(value, str))
         ):
             raise ConfigError(f"{where}.{name}: expected {type(default).__name__}, got {value!r}")
         if isinstance(value, float) and not math.isfinite(value):

@@ -22,6 +22,7 @@ def test_nested_tables_override_only_what_they_name():
         ({"covariances": 1}, "expected bool"),
         ({"robust": {"gate_sigmas": "five"}}, "expected float"),
         ({"robust": {"kernel": "welsch"}}, "robust kernel must be"),
+        ({"robust": {"kernel": 3}}, r"params.toml.robust.kernel: expected str, got 3"),
         ({"robust": {"kernel_k": -1.0}}, "kernel_k must be positive"),
         ({"robust": "huber"}, "expected a table"),
     ],
