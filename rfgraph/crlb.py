@@ -7,24 +7,14 @@ unbiased estimator's covariance.
 
 from __future__ import annotations
 
-import bisect
 import dataclasses
 
 import gtsam
 import numpy as np
 
-from rfgraph.graph import GraphAssembler, interpolate_pose, point_in, pose3
+from rfgraph.graph import GraphAssembler, point_in, pose3, pose_at
 from rfgraph.model import Odometry, PosePrior, Record, Truth
 from rfgraph.params import RobustParams, SmootherParams
-
-
-def _truth_pose_at(stamps: list[float], poses: list[gtsam.Pose3], t: float) -> gtsam.Pose3:
-    """The truth at ``t``, interpolated between the truth poses around it (clamped at the
-    ends); plain Python scalars, since NumPy's per-call overhead dominated the CRLB."""
-    i = min(max(bisect.bisect_left(stamps, t), 1), len(stamps) - 1)
-    t0, t1 = stamps[i - 1], stamps[i]
-    a = 0.0 if t1 == t0 else min(max((t - t0) / (t1 - t0), 0.0), 1.0)
-    return interpolate_pose(poses[i - 1], poses[i], a)
 
 
 def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[str, np.ndarray]:
@@ -60,7 +50,7 @@ def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[st
         out = asm.add(r)
         for np_ in out.poses:
             stamps, truth = drone_truth[np_.drone]
-            values.insert(np_.key, _truth_pose_at(stamps, truth, np_.stamp))
+            values.insert(np_.key, pose_at(stamps, truth.__getitem__, np_.stamp))
         for f, m in out.factors:
             if m.emitter is None or m.emitter in emitter_truth:
                 graph.push_back(f)

@@ -30,6 +30,7 @@ import bisect
 import dataclasses
 import math
 from collections import Counter
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import gtsam
@@ -246,7 +247,11 @@ class GraphAssembler:
                 if not odo or not odo[0].stamp - tol <= p.stamp <= odo[-1].stamp + tol:
                     continue
                 if p.drone not in self.priors:
-                    self._prior_odom[p.drone] = _odometry_pose_at(odo, p.stamp)
+                    self._prior_odom[p.drone] = pose_at(
+                        [o.stamp for o in odo],
+                        lambda i, odo=odo: pose3(odo[i].odom_p_body_m, odo[i].odom_q_body_xyzw),
+                        p.stamp,
+                    )
             self.priors.setdefault(p.drone, p)
         self._any_prior_expected = bool(self.priors)
 
@@ -634,20 +639,19 @@ class GraphAssembler:
         return list(self.held.get(emitter, []))
 
 
-def _odometry_pose_at(odometry: list[Odometry], stamp: float) -> gtsam.Pose3:
-    """A drone's odometry-frame pose at ``stamp`` within its messages' span (stamp order),
-    interpolated at constant twist between the two messages around it."""
-    stamps = [o.stamp for o in odometry]
-    i = min(max(bisect.bisect_left(stamps, stamp), 1), len(stamps) - 1) if len(stamps) > 1 else 0
-    o1 = odometry[i]
-    p1 = pose3(o1.odom_p_body_m, o1.odom_q_body_xyzw)
-    if i == 0 or stamp >= o1.stamp:
-        return p1
-    o0 = odometry[i - 1]
-    p0 = pose3(o0.odom_p_body_m, o0.odom_q_body_xyzw)
-    if stamp <= o0.stamp:
-        return p0
-    return interpolate_pose(p0, p1, (stamp - o0.stamp) / (o1.stamp - o0.stamp))
+def pose_at(
+    stamps: Sequence[float], pose_of: Callable[[int], gtsam.Pose3], stamp: float
+) -> gtsam.Pose3:
+    """The pose at ``stamp`` of a track whose i-th pose (``pose_of(i)``) is at ``stamps[i]``
+    (ascending): interpolated at constant twist between the two around it, the end pose
+    outside the span."""
+    i = bisect.bisect_left(stamps, stamp)
+    if i == len(stamps):
+        return pose_of(i - 1)
+    if i == 0 or stamps[i] == stamp:
+        return pose_of(i)
+    t0, t1 = stamps[i - 1], stamps[i]
+    return interpolate_pose(pose_of(i - 1), pose_of(i), (stamp - t0) / (t1 - t0))
 
 
 def _start_prior(

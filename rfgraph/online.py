@@ -22,7 +22,6 @@ for the object's life. Per-update reads use the per-key ``calculateEstimatePose3
 
 from __future__ import annotations
 
-import bisect
 import contextlib
 import gc
 import heapq
@@ -40,8 +39,8 @@ from rfgraph.graph import (
     Assembled,
     GraphAssembler,
     Measurement,
-    interpolate_pose,
     pose3,
+    pose_at,
     xyzw,
 )
 from rfgraph.init import Placement, place_emitter, placement_cost, worth_trying
@@ -571,12 +570,7 @@ class OnlineEstimator:
         tr = self.asm.tracks.get(drone)
         if tr is None or not tr.keys or not tr.key_stamps[0] <= stamp <= tr.key_stamps[-1]:
             return None
-        i = bisect.bisect_left(tr.key_stamps, stamp)
-        if tr.key_stamps[i] == stamp or i == 0:
-            return self._pose_estimate(tr.keys[i])
-        t0, t1 = tr.key_stamps[i - 1], tr.key_stamps[i]
-        p0, p1 = self._pose_estimate(tr.keys[i - 1]), self._pose_estimate(tr.keys[i])
-        return interpolate_pose(p0, p1, (stamp - t0) / (t1 - t0))
+        return pose_at(tr.key_stamps, lambda i: self._pose_estimate(tr.keys[i]), stamp)
 
     def _alignment(self) -> gtsam.Pose3 | None:
         """base_T_internal from the late priors: the rotation is the chordal mean of the
