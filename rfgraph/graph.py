@@ -18,6 +18,18 @@ random walk), so the association error is that of constant-twist motion between 
 messages, far below the measurement noise. Measurements before a drone's first or after its
 last Odometry stamp are dropped with a counted warning.
 
+Sparse keyframes (``keyframe_s > 0``, the online estimator). A keyframe is made only when an
+Odometry message is at least ``keyframe_s`` after the drone's last one; the odometry between
+keyframes becomes one increment whose variances are the sum of its messages' (a random walk,
+the same model as the chain of full-rate increments with the poses in between marginalised).
+A measurement at any stamp is put on the nearest keyframe, at the pose the odometry gives
+relative to it (``kf_T_s``, interpolated between the odometry messages around the stamp):
+its antenna is a lever arm ``kf_T_s.translation()`` of the keyframe (``Measurement.levers``),
+and its sigma grows by the odometry's uncertainty over that offset (position variance, plus
+rotation variance times the lever's length squared). A measurement is thus attached as soon
+as its drones' odometry has passed its stamp, and a late one anywhere in the odometry kept so
+far. Measured on a 10-minute 3-drone flight: 3 pose variables a second instead of ~64.
+
 The assembler consumes records in stamp order (the batch smoother feeds the whole log, the
 online estimator a reordered stream) and hands back new poses (with how to initialise them)
 and factors with their measurement metadata. Factors on an emitter that is not yet placed
@@ -130,6 +142,9 @@ class Measurement:
     sigma_m: float
     offset_key: int | None = None
     """TDOA only: the key of the pair's offset variable (see the module docstring)."""
+    levers: tuple[tuple[float, float, float] | None, ...] = ()
+    """Per pose key, the antenna's position in that keyframe's body frame (m), or None at its
+    origin; empty when none has one (sparse keyframes, see the module docstring)."""
 
 
 @dataclass(frozen=True)
@@ -163,6 +178,14 @@ class _Track:
     carried_var: tuple[np.ndarray, np.ndarray] | None = None
     """Position and rotation variances (per axis) of the increments of the messages merged
     into the last keyframe (see :meth:`GraphAssembler._odometry`), added to the next one's."""
+    # Sparse keyframes only: every odometry sample (stamp, odometry-frame pose, cumulative
+    # increment variances [rotation x3, position x3]), the sample of each keyframe, and the
+    # pose of each Odometry message relative to its keyframe.
+    sample_stamps: list[float] = field(default_factory=list)
+    sample_poses: list[gtsam.Pose3] = field(default_factory=list)
+    sample_var: list[np.ndarray] = field(default_factory=list)
+    key_sample: dict[int, int] = field(default_factory=dict)
+    odometry_offsets: list[gtsam.Pose3] = field(default_factory=list)
 
     @property
     def started(self) -> bool:
@@ -200,14 +223,18 @@ class GraphAssembler:
         *,
         pseudorange_tdoa: bool = True,
         weak_anchor: bool = False,
+        keyframe_s: float = 0.0,
     ):
         """``pseudorange_tdoa``: TDOA as two C++ factors and an offset variable (default; the
         caller inserts the offsets), else as one Python ``tdoa_factor``. ``weak_anchor``: a
         drone without a PosePrior (other than the gauge drone) gets a weak prior at its
         assumed start (:data:`WEAK_ANCHOR_SIGMAS`), which keeps a solver without damping
         (iSAM2) determinate before its TDOA and ranges tie it to the others; the batch's LM is
-        damped and reports such a drone unobservable instead."""
+        damped and reports such a drone unobservable instead. ``keyframe_s``: sparse
+        keyframes at least this far apart (s; 0: one per Odometry message), see the module
+        docstring."""
         self.params = params or SmootherParams()
+        self.keyframe_s = float(keyframe_s)
         self.pseudorange_tdoa = pseudorange_tdoa
         self.weak_anchor = weak_anchor
         self.tracks: dict[str, _Track] = {}
@@ -273,6 +300,11 @@ class GraphAssembler:
         """Stamps and keys of the drone's Odometry messages (one per message)."""
         t = self.tracks[drone]
         return t.odometry_stamps, t.odometry_keys
+
+    def odometry_offsets(self, drone: str) -> list[gtsam.Pose3] | None:
+        """With sparse keyframes, each Odometry message's pose relative to its keyframe
+        (``odometry_keys``), else None (every message is its keyframe)."""
+        return self.tracks[drone].odometry_offsets if self.keyframe_s > 0 else None
 
     def warn(self, reason: str) -> None:
         self.warnings[reason] += 1
@@ -384,6 +416,10 @@ class GraphAssembler:
             if self.gauge_drone == tr.drone and len(tr.keys) == 1:
                 out.factors.append(_start_prior(msg, key, gtsam.Pose3(), np.full(6, GAUGE_SIGMA)))
             tr.pending_stamps = [s for s in tr.pending_stamps if s > msg.stamp + tol]
+            if self.keyframe_s > 0:
+                self._sample(tr, msg.stamp, odom_pose, np.zeros(6))
+                tr.key_sample[key] = 0
+                tr.odometry_offsets.append(gtsam.Pose3())
         elif msg.stamp < tr.last_odom_stamp - tol:
             self.warn(f"dropped rfgraph.Odometry: stamp goes back in time (drone {msg.drone})")
             return out
@@ -396,7 +432,11 @@ class GraphAssembler:
                 self._carry(tr, msg)
             tr.odometry_stamps.append(msg.stamp)
             tr.odometry_keys.append(tr.keys[-1])
+            if self.keyframe_s > 0:
+                tr.odometry_offsets.append(tr.odometry_offsets[-1])
             return out
+        elif self.keyframe_s > 0:
+            key = self._advance_sparse(tr, msg, odom_pose, out)
         else:
             out.extend(self._advance(tr, msg, odom_pose))
             key = tr.keys[-1]
@@ -405,12 +445,9 @@ class GraphAssembler:
         tr.odometry_keys.append(key)
         return out
 
-    def _advance(self, tr: _Track, msg: Odometry, odom_pose: gtsam.Pose3) -> Assembled:
-        tol = self.params.attach.snap_tolerance_s
-        t0, t1 = tr.last_odom_stamp, msg.stamp
-        dt = t1 - t0
-        inner = sorted({s for s in tr.pending_stamps if t0 + tol < s < t1 - tol})
-        tr.pending_stamps = [s for s in tr.pending_stamps if s > t1 + tol]
+    def _step_sigmas(self, tr: _Track, msg: Odometry, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Position and rotation sigmas (per axis) of the increment ending at ``msg``, with
+        what messages merged into the last keyframe carried over."""
         sig_p, sig_r = self._increment_sigmas(msg, dt)
         if tr.carried_var is not None:
             o = self.params.odometry
@@ -421,6 +458,75 @@ class GraphAssembler:
                 np.sqrt(np.square(sig_r) + tr.carried_var[1]), o.max_sigma_rotation_rad
             )
             tr.carried_var = None
+        return sig_p, sig_r
+
+    def _sample(self, tr: _Track, stamp: float, odom_pose: gtsam.Pose3, var: np.ndarray) -> None:
+        tr.sample_stamps.append(stamp)
+        tr.sample_poses.append(odom_pose)
+        tr.sample_var.append(var)
+
+    def _advance_sparse(
+        self, tr: _Track, msg: Odometry, odom_pose: gtsam.Pose3, out: Assembled
+    ) -> int:
+        """Sparse keyframes: keep the message as an odometry sample, and make it a keyframe
+        (one increment from the last keyframe) when it is ``keyframe_s`` past the last one.
+        Returns the message's keyframe key (its offset is appended to the track)."""
+        sig_p, sig_r = self._step_sigmas(tr, msg, msg.stamp - tr.last_odom_stamp)
+        var = tr.sample_var[-1] + np.square(np.concatenate([sig_r, sig_p]))
+        self._sample(tr, msg.stamp, odom_pose, var)
+        prev_key = tr.keys[-1]
+        i0 = tr.key_sample[prev_key]
+        increment = tr.sample_poses[i0].between(odom_pose)
+        tol = self.params.attach.snap_tolerance_s
+        if msg.stamp - tr.key_stamps[-1] < self.keyframe_s - tol:
+            tr.odometry_offsets.append(increment)
+            return prev_key
+        sig = np.sqrt(var - tr.sample_var[i0])
+        key = self._new_key(tr, msg.stamp)
+        tr.key_sample[key] = len(tr.sample_stamps) - 1
+        between = gtsam.BetweenFactorPose3(
+            prev_key, key, increment, gtsam.noiseModel.Diagonal.Sigmas(sig)
+        )
+        meta = Measurement(
+            "odometry",
+            msg.stamp,
+            {"drone": tr.drone},
+            (prev_key, key),
+            None,
+            0.0,
+            float(sig[3:].max()),
+        )
+        out.factors.append((between, meta))
+        out.poses.append(NewPose(key, tr.drone, msg.stamp, prev_key, increment))
+        tr.odometry_offsets.append(gtsam.Pose3())
+        return key
+
+    def _anchor(self, tr: _Track, stamp: float) -> tuple[int, gtsam.Pose3, np.ndarray]:
+        """Sparse keyframes: the keyframe nearest to ``stamp``, the pose at ``stamp`` relative
+        to it (odometry, interpolated at constant twist) and the variances of that offset
+        ([rotation x3, position x3]: the odometry's between the two stamps)."""
+        key_stamps, stamps = tr.key_stamps, tr.sample_stamps
+        i = bisect.bisect_left(key_stamps, stamp)
+        if i > 0 and (i == len(key_stamps) or stamp - key_stamps[i - 1] <= key_stamps[i] - stamp):
+            i -= 1
+        key = tr.keys[i]
+        j0 = tr.key_sample[key]
+        at = pose_at(stamps, lambda j: tr.sample_poses[j], stamp)
+        k = bisect.bisect_left(stamps, stamp)
+        if k == 0 or k == len(stamps) or stamps[k] == stamp:
+            var = tr.sample_var[min(k, len(stamps) - 1)]
+        else:
+            a = (stamp - stamps[k - 1]) / (stamps[k] - stamps[k - 1])
+            var = (1 - a) * tr.sample_var[k - 1] + a * tr.sample_var[k]
+        return key, tr.sample_poses[j0].between(at), np.abs(var - tr.sample_var[j0])
+
+    def _advance(self, tr: _Track, msg: Odometry, odom_pose: gtsam.Pose3) -> Assembled:
+        tol = self.params.attach.snap_tolerance_s
+        t0, t1 = tr.last_odom_stamp, msg.stamp
+        dt = t1 - t0
+        inner = sorted({s for s in tr.pending_stamps if t0 + tol < s < t1 - tol})
+        tr.pending_stamps = [s for s in tr.pending_stamps if s > t1 + tol]
+        sig_p, sig_r = self._step_sigmas(tr, msg, dt)
         out = Assembled()
         prev_pose, prev_stamp = tr.last_odom_pose, t0
         for s in [*inner, t1]:
@@ -502,6 +608,10 @@ class GraphAssembler:
             if record.stamp < tr.key_stamps[0] - tol:
                 self.warn(f"dropped {record.SCHEMA}: stamp before the first Odometry of its drone")
                 return "drop", None
+            if self.keyframe_s > 0:  # any stamp the odometry has passed attaches
+                if record.stamp > tr.last_odom_stamp + tol:
+                    waiting_on.append(tr)
+                continue
             if tr.key_at(record.stamp, tol) is not None:
                 continue
             if record.stamp < tr.last_odom_stamp:
@@ -512,6 +622,8 @@ class GraphAssembler:
             waiting_on.append(tr)
         if not waiting_on:
             return "ready", None
+        if self.keyframe_s > 0:
+            return "wait", waiting_on[0].drone
         for tr in waiting_on:  # repeats are harmless: _advance takes the set
             tr.pending_stamps.append(record.stamp)
         return "wait", waiting_on[0].drone
@@ -527,7 +639,20 @@ class GraphAssembler:
     def _measurement(self, r: Record) -> Assembled:
         out = Assembled()
         tol = self.params.attach.snap_tolerance_s
-        keys = tuple(self.tracks[d].key_at(r.stamp, tol) for d in drones_of(r))
+        levers: tuple[tuple[float, float, float] | None, ...] = ()
+        if self.keyframe_s > 0:
+            anchors = [self._anchor(self.tracks[d], r.stamp) for d in drones_of(r)]
+            keys = tuple(a[0] for a in anchors)
+            levers = tuple(_lever(a[1]) for a in anchors)
+            # The odometry between keyframe and stamp, as variance of the antenna position.
+            offset_var = sum(
+                float(v[3:].max() + v[:3].max() * (0.0 if arm is None else np.dot(arm, arm)))
+                for (_, _, v), arm in zip(anchors, levers, strict=True)
+            )
+            if not any(levers):
+                levers = ()
+        else:
+            keys = tuple(self.tracks[d].key_at(r.stamp, tol) for d in drones_of(r))
         if isinstance(r, Tdoa):
             ids = {"emitter": r.emitter, "receiver_a": r.receiver_a, "receiver_b": r.receiver_b}
             m = Measurement("tdoa", r.stamp, ids, keys, r.emitter, r.range_difference_m, r.sigma_m)
@@ -545,7 +670,8 @@ class GraphAssembler:
         elif isinstance(r, PosePrior):
             sigma = float(min(r.sigma_position_m))
             m = Measurement("pose_prior", r.stamp, {"drone": r.drone}, keys, None, 0.0, sigma)
-            out.factors.append((_pose_prior_factor(keys[0], r), m))
+            offset = anchors[0][1] if self.keyframe_s > 0 else None
+            out.factors.append((_pose_prior_factor(keys[0], r, offset), m))
             return out
         else:  # pragma: no cover - every v1 kind is handled above
             return out
@@ -556,6 +682,8 @@ class GraphAssembler:
                 "(attach.min_measurement_sigma_m)"
             )
             m = dataclasses.replace(m, sigma_m=floor)
+        if self.keyframe_s > 0:
+            m = dataclasses.replace(m, sigma_m=math.sqrt(m.sigma_m**2 + offset_var), levers=levers)
         if m.emitter is not None:
             self.emitter_key_of(m.emitter)
             if m.emitter not in self.placed:
@@ -573,23 +701,38 @@ class GraphAssembler:
         kernel = None if rb.kernel == "none" else rb.kernel
         robust = {"robust": kernel, "robust_k": rb.kernel_k}
         k = m.pose_keys
+        arms = m.levers or None
+        arm0 = arms[0] if arms else None
         if m.kind == "tdoa" and m.offset_key is None:
             return F.tdoa_factor(
-                k[0], k[1], self.emitter_key_of(m.emitter), m.value, m.sigma_m, **robust
+                k[0],
+                k[1],
+                self.emitter_key_of(m.emitter),
+                m.value,
+                m.sigma_m,
+                **robust,
+                body_t_antenna=arms,
             )
         if m.kind == "tdoa":
             ek = self.emitter_key_of(m.emitter)
             return F.tdoa_pseudorange_factors(
-                k[0], k[1], ek, m.offset_key, m.value, m.sigma_m, **robust
+                k[0], k[1], ek, m.offset_key, m.value, m.sigma_m, **robust, body_t_antenna=arms
             )
         if m.kind == "range":
             return F.range_factor(
-                k[0], self.emitter_key_of(m.emitter), m.value, m.sigma_m, **robust
+                k[0],
+                self.emitter_key_of(m.emitter),
+                m.value,
+                m.sigma_m,
+                **robust,
+                body_t_antenna=arm0,
             )
         if m.kind == "peer_range":
-            return F.peer_range_factor(k[0], k[1], m.value, m.sigma_m, **robust)
+            return F.peer_range_factor(
+                k[0], k[1], m.value, m.sigma_m, **robust, body_t_antenna=arms
+            )
         if m.kind == "altitude":
-            return F.altitude_factor(k[0], m.value, m.sigma_m)
+            return F.altitude_factor(k[0], m.value, m.sigma_m, body_t_antenna=arm0)
         raise ValueError(f"no factor is built from a {m.kind!r} measurement")  # pragma: no cover
 
     # ----------------------------------------------------------------- emitters
@@ -654,6 +797,21 @@ def pose_at(
     return interpolate_pose(pose_of(i - 1), pose_of(i), (stamp - t0) / (t1 - t0))
 
 
+def antenna_position(position_of: Callable[..., np.ndarray], m: Measurement, i: int) -> np.ndarray:
+    """Base-frame antenna position of the ``i``-th pose of ``m``: ``position_of(key)`` (a
+    pose's translation) without a lever arm, ``position_of(key, lever)`` with one (sparse
+    keyframes; the caller's function then applies the pose's rotation)."""
+    lever = m.levers[i] if m.levers else None
+    key = m.pose_keys[i]
+    return position_of(key) if lever is None else position_of(key, lever)
+
+
+def _lever(offset: gtsam.Pose3) -> tuple[float, float, float] | None:
+    """An offset's translation as a lever arm, None under 1 mm (the keyframe itself)."""
+    t = np.asarray(offset.translation())
+    return None if float(np.dot(t, t)) < 1e-6 else (float(t[0]), float(t[1]), float(t[2]))
+
+
 def _start_prior(
     msg: Odometry, key: int, pose: gtsam.Pose3, sigmas: np.ndarray
 ) -> tuple[gtsam.NonlinearFactor, Measurement]:
@@ -666,13 +824,18 @@ def _start_prior(
     return factor, meas
 
 
-def _pose_prior_factor(key: int, r: PosePrior) -> gtsam.NonlinearFactor:
+def _pose_prior_factor(
+    key: int, r: PosePrior, kf_T_body: gtsam.Pose3 | None = None
+) -> gtsam.NonlinearFactor:
     """Prior on a Pose3 with per-axis position sigmas given in the base frame.
 
     GTSAM's Pose3 prior error is in the body frame ([rotation, translation]), so the base-axes
-    position covariance is rotated into the body frame: R^T diag(s^2) R.
+    position covariance is rotated into the body frame: R^T diag(s^2) R. With ``kf_T_body``
+    (sparse keyframes) the prior is on the keyframe that pose is relative to.
     """
     pose = pose3(r.base_p_body_m, r.base_q_body_xyzw)
+    if kf_T_body is not None:
+        pose = pose.compose(kf_T_body.inverse())
     R = pose.rotation().matrix()
     cov = np.zeros((6, 6))
     cov[:3, :3] = np.diag(np.square(r.sigma_rotation_rad))

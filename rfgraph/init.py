@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rfgraph.graph import Measurement
+from rfgraph.graph import Measurement, antenna_position
 from rfgraph.model import EmitterPrior
 from rfgraph.params import InitParams
 
@@ -50,16 +50,16 @@ class _Rows:
     sigma: np.ndarray
 
 
-def _rows(meas: Sequence[Measurement], position_of: Callable[[int], np.ndarray]) -> _Rows:
+def _rows(meas: Sequence[Measurement], position_of: Callable[..., np.ndarray]) -> _Rows:
     kinds, a, b, v, s = [], [], [], [], []
     for m in meas:
         if m.kind == "tdoa":
             kinds.append(0)
-            a.append(position_of(m.pose_keys[0]))
-            b.append(position_of(m.pose_keys[1]))
+            a.append(antenna_position(position_of, m, 0))
+            b.append(antenna_position(position_of, m, 1))
         elif m.kind == "range":
             kinds.append(1)
-            p = position_of(m.pose_keys[0])
+            p = antenna_position(position_of, m, 0)
             a.append(p)
             b.append(p)
         else:
@@ -144,7 +144,9 @@ def place_emitter(
 
     Args:
         measurements: the emitter's TDOA and range measurements (others are ignored).
-        position_of: base-frame position (3,) of a pose key at the current estimate.
+        position_of: base-frame position (3,) of a pose key at the current estimate;
+            ``position_of(key, lever)`` that of a lever arm on it (measurements with
+            ``levers``, see :func:`rfgraph.graph.antenna_position`).
         priors: the emitter's EmitterPriors (null axes carry nothing).
         params: thresholds and the search grid.
         force: take the best hypothesis even when ambiguous, and accept fewer measurements

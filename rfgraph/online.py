@@ -39,6 +39,7 @@ from rfgraph.graph import (
     Assembled,
     GraphAssembler,
     Measurement,
+    antenna_position,
     pose3,
     pose_at,
     xyzw,
@@ -102,7 +103,12 @@ class OnlineEstimator:
         # variables last, so an offset would be eliminated after its poses, and Cholesky then
         # loses it to cancellation on very precise flights (measured: an indeterminate system
         # on a 3 mm TDOA flight); the batch's COLAMD eliminates offsets first.
-        self.asm = GraphAssembler(self.params, pseudorange_tdoa=False, weak_anchor=True)
+        self.asm = GraphAssembler(
+            self.params,
+            pseudorange_tdoa=False,
+            weak_anchor=True,
+            keyframe_s=self.online.keyframe_s,
+        )
         # Built at the first update, when the factorisation can be chosen (see _build).
         self.smoother: gtsam.IncrementalFixedLagSmoother | None = None
         self.factorization = ""
@@ -398,8 +404,8 @@ class OnlineEstimator:
             meas = self._emitter_meas.get(e, [])
             priors = self.asm.emitter_priors.get(e, [])
 
-            def position_of(k: int) -> np.ndarray:
-                return np.asarray(self._pose_estimate(k).translation())
+            def position_of(k: int, lever=None) -> np.ndarray:
+                return _antenna(self._pose_estimate(k), lever)
 
             # force: take the best of mirror hypotheses too; the costs decide below
             pl = place_emitter(meas, position_of, priors, self.params.init, force=True)
@@ -430,12 +436,12 @@ class OnlineEstimator:
         if e is None:
             e = self._emitter_position(m.emitter)
         if position_of is None:
-            position_of = lambda k: np.asarray(self._pose_estimate(k).translation())  # noqa: E731
-        da = e - position_of(m.pose_keys[0])
+            position_of = lambda k, lever=None: _antenna(self._pose_estimate(k), lever)  # noqa: E731
+        da = e - antenna_position(position_of, m, 0)
         g = da / max(np.linalg.norm(da), 1e-9)
         pred = np.linalg.norm(da)
         if m.kind == "tdoa":
-            db = e - position_of(m.pose_keys[1])
+            db = e - antenna_position(position_of, m, 1)
             nb = max(np.linalg.norm(db), 1e-9)
             pred -= nb
             g = g - db / nb
@@ -471,15 +477,16 @@ class OnlineEstimator:
             for k in self._last_key.values()
         }
 
-    def _placement_position(self, key: int) -> np.ndarray:
-        """A pose's position for placement, cached: per-key iSAM2 reads cost ~0.1 ms each
-        and placement needs hundreds; the cache is cleared whenever an emitter is placed."""
-        p = self._positions_for_placement.get(key)
-        if p is None:
-            p = self._positions_for_placement[key] = np.asarray(
-                self._pose_estimate(key).translation()
-            )
-        return p
+    def _placement_position(self, key: int, lever=None) -> np.ndarray:
+        """A pose's position (or that of a lever arm on it) for placement, cached: per-key
+        iSAM2 reads cost ~0.1 ms each and placement needs hundreds; the cache is cleared
+        whenever an emitter is placed."""
+        T = self._positions_for_placement.get(key)
+        if T is None:
+            T = self._positions_for_placement[key] = self._pose_estimate(key).matrix()
+        if lever is None:
+            return T[:3, 3].copy()
+        return T[:3, 3] + T[:3, :3] @ np.asarray(lever)
 
     def _confirmed(self, emitter: str, position: np.ndarray, sigma: float) -> bool:
         """Online placements are taken at the first moment the data allow, which is the
@@ -629,9 +636,19 @@ class OnlineEstimator:
 
     def trajectory(self, drone: str) -> tuple[np.ndarray, list[gtsam.Pose3]]:
         """The smoothed trajectory so far: stamps (s) and base-frame poses, one per Odometry
-        message processed."""
+        message processed (between keyframes, the keyframe's estimate composed with the
+        odometry since it)."""
         stamps, keys = self.asm.odometry_keys(drone)
-        return np.asarray(stamps), [self._out(self._pose_estimate(k)) for k in keys]
+        offsets = self.asm.odometry_offsets(drone)
+        if offsets is None:
+            return np.asarray(stamps), [self._out(self._pose_estimate(k)) for k in keys]
+        poses, cache = [], {}
+        for k, off in zip(keys, offsets, strict=True):
+            p = cache.get(k)
+            if p is None:
+                p = cache[k] = self._out(self._pose_estimate(k))
+            poses.append(p.compose(off))
+        return np.asarray(stamps), poses
 
     def result(self) -> Result:
         """Everything so far as a :class:`Result` (same shape as the batch smoother's)."""
@@ -686,6 +703,13 @@ STALL_SIGMA = 1.0
 
 RETIRED_SIGMA_M = 1e4
 """Prior that keeps a retired emitter variable determinate once its factors are removed."""
+
+
+def _antenna(pose: gtsam.Pose3, lever=None) -> np.ndarray:
+    """Base-frame position of a pose, or of a lever arm (body frame, m) on it."""
+    if lever is None:
+        return np.asarray(pose.translation())
+    return np.asarray(pose.transformFrom(np.asarray(lever, dtype=float)))
 
 
 def _thresholds(p: OnlineParams) -> gtsam.ISAM2ThresholdMap:

@@ -169,6 +169,10 @@ class OnlineParams:
     OnlineEstimator._effective_lag."""
     marginalise_every_s: float = 10.0
     """Poses leave the window in chunks of this many seconds of flight (s)."""
+    keyframe_s: float = 1.0
+    """Sparse keyframes at least this far apart (s): measurements between them are put on the
+    nearest one through the odometry (see :mod:`rfgraph.graph`); 0 makes every Odometry
+    message a keyframe."""
     relinearize_skip: int = 10
     factorization: str = "AUTO"
     """iSAM2 factorisation: "CHOLESKY", "QR", or "AUTO" (Cholesky, unless a drone has no
@@ -198,6 +202,10 @@ class OnlineParams:
     def __post_init__(self) -> None:
         if not 0.0 < self.lag_s:
             raise ConfigError(f"online lag_s must be positive, got {self.lag_s}")
+        if not 0.0 <= self.keyframe_s < self.lag_s:
+            raise ConfigError(
+                f"online keyframe_s must be in [0, lag_s = {self.lag_s}), got {self.keyframe_s}"
+            )
         if not 0.0 <= self.marginalise_every_s < self.lag_s:
             raise ConfigError(
                 f"online marginalise_every_s must be in [0, lag_s = {self.lag_s}), "
