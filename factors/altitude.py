@@ -10,8 +10,10 @@ than a Python callback (``benchmarks/factors.py``). Caveat for the integrator: t
 ``dim() == 3`` although it carries one scalar measurement; count degrees of freedom (chi-square
 tests, NEES) from the measurement, not from ``factor.dim()``.
 
-With a lever arm (the z of ``t + R @ l`` depends on the attitude) or ``native=False`` it is a
-Python ``CustomFactor`` on :func:`altitude_residual_and_jacobian`.
+With a lever arm (the z of ``t + R @ l`` depends on the attitude) it is GTSAM's C++
+``GPSFactorArm`` (a position measurement of ``t + R @ l``) with the same ``(inf, inf, sigma_m)``
+sigmas: its z row is exactly the Python model's (checked in the tests). ``native=False`` gives
+a Python ``CustomFactor`` on :func:`altitude_residual_and_jacobian` either way.
 """
 
 from __future__ import annotations
@@ -70,7 +72,7 @@ def altitude_factor(
         robust: Optional kernel, see :func:`rfgraph.factors.noise.noise_model`.
         robust_k: Kernel threshold in sigmas (default per kernel).
         body_t_antenna: (3,) lever arm, metres, body frame, or ``None``.
-        native: Use the exact C++ factor when there is no lever arm (default).
+        native: Use the exact C++ factor (default; see the module docstring).
 
     Raises:
         RecordError: Non-finite altitude or bad sigma.
@@ -81,11 +83,14 @@ def altitude_factor(
     sigma = finite("sigma_m", sigma_m, where)
     model = noise_model(sigma, robust, robust_k)  # validates sigma and kernel
     (arm,) = lever_arms(body_t_antenna, 1, where)
-    if native and arm is None:
+    if native:
         base = gtsam.noiseModel.Diagonal.Sigmas(np.array([np.inf, np.inf, sigma]))
         if robust is not None:
             base = gtsam.noiseModel.Robust.Create(robust_estimator(robust, robust_k), base)
-        return gtsam.PoseTranslationPrior3D(key_pose, np.array([0.0, 0.0, measured]), base)
+        target = np.array([0.0, 0.0, measured])
+        if arm is None:
+            return gtsam.PoseTranslationPrior3D(key_pose, target, base)
+        return gtsam.GPSFactorArm(key_pose, target, np.array(arm), base)
 
     def error(_this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> np.ndarray:
         z, j_pose = _altitude(values.atPose3(key_pose).matrix().tolist(), arm)

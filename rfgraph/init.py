@@ -250,12 +250,13 @@ placement attempt is one of the slowest parts of an update)."""
 
 
 def _descend(rows: _Rows, pri: tuple, e: np.ndarray, iterations: int):
-    cost = np.full(len(e), np.inf)
     lam = np.full(len(e), 1e-3)
+    r, J = _residuals(rows, e)
+    cost = _robust_cost(r, pri, e)
     still = 0
     for _ in range(iterations):
         before = cost
-        e, cost, lam = _lm_step(rows, pri, e, cost, lam)
+        e, r, J, cost, lam = _lm_step(rows, pri, e, r, J, cost, lam)
         if np.all(np.isfinite(before)) and np.all(before - cost <= DESCENT_RTOL * (1.0 + cost)):
             still += 1
             if still == 2:
@@ -265,8 +266,8 @@ def _descend(rows: _Rows, pri: tuple, e: np.ndarray, iterations: int):
     return e, cost
 
 
-def _cost(rows: _Rows, pri: tuple, e: np.ndarray) -> np.ndarray:
-    r = _whitened(rows, e)
+def _robust_cost(r: np.ndarray, pri: tuple, e: np.ndarray) -> np.ndarray:
+    """The Cauchy cost of whitened residuals r (k, m) at positions e (k, 3), with priors."""
     c = np.sum(CAUCHY_C**2 * np.log1p((r / CAUCHY_C) ** 2), axis=1)
     axes, mean, sig = pri
     if axes.size:
@@ -274,11 +275,22 @@ def _cost(rows: _Rows, pri: tuple, e: np.ndarray) -> np.ndarray:
     return c
 
 
-def _lm_step(rows: _Rows, pri: tuple, e: np.ndarray, cost: np.ndarray, lam: np.ndarray):
-    """One IRLS Levenberg-Marquardt step of every start at once."""
-    if not np.all(np.isfinite(cost)):
-        cost = _cost(rows, pri, e)
-    r, J = _residuals(rows, e)
+def _cost(rows: _Rows, pri: tuple, e: np.ndarray) -> np.ndarray:
+    return _robust_cost(_whitened(rows, e), pri, e)
+
+
+def _lm_step(
+    rows: _Rows,
+    pri: tuple,
+    e: np.ndarray,
+    r: np.ndarray,
+    J: np.ndarray,
+    cost: np.ndarray,
+    lam: np.ndarray,
+):
+    """One IRLS Levenberg-Marquardt step of every start at once, from the residuals r and
+    Jacobians J at e; returns them at the new positions (a candidate's are computed once,
+    for its cost, and kept if it is taken: one evaluation per step)."""
     w = 1.0 / (1.0 + (r / CAUCHY_C) ** 2)  # Cauchy IRLS weights
     wJ = J * w[..., None]
     H = np.matmul(wJ.transpose(0, 2, 1), J)
@@ -291,12 +303,15 @@ def _lm_step(rows: _Rows, pri: tuple, e: np.ndarray, cost: np.ndarray, lam: np.n
     Hd = H + (lam[:, None] * (diag + 1e-9))[:, :, None] * np.eye(3)[None]
     step = -np.linalg.solve(Hd, g[..., None])[..., 0]
     cand = e + step
-    new_cost = _cost(rows, pri, cand)
+    r_c, J_c = _residuals(rows, cand)
+    new_cost = _robust_cost(r_c, pri, cand)
     ok = new_cost < cost
     e = np.where(ok[:, None], cand, e)
+    r = np.where(ok[:, None], r_c, r)
+    J = np.where(ok[:, None, None], J_c, J)
     cost = np.where(ok, new_cost, cost)
     lam = np.where(ok, lam * 0.3, lam * 10.0)
-    return e, cost, np.clip(lam, 1e-9, 1e9)
+    return e, r, J, cost, np.clip(lam, 1e-9, 1e9)
 
 
 def _information(rows: _Rows, pri: tuple, e: np.ndarray) -> np.ndarray:

@@ -140,6 +140,9 @@ class OnlineEstimator:
         self._late_priors: list[PosePrior] = []  # base-frame priors after the gauge was set
         self._base_T_internal: gtsam.Pose3 | None = None  # their alignment (see _alignment)
         self._lag = self.online.lag_s
+        self._isam_updates = 0  # iSAM2 update calls so far (see _relinearises_next)
+        self._to_insert: list[tuple[str, Placement]] = []  # confirmed, for the next update
+        self._placed_last_update = False
         self.rejected: list[RejectedMeasurement] = []
         self.counters = _Counters()
 
@@ -177,9 +180,19 @@ class OnlineEstimator:
             self._take(self.asm.add(rec))
         if flush:
             self.asm.finish()
-        self._place_emitters(force=flush)
+        # The costly updates are iSAM2's batch steps, which relinearise every factor in the
+        # window: a relinearisation, the insertion of a placed emitter (its factors span
+        # the window), and the update after one. Optional work, placement attempts and
+        # re-checks (~10 ms each), waits for an update that is none of these; a confirmed
+        # placement is inserted at the next update, apart from the attempt that found it.
+        heavy = self._relinearises_next() or self._placed_last_update or bool(self._to_insert)
+        self._placed_last_update = bool(self._to_insert)
+        for emitter, pl in self._to_insert:
+            self._insert_placement(emitter, pl)
+        self._to_insert = []
+        attempted = (flush or not heavy) and self._place_emitters(force=flush)
         remove = self._misplaced_factor_indices()
-        if not flush:
+        if not (flush or heavy or attempted):  # one optional piece of work per update
             remove += self._recheck_placements()
         if self._pending_graph.size() or self._pending_values.size() or remove:
             if self.smoother is None:
@@ -194,6 +207,7 @@ class OnlineEstimator:
                 self.asm.emitter_key_of(e) in self._new_stamps for e in self._placed_at
             )
             try:
+                self._isam_updates += 1
                 self.smoother.update(self._pending_graph, self._pending_values, stamps, remove)
             except RuntimeError as exc:  # iSAM2 cannot go on from a failed update
                 hint = ' or online.factorization = "QR"' if self.factorization != "QR" else ""
@@ -208,6 +222,9 @@ class OnlineEstimator:
                     self._factor_indices.setdefault(owner[0], []).append((int(index), owner[1]))
             if placed_now:  # a new emitter moves a lot: iterate to convergence now
                 for _ in range(self.online.iterations_after_placement):
+                    if self._relinearises_next():  # that one is the next update's
+                        break
+                    self._isam_updates += 1
                     self.smoother.update()
             self._pending_owner = []
             self._new_stamps = {}
@@ -219,6 +236,13 @@ class OnlineEstimator:
         est = self._estimate()
         self.counters.latencies_ms.append(1e3 * (time.perf_counter() - t0))
         return est
+
+    def _relinearises_next(self) -> bool:
+        """Whether the next iSAM2 update relinearises (GTSAM's ISAM2 does on every update
+        whose count is a multiple of ``relinearize_skip``); never with a skip of 1, where
+        every update does and nothing could wait for another."""
+        skip = self.online.relinearize_skip
+        return skip > 1 and (self._isam_updates + 1) % skip == 0
 
     def _build(self) -> None:
         """Create the iSAM2 smoother. "AUTO" factorisation is Cholesky (measured ~20 % faster
@@ -499,7 +523,8 @@ class OnlineEstimator:
         p0, s0 = previous
         return bool(np.linalg.norm(position - p0) <= self.online.confirm_sigmas * max(sigma, s0))
 
-    def _place_emitters(self, *, force: bool) -> None:
+    def _place_emitters(self, *, force: bool) -> bool:
+        """Placement attempts for the emitters that are due; True if any was made."""
         ip = self.params.init
         due = [
             e
@@ -513,6 +538,8 @@ class OnlineEstimator:
         due.sort(key=lambda e: self._tried.get(e, -math.inf))
         if not force:
             due = due[: self.online.max_placements_per_update]
+        if not due:
+            return False
         for emitter in due:
             self._tried[emitter] = self._processed
             held = self.asm.held_measurements(emitter)
@@ -529,7 +556,12 @@ class OnlineEstimator:
             if not force and not self._confirmed(emitter, pl.position_m, pl.sigma_m):
                 self._reasons[emitter] = "placed once, waiting for a second attempt to agree"
                 continue
-            self._insert_placement(emitter, pl)
+            if force:
+                self._insert_placement(emitter, pl)
+            else:  # at the next update (see update)
+                self._reasons[emitter] = "placed, entering the graph at the next update"
+                self._to_insert.append((emitter, pl))
+        return True
 
     def _insert_placement(self, emitter: str, pl: Placement, position_of=None) -> None:
         """Put a placed emitter into the graph with its held measurements, gated against

@@ -151,10 +151,12 @@ class OnlineParams:
     emitter is placed."""
     pose_relinearize_threshold: tuple[float, float] = (0.05, 1.0)
     """A pose is relinearised when its update exceeds (rotation rad, translation m)."""
-    emitter_relinearize_threshold_m: float = 1.0
+    emitter_relinearize_threshold_m: float = 3.0
     """An emitter is relinearised when it moved more than this (m). Every TDOA of an emitter
-    touches it, so relinearising it costs O(flight); 1 m at hundreds of metres changes the
-    linearisation by far less than the noise."""
+    touches it, so relinearising it relinearises the whole window (an iSAM2 batch step, the
+    costliest update there is); 3 m at hundreds of metres changes the linearisation by far
+    less than the noise. Measured against 1 m (online Monte Carlo, 114 runs): emitter RMSE
+    9.15 / 9.09 m, mean NEES at sigma <= 10 ns 3.37 / 3.36; 10-minute flight p99 ~20 / ~24 ms."""
     lag_s: float = 15.0
     """Fixed lag of the smoother (s): poses older than this are marginalised, which keeps
     the cost of an update flat however long the flight; emitters are never marginalised.

@@ -187,6 +187,8 @@ def test_cpp_and_python_factors_agree(arm):
     assert isinstance(range_factor(X(0), L(0), 1.0, 1.0), gtsam.RangeFactor3D)
     assert isinstance(peer_range_factor(X(0), X(1), 1.0, 1.0), gtsam.RangeFactorPose3)
     assert isinstance(altitude_factor(X(0), 1.0, 1.0), gtsam.PoseTranslationPrior3D)
+    lever = altitude_factor(X(0), 1.0, 1.0, body_t_antenna=[0.5, -1.0, 2.0])
+    assert isinstance(lever, gtsam.GPSFactorArm)
 
 
 def test_native_altitude_gives_no_information_on_x_and_y():
@@ -195,6 +197,14 @@ def test_native_altitude_gives_no_information_on_x_and_y():
     a, b = f.linearize(v).jacobian()
     assert np.all(a[:2] == 0.0) and np.all(b[:2] == 0.0)
     assert f.error(v) == pytest.approx(0.5 * (2.0 / 0.1) ** 2)
+    # with a lever arm (GPSFactorArm) too; its z row is the Python model's
+    arm = [3.0, -2.0, 1.5]
+    f = altitude_factor(X(0), 5.0, 0.1, body_t_antenna=arm)
+    a, b = f.linearize(v).jacobian()
+    assert np.all(a[:2] == 0.0) and np.all(b[:2] == 0.0)
+    py = altitude_factor(X(0), 5.0, 0.1, body_t_antenna=arm, native=False)
+    np.testing.assert_allclose(a[2], py.linearize(v).jacobian()[0][0], rtol=1e-12)
+    assert f.error(v) == pytest.approx(py.error(v), rel=1e-12)
 
 
 # --- degenerate geometry ---------------------------------------------------------------------
