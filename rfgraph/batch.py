@@ -30,6 +30,7 @@ from rfgraph.graph import (
     Assembled,
     GraphAssembler,
     Measurement,
+    antenna_position,
     drone_index_of,
     is_emitter_key,
     is_offset_key,
@@ -111,8 +112,11 @@ class _State:
                 g.add(gtsam.PriorFactorDouble(b, self.values.atDouble(b), _OFFSET_NOISE))
         return g
 
-    def position_of(self, key: int) -> np.ndarray:
-        return np.asarray(self.values.atPose3(key).translation())
+    def position_of(self, key: int, lever=None) -> np.ndarray:
+        """A pose's position, or that of a lever arm (body frame, m) on it."""
+        if lever is None:
+            return np.asarray(self.values.atPose3(key).translation())
+        return np.asarray(self.values.atPose3(key).transformFrom(np.asarray(lever, dtype=float)))
 
 
 def _records(log) -> list[Record]:
@@ -147,7 +151,7 @@ def smooth(
     odometry_stamps = [r.stamp for r in records if isinstance(r, Odometry)]
     if not odometry_stamps:
         raise EstimationError("the log has no rfgraph.Odometry messages: nothing to smooth")
-    asm = GraphAssembler(p)
+    asm = GraphAssembler(p, keyframe_s=p.attach.keyframe_s)
     asm.expect_priors(
         [r for r in records if isinstance(r, PosePrior)],
         [r for r in records if isinstance(r, Odometry)],
@@ -277,7 +281,9 @@ def _whitened_residuals(st: _State) -> tuple[list[int], np.ndarray]:
     idx, res = [], []
     pos: dict[int, np.ndarray] = {}
 
-    def at(key: int) -> np.ndarray:
+    def at(key: int, lever=None) -> np.ndarray:
+        if lever is not None:  # a lever arm on a keyframe (sparse keyframes)
+            return st.position_of(key, lever)
         v = pos.get(key)
         if v is None:
             if is_emitter_key(key):
@@ -290,14 +296,15 @@ def _whitened_residuals(st: _State) -> tuple[list[int], np.ndarray]:
     for i, (_, m) in enumerate(st.factors):
         if m.kind not in GATED_KINDS:
             continue
+        a = antenna_position(at, m, 0)
         if m.kind == "tdoa":
             e = at(st.asm.emitter_key_of(m.emitter))
-            pred = np.linalg.norm(e - at(m.pose_keys[0])) - np.linalg.norm(e - at(m.pose_keys[1]))
+            pred = np.linalg.norm(e - a) - np.linalg.norm(e - antenna_position(at, m, 1))
         elif m.kind == "range":
             e = at(st.asm.emitter_key_of(m.emitter))
-            pred = np.linalg.norm(e - at(m.pose_keys[0]))
+            pred = np.linalg.norm(e - a)
         else:
-            pred = np.linalg.norm(at(m.pose_keys[0]) - at(m.pose_keys[1]))
+            pred = np.linalg.norm(a - antenna_position(at, m, 1))
         idx.append(i)
         res.append(abs(pred - m.value) / m.sigma_m)
     return idx, np.asarray(res)
@@ -442,15 +449,24 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
                 np.zeros((0, 4)),
             )
             continue
-        poses = [st.values.atPose3(k) for k in tr.odometry_keys]
+        # Between keyframes, a message's pose is its keyframe's composed with the odometry
+        # since it (GraphAssembler.odometry_offsets); so is its position covariance.
+        offsets = st.asm.odometry_offsets(name) or [None] * len(tr.odometry_keys)
+        offset_var = st.asm.odometry_offset_variances(name) or [None] * len(tr.odometry_keys)
+        poses = [
+            st.values.atPose3(k) if off is None else st.values.atPose3(k).compose(off)
+            for k, off in zip(tr.odometry_keys, offsets, strict=True)
+        ]
         xyz = np.array([q.translation() for q in poses])
         quat = np.array([xyzw(q.rotation()) for q in poses])
         sig = None
         if marginals is not None and p.covariances:
-            rows = [
-                _position_sigma(st, marginals, k, q)
-                for k, q in zip(tr.odometry_keys, poses, strict=True)
-            ]
+            covs: dict[int, np.ndarray | None] = {}
+            rows = []
+            for k, off, var in zip(tr.odometry_keys, offsets, offset_var, strict=True):
+                if k not in covs:
+                    covs[k] = _covariance(st, marginals, k)
+                rows.append(_position_sigma(covs[k], st.values.atPose3(k), off, var))
             if all(r is not None for r in rows):
                 sig = np.array(rows)
         drones[name] = DroneTrajectory(name, "ok", np.asarray(tr.odometry_stamps), xyz, quat, sig)
@@ -493,12 +509,27 @@ def _covariance(st: _State, marginals: gtsam.Marginals, key: int) -> np.ndarray 
 
 
 def _position_sigma(
-    st: _State, marginals: gtsam.Marginals, key: int, pose: gtsam.Pose3
+    full: np.ndarray | None,
+    pose: gtsam.Pose3,
+    offset: gtsam.Pose3 | None = None,
+    offset_var: np.ndarray | None = None,
 ) -> np.ndarray | None:
-    """Base-axes position sigmas of a pose (GTSAM's covariance is in the body frame)."""
-    full = _covariance(st, marginals, key)
+    """Base-axes position sigmas of a keyframe ``pose`` with 6x6 marginal ``full`` (GTSAM's,
+    body frame, [rotation, translation]), or of the point ``offset`` from it (sparse
+    keyframes: p = t + R l moves by R (v - [l]x w)), with the odometry's variances over the
+    offset (``offset_var``, [rotation x3, position x3], body frame) added."""
     if full is None:
         return None
-    cov = full[3:, 3:]
     R = pose.rotation().matrix()
-    return np.sqrt(np.clip(np.diag(R @ cov @ R.T), 0.0, None))
+    if offset is None:
+        J = np.hstack([np.zeros((3, 3)), R])
+        cov = J @ full @ J.T
+    else:
+        lx, ly, lz = np.asarray(offset.translation())
+        skew = np.array([[0.0, -lz, ly], [lz, 0.0, -lx], [-ly, lx, 0.0]])
+        J = R @ np.hstack([-skew, np.eye(3)])
+        cov = J @ full @ J.T
+        if offset_var is not None:
+            rot = R @ skew
+            cov = cov + R @ np.diag(offset_var[3:]) @ R.T + rot @ np.diag(offset_var[:3]) @ rot.T
+    return np.sqrt(np.clip(np.diag(cov), 0.0, None))

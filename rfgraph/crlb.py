@@ -35,7 +35,7 @@ def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[st
             s, ps = drone_truth.setdefault(t.drone, ([], []))
             s.append(t.stamp)
             ps.append(pose3(t.base_p_m, t.base_q_xyzw))
-    asm = GraphAssembler(p)
+    asm = GraphAssembler(p)  # every Odometry message a keyframe: the bound of the full problem
     asm.expect_priors(
         [r for r in records if isinstance(r, PosePrior)],
         [r for r in records if isinstance(r, Odometry)],

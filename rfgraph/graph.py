@@ -186,6 +186,8 @@ class _Track:
     sample_var: list[np.ndarray] = field(default_factory=list)
     key_sample: dict[int, int] = field(default_factory=dict)
     odometry_offsets: list[gtsam.Pose3] = field(default_factory=list)
+    odometry_offset_var: list[np.ndarray] = field(default_factory=list)
+    """Per message, the variances ([rotation x3, position x3]) of its offset's odometry."""
 
     @property
     def started(self) -> bool:
@@ -306,6 +308,11 @@ class GraphAssembler:
         (``odometry_keys``), else None (every message is its keyframe)."""
         return self.tracks[drone].odometry_offsets if self.keyframe_s > 0 else None
 
+    def odometry_offset_variances(self, drone: str) -> list[np.ndarray] | None:
+        """With sparse keyframes, the variances ([rotation x3, position x3], body frame) of
+        each message's offset from its keyframe: the odometry's between the two."""
+        return self.tracks[drone].odometry_offset_var if self.keyframe_s > 0 else None
+
     def warn(self, reason: str) -> None:
         self.warnings[reason] += 1
 
@@ -420,6 +427,7 @@ class GraphAssembler:
                 self._sample(tr, msg.stamp, odom_pose, np.zeros(6))
                 tr.key_sample[key] = 0
                 tr.odometry_offsets.append(gtsam.Pose3())
+                tr.odometry_offset_var.append(np.zeros(6))
         elif msg.stamp < tr.last_odom_stamp - tol:
             self.warn(f"dropped rfgraph.Odometry: stamp goes back in time (drone {msg.drone})")
             return out
@@ -434,6 +442,7 @@ class GraphAssembler:
             tr.odometry_keys.append(tr.keys[-1])
             if self.keyframe_s > 0:
                 tr.odometry_offsets.append(tr.odometry_offsets[-1])
+                tr.odometry_offset_var.append(tr.odometry_offset_var[-1])
             return out
         elif self.keyframe_s > 0:
             key = self._advance_sparse(tr, msg, odom_pose, out)
@@ -480,6 +489,7 @@ class GraphAssembler:
         tol = self.params.attach.snap_tolerance_s
         if msg.stamp - tr.key_stamps[-1] < self.keyframe_s - tol:
             tr.odometry_offsets.append(increment)
+            tr.odometry_offset_var.append(var - tr.sample_var[i0])
             return prev_key
         sig = np.sqrt(var - tr.sample_var[i0])
         key = self._new_key(tr, msg.stamp)
@@ -499,6 +509,7 @@ class GraphAssembler:
         out.factors.append((between, meta))
         out.poses.append(NewPose(key, tr.drone, msg.stamp, prev_key, increment))
         tr.odometry_offsets.append(gtsam.Pose3())
+        tr.odometry_offset_var.append(np.zeros(6))
         return key
 
     def _anchor(self, tr: _Track, stamp: float) -> tuple[int, gtsam.Pose3, np.ndarray]:

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from rfgraph.errors import EstimationError, first_line
+from rfgraph.errors import ConfigError, EstimationError, first_line
 from rfgraph.graph import (
     WEAK_ANCHOR_SIGMAS,
     Assembled,
@@ -107,8 +107,13 @@ class OnlineEstimator:
             self.params,
             pseudorange_tdoa=False,
             weak_anchor=True,
-            keyframe_s=self.online.keyframe_s,
+            keyframe_s=self.params.attach.keyframe_s,
         )
+        if not self.params.attach.keyframe_s < self.online.lag_s:
+            raise ConfigError(
+                f"attach keyframe_s ({self.params.attach.keyframe_s:g} s) must be below the "
+                f"online lag_s ({self.online.lag_s:g} s)"
+            )
         # Built at the first update, when the factorisation can be chosen (see _build).
         self.smoother: gtsam.IncrementalFixedLagSmoother | None = None
         self.factorization = ""

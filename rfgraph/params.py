@@ -64,8 +64,14 @@ class AttachParams:
     """Floor of a TDOA (as c x sigma), range or altitude sigma (m), with a counted warning.
     0.1 mm (0.3 ps of TDOA) is far below any radio; an absurdly small sigma in a log (1e-20 s)
     would outweigh the whole flight and make the solve numerically indeterminate."""
+    keyframe_s: float = 1.0
+    """Sparse keyframes at least this far apart (s): a pose variable per drone only every
+    keyframe_s of odometry, a measurement between two put on the nearest through the
+    odometry (see :mod:`rfgraph.graph`); 0 makes every Odometry message a keyframe."""
 
     def __post_init__(self) -> None:
+        if not (self.keyframe_s >= 0.0 and math.isfinite(self.keyframe_s)):
+            raise ConfigError(f"attach keyframe_s must be >= 0 s, got {self.keyframe_s}")
         if not self.min_measurement_sigma_m > 0.0:
             raise ConfigError(
                 f"attach min_measurement_sigma_m must be positive, got "
@@ -171,10 +177,6 @@ class OnlineParams:
     OnlineEstimator._effective_lag."""
     marginalise_every_s: float = 10.0
     """Poses leave the window in chunks of this many seconds of flight (s)."""
-    keyframe_s: float = 1.0
-    """Sparse keyframes at least this far apart (s): measurements between them are put on the
-    nearest one through the odometry (see :mod:`rfgraph.graph`); 0 makes every Odometry
-    message a keyframe."""
     relinearize_skip: int = 10
     factorization: str = "AUTO"
     """iSAM2 factorisation: "CHOLESKY", "QR", or "AUTO" (Cholesky, unless a drone has no
@@ -204,10 +206,6 @@ class OnlineParams:
     def __post_init__(self) -> None:
         if not 0.0 < self.lag_s:
             raise ConfigError(f"online lag_s must be positive, got {self.lag_s}")
-        if not 0.0 <= self.keyframe_s < self.lag_s:
-            raise ConfigError(
-                f"online keyframe_s must be in [0, lag_s = {self.lag_s}), got {self.keyframe_s}"
-            )
         if not 0.0 <= self.marginalise_every_s < self.lag_s:
             raise ConfigError(
                 f"online marginalise_every_s must be in [0, lag_s = {self.lag_s}), "

@@ -90,16 +90,23 @@ def test_trilaterate_in_3d_and_on_a_plane() -> None:
 
 def test_handwritten_script_reaches_rfgraphs_optimum(tmp_path: Path) -> None:
     from rfgraph.batch import smooth
+    from rfgraph.params import AttachParams, SmootherParams
 
     log, flight = speed.write_log("ro", tmp_path, "range_only_planar", seed=2, duration=60.0)
     out = handwritten_gtsam.solve(log)
     assert out["final_error"] < out["initial_error"]
+    # The same model (a pose per Odometry message): the same optimum. rfgraph's default,
+    # sparse keyframes, is a slightly different model: within a fraction of a sigma.
+    full_rate = SmootherParams(attach=AttachParams(keyframe_s=0.0))
+    same = smooth(list(flight.records), full_rate)
     ours = smooth(list(flight.records))
     for e, truth in flight.base_p_emitter_m.items():
         hand = np.asarray(out["emitters"][e])
         assert np.linalg.norm(hand - truth) < 2.0, e
-        assert ours.emitters[e].status == "ok"
-        np.testing.assert_allclose(hand, ours.emitters[e].base_p_emitter_m, atol=0.01)
+        assert same.emitters[e].status == ours.emitters[e].status == "ok"
+        np.testing.assert_allclose(hand, same.emitters[e].base_p_emitter_m, atol=0.01)
+        sigma = np.sqrt(np.max(np.linalg.eigvalsh(ours.emitters[e].covariance_m2)))
+        assert np.linalg.norm(hand - ours.emitters[e].base_p_emitter_m) < 0.5 * sigma, e
     handwritten_gtsam.write(out, tmp_path / "hw")
     assert (tmp_path / "hw" / "emitters.json").exists()
 

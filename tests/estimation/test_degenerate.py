@@ -149,7 +149,7 @@ def test_a_covariance_gtsam_cannot_compute_is_missing_not_fatal():
 def test_emitters_of_dropped_drones_are_unobservable_not_an_exception():
     """With the odometry cap lifted, a z-unknown log leaves every drone unobservable; the
     emitters only those drones measured are then unobservable too (was an IndexError)."""
-    from rfgraph.params import OdometryParams, SmootherParams
+    from rfgraph.params import AttachParams, OdometryParams, SmootherParams
 
     records = [
         dataclasses.replace(r, sigma_position_m=(0.02, 0.02, 1e6), sigma_rotation_rad=(0.01,) * 3)
@@ -158,7 +158,10 @@ def test_emitters_of_dropped_drones_are_unobservable_not_an_exception():
         for r in flight("default", **SHORT).records
     ]
     no_cap = OdometryParams(max_sigma_position_m=1e12, max_sigma_rotation_rad=1e12)
-    result = run("batch", records, SmootherParams(odometry=no_cap))
+    # A keyframe per Odometry message: with sparse keyframes the barometer pins every
+    # keyframe's z (the drones are then observable, their sigmas huge between keyframes).
+    full_rate = AttachParams(keyframe_s=0.0)
+    result = run("batch", records, SmootherParams(odometry=no_cap, attach=full_rate))
     assert {d.status for d in result.drones.values()} == {"unobservable"}
     for e in result.emitters.values():
         assert e.status == "unobservable" and e.base_p_emitter_m is None

@@ -12,7 +12,7 @@ import pytest
 from rfgraph.errors import ConfigError
 from rfgraph.graph import GraphAssembler, antenna_position
 from rfgraph.model import Altitude, Odometry, PosePrior, Range, Tdoa
-from rfgraph.params import OdometryParams, OnlineParams, SmootherParams
+from rfgraph.params import OdometryParams, SmootherParams
 
 C = 299_792_458.0
 EMITTER = np.array([300.0, -200.0, 40.0])
@@ -164,8 +164,28 @@ def test_a_late_measurement_still_attaches_between_keyframes():
     assert not [w for w in asm.warnings if w.startswith("dropped")]
 
 
-def test_online_keyframe_s_is_validated():
+def test_keyframe_s_is_validated():
+    from rfgraph.online import OnlineEstimator
+    from rfgraph.params import AttachParams
+
     with pytest.raises(ConfigError, match="keyframe_s"):
-        OnlineParams(keyframe_s=-1.0)
+        AttachParams(keyframe_s=-1.0)
     with pytest.raises(ConfigError, match="keyframe_s"):
-        OnlineParams(keyframe_s=20.0, lag_s=15.0)
+        OnlineEstimator(SmootherParams(attach=AttachParams(keyframe_s=20.0)))
+
+
+def test_a_trajectory_between_keyframes_carries_the_odometry_uncertainty():
+    """Batch: a message's position sigma between keyframes is its keyframe's moved along the
+    lever, plus the odometry's over the offset; at a keyframe it is the keyframe's."""
+    from rfgraph.batch import _position_sigma
+
+    full = np.diag([1e-4, 2e-4, 3e-4, 0.04, 0.09, 0.16])  # rad^2 x3, m^2 x3 (body frame)
+    pose = gtsam.Pose3(gtsam.Rot3.Yaw(0.7), np.array([1.0, 2.0, 3.0]))
+    at_key = _position_sigma(full, pose)
+    R = pose.rotation().matrix()
+    np.testing.assert_allclose(at_key**2, np.diag(R @ np.diag([0.04, 0.09, 0.16]) @ R.T))
+    offset = gtsam.Pose3(gtsam.Rot3(), np.array([5.0, 0.0, 0.0]))
+    var = np.array([1e-6] * 3 + [4e-4] * 3)
+    moved = _position_sigma(full, pose, offset, var)
+    assert np.all(moved > at_key)
+    np.testing.assert_allclose(_position_sigma(full, pose, gtsam.Pose3(), np.zeros(6)), at_key)
