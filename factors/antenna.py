@@ -138,7 +138,8 @@ def lever_arms(
         return [None] * n_receivers
     rows = list(body_t_antenna)
     if len(rows) == 3 and all(_is_number(x) for x in rows):
-        rows = [rows] * n_receivers
+        one = body_t_antenna if type(body_t_antenna) is tuple else rows
+        rows = [one] * n_receivers
     if len(rows) != n_receivers:
         raise ConfigError(
             f"{where}: body_t_antenna must be (3,) or ({n_receivers}, 3) metres, "
@@ -154,6 +155,11 @@ def _is_number(x: object) -> bool:
 def _lever_arm(row: object, where: str) -> tuple[float, float, float] | None:
     if row is None:
         return None
+    if type(row) is tuple and len(row) == 3 and all(type(x) is float for x in row):
+        # the assembler's levers (sparse keyframes): plain floats, no NumPy round trip
+        if not all(math.isfinite(x) for x in row):
+            raise ConfigError(f"{where}: a lever arm must be 3 finite numbers (m), got {row!r}")
+        return row if any(row) else None
     try:
         arm = np.array(row, dtype=float)
     except (TypeError, ValueError):

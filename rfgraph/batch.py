@@ -462,13 +462,19 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
         sig = None
         if marginals is not None and p.covariances:
             covs: dict[int, np.ndarray | None] = {}
-            rows = []
-            for k, off, var in zip(tr.odometry_keys, offsets, offset_var, strict=True):
+            for k in tr.odometry_keys:
                 if k not in covs:
                     covs[k] = _covariance(st, marginals, k)
-                rows.append(_position_sigma(covs[k], st.values.atPose3(k), off, var))
-            if all(r is not None for r in rows):
-                sig = np.array(rows)
+            if all(c is not None for c in covs.values()):
+                keys = tr.odometry_keys
+                sig = _position_sigmas(
+                    np.array([covs[k] for k in keys]).reshape(-1, 6, 6),
+                    np.array([st.values.atPose3(k).rotation().matrix() for k in keys]).reshape(
+                        -1, 3, 3
+                    ),
+                    np.array([np.zeros(3) if o is None else o.translation() for o in offsets]),
+                    np.array([np.zeros(6) if v is None else v for v in offset_var]),
+                )
         drones[name] = DroneTrajectory(name, "ok", np.asarray(tr.odometry_stamps), xyz, quat, sig)
     o = st.last_outcome
     solver = (
@@ -508,28 +514,29 @@ def _covariance(st: _State, marginals: gtsam.Marginals, key: int) -> np.ndarray 
         return None
 
 
-def _position_sigma(
-    full: np.ndarray | None,
-    pose: gtsam.Pose3,
-    offset: gtsam.Pose3 | None = None,
-    offset_var: np.ndarray | None = None,
-) -> np.ndarray | None:
-    """Base-axes position sigmas of a keyframe ``pose`` with 6x6 marginal ``full`` (GTSAM's,
-    body frame, [rotation, translation]), or of the point ``offset`` from it (sparse
-    keyframes: p = t + R l moves by R (v - [l]x w)), with the odometry's variances over the
-    offset (``offset_var``, [rotation x3, position x3], body frame) added."""
-    if full is None:
-        return None
-    R = pose.rotation().matrix()
-    if offset is None:
-        J = np.hstack([np.zeros((3, 3)), R])
-        cov = J @ full @ J.T
-    else:
-        lx, ly, lz = np.asarray(offset.translation())
-        skew = np.array([[0.0, -lz, ly], [lz, 0.0, -lx], [-ly, lx, 0.0]])
-        J = R @ np.hstack([-skew, np.eye(3)])
-        cov = J @ full @ J.T
-        if offset_var is not None:
-            rot = R @ skew
-            cov = cov + R @ np.diag(offset_var[3:]) @ R.T + rot @ np.diag(offset_var[:3]) @ rot.T
-    return np.sqrt(np.clip(np.diag(cov), 0.0, None))
+def _position_sigmas(
+    full: np.ndarray, R: np.ndarray, lever: np.ndarray, offset_var: np.ndarray
+) -> np.ndarray:
+    """Base-axes position sigmas (n, 3) of n points, each a lever arm ``lever[i]`` (body
+    frame, m; zero at the keyframe itself) on a keyframe with rotation ``R[i]`` and 6x6
+    marginal ``full[i]`` (GTSAM's: body frame, [rotation, translation]), plus the odometry's
+    variances over the offset ``offset_var[i]`` ([rotation x3, position x3], body frame).
+    The point p = t + R l moves by R (v - [l]x w) (sparse keyframes)."""
+    lever = lever.reshape(-1, 3)
+    offset_var = offset_var.reshape(-1, 6)
+    lx, ly, lz = lever[:, 0], lever[:, 1], lever[:, 2]
+    zero = np.zeros_like(lx)
+    skew = np.stack(
+        [
+            np.stack([zero, -lz, ly], -1),
+            np.stack([lz, zero, -lx], -1),
+            np.stack([-ly, lx, zero], -1),
+        ],
+        axis=1,
+    )
+    Rs = R @ skew
+    J = np.concatenate([-Rs, R], axis=2)  # (n, 3, 6)
+    cov = J @ full @ J.transpose(0, 2, 1)
+    cov += (R * offset_var[:, None, 3:]) @ R.transpose(0, 2, 1)
+    cov += (Rs * offset_var[:, None, :3]) @ Rs.transpose(0, 2, 1)
+    return np.sqrt(np.clip(np.einsum("nii->ni", cov), 0.0, None))

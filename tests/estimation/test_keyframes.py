@@ -176,16 +176,28 @@ def test_keyframe_s_is_validated():
 
 def test_a_trajectory_between_keyframes_carries_the_odometry_uncertainty():
     """Batch: a message's position sigma between keyframes is its keyframe's moved along the
-    lever, plus the odometry's over the offset; at a keyframe it is the keyframe's."""
-    from rfgraph.batch import _position_sigma
+    lever (checked against samples of GTSAM's retraction), plus the odometry's over the
+    offset; at a keyframe it is the keyframe's."""
+    from rfgraph.batch import _position_sigmas
 
-    full = np.diag([1e-4, 2e-4, 3e-4, 0.04, 0.09, 0.16])  # rad^2 x3, m^2 x3 (body frame)
-    pose = gtsam.Pose3(gtsam.Rot3.Yaw(0.7), np.array([1.0, 2.0, 3.0]))
-    at_key = _position_sigma(full, pose)
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(6, 6))
+    full = A @ A.T * 0.01 + np.diag([1e-4, 2e-4, 3e-4, 0.04, 0.09, 0.16])
+    pose = gtsam.Pose3(gtsam.Rot3.RzRyRx(0.1, -0.2, 0.7), np.array([1.0, 2.0, 3.0]))
     R = pose.rotation().matrix()
-    np.testing.assert_allclose(at_key**2, np.diag(R @ np.diag([0.04, 0.09, 0.16]) @ R.T))
-    offset = gtsam.Pose3(gtsam.Rot3(), np.array([5.0, 0.0, 0.0]))
+
+    def sigmas(lever, var):
+        return _position_sigmas(full[None], R[None], np.array([lever]), np.array([var]))[0]
+
+    at_key = sigmas([0.0, 0.0, 0.0], np.zeros(6))
+    np.testing.assert_allclose(at_key**2, np.diag(R @ full[3:, 3:] @ R.T))
+    lever = np.array([5.0, -1.0, 0.5])
+    L = np.linalg.cholesky(full)
+    scale = 1e-3  # small perturbations: the linear map is what is checked
+    samples = np.array(
+        [pose.retract(L @ x * scale).transformFrom(lever) for x in rng.normal(size=(20000, 6))]
+    )
+    empirical = np.var(samples, axis=0) / scale**2
+    np.testing.assert_allclose(sigmas(lever, np.zeros(6)) ** 2, empirical, rtol=0.05)
     var = np.array([1e-6] * 3 + [4e-4] * 3)
-    moved = _position_sigma(full, pose, offset, var)
-    assert np.all(moved > at_key)
-    np.testing.assert_allclose(_position_sigma(full, pose, gtsam.Pose3(), np.zeros(6)), at_key)
+    assert np.all(sigmas(lever, var) > sigmas(lever, np.zeros(6)))
