@@ -433,8 +433,13 @@ class OnlineEstimator:
             meas = self._emitter_meas.get(e, [])
             priors = self.asm.emitter_priors.get(e, [])
 
-            def position_of(k: int, lever=None) -> np.ndarray:
-                return _antenna(self._pose_estimate(k), lever)
+            poses: dict[int, np.ndarray] = {}  # this re-check's current poses (fit and cost)
+
+            def position_of(k: int, lever=None, poses=poses) -> np.ndarray:
+                T = poses.get(k)
+                if T is None:
+                    T = poses[k] = self._pose_estimate(k).matrix()
+                return T[:3, 3].copy() if lever is None else T[:3, 3] + T[:3, :3] @ lever
 
             # force: take the best of mirror hypotheses too; the costs decide below
             pl = place_emitter(meas, position_of, priors, self.params.init, force=True)

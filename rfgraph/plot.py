@@ -161,7 +161,9 @@ def plot_top_view(
 def _save(fig: plt.Figure, path: str | Path) -> Path:
     path = Path(path)
     fig.tight_layout()
-    fig.savefig(path, dpi=_DPI)
+    # zlib level 1: a fifth of the write time less for a PNG ~1.3x larger (plots are mostly
+    # flat colour, which compresses well at any level)
+    fig.savefig(path, dpi=_DPI, pil_kwargs={"compress_level": 1})
     plt.close(fig)
     return path
 
