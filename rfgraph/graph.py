@@ -7,28 +7,32 @@ Keys (``gtsam.symbol``): ``x`` = a drone pose (Pose3, base frame), index
 makes TDOA two C++ factors instead of a Python callback. Whoever adds a TDOA's factors also
 inserts its offset (:meth:`GraphAssembler.offset_initial`) and removes it with them.
 
-Keyframes. Every Odometry message of a drone is a keyframe, except one whose stamp repeats
-the last keyframe's or is within ``snap_tolerance_s`` after it: that one shares the keyframe,
-and the next increment is taken from the keyframe's own message (so the odometry chain loses
-nothing; the merged increment's sigmas are added to the next one's). A measurement whose
-stamp is within ``snap_tolerance_s`` of a keyframe uses the nearest; otherwise a keyframe is
-inserted at the measurement's stamp by splitting the odometry increment that spans it: the
-pose is interpolated on SE(3) and the increment's sigmas are shared as sqrt(fraction) (a
-random walk), so the association error is that of constant-twist motion between odometry
-messages, far below the measurement noise. Measurements before a drone's first or after its
-last Odometry stamp are dropped with a counted warning.
-
-Sparse keyframes (``keyframe_s > 0``, the online estimator). A keyframe is made only when an
-Odometry message is at least ``keyframe_s`` after the drone's last one; the odometry between
-keyframes becomes one increment whose variances are the sum of its messages' (a random walk,
-the same model as the chain of full-rate increments with the poses in between marginalised).
-A measurement at any stamp is put on the nearest keyframe, at the pose the odometry gives
-relative to it (``kf_T_s``, interpolated between the odometry messages around the stamp):
-its antenna is a lever arm ``kf_T_s.translation()`` of the keyframe (``Measurement.levers``),
-and its sigma grows by the odometry's uncertainty over that offset (position variance, plus
+Sparse keyframes (``keyframe_s > 0``; the default of both smoothers is
+``AttachParams.keyframe_s`` = 1 s). A keyframe is made only when an Odometry message is at
+least ``keyframe_s`` after the drone's last one; the odometry between keyframes becomes one
+increment whose variances are the sum of its messages' (a random walk, the same model as the
+chain of per-message increments with the poses in between marginalised). A measurement at
+any stamp is put on the nearest keyframe, at the pose the odometry gives relative to it
+(``kf_T_s``, interpolated at constant twist between the messages around the stamp): its
+antenna is a lever arm ``kf_T_s.translation()`` of the keyframe (``Measurement.levers``), and
+its sigma grows by the odometry's uncertainty over that offset (position variance, plus
 rotation variance times the lever's length squared). A measurement is thus attached as soon
 as its drones' odometry has passed its stamp, and a late one anywhere in the odometry kept so
-far. Measured on a 10-minute 3-drone flight: 3 pose variables a second instead of ~64.
+far. Each message keeps its pose relative to its keyframe (:meth:`GraphAssembler.odometry_offsets`).
+Measured on a 10-minute 3-drone flight: 3 pose variables a second instead of ~64.
+
+Keyframes with ``keyframe_s = 0``: every Odometry message of a drone is a keyframe, except
+one whose stamp repeats the last keyframe's or is within ``snap_tolerance_s`` after it: that
+one shares the keyframe, and the next increment is taken from the keyframe's own message (so
+the odometry chain loses nothing; the merged increment's sigmas are added to the next one's).
+A measurement whose stamp is within ``snap_tolerance_s`` of a keyframe uses the nearest;
+otherwise a keyframe is inserted at the measurement's stamp by splitting the odometry
+increment that spans it: the pose is interpolated on SE(3) and the increment's sigmas are
+shared as sqrt(fraction) (a random walk), so the association error is that of constant-twist
+motion between odometry messages, far below the measurement noise.
+
+Either way, measurements before a drone's first or after its last Odometry stamp are dropped
+with a counted warning.
 
 The assembler consumes records in stamp order (the batch smoother feeds the whole log, the
 online estimator a reordered stream) and hands back new poses (with how to initialise them)

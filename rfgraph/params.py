@@ -58,8 +58,9 @@ class AttachParams:
     """How measurements are attached to the trajectories by stamp."""
 
     snap_tolerance_s: float = 1e-3
-    """A measurement within this of a keyframe uses that keyframe (1 ms: 2 cm at 20 m/s);
-    otherwise a keyframe is inserted at its stamp by splitting the odometry increment."""
+    """Odometry messages closer than this share one sample (1 ms: 2 cm at 20 m/s). With
+    ``keyframe_s = 0``, a measurement within this of a keyframe uses that keyframe, otherwise a
+    keyframe is inserted at its stamp by splitting the odometry increment."""
     min_measurement_sigma_m: float = 1e-4
     """Floor of a TDOA (as c x sigma), range or altitude sigma (m), with a counted warning.
     0.1 mm (0.3 ps of TDOA) is far below any radio; an absurdly small sigma in a log (1e-20 s)

@@ -194,3 +194,39 @@ def test_a_drone_without_pose_prior_gets_the_qr_factorisation() -> None:
     with_priors = OnlineEstimator()
     _feed(sorted(fl.records, key=lambda r: r.stamp)[:3000], with_priors)
     assert with_priors.factorization == "CHOLESKY"
+
+
+def test_optional_work_stays_off_the_costly_updates(monkeypatch) -> None:
+    """Placement attempts and re-checks (~10 ms each) never run in an update that
+    relinearises, inserts an emitter or follows an insertion (iSAM2's batch steps), at most
+    one of them per update, and a confirmed placement enters the graph one update later."""
+    import rfgraph.online as online
+
+    events: list[tuple[int, str, bool]] = []  # (update, what, relinearising)
+    est = OnlineEstimator()
+    real_place, real_insert = online.place_emitter, OnlineEstimator._insert_placement
+
+    def place(*args, **kwargs):
+        events.append((est.counters.updates, "attempt", est._relinearises_next()))
+        return real_place(*args, **kwargs)
+
+    def insert(self, *args, **kwargs):
+        events.append((self.counters.updates, "insert", False))
+        return real_insert(self, *args, **kwargs)
+
+    monkeypatch.setattr(online, "place_emitter", place)
+    monkeypatch.setattr(OnlineEstimator, "_insert_placement", insert)
+    records = [r for r in flight("default", **SHORT).records if not isinstance(r, Truth)]
+    estimates = _feed(sorted(records, key=lambda r: r.stamp), est)
+    assert all(x.status == "ok" for x in estimates[-1].emitters.values())
+    last = len(estimates) - 1  # the flush may do anything
+    attempts = [(u, relin) for u, what, relin in events if what == "attempt" and u < last]
+    inserts = [u for u, what, _ in events if what == "insert" and u < last]
+    assert attempts and inserts
+    assert not any(relin for _, relin in attempts)
+    per_update = [u for u, _ in attempts]
+    assert len(per_update) == len(set(per_update))  # one optional piece of work per update
+    busy = set(inserts) | {u + 1 for u in inserts}
+    assert not busy & set(per_update)
+    for u in inserts:  # confirmed by the attempt of an earlier update
+        assert any(a < u for a in per_update)
