@@ -7,7 +7,9 @@ therefore forks a worker at the very start of ``rfgraph solve``, *before* GTSAM 
 and the MCAP writer while the parent reads and solves; once the estimate is known the parent
 :meth:`~OutputWorker.submit`\\ s it, and the worker writes ``estimate.mcap`` and the plots
 while the parent computes the CRLB and writes the CSV files and ``report.json``;
-:meth:`~OutputWorker.collect` then waits for it.
+:meth:`~OutputWorker.collect` then waits for it. A log without Truth leaves the parent
+nothing to compute meanwhile, so it writes ``estimate.mcap`` itself in :meth:`collect` while
+the worker draws (the range-only benchmark: ~40 ms less of waiting).
 
 Where fork is unavailable (Windows, macOS defaults aside), or GTSAM is already imported, the
 same outputs are written inline by :meth:`~OutputWorker.collect`, with the same files and the
@@ -38,23 +40,35 @@ Rendered = tuple[dict[str, Path], list[str]]
 """({file name: path} of the files written, warning lines)."""
 
 
-def render(result: Result, outdir: Path, truths: list[Truth] | None) -> Rendered:
-    """Write ``estimate.mcap``, ``top_view.png`` and (with truth) ``errors_over_time.png``.
+MCAP = "estimate.mcap"
+PLOTS = ("top_view.png", "errors_over_time.png")
+
+
+def render(
+    result: Result, outdir: Path, truths: list[Truth] | None, only: tuple[str, ...] | None = None
+) -> Rendered:
+    """Write ``estimate.mcap``, ``top_view.png`` and (with truth) ``errors_over_time.png``, or
+    the ones of these named in ``only``.
 
     Each output is independent: one that fails is a warning line, and the others are still
     written. Each is written under a partial name and renamed when complete
     (:func:`rfgraph.report.write_atomically`).
     """
-    from rfgraph.foxglove import write_foxglove_mcap
-    from rfgraph.plot import plot_errors_over_time, plot_top_view  # matplotlib is heavy
     from rfgraph.report import write_atomically
 
-    jobs: list[tuple[str, Callable[[Path], Path]]] = [
-        ("estimate.mcap", lambda p: write_foxglove_mcap(result, p, truths=truths)),
-        ("top_view.png", lambda p: plot_top_view(result, p, truths=truths)),
-    ]
-    if truths is not None:
-        jobs.append(("errors_over_time.png", lambda p: plot_errors_over_time(result, truths, p)))
+    jobs: list[tuple[str, Callable[[Path], Path]]] = []
+    if only is None or MCAP in only:
+        from rfgraph.foxglove import write_foxglove_mcap
+
+        jobs.append((MCAP, lambda p: write_foxglove_mcap(result, p, truths=truths)))
+    if only is None or set(PLOTS) & set(only):
+        from rfgraph.plot import plot_errors_over_time, plot_top_view  # matplotlib is heavy
+
+        jobs.append(("top_view.png", lambda p: plot_top_view(result, p, truths=truths)))
+        if truths is not None:
+            jobs.append(
+                ("errors_over_time.png", lambda p: plot_errors_over_time(result, truths, p))
+            )
     paths: dict[str, Path] = {}
     warnings: list[str] = []
     for name, write in jobs:
@@ -112,7 +126,8 @@ class OutputWorker:
     def __init__(self, process: Any = None, conn: Connection | None = None) -> None:
         self._process = process
         self._conn = conn
-        self._job: tuple[Result, Path, list[Truth] | None] | None = None
+        self._job: tuple | None = None  # (result, outdir, truths, worker's share or None)
+        self._here: tuple[str, ...] = ()  # the outputs collect() writes in this process
         self._sender: threading.Thread | None = None
         self._collected = False
 
@@ -149,8 +164,14 @@ class OutputWorker:
         return self._process is not None
 
     def submit(self, result: Result, outdir: Path, truths: list[Truth] | None) -> None:
-        """Start writing the slow outputs of ``result`` into ``outdir`` (which must exist)."""
-        self._job = (result, outdir, truths)
+        """Start writing the slow outputs of ``result`` into ``outdir`` (which must exist).
+
+        Without truth the caller has nothing left to compute while the worker draws, so the
+        Foxglove MCAP is left to :meth:`collect` in this process (the two run side by side);
+        with truth this process computes the CRLB meanwhile and the worker writes all."""
+        self._here = (MCAP,) if self._conn is not None and truths is None else ()
+        worker_part = None if not self._here else PLOTS
+        self._job = (result, outdir, truths, worker_part)
         if self._conn is not None:
             # From a thread: the pipe holds less than one job, and the worker may still be
             # importing matplotlib, which would block this process until it is done.
@@ -158,7 +179,7 @@ class OutputWorker:
             self._sender.start()
 
     @staticmethod
-    def _send(conn: Connection, job: tuple[Result, Path, list[Truth] | None]) -> None:
+    def _send(conn: Connection, job: tuple) -> None:
         try:
             conn.send(job)
         except OSError:  # the worker is gone: collect() reports it
@@ -173,19 +194,21 @@ class OutputWorker:
         if self._job is None:
             raise RuntimeError("collect() before submit()")
         if self._conn is None:
-            return render(*self._job)
+            return render(*self._job[:3])
+        here: Rendered = render(*self._job[:3], only=self._here) if self._here else ({}, [])
         try:
             if self._conn.poll(timeout_s):
-                rendered: Rendered = self._conn.recv()
+                paths, warnings = self._conn.recv()
                 self._collected = True
-                return rendered
+                return {**here[0], **paths}, [*here[1], *warnings]
             warning = f"output worker did not finish within {timeout_s:g} s"
         except (EOFError, OSError):
             self._process.join(timeout=5.0)
             warning = f"output worker died (exit code {self._process.exitcode})"
         finally:
             self.close()
-        return {}, [f"{warning}: estimate.mcap and plots not written"]
+        lost = "plots" if self._here else "estimate.mcap and plots"
+        return here[0], [*here[1], f"{warning}: {lost} not written"]
 
     def close(self) -> None:
         """Stop the worker and reap it: let it exit after a collected job, else kill it."""

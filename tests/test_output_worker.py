@@ -66,6 +66,33 @@ def test_forked_worker_writes_what_inline_writes(tmp_path: Path) -> None:
     _no_children_left()
 
 
+@needs_fork
+def test_without_truth_the_parent_writes_the_mcap_while_the_worker_draws(
+    tmp_path: Path, monkeypatch
+) -> None:
+    import os
+
+    import rfgraph.output_worker as ow
+
+    result, _ = make_scene()
+    writers: dict[str, int] = {}
+    real = ow.render
+
+    def spy(*args, **kwargs):  # runs in the parent only (the worker was forked before)
+        for name in kwargs.get("only") or ():
+            writers[name] = os.getpid()
+        return real(*args, **kwargs)
+
+    with OutputWorker.start(fork=True) as worker:
+        monkeypatch.setattr(ow, "render", spy)
+        worker.submit(result, tmp_path, None)
+        paths, warnings = worker.collect()
+    assert set(paths) == {"estimate.mcap", "top_view.png"} and warnings == []
+    assert writers == {"estimate.mcap": os.getpid()}  # the plot came from the worker
+    assert all(p.is_file() for p in paths.values())
+    _no_children_left()
+
+
 def test_without_fork_the_outputs_are_written_inline(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setattr(multiprocessing, "get_all_start_methods", lambda: ["spawn"])
     result, truths = make_scene()
