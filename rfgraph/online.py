@@ -74,6 +74,7 @@ class Estimate:
     stamp: float
     """Newest stamp processed (s); -inf before anything was processed."""
     poses: dict[str, gtsam.Pose3]
+    """Each drone's pose at its newest Odometry message processed (base frame)."""
     emitters: dict[str, EmitterState]
 
 
@@ -651,7 +652,7 @@ class OnlineEstimator:
 
     # ------------------------------------------------------------------ output
     def _estimate(self) -> Estimate:
-        poses = {d: self._out(self._pose_estimate(k)) for d, k in self._last_key.items()}
+        poses = {d: self._latest_pose(d, k) for d, k in self._last_key.items()}
         emitters: dict[str, EmitterState] = {}
         T = self._base_T_internal
         every = max(self.online.covariance_every, 1)
@@ -675,6 +676,16 @@ class OnlineEstimator:
                 cov = None if cov is None else R @ cov @ R.T
             emitters[e] = EmitterState("ok", position, cov)
         return Estimate(self._processed, poses, emitters)
+
+    def _latest_pose(self, drone: str, key: int) -> gtsam.Pose3:
+        """A drone's pose at its newest Odometry message: its newest keyframe's estimate,
+        composed with the odometry since (sparse keyframes are up to keyframe_s behind)."""
+        pose = self._out(self._pose_estimate(key))
+        offsets = self.asm.odometry_offsets(drone)
+        stamps, keys = self.asm.odometry_keys(drone)
+        if offsets and keys and keys[-1] == key:
+            pose = pose.compose(offsets[-1])
+        return pose
 
     def trajectory(self, drone: str) -> tuple[np.ndarray, list[gtsam.Pose3]]:
         """The smoothed trajectory so far: stamps (s) and base-frame poses, one per Odometry

@@ -201,3 +201,28 @@ def test_a_trajectory_between_keyframes_carries_the_odometry_uncertainty():
     np.testing.assert_allclose(sigmas(lever, np.zeros(6)) ** 2, empirical, rtol=0.05)
     var = np.array([1e-6] * 3 + [4e-4] * 3)
     assert np.all(sigmas(lever, var) > sigmas(lever, np.zeros(6)))
+
+
+def test_online_latest_pose_is_at_the_newest_odometry_not_the_newest_keyframe():
+    """Estimate.poses is where a drone is now: with sparse keyframes the newest keyframe is up
+    to keyframe_s behind, and the odometry since it is composed on."""
+    from scenes import flight
+
+    from rfgraph.model import Truth
+    from rfgraph.online import OnlineEstimator
+
+    fl = flight("default", duration=30.0, seed=3)
+    est = OnlineEstimator()
+    records = sorted((r for r in fl.records if not isinstance(r, Truth)), key=lambda r: r.stamp)
+    for r in records:
+        if r.stamp > 25.95:  # processed to 25.45 s (reorder window): keyframe 25 s
+            break
+        est.add(r)
+    now = est.update()
+    for d, pose in now.poses.items():
+        stamps, traj = est.trajectory(d)
+        np.testing.assert_allclose(pose.matrix(), traj[-1].matrix(), atol=1e-9)
+        keyframe_stamp = est.asm.tracks[d].key_stamps[-1]
+        assert stamps[-1] > keyframe_stamp  # the newest message is past the newest keyframe
+        truth, _ = fl.pose(d, np.array([stamps[-1]]))
+        assert np.linalg.norm(np.asarray(pose.translation()) - truth[0]) < 5.0
