@@ -846,15 +846,19 @@ def _pose_prior_factor(
 
     GTSAM's Pose3 prior error is in the body frame ([rotation, translation]), so the base-axes
     position covariance is rotated into the body frame: R^T diag(s^2) R. With ``kf_T_body``
-    (sparse keyframes) the prior is on the keyframe that pose is relative to.
+    (sparse keyframes) the prior is on the keyframe that pose is relative to: the pose
+    ``T kf_T_body^-1``, whose body-frame error is the adjoint of ``kf_T_body`` applied to T's
+    (a rotation error moves the keyframe by the lever), so the covariance is carried over by it.
     """
     pose = pose3(r.base_p_body_m, r.base_q_body_xyzw)
-    if kf_T_body is not None:
-        pose = pose.compose(kf_T_body.inverse())
     R = pose.rotation().matrix()
     cov = np.zeros((6, 6))
     cov[:3, :3] = np.diag(np.square(r.sigma_rotation_rad))
     cov[3:, 3:] = R.T @ np.diag(np.square(r.sigma_position_m)) @ R
+    if kf_T_body is not None:
+        pose = pose.compose(kf_T_body.inverse())
+        adjoint = kf_T_body.AdjointMap()
+        cov = adjoint @ cov @ adjoint.T
     return gtsam.PriorFactorPose3(key, pose, gtsam.noiseModel.Gaussian.Covariance(cov))
 
 

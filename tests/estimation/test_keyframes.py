@@ -226,3 +226,36 @@ def test_online_latest_pose_is_at_the_newest_odometry_not_the_newest_keyframe():
         assert stamps[-1] > keyframe_stamp  # the newest message is past the newest keyframe
         truth, _ = fl.pose(d, np.array([stamps[-1]]))
         assert np.linalg.norm(np.asarray(pose.translation()) - truth[0]) < 5.0
+
+
+def test_a_pose_prior_between_keyframes_keeps_its_covariance_at_its_own_stamp():
+    """A PosePrior at a stamp between keyframes constrains the keyframe, T kf_T_s^-1; drawn
+    from that factor's covariance, T_kf kf_T_s has the PosePrior's own covariance (a rotation
+    error moves the keyframe by the lever: the adjoint)."""
+    from rfgraph.graph import _pose_prior_factor
+
+    prior = PosePrior(3.2, "d0", (10.0, -4.0, 30.0), (0.0, 0.0, 0.38, 0.925), (2.0, 1.0, 0.5),
+                      (0.02, 0.01, 0.05))  # fmt: skip
+    offset = gtsam.Pose3(gtsam.Rot3.Yaw(0.2), np.array([6.0, 1.0, -0.5]))
+    at_stamp = _pose_prior_factor(1, prior)
+    on_key = _pose_prior_factor(1, prior, offset)
+    cov_s = np.linalg.inv(at_stamp.noiseModel().information())
+    cov_k = np.linalg.inv(on_key.noiseModel().information())
+    mean_k = on_key.prior()
+    L = np.linalg.cholesky(cov_k)
+    rng = np.random.default_rng(1)
+    scale = 1e-3  # the linear map is what is checked
+    xs = rng.normal(size=(20000, 6)) * scale
+    errors = np.array(
+        [
+            gtsam.Pose3.Logmap(at_stamp.prior().between(mean_k.retract(L @ x).compose(offset)))
+            for x in xs
+        ]
+    )
+    np.testing.assert_allclose(
+        mean_k.compose(offset).matrix(), at_stamp.prior().matrix(), atol=1e-9
+    )
+    # whitened by the PosePrior's covariance, the samples' covariance is the identity
+    W = np.linalg.inv(np.linalg.cholesky(cov_s))
+    whitened = W @ (np.cov(errors.T) / scale**2) @ W.T
+    np.testing.assert_allclose(whitened, np.eye(6), atol=0.05)
