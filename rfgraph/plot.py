@@ -154,13 +154,20 @@ def plot_top_view(
     ax.set_ylabel("y [m] (base frame)")
     ax.set_title("Top view: trajectories and emitters")
     ax.margins(0.08)
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", borderaxespad=0.0)
-    return _save(fig, path)
+    legend = ax.legend(
+        loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", borderaxespad=0.0
+    )
+    # The layout from the legend's width alone: tight_layout measures every tick label and
+    # was a third of this plot's time (~35 ms, waited for at the end of every solve).
+    width = legend.get_window_extent(fig.canvas.get_renderer()).width / fig.bbox.width
+    fig.subplots_adjust(left=0.09, right=max(0.5, 0.98 - width - 0.01), top=0.94, bottom=0.08)
+    return _save(fig, path, layout=False)
 
 
-def _save(fig: plt.Figure, path: str | Path) -> Path:
+def _save(fig: plt.Figure, path: str | Path, *, layout: bool = True) -> Path:
     path = Path(path)
-    fig.tight_layout()
+    if layout:
+        fig.tight_layout()
     # zlib level 1: a fifth of the write time less for a PNG ~1.3x larger (plots are mostly
     # flat colour, which compresses well at any level)
     fig.savefig(path, dpi=_DPI, pil_kwargs={"compress_level": 1})

@@ -101,7 +101,9 @@ def test_twelve_drones_have_distinct_colours_and_a_legend_one_per_drone(tmp_path
     figures = []
     real_save = rfgraph.plot._save
     monkeypatch.setattr(
-        rfgraph.plot, "_save", lambda fig, path: figures.append(fig) or real_save(fig, path)
+        rfgraph.plot,
+        "_save",
+        lambda fig, path, **kw: figures.append(fig) or real_save(fig, path, **kw),
     )
     plot_top_view(result, tmp_path / "top.png", truths=truths)
     plot_errors_over_time(result, truths, tmp_path / "err.png")
@@ -109,3 +111,31 @@ def test_twelve_drones_have_distinct_colours_and_a_legend_one_per_drone(tmp_path
     solid = [ln for ln in top.axes[0].lines if ln.get_linestyle() == "-"]
     assert len({matplotlib.colors.to_hex(ln.get_color()) for ln in solid}) == 12
     assert len(err.axes[0].get_legend().get_texts()) <= 12 + 1
+
+
+def test_the_top_view_legend_fits_beside_the_axes_whatever_the_ids(tmp_path, monkeypatch):
+    """The top view is laid out from its legend's width (no tight_layout): long ids widen
+    the legend, and the axes shrink so that the legend stays inside the figure."""
+    import rfgraph.plot
+
+    t = np.linspace(0.0, 10.0, 20)
+    quats = np.tile([0.0, 0.0, 0.0, 1.0], (len(t), 1))
+    boxes = []
+    real_save = rfgraph.plot._save
+
+    def save(fig, path, **kw):  # the layout is final when the figure is saved
+        renderer = fig.canvas.get_renderer()
+        legend = fig.axes[0].get_legend().get_window_extent(renderer)
+        boxes.append((legend, fig.axes[0].get_window_extent(renderer), fig.bbox))
+        return real_save(fig, path, **kw)
+
+    monkeypatch.setattr(rfgraph.plot, "_save", save)
+    for name in ("d0", "uav-7/base_link_with_a_very_long_frame_name"):
+        p = np.stack([t * 100.0, -t * 300.0, 5 + 0 * t], axis=1)
+        drones = {name: DroneTrajectory(name, "ok", t, p, quats)}
+        plot_top_view(
+            Result(drones, {}, SolverReport("converged", 4, 1.0, 1.0)), tmp_path / "t.png"
+        )
+    for legend, axes, figure in boxes:
+        assert legend.x1 <= figure.x1 and legend.x0 >= axes.x1  # inside, beside the axes
+    assert boxes[1][1].width < boxes[0][1].width  # the long id took room from the axes
