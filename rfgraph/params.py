@@ -185,12 +185,14 @@ class OnlineParams:
     confirm_sigmas: float = 1.0
     """Two consecutive placement attempts must agree within this many sigmas (of the
     placement fit) before an emitter enters the graph."""
-    recheck_every_s: float = 10.0
+    recheck_every_s: float = 20.0
     recheck_sigmas: float = 3.0
     """While an emitter is unsettled, every ``recheck_every_s`` (stamp time, s) its
     measurements are fitted again; a fit more than ``recheck_sigmas`` of its sigma from the
     estimate, at a lower cost, moves the emitter there (OnlineEstimator._recheck_placements).
-    0 s turns it off."""
+    0 s turns it off. 20 s against 10 s: online Monte Carlo (114 runs) emitter RMSE 9.00 / 9.14
+    m, NEES at sigma <= 10 ns 3.36 / 3.37, and a re-fit (~10-12 ms) in half as many updates of
+    the bootstrap (10-minute flight, alternating runs: p99 21.4 / 28.4 and 20.0 / 25.4 ms)."""
     iterations_after_placement: int = 3
     """Extra iSAM2 iterations right after an emitter is placed (one step per update is not
     enough to pull a fresh placement tens of metres to its place)."""
