@@ -23,6 +23,7 @@ for the object's life. Per-update reads use the per-key ``calculateEstimatePose3
 from __future__ import annotations
 
 import contextlib
+import functools
 import gc
 import heapq
 import itertools
@@ -435,12 +436,7 @@ class OnlineEstimator:
             priors = self.asm.emitter_priors.get(e, [])
 
             poses: dict[int, np.ndarray] = {}  # this re-check's current poses (fit and cost)
-
-            def position_of(k: int, lever=None, poses=poses) -> np.ndarray:
-                T = poses.get(k)
-                if T is None:
-                    T = poses[k] = self._pose_estimate(k).matrix()
-                return T[:3, 3].copy() if lever is None else T[:3, 3] + T[:3, :3] @ lever
+            position_of = functools.partial(self._placement_position, cache=poses)
 
             # force: take the best of mirror hypotheses too; the costs decide below
             pl = place_emitter(meas, position_of, priors, self.params.init, force=True)
@@ -512,13 +508,14 @@ class OnlineEstimator:
             for k in self._last_key.values()
         }
 
-    def _placement_position(self, key: int, lever=None) -> np.ndarray:
+    def _placement_position(self, key: int, lever=None, *, cache=None) -> np.ndarray:
         """A pose's position (or that of a lever arm on it) for placement, cached: per-key
-        iSAM2 reads cost ~0.1 ms each and placement needs hundreds; the cache is cleared
-        whenever an emitter is placed."""
-        T = self._positions_for_placement.get(key)
+        iSAM2 reads cost ~0.1 ms each and placement needs hundreds. The default cache is
+        cleared whenever an emitter is placed; a re-check passes its own."""
+        cache = self._positions_for_placement if cache is None else cache
+        T = cache.get(key)
         if T is None:
-            T = self._positions_for_placement[key] = self._pose_estimate(key).matrix()
+            T = cache[key] = self._pose_estimate(key).matrix()
         if lever is None:
             return T[:3, 3].copy()
         return T[:3, 3] + T[:3, :3] @ np.asarray(lever)
@@ -682,7 +679,7 @@ class OnlineEstimator:
         composed with the odometry since (sparse keyframes are up to keyframe_s behind)."""
         pose = self._out(self._pose_estimate(key))
         offsets = self.asm.odometry_offsets(drone)
-        stamps, keys = self.asm.odometry_keys(drone)
+        _, keys = self.asm.odometry_keys(drone)
         if offsets and keys and keys[-1] == key:
             pose = pose.compose(offsets[-1])
         return pose
