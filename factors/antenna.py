@@ -136,6 +136,9 @@ def lever_arms(
     """
     if body_t_antenna is None:
         return [None] * n_receivers
+    if type(body_t_antenna) is tuple and len(body_t_antenna) == 3:
+        if all(type(x) is float for x in body_t_antenna):  # one arm of plain floats: no NumPy
+            return [_lever_arm(body_t_antenna, where)] * n_receivers
     rows = list(body_t_antenna)
     if len(rows) == 3 and all(_is_number(x) for x in rows):
         one = body_t_antenna if type(body_t_antenna) is tuple else rows

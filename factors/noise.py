@@ -106,11 +106,14 @@ def noise_model(
         RecordError: A sigma that is not a positive finite number.
         ConfigError: Unknown kernel or bad threshold.
     """
-    s = _sigmas(sigma)
-    if s.size == 1 or bool(np.all(s == s[0])):
-        base = gtsam.noiseModel.Isotropic.Sigma(int(s.size), float(s[0]))
+    if type(sigma) is float and math.isfinite(sigma) and sigma > 0.0:
+        base = gtsam.noiseModel.Isotropic.Sigma(1, sigma)  # the common case, without NumPy
     else:
-        base = gtsam.noiseModel.Diagonal.Sigmas(s)
+        s = _sigmas(sigma)
+        if s.size == 1 or bool(np.all(s == s[0])):
+            base = gtsam.noiseModel.Isotropic.Sigma(int(s.size), float(s[0]))
+        else:
+            base = gtsam.noiseModel.Diagonal.Sigmas(s)
     if robust is None:
         if robust_k is not None:
             _threshold(robust_k)  # validated all the same, so a typo never goes unnoticed

@@ -43,6 +43,9 @@ def range_residual_and_jacobians(
     return r - float(range_m), np.array(j_pose), np.array(u)
 
 
+_IDENTITY = gtsam.Rot3()
+
+
 def range_factor(
     key_pose: int,
     key_emitter: int,
@@ -78,7 +81,7 @@ def range_factor(
     if native and arm is None:
         return gtsam.RangeFactor3D(key_pose, key_emitter, measured, model)
     if native:
-        body_T_antenna = gtsam.Pose3(gtsam.Rot3(), np.array(arm))
+        body_T_antenna = gtsam.Pose3(_IDENTITY, np.array(arm))
         return gtsam.RangeFactorWithTransform3D(
             key_pose, key_emitter, measured, model, body_T_antenna
         )

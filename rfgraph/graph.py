@@ -131,6 +131,11 @@ def xyzw(rot: gtsam.Rot3) -> np.ndarray:
     return np.array([q.x(), q.y(), q.z(), q.w()])
 
 
+Levers = tuple[tuple[float, float, float] | None, ...]
+"""Per pose key of a measurement, the antenna's lever arm in that keyframe's body frame (m),
+or None at its origin; empty when none has one."""
+
+
 @dataclass(frozen=True)
 class Measurement:
     """One measurement factor's metadata: what it measured, with which keys and ids."""
@@ -146,7 +151,7 @@ class Measurement:
     sigma_m: float
     offset_key: int | None = None
     """TDOA only: the key of the pair's offset variable (see the module docstring)."""
-    levers: tuple[tuple[float, float, float] | None, ...] = ()
+    levers: Levers = ()
     """Per pose key, the antenna's position in that keyframe's body frame (m), or None at its
     origin; empty when none has one (sparse keyframes, see the module docstring)."""
 
@@ -535,6 +540,26 @@ class GraphAssembler:
             var = (1 - a) * tr.sample_var[k - 1] + a * tr.sample_var[k]
         return key, tr.sample_poses[j0].between(at), np.abs(var - tr.sample_var[j0])
 
+    def _attach(self, drones: Sequence[str], stamp: float) -> tuple[tuple[int, ...], Levers, float]:
+        """Sparse keyframes: the keys a measurement at ``stamp`` on ``drones`` sits on, the
+        antenna's lever arm on each, and the summed variance (m^2) that the odometry between
+        keyframe and stamp adds to the measured distances: per drone, its largest position
+        variance plus its largest rotation variance times the squared lever."""
+        keys, levers, offset_var = [], [], 0.0
+        for d in drones:
+            key, offset, var = self._anchor(self.tracks[d], stamp)
+            x, y, z = offset.translation().tolist()
+            arm2 = x * x + y * y + z * z
+            rx, ry, rz, px, py, pz = var.tolist()
+            keys.append(key)
+            if arm2 < 1e-6:  # under 1 mm: the keyframe itself
+                levers.append(None)
+                offset_var += max(px, py, pz)
+            else:
+                levers.append((x, y, z))
+                offset_var += max(px, py, pz) + max(rx, ry, rz) * arm2
+        return tuple(keys), (tuple(levers) if any(levers) else ()), offset_var
+
     def _advance(self, tr: _Track, msg: Odometry, odom_pose: gtsam.Pose3) -> Assembled:
         tol = self.params.attach.snap_tolerance_s
         t0, t1 = tr.last_odom_stamp, msg.stamp
@@ -653,52 +678,50 @@ class GraphAssembler:
 
     def _measurement(self, r: Record) -> Assembled:
         out = Assembled()
-        tol = self.params.attach.snap_tolerance_s
-        levers: tuple[tuple[float, float, float] | None, ...] = ()
-        if self.keyframe_s > 0:
-            anchors = [self._anchor(self.tracks[d], r.stamp) for d in drones_of(r)]
-            keys = tuple(a[0] for a in anchors)
-            levers = tuple(_lever(a[1]) for a in anchors)
-            # The odometry between keyframe and stamp, as variance of the antenna position.
-            offset_var = sum(
-                float(v[3:].max() + v[:3].max() * (0.0 if arm is None else np.dot(arm, arm)))
-                for (_, _, v), arm in zip(anchors, levers, strict=True)
-            )
-            if not any(levers):
-                levers = ()
-        else:
-            keys = tuple(self.tracks[d].key_at(r.stamp, tol) for d in drones_of(r))
-        if isinstance(r, Tdoa):
-            ids = {"emitter": r.emitter, "receiver_a": r.receiver_a, "receiver_b": r.receiver_b}
-            m = Measurement("tdoa", r.stamp, ids, keys, r.emitter, r.range_difference_m, r.sigma_m)
-            if self.pseudorange_tdoa:
-                m = self._new_offset(m)
-        elif isinstance(r, Range) and r.emitter is not None:
-            ids = {"drone": r.drone, "emitter": r.emitter}
-            m = Measurement("range", r.stamp, ids, keys, r.emitter, r.range_m, r.sigma_m)
-        elif isinstance(r, Range):
-            ids = {"drone": r.drone, "peer": r.peer}
-            m = Measurement("peer_range", r.stamp, ids, keys, None, r.range_m, r.sigma_m)
-        elif isinstance(r, Altitude):
-            ids = {"drone": r.drone}
-            m = Measurement("altitude", r.stamp, ids, keys, None, r.altitude_m, r.sigma_m)
-        elif isinstance(r, PosePrior):
+        drones = drones_of(r)
+        if isinstance(r, PosePrior):
+            tr = self.tracks[r.drone]
+            if self.keyframe_s > 0:
+                key, offset, _ = self._anchor(tr, r.stamp)
+            else:
+                key, offset = tr.key_at(r.stamp, self.params.attach.snap_tolerance_s), None
             sigma = float(min(r.sigma_position_m))
-            m = Measurement("pose_prior", r.stamp, {"drone": r.drone}, keys, None, 0.0, sigma)
-            offset = anchors[0][1] if self.keyframe_s > 0 else None
-            out.factors.append((_pose_prior_factor(keys[0], r, offset), m))
+            m = Measurement("pose_prior", r.stamp, {"drone": r.drone}, (key,), None, 0.0, sigma)
+            out.factors.append((_pose_prior_factor(key, r, offset), m))
             return out
-        else:  # pragma: no cover - every v1 kind is handled above
-            return out
+        sigma = r.sigma_m
         floor = self.params.attach.min_measurement_sigma_m
-        if m.sigma_m < floor:
+        if sigma < floor:
             self.warn(
                 f"{r.SCHEMA} sigma below {floor:g} m taken as {floor:g} m "
                 "(attach.min_measurement_sigma_m)"
             )
-            m = dataclasses.replace(m, sigma_m=floor)
+            sigma = floor
+        levers: Levers = ()
         if self.keyframe_s > 0:
-            m = dataclasses.replace(m, sigma_m=math.sqrt(m.sigma_m**2 + offset_var), levers=levers)
+            keys, levers, offset_var = self._attach(drones, r.stamp)
+            sigma = math.sqrt(sigma * sigma + offset_var)
+        else:
+            tol = self.params.attach.snap_tolerance_s
+            keys = tuple(self.tracks[d].key_at(r.stamp, tol) for d in drones)
+        if isinstance(r, Tdoa):
+            ids = {"emitter": r.emitter, "receiver_a": r.receiver_a, "receiver_b": r.receiver_b}
+            m = Measurement(
+                "tdoa", r.stamp, ids, keys, r.emitter, r.range_difference_m, sigma, None, levers
+            )
+            if self.pseudorange_tdoa:
+                m = self._new_offset(m)
+        elif isinstance(r, Range) and r.emitter is not None:
+            ids = {"drone": r.drone, "emitter": r.emitter}
+            m = Measurement("range", r.stamp, ids, keys, r.emitter, r.range_m, sigma, None, levers)
+        elif isinstance(r, Range):
+            ids = {"drone": r.drone, "peer": r.peer}
+            m = Measurement("peer_range", r.stamp, ids, keys, None, r.range_m, sigma, None, levers)
+        elif isinstance(r, Altitude):
+            ids = {"drone": r.drone}
+            m = Measurement("altitude", r.stamp, ids, keys, None, r.altitude_m, sigma, None, levers)
+        else:  # pragma: no cover - every v1 kind is handled above
+            return out
         if m.emitter is not None:
             self.emitter_key_of(m.emitter)
             if m.emitter not in self.placed:
@@ -819,12 +842,6 @@ def antenna_position(position_of: Callable[..., np.ndarray], m: Measurement, i: 
     lever = m.levers[i] if m.levers else None
     key = m.pose_keys[i]
     return position_of(key) if lever is None else position_of(key, lever)
-
-
-def _lever(offset: gtsam.Pose3) -> tuple[float, float, float] | None:
-    """An offset's translation as a lever arm, None under 1 mm (the keyframe itself)."""
-    t = np.asarray(offset.translation())
-    return None if float(np.dot(t, t)) < 1e-6 else (float(t[0]), float(t[1]), float(t[2]))
 
 
 def _start_prior(
