@@ -89,6 +89,7 @@ def _warm_up() -> None:
     try:
         import rfgraph.foxglove  # noqa: F401
         import rfgraph.plot  # noqa: F401
+        import rfgraph.report  # noqa: F401  (render's write_atomically)
     except Exception:  # reported by render(), where the import is tried again
         pass
 

@@ -14,7 +14,7 @@ from rfgraph.model import Truth
 from rfgraph.params import SmootherParams
 
 if TYPE_CHECKING:  # pragma: no cover
-    from rfgraph.output_worker import OutputWorker
+    from rfgraph.output_worker import OutputWorker, Rendered
 
 
 def solve_log(
@@ -71,7 +71,12 @@ def solve_log(
         from rfgraph.metrics import evaluate
 
         evaluation = evaluate(result, truths)
-    rendered = worker.collect()
+    rendered: list[Rendered] = []
+
+    def collect() -> Rendered:  # called after the CSV files: they are written while it draws
+        rendered.append(worker.collect())
+        return rendered[0]
+
     try:
         paths = write_outputs(
             result,
@@ -82,7 +87,7 @@ def solve_log(
             extra=extra,
             log_warnings=list(log.warnings),
             evaluation=evaluation,
-            rendered=rendered,
+            rendered=collect,
         )
     except OSError as exc:  # a full disk, a file made read-only meanwhile
         where = exc.filename or outdir
@@ -93,7 +98,7 @@ def solve_log(
         "paths": paths,
         "table": table,
         "crlb_m": crlb_m,
-        "warnings": rendered[1],
+        "warnings": rendered[0][1],
     }
 
 

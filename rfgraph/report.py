@@ -35,7 +35,7 @@ import os
 import re
 import time
 from collections import Counter
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -327,7 +327,7 @@ def write_outputs(
     extra: Mapping[str, Any] | None = None,
     log_warnings: Iterable[str] | None = None,
     evaluation: Mapping[str, Any] | None = None,
-    rendered: Rendered | None = None,
+    rendered: Rendered | Callable[[], Rendered] | None = None,
 ) -> dict[str, Path]:
     """Write every output of a solve into ``outdir`` (created if needed).
 
@@ -348,9 +348,11 @@ def write_outputs(
             the caller has it already (computed here otherwise).
         rendered: what :func:`rfgraph.output_worker.render` returned when the caller has
             had ``estimate.mcap`` and the plots written already (by an
-            :class:`~rfgraph.output_worker.OutputWorker`); None writes them here. An output
-            that could not be written is a warning in ``report.json`` and missing from the
-            returned paths.
+            :class:`~rfgraph.output_worker.OutputWorker`), or a function that waits for them
+            and returns that (called once the CSV files are written: the worker's
+            :meth:`~rfgraph.output_worker.OutputWorker.collect`); None writes them here. An
+            output that could not be written is a warning in ``report.json`` and missing from
+            the returned paths.
 
     Returns:
         {file name: path} of every file written (``trajectories.csv``,
@@ -379,6 +381,8 @@ def write_outputs(
     add(write_atomically(out / "emitters.csv", lambda p: write_emitters_csv(result, p)))
     if truth_list is not None and evaluation is None:
         evaluation = evaluate(result, truth_list)
+    if callable(rendered):
+        rendered = rendered()
     rendered_paths, render_warnings = rendered or render(result, out, truth_list)
     paths.update(rendered_paths)
     report = build_report(

@@ -250,6 +250,23 @@ def test_report_without_truth_and_with_nan_is_strict(tmp_path: Path) -> None:
     assert "crlb_m" not in report["emitters"]["e1"]
 
 
+def test_rendered_outputs_are_waited_for_after_the_csv_files(tmp_path: Path) -> None:
+    """A callable ``rendered`` (an output worker's collect) is called once the CSV files are
+    on disk and before report.json, and what it returns is in the paths and warnings."""
+    result, _ = make_scene()
+    seen: list[set[str]] = []
+
+    def collect():
+        seen.append({p.name for p in tmp_path.iterdir()})
+        return {"top_view.png": tmp_path / "top_view.png"}, ["could not write x.png (E: y)"]
+
+    paths = write_outputs(result, tmp_path, rendered=collect)
+    assert len(seen) == 1
+    assert {"trajectories.csv", "emitters.csv"} <= seen[0] and "report.json" not in seen[0]
+    assert "top_view.png" in paths
+    assert "could not write x.png (E: y)" in _strict_json(paths["report.json"])["warnings"]
+
+
 def test_summary_table_lists_emitters_drones_and_time() -> None:
     result, truths = make_scene()
     ev = evaluate(result, truths)

@@ -14,9 +14,15 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 from rfgraph.io.codec import decode, encode
 from rfgraph.io.reader import FlightLog, LogSummary, open_log
-from rfgraph.io.writer import DEFAULT_TOPICS, LogWriter, write_log
+
+if TYPE_CHECKING:  # pragma: no cover
+    from rfgraph.io.writer import DEFAULT_TOPICS, LogWriter, write_log
+
+_WRITER = ("DEFAULT_TOPICS", "LogWriter", "write_log")
 
 __all__ = [
     "DEFAULT_TOPICS",
@@ -28,3 +34,13 @@ __all__ = [
     "open_log",
     "write_log",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    # The writer on first use: mcap's writer imports importlib.metadata (~15 ms), which
+    # reading a log (``rfgraph solve``) never needs before its outputs.
+    if name in _WRITER:
+        from rfgraph.io import writer
+
+        return getattr(writer, name)
+    raise AttributeError(f"module 'rfgraph.io' has no attribute {name!r}")
