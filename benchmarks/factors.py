@@ -24,6 +24,11 @@ Prints two tables and writes ``OUTDIR/factors.json`` and ``OUTDIR/factors.png``:
    from GTSAM's elimination itself, split into the COLAMD ordering, the solve in a given COLAMD
    ordering, and the solve in a nested-dissection ordering (METIS without the landmarks,
    landmarks last).
+4. The whole batch smoother, ``rfgraph.smooth``, on the ``default`` preset flown for ~1k, 4k
+   and 16k TDOA measurements (125, 500, 2000 s; ``--quick``: 30, 60, 120 s): the solve time
+   a user meets, split into assembly with the growing-horizon windows, the final solve and the
+   covariances, each with its fitted exponent. Unlike 2. it does not start one LM from dead
+   reckoning over the whole flight: the windows correct the drift as the flight grows.
 """
 
 from __future__ import annotations
@@ -378,6 +383,60 @@ def elimination_baseline(sizes: list[int], reps: int) -> dict:
     }
 
 
+# --- 4. the whole batch smoother on simulated flights -----------------------------------------
+
+TDOA_PER_S = 8
+"""TDOA pairs a second of the ``default`` preset (4 emitters at 1 Hz, heard by 3 drones, two
+independent pairs each)."""
+
+
+def _fit(x: list[float], y: list[float]) -> float:
+    return float(np.polyfit(np.log(x), np.log(y), 1)[0])
+
+
+def pipeline_series(tdoa_counts: list[int], seed: int = 1) -> dict:
+    """``rfgraph.smooth`` (assembly, growing-horizon windows with emitter placement, final
+    solve, covariances: what ``rfgraph solve`` runs) on the ``default`` preset flown long
+    enough for each TDOA count (8 a second; odometry, barometer and peer ranges grow with it):
+    the solve time a user meets, against the TDOA count."""
+    from rfgraph.batch import smooth
+    from rfgraph.datasets import preset, simulate
+    from rfgraph.model import Tdoa, Truth
+
+    rows = []
+    for n in tdoa_counts:
+        flight = simulate(preset("default", seed=seed, duration=n / TDOA_PER_S))
+        records = [r for r in flight.records if not isinstance(r, Truth)]
+        t0 = time.perf_counter()
+        result = smooth(records)
+        seconds = time.perf_counter() - t0
+        t = result.timing_s
+        rows.append(
+            {
+                "tdoa_measurements": sum(isinstance(r, Tdoa) for r in records),
+                "records": len(records),
+                "flight_s": n / TDOA_PER_S,
+                "seconds": seconds,
+                "assembly_and_windows_s": t["windows_s"],
+                "final_solve_s": t["final_solve_s"],
+                "covariance_s": t["covariance_s"],
+                "final_iterations": result.solver.iterations,
+                "status": result.solver.status,
+                "emitters_ok": sum(e.status == "ok" for e in result.emitters.values()),
+            }
+        )
+    n_meas = [r["tdoa_measurements"] for r in rows]
+    return {
+        "form": "rfgraph.smooth on the default preset (the whole batch smoother)",
+        "rows": rows,
+        "exponent": _fit(n_meas, [r["seconds"] for r in rows]),
+        "exponent_final_solve": _fit(n_meas, [r["final_solve_s"] for r in rows]),
+        "exponent_final_solve_per_iteration": _fit(
+            n_meas, [r["final_solve_s"] / max(r["final_iterations"], 1) for r in rows]
+        ),
+    }
+
+
 # --- output ------------------------------------------------------------------------------------
 
 
@@ -425,7 +484,27 @@ def _print_baseline(base: dict) -> None:
     print(f"{'exponent':>8s} " + " ".join(f"{base[e]:20.2f}" for _, _, e in cols))
 
 
-def _plot(lin: list[dict], scaling: dict, path: Path) -> None:
+def _print_pipeline(pipe: dict) -> None:
+    print()
+    print(pipe["form"])
+    print(
+        f"{'TDOA meas':>10s} {'flight s':>9s} {'solve s':>8s} {'windows s':>10s} "
+        f"{'final s':>8s} {'iters':>6s} {'cov s':>7s} {'emitters':>9s}"
+    )
+    for r in pipe["rows"]:
+        print(
+            f"{r['tdoa_measurements']:10d} {r['flight_s']:9.0f} {r['seconds']:8.2f} "
+            f"{r['assembly_and_windows_s']:10.2f} {r['final_solve_s']:8.2f} "
+            f"{r['final_iterations']:6d} {r['covariance_s']:7.3f} {r['emitters_ok']:9d}"
+        )
+    print(
+        f"fitted exponent: whole smoother {pipe['exponent']:.2f}, final solve "
+        f"{pipe['exponent_final_solve']:.2f} (per iteration "
+        f"{pipe['exponent_final_solve_per_iteration']:.2f})"
+    )
+
+
+def _plot(lin: list[dict], scaling: dict, path: Path, pipe: dict | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -444,8 +523,14 @@ def _plot(lin: list[dict], scaling: dict, path: Path) -> None:
         t = np.array([r["seconds"] for r in rows])
         ax2.loglog(n, t, "o-", label=f"{name} (exponent {series['exponent']:.2f})")
         ax2.loglog(n, t[0] * n / n[0], ":", color="grey")
+    if pipe is not None:
+        n = np.array([r["tdoa_measurements"] for r in pipe["rows"]], float)
+        t = np.array([r["seconds"] for r in pipe["rows"]])
+        label = f"rfgraph.smooth, default preset (exponent {pipe['exponent']:.2f})"
+        ax2.loglog(n, t, "s-", color="black", label=label)
+        ax2.loglog(n, t[0] * n / n[0], ":", color="grey")
     ax2.set_xlabel("TDOA measurements")
-    ax2.set_ylabel("LM solve time (s); dotted: linear")
+    ax2.set_ylabel("solve time (s); dotted: linear")
     ax2.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -461,15 +546,24 @@ def main(argv: list[str] | None = None) -> None:
     scaling = {form: scaling_series(counts, form) for form in FORMS}
     sizes = [2000, 4000, 8000] if args.quick else [4000, 16000, 64000]
     baseline = elimination_baseline(sizes, reps=2 if args.quick else 3)
+    flights = [TDOA_PER_S * s for s in ((30, 60, 120) if args.quick else (125, 500, 2000))]
+    pipe = pipeline_series(flights)
     _print(lin, scaling)
     _print_baseline(baseline)
+    _print_pipeline(pipe)
     args.outdir.mkdir(parents=True, exist_ok=True)
     (args.outdir / "factors.json").write_text(
         json.dumps(
-            {"linearisation": lin, "scaling": scaling, "elimination_baseline": baseline}, indent=2
+            {
+                "linearisation": lin,
+                "scaling": scaling,
+                "elimination_baseline": baseline,
+                "smoother": pipe,
+            },
+            indent=2,
         )
     )
-    _plot(lin, scaling, args.outdir / "factors.png")
+    _plot(lin, scaling, args.outdir / "factors.png", pipe)
     print(f"wrote {args.outdir / 'factors.json'} and {args.outdir / 'factors.png'}")
 
 

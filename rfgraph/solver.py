@@ -25,6 +25,7 @@ import gtsam
 import numpy as np
 
 from rfgraph.errors import first_line
+from rfgraph.graph import is_emitter_key
 from rfgraph.params import SolverParams
 
 _KEY_IN_MESSAGE = re.compile(r"variable\s+(\d+)")
@@ -73,6 +74,53 @@ class _Damping:
         return g
 
 
+NESTED_DISSECTION_MIN_VARIABLES = 5000
+"""From this many variables on, LM eliminates in a nested-dissection order instead of COLAMD's.
+
+COLAMD orders a long flight as one chain, and GTSAM's elimination in that order grows
+superlinearly (``benchmarks/factors.py``: exponent 1.5 on a pose chain ranged to 4 landmarks,
+1.07 in nested dissection). Measured on the ``default`` preset (``rfgraph.smooth``): a
+2000 s flight's final solve 13.5 -> 10.3 s, same iterations and optimum; 500 s (5.5k
+variables) 2.4 -> 2.0 s; a 125 s flight (1.4k) 0.37 -> 0.41 s, where building the order from
+Python costs more than it saves."""
+
+
+def elimination_ordering(
+    graph: gtsam.GaussianFactorGraph | gtsam.NonlinearFactorGraph,
+    min_variables: int = NESTED_DISSECTION_MIN_VARIABLES,
+) -> gtsam.Ordering:
+    """The elimination order for one solve of ``graph``: COLAMD below ``min_variables``
+    variables; above, METIS nested dissection of the graph without its emitters (which every
+    part of the flight sees), then the emitters: the flight cut into time slices, an
+    elimination tree of logarithmic depth."""
+    keys = [int(k) for k in graph.keyVector()]
+    colamd = (
+        gtsam.Ordering.ColamdGaussianFactorGraph
+        if isinstance(graph, gtsam.GaussianFactorGraph)
+        else gtsam.Ordering.ColamdNonlinearFactorGraph
+    )
+    if len(keys) < min_variables:
+        return colamd(graph)
+    hubs = {k for k in keys if is_emitter_key(k)}
+    symbolic = gtsam.SymbolicFactorGraph()
+    for i in range(graph.size()):
+        factor = graph.at(i)
+        if factor is None:
+            continue
+        rest = [k for k in factor.keys() if k not in hubs]
+        if rest:
+            symbolic.push_back(gtsam.SymbolicFactor.FromKeys(gtsam.KeyVector(rest)))
+    nested = gtsam.Ordering.MetisSymbolicFactorGraph(symbolic)
+    ordering = gtsam.Ordering()
+    for i in range(nested.size()):
+        ordering.push_back(nested.at(i))
+    for k in sorted(hubs):
+        ordering.push_back(k)
+    if ordering.size() != len(keys):  # a variable only emitters share a factor with
+        return colamd(graph)
+    return ordering
+
+
 def key_dims(values: gtsam.Values) -> dict[int, int]:
     """Tangent dimension of every variable in ``values``."""
     zero = values.zeroVectors()
@@ -98,6 +146,8 @@ def _cpp_levenberg_marquardt(
     initial = float(graph.error(values))
     if not math.isfinite(initial):
         return None
+    if values.size() >= NESTED_DISSECTION_MIN_VARIABLES:
+        lp.setOrdering(elimination_ordering(graph))
     try:
         optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, lp)
         optimised = optimizer.optimize()
@@ -150,7 +200,7 @@ def python_levenberg_marquardt(
     status, message, it = "max_iterations", "", 0
     if not math.isfinite(error):
         return SolveOutcome(values, "failed", 0, error, error, "initial error is not finite")
-    ordering = None  # COLAMD once, as GTSAM's LM does: per solve it grows superlinearly
+    ordering = None  # once per solve, as GTSAM's LM does
     for it in range(1, p.max_iterations + 1):  # noqa: B007 - the count is reported
         gfg = graph.linearize(values)
         accepted = False
@@ -158,7 +208,7 @@ def python_levenberg_marquardt(
             damped = gfg.clone()
             damped.push_back(damping.graph(k, p.lambda_initial * p.lambda_factor**k))
             if ordering is None:
-                ordering = gtsam.Ordering.ColamdGaussianFactorGraph(damped)
+                ordering = elimination_ordering(damped)
             try:
                 delta = damped.optimize(ordering)
             except RuntimeError as exc:  # indeterminate even with damping: raise damping

@@ -56,3 +56,12 @@ def test_nested_dissection_orders_every_variable_with_the_landmarks_last() -> No
     assert sorted(keys) == sorted(int(k) for k in gfg.keyVector())
     assert {gtsam.Symbol(k).chr() for k in keys[-4:]} == {ord("l")}
     assert gfg.optimize(ordering).equals(gfg.optimize(), 1e-6)
+
+
+def test_smoother_series_counts_the_tdoa_it_was_asked_for() -> None:
+    out = bench.pipeline_series([320, 480])
+    assert [r["tdoa_measurements"] for r in out["rows"]] == [320, 480]
+    for r in out["rows"]:
+        assert r["status"] == "converged" and r["emitters_ok"] >= 1
+        assert 0 < r["final_solve_s"] < r["seconds"]
+    assert math.isfinite(out["exponent"]) and math.isfinite(out["exponent_final_solve"])

@@ -6,31 +6,42 @@ import gtsam
 import numpy as np
 import pytest
 
-from rfgraph.graph import _emitter_prior_factor
+from rfgraph import solver
+from rfgraph.graph import _emitter_prior_factor, emitter_key, is_emitter_key, pose_key
 from rfgraph.model import EmitterPrior
 from rfgraph.params import SolverParams
-from rfgraph.solver import has_python_factors, levenberg_marquardt, python_levenberg_marquardt
+from rfgraph.solver import (
+    elimination_ordering,
+    has_python_factors,
+    levenberg_marquardt,
+    python_levenberg_marquardt,
+)
 
 
-def _range_chain(n: int = 30, seed: int = 0) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
-    """A pose chain with ranges to two beacons, started off the optimum."""
+def _range_chain(
+    n: int = 30, seed: int = 0, pose=lambda i: i, beacon=lambda j: 1000 + j
+) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+    """A pose chain with ranges to two beacons, started off the optimum (keys ``pose(i)``,
+    ``beacon(j)``)."""
     rng = np.random.default_rng(seed)
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     beacons = [np.array([30.0, 5.0, 2.0]), np.array([-10.0, 25.0, 8.0])]
     odo = gtsam.noiseModel.Diagonal.Sigmas(np.array([0.01] * 3 + [0.1] * 3))
-    graph.add(gtsam.PriorFactorPose3(0, gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 1e-3)))
+    tight = gtsam.noiseModel.Isotropic.Sigma(6, 1e-3)
+    graph.add(gtsam.PriorFactorPose3(pose(0), gtsam.Pose3(), tight))
     step = gtsam.Pose3(gtsam.Rot3.Yaw(0.1), np.array([1.0, 0.0, 0.1]))
     truth = gtsam.Pose3()
     for i in range(n):
         if i:
             truth = truth.compose(step)
-            graph.add(gtsam.BetweenFactorPose3(i - 1, i, step, odo))
-        values.insert(i, truth.compose(gtsam.Pose3.Expmap(rng.normal(0, 0.05, 6))))
+            graph.add(gtsam.BetweenFactorPose3(pose(i - 1), pose(i), step, odo))
+        values.insert(pose(i), truth.compose(gtsam.Pose3.Expmap(rng.normal(0, 0.05, 6))))
         for j, b in enumerate(beacons):
             r = np.linalg.norm(b - truth.translation()) + rng.normal(0, 0.2)
-            graph.add(gtsam.RangeFactor3D(i, 1000 + j, r, gtsam.noiseModel.Isotropic.Sigma(1, 0.2)))
+            unit = gtsam.noiseModel.Isotropic.Sigma(1, 0.2)
+            graph.add(gtsam.RangeFactor3D(pose(i), beacon(j), r, unit))
     for j, b in enumerate(beacons):
-        values.insert(1000 + j, b + rng.normal(0, 2.0, 3))
+        values.insert(beacon(j), b + rng.normal(0, 2.0, 3))
     return graph, values
 
 
@@ -116,3 +127,38 @@ def test_gtsam_messages_are_reported_by_their_first_real_line() -> None:
     gtsam_like = RuntimeError("\nIndeterminate linear system detected near variable 7\nmore")
     assert first_line(gtsam_like) == "Indeterminate linear system detected near variable 7"
     assert first_line(RuntimeError()) == "RuntimeError"
+
+
+def _keyed_range_chain(n: int = 200) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+    """:func:`_range_chain` on rfgraph's pose and emitter keys."""
+    return _range_chain(n, pose=lambda i: pose_key(0, i), beacon=emitter_key)
+
+
+def test_nested_dissection_orders_every_variable_once_emitters_last() -> None:
+    graph, values = _keyed_range_chain()
+    assert elimination_ordering(graph).size() == values.size()  # below the size: COLAMD
+    ordering = elimination_ordering(graph, min_variables=10)
+    keys = [ordering.at(i) for i in range(ordering.size())]
+    assert sorted(keys) == sorted(int(k) for k in values.keys())
+    assert all(is_emitter_key(k) for k in keys[-2:]) and not any(map(is_emitter_key, keys[:-2]))
+    lin = graph.linearize(values)
+    assert lin.optimize(elimination_ordering(lin, min_variables=10)).equals(lin.optimize(), 1e-7)
+
+
+@pytest.mark.parametrize("path", ["cpp", "python"])
+def test_both_orderings_reach_the_same_optimum(monkeypatch, path: str) -> None:
+    graph, values = _keyed_range_chain()
+    run = levenberg_marquardt if path == "cpp" else python_levenberg_marquardt
+    args = (graph, values) if path == "cpp" else (graph, values, SolverParams())
+    colamd = run(*args)
+    monkeypatch.setattr(solver, "NESTED_DISSECTION_MIN_VARIABLES", 10)
+    called = []
+
+    def spy(graph, min_variables=10):
+        called.append(min_variables)
+        return elimination_ordering(graph, min_variables)
+
+    monkeypatch.setattr(solver, "elimination_ordering", spy)
+    nested = run(*args)
+    assert called and nested.status == colamd.status == "converged"
+    assert nested.final_error == pytest.approx(colamd.final_error, rel=1e-6)
