@@ -53,7 +53,7 @@ from rfgraph.factors import (
     tdoa_offset_initial,
     tdoa_pseudorange_factors,
 )
-from rfgraph.solver import levenberg_marquardt
+from rfgraph.solver import elimination_ordering, levenberg_marquardt
 
 N_DRONES = 3
 N_EMITTERS = 4
@@ -315,22 +315,9 @@ _UNIT_RANGE = gtsam.noiseModel.Isotropic.Sigma(1, 1.0)
 
 
 def _nested_dissection(gfg: gtsam.GaussianFactorGraph) -> gtsam.Ordering:
-    """METIS nested dissection of the graph without its landmarks, then the landmarks: a
-    flight cut into time slices, an elimination tree of logarithmic depth."""
-    symbolic, landmarks = gtsam.SymbolicFactorGraph(), set()
-    for i in range(gfg.size()):
-        keys = [int(k) for k in gfg.at(i).keys()]
-        landmarks.update(k for k in keys if gtsam.Symbol(k).chr() == ord("l"))
-        rest = [k for k in keys if k not in landmarks]
-        if rest:
-            symbolic.push_back(gtsam.SymbolicFactor.FromKeys(gtsam.KeyVector(rest)))
-    nested = gtsam.Ordering.MetisSymbolicFactorGraph(symbolic)
-    ordering = gtsam.Ordering()
-    for i in range(nested.size()):
-        ordering.push_back(nested.at(i))
-    for k in sorted(landmarks):
-        ordering.push_back(k)
-    return ordering
+    """rfgraph's nested-dissection order (METIS without the landmarks, landmarks last: a
+    flight cut into time slices, an elimination tree of logarithmic depth) at any size."""
+    return elimination_ordering(gfg, 0, lambda k: gtsam.Symbol(k).chr() == ord("l"))
 
 
 def _best_s(run: Callable[[], object], reps: int) -> float:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import gtsam
@@ -88,11 +89,12 @@ Python costs more than it saves."""
 def elimination_ordering(
     graph: gtsam.GaussianFactorGraph | gtsam.NonlinearFactorGraph,
     min_variables: int = NESTED_DISSECTION_MIN_VARIABLES,
+    is_hub: Callable[[int], bool] = is_emitter_key,
 ) -> gtsam.Ordering:
     """The elimination order for one solve of ``graph``: COLAMD below ``min_variables``
-    variables; above, METIS nested dissection of the graph without its emitters (which every
-    part of the flight sees), then the emitters: the flight cut into time slices, an
-    elimination tree of logarithmic depth."""
+    variables; above, METIS nested dissection of the graph without its hubs (``is_hub``: the
+    emitters, which every part of the flight sees), then the hubs: the flight cut into time
+    slices, an elimination tree of logarithmic depth."""
     keys = [int(k) for k in graph.keyVector()]
     colamd = (
         gtsam.Ordering.ColamdGaussianFactorGraph
@@ -101,7 +103,7 @@ def elimination_ordering(
     )
     if len(keys) < min_variables:
         return colamd(graph)
-    hubs = {k for k in keys if is_emitter_key(k)}
+    hubs = {k for k in keys if is_hub(k)}
     symbolic = gtsam.SymbolicFactorGraph()
     for i in range(graph.size()):
         factor = graph.at(i)
