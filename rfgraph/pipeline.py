@@ -71,11 +71,12 @@ def solve_log(
         from rfgraph.metrics import evaluate
 
         evaluation = evaluate(result, truths)
-    rendered: list[Rendered] = []
+    rendered: Rendered = ({}, [])
 
     def collect() -> Rendered:  # called after the CSV files: they are written while it draws
-        rendered.append(worker.collect())
-        return rendered[0]
+        nonlocal rendered
+        rendered = worker.collect()
+        return rendered
 
     try:
         paths = write_outputs(
@@ -98,7 +99,7 @@ def solve_log(
         "paths": paths,
         "table": table,
         "crlb_m": crlb_m,
-        "warnings": rendered[0][1],
+        "warnings": rendered[1],
     }
 
 

@@ -148,8 +148,7 @@ def _cpp_levenberg_marquardt(
     initial = float(graph.error(values))
     if not math.isfinite(initial):
         return None
-    if values.size() >= NESTED_DISSECTION_MIN_VARIABLES:
-        lp.setOrdering(elimination_ordering(graph))
+    lp.setOrdering(elimination_ordering(graph))  # COLAMD, GTSAM's own default, when small
     try:
         optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, lp)
         optimised = optimizer.optimize()

@@ -151,7 +151,6 @@ def test_both_orderings_reach_the_same_optimum(monkeypatch, path: str) -> None:
     run = levenberg_marquardt if path == "cpp" else python_levenberg_marquardt
     args = (graph, values) if path == "cpp" else (graph, values, SolverParams())
     colamd = run(*args)
-    monkeypatch.setattr(solver, "NESTED_DISSECTION_MIN_VARIABLES", 10)
     called = []
 
     def spy(graph, min_variables=10):
