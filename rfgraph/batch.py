@@ -41,6 +41,7 @@ from rfgraph.graph import (
 from rfgraph.init import place_emitter, worth_trying
 from rfgraph.model import Odometry, PosePrior, Record, Truth
 from rfgraph.params import SmootherParams
+from rfgraph.posterior import check_emitter
 from rfgraph.results import (
     DroneTrajectory,
     EmitterEstimate,
@@ -181,6 +182,8 @@ def smooth(
     _gate(st)
     if _replace_misplaced(st):
         _solve_window(st, force=True)
+        _gate(st)
+    if p.posterior_check and _move_to_better_modes(st):
         _gate(st)
     _check_odometry(st)
     timing["final_solve_s"] = time.perf_counter() - t_final
@@ -349,6 +352,56 @@ def _replace_misplaced(st: _State) -> bool:
     return replaced
 
 
+def _kept_measurements(st: _State, emitter: str) -> list[Measurement]:
+    """The emitter's TDOA and range measurements the gate kept."""
+    return [
+        m
+        for i, (_, m) in enumerate(st.factors)
+        if m.emitter == emitter and m.kind in ("tdoa", "range") and i not in st.rejected
+    ]
+
+
+def _move_to_better_modes(st: _State) -> bool:
+    """Move emitters to a mode of their posterior that fits clearly better than the optimum
+    (the mirror in the team's plane, where the placement chose the wrong side and LM cannot
+    cross the ridge), then solve again; kept only if the whole graph's error drops. True if
+    the solution changed."""
+    moved = []
+    before = gtsam.Values(st.values)
+    for emitter in sorted(st.asm.placed):
+        key = st.asm.emitter_key_of(emitter)
+        if emitter in st.dropped_emitters or not st.values.exists(key):
+            continue
+        chk = check_emitter(
+            _kept_measurements(st, emitter),
+            st.position_of,
+            st.asm.emitter_priors.get(emitter, []),
+            np.asarray(st.values.atPoint3(key)),
+            None,
+        )
+        if chk.better_m is not None:
+            st.values.update(key, chk.better_m)
+            for _, m in st.factors:  # the TDOA offsets where the moved emitter puts them
+                if m.emitter == emitter and m.offset_key is not None:
+                    b = st.asm.offset_initial(m, lambda k: point_in(st.values, k))
+                    st.values.update(m.offset_key, b)
+            moved.append((emitter, chk.gain))
+    if not moved:
+        return False
+    error_before = st.last_outcome.final_error if st.last_outcome else math.inf
+    outcome_before = st.last_outcome
+    _optimise(st)
+    if not st.last_outcome.final_error < error_before:
+        st.values, st.last_outcome = before, outcome_before
+        return False
+    for emitter, gain in moved:
+        st.warnings.append(
+            f"emitter {emitter} moved to a mode of its posterior that fits better by "
+            f"{gain:.0f} (chi-square; its mirror in the team's plane?)"
+        )
+    return True
+
+
 def _remove_emitter(st: _State, emitter: str, reason: str) -> None:
     key = st.asm.emitter_key_of(emitter)
     st.dropped_emitters[emitter] = reason
@@ -429,6 +482,10 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
         cov = None
         if marginals is not None and p.covariances:
             cov = _covariance(st, marginals, key)
+        if cov is not None and p.posterior_check:
+            priors = st.asm.emitter_priors.get(name, [])
+            meas = _kept_measurements(st, name)
+            cov = check_emitter(meas, st.position_of, priors, pos, cov).covariance_m2
         if cov is not None:
             if np.sqrt(np.max(np.linalg.eigvalsh(cov))) > p.max_emitter_sigma_m:
                 emitters[name] = EmitterEstimate(

@@ -48,6 +48,7 @@ from rfgraph.graph import (
 from rfgraph.init import Placement, place_emitter, placement_cost, worth_trying
 from rfgraph.model import Odometry, PosePrior, Record, Truth
 from rfgraph.params import OnlineParams, SmootherParams
+from rfgraph.posterior import check_emitter
 from rfgraph.results import (
     DroneTrajectory,
     EmitterEstimate,
@@ -648,7 +649,10 @@ class OnlineEstimator:
         return pose if T is None else T.compose(pose)
 
     # ------------------------------------------------------------------ output
-    def _estimate(self) -> Estimate:
+    def _estimate(self, *, check: bool = False) -> Estimate:
+        """The current estimate; ``check``: emitter covariances checked beyond the Laplace
+        approximation (:mod:`rfgraph.posterior`; ~5-40 ms per emitter, so only for the
+        final result)."""
         poses = {d: self._latest_pose(d, k) for d, k in self._last_key.items()}
         emitters: dict[str, EmitterState] = {}
         T = self._base_T_internal
@@ -667,12 +671,29 @@ class OnlineEstimator:
                 except RuntimeError:
                     self._emitter_cov.pop(e, None)
             position, cov = self._emitter_position(e), self._emitter_cov.get(e)
+            if check and cov is not None:
+                cov = self._checked_covariance(e, position, cov)
             if T is not None:
                 R = T.rotation().matrix()
                 position = np.asarray(T.transformFrom(position))
                 cov = None if cov is None else R @ cov @ R.T
             emitters[e] = EmitterState("ok", position, cov)
         return Estimate(self._processed, poses, emitters)
+
+    def _checked_covariance(self, e: str, position: np.ndarray, cov: np.ndarray) -> np.ndarray:
+        """An emitter's covariance widened where its posterior is not Gaussian (solve frame;
+        the measurements the gate kept, at the current trajectories)."""
+        rejected = {(r.kind, r.stamp, tuple(sorted(r.ids.items()))) for r in self.rejected}
+        meas = [
+            m
+            for m in self._emitter_meas.get(e, [])
+            if (m.kind, m.stamp, tuple(sorted(m.ids.items()))) not in rejected
+        ]
+        # EmitterPriors are base-frame: they hold in the solve frame only without alignment
+        priors = self.asm.emitter_priors.get(e, []) if self._base_T_internal is None else []
+        position_of = functools.partial(self._placement_position, cache={})
+        checked = check_emitter(meas, position_of, priors, position, cov).covariance_m2
+        return cov if checked is None else checked
 
     def _latest_pose(self, drone: str, key: int) -> gtsam.Pose3:
         """A drone's pose at its newest Odometry message: its newest keyframe's estimate,
@@ -701,8 +722,10 @@ class OnlineEstimator:
         return np.asarray(stamps), poses
 
     def result(self) -> Result:
-        """Everything so far as a :class:`Result` (same shape as the batch smoother's)."""
-        est = self._estimate()
+        """Everything so far as a :class:`Result` (same shape as the batch smoother's); the
+        emitter covariances are checked beyond the Laplace approximation
+        (``posterior_check``)."""
+        est = self._estimate(check=self.params.posterior_check)
         drones = {}
         untied = []
         for d, tr in self.asm.tracks.items():

@@ -234,6 +234,11 @@ class SmootherParams:
     solver: SolverParams = field(default_factory=SolverParams)
     covariances: bool = True
     """Compute marginal covariances of emitters and poses."""
+    posterior_check: bool = True
+    """Look at each emitter's posterior beyond the Laplace approximation (rfgraph.posterior):
+    a height valley or a mirror in the team's plane widens the reported covariance, and the
+    batch moves an emitter to a mode that fits clearly better. Costs ~5 ms per emitter, ~40
+    ms for one whose posterior is sampled."""
     max_emitter_sigma_m: float = 1e4
     """An emitter whose marginal sigma exceeds this (m) is reported unobservable."""
     online: OnlineParams = field(default_factory=OnlineParams)

@@ -1,0 +1,315 @@
+"""An emitter's covariance where the Laplace approximation is not enough.
+
+GTSAM's marginal covariance of an emitter is the inverse Hessian at the optimum: exact for a
+Gaussian posterior. Two geometries this project flies make an emitter's posterior far from
+Gaussian, and both show up as emitters tens of metres off with a covariance of a few metres
+(NEES 20 to 1300 in the accuracy Monte Carlo at 30 ns):
+
+- **Height of a far emitter.** A team flying near one altitude measures ranges that change
+  with the *square* of the emitter's height offset from the team (sqrt(d^2 + dz^2)), so the
+  cost is flat and quartic along the height, not quadratic: the Hessian sees a narrow valley
+  where the likelihood is wide.
+- **The mirror in the team's plane.** For the same reason the reflection of the emitter in the
+  plane the receivers fly in fits almost as well; which side wins is decided by the little
+  altitude spread the team has, and the optimiser keeps the side it was placed on.
+
+:func:`check_emitter` looks for both around an estimate, with the trajectories held at their
+estimate (the emitter's *conditional* posterior): it probes the cost along the principal axes
+of the conditional Laplace covariance (out to 12 sigma along the weakest one) and descends from
+the reflection of the estimate in the receivers' plane and from every probe that rose less
+than a Gaussian would. If nothing is found the covariance is returned as given (the common
+case: a handful of cost evaluations). Otherwise the conditional posterior's second moment
+about the estimate is computed by importance sampling (a Student-t mixture on the estimate,
+the modes found and the low probes), and its excess over the conditional Laplace covariance
+is added to the joint covariance: total variance = E[Var(e | trajectories)] + Var(E[e |
+trajectories]), where only the first term is non-Gaussian. A mode that fits clearly better than
+the estimate is reported, so that the batch can move the emitter there and solve again.
+
+The cost is the graph's own model: the measurements the solver kept, with their sigmas (after
+sparse-keyframe growth), and the emitter's priors, in chi-square units.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from rfgraph.graph import Measurement
+from rfgraph.init import _prior_rows, _residuals, _Rows, _rows, _whitened
+from rfgraph.model import EmitterPrior
+
+PROBE_SIGMAS = (1.5, 3.0, 5.0, 8.0, 12.0)
+"""Probes along each direction of :func:`_probes`, in sigmas of a Gaussian along it."""
+HEAVY_FACTOR = 2.25
+"""A probe at s sigmas is 'low' when its cost rises by less than s^2 / HEAVY_FACTOR: there
+the likelihood is at least 1.5 times as wide as the Hessian says."""
+MODE_WINDOW = 12.0
+"""A distinct mode counts while its cost is within this (chi-square units) of the estimate's:
+relative weight e^-6 = 0.25 %."""
+MODE_SEPARATION = 3.0
+"""Modes closer than this Mahalanobis distance (conditional Laplace) are the estimate's own."""
+BETTER_GAIN = 2.0
+"""A mode whose cost is lower by this much than the estimate's fits clearly better (a
+likelihood ratio of e, as the online re-check's RECHECK_MIN_GAIN)."""
+SAMPLES = 2000
+"""Importance samples of the conditional posterior when it is sampled."""
+T_DOF = 4.0
+"""Degrees of freedom of the Student-t proposal components."""
+PROPOSAL_SCALE = 1.5
+"""Proposal components are 1.5 times as wide as the local Laplace covariance."""
+_CHUNK = 256
+
+
+@dataclass(frozen=True)
+class PosteriorCheck:
+    """What :func:`check_emitter` found around an emitter estimate."""
+
+    covariance_m2: np.ndarray | None
+    """The covariance to report: the joint one given, plus the non-Gaussian excess if any."""
+    sampled: bool = False
+    """Whether the posterior was sampled (something non-Gaussian was found)."""
+    modes: int = 1
+    """Distinct modes within MODE_WINDOW of the estimate, the estimate's own included."""
+    better_m: np.ndarray | None = None
+    """A mode whose cost is lower than the estimate's by BETTER_GAIN or more, if any."""
+    gain: float = 0.0
+    """How much lower that mode's cost is (chi-square units)."""
+    effective_samples: float = 0.0
+    """Effective sample size of the importance sampling (0 when not sampled)."""
+
+
+def check_emitter(
+    measurements: Sequence[Measurement],
+    position_of: Callable[..., np.ndarray],
+    priors: Sequence[EmitterPrior],
+    estimate_m: np.ndarray,
+    covariance_m2: np.ndarray | None,
+    *,
+    seed: int = 0,
+) -> PosteriorCheck:
+    """Check an emitter's posterior around ``estimate_m`` for what a Hessian cannot see.
+
+    Args:
+        measurements: the emitter's TDOA and range measurements the solver kept (others are
+            ignored), with the sigmas of the graph.
+        position_of: base-frame position of a pose key (and of a lever arm on it) at the
+            current estimate, as for :func:`rfgraph.init.place_emitter`.
+        priors: the emitter's EmitterPriors.
+        estimate_m: the emitter's estimate (3,), base frame.
+        covariance_m2: its joint marginal covariance (3, 3), or None (then only the modes are
+            looked for).
+        seed: of the importance sampler (results are reproducible).
+
+    Returns:
+        A :class:`PosteriorCheck`; its covariance is ``covariance_m2`` itself when nothing
+        non-Gaussian was found.
+    """
+    rows = _rows(measurements, position_of)
+    x0 = np.asarray(estimate_m, dtype=float).reshape(3)
+    unchanged = PosteriorCheck(covariance_m2)
+    if rows.value.size == 0:
+        return unchanged
+    pri = _prior_rows(priors)
+    c0 = float(_gauss_cost(rows, pri, x0[None])[0])
+    cond = _laplace(rows, pri, x0)
+    if cond is None or not np.isfinite(c0):
+        return unchanged
+    info = np.linalg.inv(cond)
+    if np.linalg.eigvalsh(cond)[0] <= 0.0:
+        return unchanged
+    probes, expected = _probes(rows, x0, info, cond)
+    rise = _gauss_cost(rows, pri, probes) - c0
+    low = probes[rise < expected / HEAVY_FACTOR]
+    starts = [low]
+    mirror = _mirror(rows, x0)
+    if mirror is not None and _mahalanobis2(mirror - x0, info) > MODE_SEPARATION**2:
+        starts.append(mirror[None])
+    starts_m = np.vstack(starts)
+    modes: list[tuple[np.ndarray, float]] = []
+    if starts_m.size:
+        found, cost = _gauss_descend(rows, pri, starts_m, 30)
+        for x, c in sorted(zip(found, cost, strict=True), key=lambda t: t[1]):
+            if not np.isfinite(c) or c > c0 + MODE_WINDOW:
+                continue
+            if _mahalanobis2(x - x0, info) <= MODE_SEPARATION**2:
+                continue
+            if any(_mahalanobis2(x - m, info) <= MODE_SEPARATION**2 for m, _ in modes):
+                continue
+            modes.append((x, float(c)))
+    better = next(((x, c0 - c) for x, c in modes if c <= c0 - BETTER_GAIN), None)
+    if not len(low) and not modes:
+        return unchanged
+    centres = [(x0, cond)]
+    for x, _ in modes:
+        local = _laplace(rows, pri, x)
+        centres.append((x, cond if local is None else local))
+    centres += [(p, cond) for p in low]
+    second, ess = _second_moment(rows, pri, x0, c0, centres, seed)
+    cov = covariance_m2
+    if cov is not None and second is not None:
+        excess_val, excess_vec = np.linalg.eigh(second - cond)
+        excess = (excess_vec * np.clip(excess_val, 0.0, None)) @ excess_vec.T
+        cov = np.asarray(cov, dtype=float) + excess
+    return PosteriorCheck(
+        cov,
+        sampled=second is not None,
+        modes=1 + len(modes),
+        better_m=None if better is None else better[0].copy(),
+        gain=0.0 if better is None else float(better[1]),
+        effective_samples=ess,
+    )
+
+
+# --------------------------------------------------------------------------- the model
+
+
+def _gauss_cost(rows: _Rows, pri: tuple, e: np.ndarray) -> np.ndarray:
+    """Chi-square cost (k,) of emitter positions e (k, 3): measurements plus priors."""
+    out = np.empty(len(e))
+    for i in range(0, len(e), _CHUNK):
+        r = _whitened(rows, e[i : i + _CHUNK])
+        out[i : i + _CHUNK] = np.einsum("km,km->k", r, r)
+    axes, mean, sig = pri
+    if axes.size:
+        out += np.sum(((e[:, axes] - mean) / sig) ** 2, axis=1)
+    return out
+
+
+def _information(rows: _Rows, pri: tuple, e: np.ndarray) -> np.ndarray:
+    """Gauss-Newton information (k, 3, 3) at e (k, 3)."""
+    _, J = _residuals(rows, e)
+    H = np.matmul(J.transpose(0, 2, 1), J)
+    axes, _, sig = pri
+    for ax, s in zip(axes, sig, strict=True):
+        H[:, ax, ax] += 1.0 / s**2
+    return H
+
+
+def _laplace(rows: _Rows, pri: tuple, e: np.ndarray) -> np.ndarray | None:
+    """The conditional Laplace covariance at e (3,), or None when singular."""
+    H = _information(rows, pri, e[None])[0]
+    try:
+        cov = np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        return None
+    return cov if np.all(np.isfinite(cov)) else None
+
+
+def _gauss_descend(rows: _Rows, pri: tuple, e: np.ndarray, iterations: int):
+    """Levenberg-Marquardt on the chi-square cost from every start at once."""
+    e = e.copy()
+    lam = np.full(len(e), 1e-3)
+    cost = _gauss_cost(rows, pri, e)
+    axes, mean, sig = pri
+    for _ in range(iterations):
+        r, J = _residuals(rows, e)
+        H = np.matmul(J.transpose(0, 2, 1), J)
+        g = np.einsum("km,kmi->ki", r, J)
+        for ax, mu, s in zip(axes, mean, sig, strict=True):
+            H[:, ax, ax] += 1.0 / s**2
+            g[:, ax] += (e[:, ax] - mu) / s**2
+        diag = np.einsum("kii->ki", H)
+        Hd = H + (lam[:, None] * (diag + 1e-9))[:, :, None] * np.eye(3)[None]
+        cand = e - np.linalg.solve(Hd, g[..., None])[..., 0]
+        new = _gauss_cost(rows, pri, cand)
+        ok = new < cost
+        done = ok & (cost - new <= 1e-9 * (1.0 + cost))
+        e = np.where(ok[:, None], cand, e)
+        cost = np.where(ok, new, cost)
+        lam = np.clip(np.where(ok, lam * 0.3, lam * 10.0), 1e-9, 1e9)
+        if np.all(done | (lam >= 1e9)):
+            break
+    return e, cost
+
+
+# --------------------------------------------------------------------------- the search
+
+
+def _probes(
+    rows: _Rows, x0: np.ndarray, info: np.ndarray, cond: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Probe points around x0 and the cost rise a Gaussian would give at each (d^T H d).
+
+    Directions: the principal axes of the conditional Laplace covariance, the base axes
+    (a valley that curves, as the height of a far emitter, rises slowly along z yet steeply
+    along every principal axis) and the line of sight from the receivers' centre (range)."""
+    _, vec = np.linalg.eigh(cond)
+    centre = np.vstack([rows.a, rows.b]).mean(axis=0)
+    ray = x0 - centre
+    dirs = [vec[:, k] for k in range(3)] + list(np.eye(3))
+    if np.linalg.norm(ray) > 1e-6:
+        dirs.append(ray / np.linalg.norm(ray))
+    pts, expected = [], []
+    for d in dirs:
+        unit = d / np.sqrt(float(d @ info @ d))  # one sigma of a Gaussian along d
+        for s in PROBE_SIGMAS:
+            for sign in (1.0, -1.0):
+                pts.append(x0 + sign * s * unit)
+                expected.append(s * s)
+    return np.asarray(pts), np.asarray(expected)
+
+
+def _mirror(rows: _Rows, x0: np.ndarray) -> np.ndarray | None:
+    """The reflection of x0 in the plane the receivers lie closest to (None if they are a
+    point)."""
+    pts = np.unique(np.vstack([rows.a, rows.b]).round(3), axis=0)
+    if len(pts) < 3:
+        return None
+    centre = pts.mean(axis=0)
+    _, sv, vt = np.linalg.svd(pts - centre, full_matrices=False)
+    if sv[1] <= 1e-6 * max(sv[0], 1e-12):
+        return None
+    n = vt[-1]
+    return x0 - 2.0 * float((x0 - centre) @ n) * n
+
+
+def _mahalanobis2(d: np.ndarray, info: np.ndarray) -> float:
+    return float(d @ info @ d)
+
+
+# --------------------------------------------------------------------------- the sampler
+
+
+def _second_moment(
+    rows: _Rows,
+    pri: tuple,
+    x0: np.ndarray,
+    c0: float,
+    centres: list[tuple[np.ndarray, np.ndarray]],
+    seed: int,
+) -> tuple[np.ndarray | None, float]:
+    """E[(e - x0)(e - x0)^T] under the conditional posterior, by self-normalised importance
+    sampling from an equal mixture of Student-t components (one per centre, scale
+    PROPOSAL_SCALE^2 times its covariance), stratified over the components; and the
+    effective sample size."""
+    rng = np.random.default_rng(seed)
+    k = len(centres)
+    per = max(SAMPLES // k, 64)
+    chol = [np.linalg.cholesky(PROPOSAL_SCALE**2 * c) for _, c in centres]
+    draws = []
+    for (mu, _), L in zip(centres, chol, strict=True):
+        z = rng.standard_normal((per, 3))
+        u = rng.chisquare(T_DOF, per) / T_DOF
+        draws.append(mu + (z @ L.T) / np.sqrt(u)[:, None])
+    x = np.vstack(draws)
+    log_q = np.stack([_log_t(x, mu, L) for (mu, _), L in zip(centres, chol, strict=True)], axis=1)
+    log_q = np.logaddexp.reduce(log_q, axis=1) - np.log(k)
+    log_w = -0.5 * (_gauss_cost(rows, pri, x) - c0) - log_q
+    ok = np.isfinite(log_w)
+    if not ok.any():
+        return None, 0.0
+    x, log_w = x[ok], log_w[ok]
+    w = np.exp(log_w - log_w.max())
+    w /= w.sum()
+    d = x - x0
+    return (d * w[:, None]).T @ d, float(1.0 / np.sum(w * w))
+
+
+def _log_t(x: np.ndarray, mu: np.ndarray, L: np.ndarray) -> np.ndarray:
+    """Log density of the 3-D Student-t (T_DOF) with location mu and scale L L^T at x (n, 3),
+    up to the constant shared by all components."""
+    z = np.linalg.solve(L, (x - mu).T)
+    q = np.einsum("in,in->n", z, z)
+    return -np.sum(np.log(np.diag(L))) - 0.5 * (T_DOF + 3.0) * np.log1p(q / T_DOF)

@@ -1,0 +1,214 @@
+"""rfgraph.posterior: an emitter's covariance beyond the Laplace approximation.
+
+Receivers are plain positions (keys 0..n-1), as in test_init.py, so the geometry is exact and
+the conditional posterior is the whole posterior: the checked covariance is compared with the
+posterior's second moment integrated on a dense grid.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rfgraph.graph import Measurement
+from rfgraph.init import _prior_rows, _rows
+from rfgraph.posterior import _gauss_cost, _gauss_descend, _laplace, check_emitter
+
+FAR_EMITTER = np.array([450.0, -200.0, 0.0])
+"""On the ground, ~500 m from a team flying at 45-55 m: its height is barely observable."""
+
+
+def _receivers(n: int = 60, altitude_spread_m: float = 5.0) -> np.ndarray:
+    t = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    return np.column_stack(
+        [150.0 * np.cos(t), 150.0 * np.sin(1.3 * t), 50.0 + altitude_spread_m * np.sin(2 * t)]
+    )
+
+
+def _tdoa(p: np.ndarray, sigma_m: float, seed: int, emitter: np.ndarray) -> list[Measurement]:
+    rng = np.random.default_rng(seed)
+    n = len(p)
+    pairs = [(i, (i + n // 3) % n) for i in range(n)] + [
+        (i, (i + 2 * n // 3) % n) for i in range(n)
+    ]
+    out = []
+    for i, (a, b) in enumerate(pairs):
+        z = np.linalg.norm(emitter - p[a]) - np.linalg.norm(emitter - p[b])
+        out.append(
+            Measurement(
+                "tdoa", float(i), {}, (a, b), "e", float(z + rng.normal(0, sigma_m)), sigma_m
+            )
+        )
+    return out
+
+
+def _optimum(meas, at, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The least-squares optimum from ``start`` and its Laplace covariance (what a solver
+    with exactly known receivers would report)."""
+    rows, pri = _rows(meas, at), _prior_rows([])
+    x, _ = _gauss_descend(rows, pri, start[None], 60)
+    return x[0], _laplace(rows, pri, x[0])
+
+
+def _grid_second_moment(meas, at, x: np.ndarray, half_m: np.ndarray) -> np.ndarray:
+    """E[(e - x)(e - x)^T] under exp(-cost / 2), integrated on a grid of x +- half_m."""
+    rows, pri = _rows(meas, at), _prior_rows([])
+    axes = [np.linspace(x[i] - half_m[i], x[i] + half_m[i], n) for i, n in enumerate((31, 31, 91))]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    cost = _gauss_cost(rows, pri, grid)
+    w = np.exp(-0.5 * (cost - cost.min()))
+    w /= w.sum()
+    d = grid - x
+    return (d * w[:, None]).T @ d
+
+
+def test_a_gaussian_posterior_keeps_its_covariance() -> None:
+    # Ranges and TDOA from all around, an emitter inside the team: nothing to add.
+    p = _receivers(altitude_spread_m=40.0)
+    e = np.array([20.0, -30.0, 5.0])
+    rng = np.random.default_rng(0)
+    meas = _tdoa(p, 1.0, 0, e) + [
+        Measurement(
+            "range", 1e3 + i, {}, (i,), "e", float(np.linalg.norm(e - q) + rng.normal()), 1.0
+        )
+        for i, q in enumerate(p)
+    ]
+    at = lambda k, lever=None: p[k]  # noqa: E731
+    x, cov = _optimum(meas, at, e)
+    chk = check_emitter(meas, at, [], x, cov)
+    assert chk.covariance_m2 is cov
+    assert not chk.sampled and chk.modes == 1 and chk.better_m is None
+
+
+def test_the_height_valley_of_a_far_emitter_is_sampled_and_matches_the_grid() -> None:
+    p = _receivers()
+    meas = _tdoa(p, 3.0, 0, FAR_EMITTER)
+    at = lambda k, lever=None: p[k]  # noqa: E731
+    x, cov = _optimum(meas, at, FAR_EMITTER)
+    chk = check_emitter(meas, at, [], x, cov)
+    assert chk.sampled and chk.effective_samples > 100
+    checked = np.sqrt(np.diag(chk.covariance_m2))
+    grid = np.sqrt(np.diag(_grid_second_moment(meas, at, x, 6.0 * checked)))
+    laplace = np.sqrt(np.diag(cov))
+    assert grid[2] > 1.5 * laplace[2]  # the case is really non-Gaussian (25.8 vs 14.8 m)
+    np.testing.assert_allclose(checked, grid, rtol=0.1)
+
+
+def test_the_mirror_in_the_receivers_plane_is_a_second_mode() -> None:
+    # A team flying exactly level at 50 m: the emitter at z = 0 and its reflection at z = 100
+    # fit the same, so half the posterior is 100 m above the estimate.
+    p = _receivers(altitude_spread_m=0.0)
+    meas = _tdoa(p, 1.0, 1, FAR_EMITTER)
+    at = lambda k, lever=None: p[k]  # noqa: E731
+    x, cov = _optimum(meas, at, FAR_EMITTER)
+    chk = check_emitter(meas, at, [], x, cov)
+    assert chk.modes == 2 and chk.sampled and chk.better_m is None
+    offset = 2.0 * (50.0 - x[2])
+    expected = np.sqrt(0.5 * offset**2 + cov[2, 2])
+    assert abs(np.sqrt(chk.covariance_m2[2, 2]) - expected) < 0.1 * expected
+    np.testing.assert_allclose(chk.covariance_m2[:2, :2], cov[:2, :2], rtol=0.2)
+
+
+def _jittered_level_team() -> np.ndarray:
+    """A team flying level at 50 m with 1 m of altitude jitter: the mirror is a local
+    minimum at z ~ 93 m that fits worse by ~8 (chi-square) at 1 m of TDOA noise."""
+    p = _receivers(altitude_spread_m=0.0)
+    p[:, 2] += np.random.default_rng(5).standard_normal(len(p))
+    return p
+
+
+def test_a_better_fitting_mirror_is_reported() -> None:
+    # The true side fits clearly better than the mirror: an estimate stuck on the mirror
+    # gets the true side back as better_m.
+    p = _jittered_level_team()
+    meas = _tdoa(p, 1.0, 2, FAR_EMITTER)
+    at = lambda k, lever=None: p[k]  # noqa: E731
+    truth_side, _ = _optimum(meas, at, FAR_EMITTER)
+    mirror, cov = _optimum(meas, at, FAR_EMITTER + [0.0, 0.0, 100.0])
+    assert mirror[2] > 60.0  # the descent from above stays on the mirror side
+    chk = check_emitter(meas, at, [], mirror, cov)
+    assert chk.better_m is not None and chk.gain >= 2.0 and chk.modes == 2
+    assert np.linalg.norm(chk.better_m - truth_side) < 1.0
+    # and from the true side nothing better is found
+    _, cov_truth = _optimum(meas, at, FAR_EMITTER)
+    assert check_emitter(meas, at, [], truth_side, cov_truth).better_m is None
+
+
+def test_without_a_covariance_only_the_modes_are_looked_for() -> None:
+    p = _jittered_level_team()
+    meas = _tdoa(p, 1.0, 2, FAR_EMITTER)
+    at = lambda k, lever=None: p[k]  # noqa: E731
+    mirror, _ = _optimum(meas, at, FAR_EMITTER + [0.0, 0.0, 100.0])
+    chk = check_emitter(meas, at, [], mirror, None)
+    assert chk.covariance_m2 is None and chk.better_m is not None
+
+
+def test_no_measurements_change_nothing() -> None:
+    cov = np.eye(3)
+    chk = check_emitter([], lambda k, lever=None: np.zeros(3), [], np.zeros(3), cov)
+    assert chk.covariance_m2 is cov and not chk.sampled
+
+
+def test_the_check_is_reproducible() -> None:
+    p = _receivers()
+    meas = _tdoa(p, 3.0, 0, FAR_EMITTER)
+    at = lambda k, lever=None: p[k]  # noqa: E731
+    x, cov = _optimum(meas, at, FAR_EMITTER)
+    a = check_emitter(meas, at, [], x, cov).covariance_m2
+    b = check_emitter(meas, at, [], x, cov).covariance_m2
+    np.testing.assert_array_equal(a, b)
+
+
+# --------------------------------------------------------------------------- in the batch
+
+
+def _mirror_flight():
+    """A simulated flight whose batch solve, left alone, ends with e0 on its mirror in the
+    team's plane (z ~ 110 m instead of 10 m: placed early from two drones, LM cannot cross
+    the ridge): 4 drones, 30 ns TDOA, 120 s, seed 6 (found by the accuracy Monte Carlo)."""
+    from scenes import flight
+
+    return flight("default", drones=4, tdoa_sigma_ns=30.0, duration=120.0, seed=6)
+
+
+def _e0_error_m(result, fl) -> float:
+    return float(np.linalg.norm(result.emitters["e0"].base_p_emitter_m - fl.base_p_emitter_m["e0"]))
+
+
+def test_the_batch_moves_an_emitter_off_its_mirror() -> None:
+    from rfgraph.batch import smooth
+    from rfgraph.model import Truth
+    from rfgraph.params import SmootherParams
+
+    fl = _mirror_flight()
+    records = [r for r in fl.records if not isinstance(r, Truth)]
+    stuck = smooth(records, SmootherParams(posterior_check=False))
+    assert _e0_error_m(stuck, fl) > 50.0, "the scene no longer ends on the mirror"
+    moved = smooth(records)
+    assert _e0_error_m(moved, fl) < 25.0
+    assert any("e0 moved to a mode" in w for w in moved.warnings)
+    assert moved.solver.final_error < stuck.solver.final_error  # the move fits better
+
+
+def test_both_paths_widen_a_height_valley_and_only_widen(method: str) -> None:
+    # 3 drones, 30 ns: e1 (~500 m out) has a height the team barely sees; without the check
+    # both paths reported z sigma ~13 m for an error of ~55 m.
+    from scenes import flight, run
+
+    from rfgraph.model import Truth
+    from rfgraph.params import SmootherParams
+
+    fl = flight("default", tdoa_sigma_ns=30.0, duration=120.0, seed=6)
+    records = [r for r in fl.records if not isinstance(r, Truth)]
+    plain = run(method, records, SmootherParams(posterior_check=False)).emitters
+    checked = run(method, records).emitters
+    widened = []
+    for name, est in checked.items():
+        assert est.status == plain[name].status == "ok"
+        np.testing.assert_array_equal(est.base_p_emitter_m, plain[name].base_p_emitter_m)
+        excess = np.linalg.eigvalsh(est.covariance_m2 - plain[name].covariance_m2)
+        assert excess.min() > -1e-6 * np.abs(excess).max() - 1e-9  # never narrower
+        if excess.max() > 0.5 * np.trace(plain[name].covariance_m2):
+            widened.append(name)
+    assert "e1" in widened
+    z_sigma = np.sqrt(checked["e1"].covariance_m2[2, 2])
+    assert z_sigma > 2.0 * np.sqrt(plain["e1"].covariance_m2[2, 2])
