@@ -85,27 +85,44 @@ def scenario_grid(quick: bool) -> list[tuple[int, float, float]]:
     return clean + dirty
 
 
+def flight_seed(drones: int, sigma_ns: float, replica: int) -> int:
+    """The simulator seed of a scenario's ``replica``-th flight: its own for every (team,
+    sigma, replica), so that no two scenarios share noise draws. (With one seed per replica
+    across sigmas, a flight at 10 ns and at 30 ns had the same normalised noise and nearly the
+    same NEES: the pooled NEES band, which assumes independent emitters, then tested about a
+    quarter of the flights it counted.) The late-arrival scenarios keep the seed of their
+    clean flight, whose CRLB they are judged against."""
+    seq = np.random.SeedSequence([replica, drones, round(1000 * sigma_ns)])
+    return int(seq.generate_state(1)[0])
+
+
 def plan(
     quick: bool = False, seeds: int | None = None, duration_s: float = 120.0
 ) -> list[dict[str, Any]]:
     """The flat list of runs: every scenario x seed x method, plus one ``crlb`` run per
-    (scenario without its outliers, seed). The first 3-drone 3 ns clean flight of seed 0
-    keeps its tracks for the example plot. Most expensive runs first (better packing).
+    (scenario without its outliers, seed). ``seeds`` flights per scenario, each with its own
+    simulator seed (:func:`flight_seed`; the spec's ``replica`` is its index). The first
+    3-drone 3 ns clean flight keeps its tracks for the example plot. Most expensive runs first
+    (better packing).
     """
     n_seeds = seeds if seeds is not None else (2 if quick else 3)
     specs: list[dict[str, Any]] = []
     bounds: set[tuple[int, float, int]] = set()
     for drones, sigma, outliers in scenario_grid(quick):
-        for seed in range(n_seeds):
+        for replica in range(n_seeds):
+            seed = flight_seed(drones, sigma, replica)
             for method in METHODS:
                 s = _spec(drones, sigma, outliers, duration_s, seed, method)
-                s["example"] = (drones, sigma, outliers, seed) == (3, 3.0, 0.0, 0) and (
+                s["replica"] = replica
+                s["example"] = (drones, sigma, outliers, replica) == (3, 3.0, 0.0, 0) and (
                     method != "rfgraph-online"
                 )
                 specs.append(s)
             if (drones, sigma, seed) not in bounds:
                 bounds.add((drones, sigma, seed))
-                specs.append(_spec(drones, sigma, 0.0, duration_s, seed, "crlb"))
+                specs.append(
+                    {**_spec(drones, sigma, 0.0, duration_s, seed, "crlb"), "replica": replica}
+                )
     return sorted(specs, key=lambda s: -s["drones"] * s["duration_s"])
 
 

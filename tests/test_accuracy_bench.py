@@ -60,6 +60,19 @@ def test_plan_is_a_flat_picklable_list_covering_the_ranges() -> None:
     assert max(s["outlier_fraction"] for s in accuracy.plan(False)) == 0.10
 
 
+def test_every_clean_flight_has_its_own_noise() -> None:
+    # The pooled NEES band assumes independent emitters: no two clean scenarios (nor two
+    # replicas of one) may share a simulator seed; a late-arrival scenario shares its clean
+    # flight's (it is judged against that flight's CRLB).
+    specs = [s for s in accuracy.plan(False) if s["method"] == "rfgraph-batch"]
+    clean = [s for s in specs if s["outlier_fraction"] == 0.0]
+    assert len({s["seed"] for s in clean}) == len(clean)
+    by_flight = {(s["drones"], s["tdoa_sigma_ns"], s["replica"]): s["seed"] for s in clean}
+    for s in specs:
+        assert by_flight[(s["drones"], s["tdoa_sigma_ns"], s["replica"])] == s["seed"]
+    assert accuracy.plan(False) == accuracy.plan(False)  # reproducible
+
+
 def test_select_keeps_the_bounds_and_carries_the_config() -> None:
     specs = accuracy.plan(True)
     chosen = accuracy.select(specs, "rfgraph-online", {"online": {"settle_s": 30.0}})
