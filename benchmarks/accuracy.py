@@ -105,7 +105,7 @@ def plan(
     3-drone 3 ns clean flight keeps its tracks for the example plot. Most expensive runs first
     (better packing).
     """
-    n_seeds = seeds if seeds is not None else (2 if quick else 3)
+    n_seeds = seeds if seeds is not None else (2 if quick else 10)
     specs: list[dict[str, Any]] = []
     bounds: set[tuple[int, float, int]] = set()
     for drones, sigma, outliers in scenario_grid(quick):

@@ -41,7 +41,7 @@ from rfgraph.graph import (
 from rfgraph.init import place_emitter, worth_trying
 from rfgraph.model import Odometry, PosePrior, Record, Truth
 from rfgraph.params import SmootherParams
-from rfgraph.posterior import check_emitter
+from rfgraph.posterior import Kernel, PosteriorCheck, check_emitter
 from rfgraph.results import (
     DroneTrajectory,
     EmitterEstimate,
@@ -72,6 +72,8 @@ class _State:
     dropped_drones: dict[str, str] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     last_outcome: SolveOutcome | None = None
+    posterior: dict[str, PosteriorCheck] = field(default_factory=dict)
+    """Each emitter's posterior check at the final values (rfgraph.posterior)."""
 
     def take(self, assembled: Assembled) -> None:
         """Add new poses (dead-reckoned from the current estimate) and factors."""
@@ -365,20 +367,15 @@ def _move_to_better_modes(st: _State) -> bool:
     """Move emitters to a mode of their posterior that fits clearly better than the optimum
     (the mirror in the team's plane, where the placement chose the wrong side and LM cannot
     cross the ridge), then solve again; kept only if the whole graph's error drops. True if
-    the solution changed."""
+    the solution changed. The checks are kept in ``st.posterior`` while they hold."""
     moved = []
     before = gtsam.Values(st.values)
     for emitter in sorted(st.asm.placed):
         key = st.asm.emitter_key_of(emitter)
         if emitter in st.dropped_emitters or not st.values.exists(key):
             continue
-        chk = check_emitter(
-            _kept_measurements(st, emitter),
-            st.position_of,
-            st.asm.emitter_priors.get(emitter, []),
-            np.asarray(st.values.atPoint3(key)),
-            None,
-        )
+        chk = _check_posterior(st, emitter, np.asarray(st.values.atPoint3(key)))
+        st.posterior[emitter] = chk
         if chk.better_m is not None:
             st.values.update(key, chk.better_m)
             for _, m in st.factors:  # the TDOA offsets where the moved emitter puts them
@@ -394,12 +391,23 @@ def _move_to_better_modes(st: _State) -> bool:
     if not st.last_outcome.final_error < error_before:
         st.values, st.last_outcome = before, outcome_before
         return False
+    st.posterior = {}  # every estimate moved a little: checked again for the result
     for emitter, gain in moved:
         st.warnings.append(
             f"emitter {emitter} moved to a mode of its posterior that fits better by "
             f"{gain:.0f} (chi-square; its mirror in the team's plane?)"
         )
     return True
+
+
+def _check_posterior(st: _State, emitter: str, position_m: np.ndarray) -> PosteriorCheck:
+    return check_emitter(
+        _kept_measurements(st, emitter),
+        st.position_of,
+        st.asm.emitter_priors.get(emitter, []),
+        position_m,
+        kernel=Kernel.of(st.params.robust.kernel, st.params.robust.kernel_k),
+    )
 
 
 def _remove_emitter(st: _State, emitter: str, reason: str) -> None:
@@ -451,6 +459,7 @@ def _observable_marginals(st: _State) -> gtsam.Marginals | None:
                 name = _drone_name(st, key)
                 _remove_drone(st, name, "unobservable: nothing ties its trajectory to the base")
             _optimise(st)
+            st.posterior = {}  # checked at values that changed
     return None
 
 
@@ -483,9 +492,8 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
         if marginals is not None and p.covariances:
             cov = _covariance(st, marginals, key)
         if cov is not None and p.posterior_check:
-            priors = st.asm.emitter_priors.get(name, [])
-            meas = _kept_measurements(st, name)
-            cov = check_emitter(meas, st.position_of, priors, pos, cov).covariance_m2
+            chk = st.posterior.get(name) or _check_posterior(st, name, pos)
+            cov = chk.covariance(cov)
         if cov is not None:
             if np.sqrt(np.max(np.linalg.eigvalsh(cov))) > p.max_emitter_sigma_m:
                 emitters[name] = EmitterEstimate(

@@ -48,7 +48,7 @@ from rfgraph.graph import (
 from rfgraph.init import Placement, place_emitter, placement_cost, worth_trying
 from rfgraph.model import Odometry, PosePrior, Record, Truth
 from rfgraph.params import OnlineParams, SmootherParams
-from rfgraph.posterior import check_emitter
+from rfgraph.posterior import Kernel, check_emitter
 from rfgraph.results import (
     DroneTrajectory,
     EmitterEstimate,
@@ -692,8 +692,9 @@ class OnlineEstimator:
         # EmitterPriors are base-frame: they hold in the solve frame only without alignment
         priors = self.asm.emitter_priors.get(e, []) if self._base_T_internal is None else []
         position_of = functools.partial(self._placement_position, cache={})
-        checked = check_emitter(meas, position_of, priors, position, cov).covariance_m2
-        return cov if checked is None else checked
+        rb = self.params.robust
+        kernel = Kernel.of(rb.kernel, rb.kernel_k)
+        return check_emitter(meas, position_of, priors, position, kernel=kernel).covariance(cov)
 
     def _latest_pose(self, drone: str, key: int) -> gtsam.Pose3:
         """A drone's pose at its newest Odometry message: its newest keyframe's estimate,

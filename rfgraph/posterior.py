@@ -26,7 +26,9 @@ trajectories]), where only the first term is non-Gaussian. A mode that fits clea
 the estimate is reported, so that the batch can move the emitter there and solve again.
 
 The cost is the graph's own model: the measurements the solver kept, with their sigmas (after
-sparse-keyframe growth), and the emitter's priors, in chi-square units.
+sparse-keyframe growth) and its robust kernel (Huber by default; a redescending Tukey, whose
+likelihood does not integrate, is taken as Gaussian), and the emitter's priors, in chi-square
+units (twice the negative log-likelihood).
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rfgraph.factors.noise import DEFAULT_ROBUST_K
 from rfgraph.graph import Measurement
 from rfgraph.init import _prior_rows, _residuals, _Rows, _rows, _whitened
 from rfgraph.model import EmitterPrior
@@ -63,11 +66,49 @@ _CHUNK = 256
 
 
 @dataclass(frozen=True)
+class Kernel:
+    """A robust kernel on whitened residuals: "huber", "cauchy" or "none" (Gaussian), with
+    its threshold in sigmas."""
+
+    name: str = "none"
+    k: float = 1.0
+
+    @classmethod
+    def of(cls, name: str | None, k: float | None = None) -> Kernel:
+        """The kernel of a graph built with ``RobustParams(kernel=name, kernel_k=k)``."""
+        if name not in ("huber", "cauchy"):
+            return cls()
+        return cls(name, DEFAULT_ROBUST_K[name] if k is None else float(k))
+
+    def cost(self, r: np.ndarray) -> np.ndarray:
+        """Twice the negative log-likelihood of each residual (r^2 when Gaussian)."""
+        if self.name == "huber":
+            a = np.abs(r)
+            return np.where(a <= self.k, r * r, 2.0 * self.k * a - self.k * self.k)
+        if self.name == "cauchy":
+            return self.k * self.k * np.log1p((r / self.k) ** 2)
+        return r * r
+
+    def weight(self, r: np.ndarray) -> np.ndarray:
+        """IRLS weight of each residual (what GTSAM's robust linearisation applies)."""
+        if self.name == "huber":
+            return np.minimum(1.0, self.k / np.maximum(np.abs(r), 1e-300))
+        if self.name == "cauchy":
+            return 1.0 / (1.0 + (r / self.k) ** 2)
+        return np.ones_like(r)
+
+
+GAUSSIAN = Kernel()
+
+
+@dataclass(frozen=True)
 class PosteriorCheck:
     """What :func:`check_emitter` found around an emitter estimate."""
 
-    covariance_m2: np.ndarray | None
-    """The covariance to report: the joint one given, plus the non-Gaussian excess if any."""
+    excess_m2: np.ndarray | None = None
+    """What the posterior's second moment about the estimate exceeds the Hessian's
+    covariance by (3, 3, positive semi-definite; trajectories held), or None when nothing
+    non-Gaussian was found."""
     sampled: bool = False
     """Whether the posterior was sampled (something non-Gaussian was found)."""
     modes: int = 1
@@ -79,14 +120,19 @@ class PosteriorCheck:
     effective_samples: float = 0.0
     """Effective sample size of the importance sampling (0 when not sampled)."""
 
+    def covariance(self, joint_m2: np.ndarray) -> np.ndarray:
+        """The covariance to report: the joint marginal plus the non-Gaussian excess (the
+        joint marginal itself when there is none)."""
+        return joint_m2 if self.excess_m2 is None else np.asarray(joint_m2) + self.excess_m2
+
 
 def check_emitter(
     measurements: Sequence[Measurement],
     position_of: Callable[..., np.ndarray],
     priors: Sequence[EmitterPrior],
     estimate_m: np.ndarray,
-    covariance_m2: np.ndarray | None,
     *,
+    kernel: Kernel = GAUSSIAN,
     seed: int = 0,
 ) -> PosteriorCheck:
     """Check an emitter's posterior around ``estimate_m`` for what a Hessian cannot see.
@@ -98,29 +144,27 @@ def check_emitter(
             current estimate, as for :func:`rfgraph.init.place_emitter`.
         priors: the emitter's EmitterPriors.
         estimate_m: the emitter's estimate (3,), base frame.
-        covariance_m2: its joint marginal covariance (3, 3), or None (then only the modes are
-            looked for).
+        kernel: the graph's robust kernel on these measurements (:meth:`Kernel.of`).
         seed: of the importance sampler (results are reproducible).
 
     Returns:
-        A :class:`PosteriorCheck`; its covariance is ``covariance_m2`` itself when nothing
-        non-Gaussian was found.
+        A :class:`PosteriorCheck`: ``check.covariance(joint)`` is the covariance to report.
     """
     rows = _rows(measurements, position_of)
     x0 = np.asarray(estimate_m, dtype=float).reshape(3)
-    unchanged = PosteriorCheck(covariance_m2)
+    unchanged = PosteriorCheck()
     if rows.value.size == 0:
         return unchanged
-    pri = _prior_rows(priors)
-    c0 = float(_gauss_cost(rows, pri, x0[None])[0])
-    cond = _laplace(rows, pri, x0)
+    model = _Model(rows, _prior_rows(priors), kernel)
+    c0 = float(model.cost(x0[None])[0])
+    cond = model.laplace(x0)
     if cond is None or not np.isfinite(c0):
         return unchanged
     info = np.linalg.inv(cond)
     if np.linalg.eigvalsh(cond)[0] <= 0.0:
         return unchanged
     probes, expected = _probes(rows, x0, info, cond)
-    rise = _gauss_cost(rows, pri, probes) - c0
+    rise = model.cost(probes) - c0
     low = probes[rise < expected / HEAVY_FACTOR]
     starts = [low]
     mirror = _mirror(rows, x0)
@@ -129,7 +173,7 @@ def check_emitter(
     starts_m = np.vstack(starts)
     modes: list[tuple[np.ndarray, float]] = []
     if starts_m.size:
-        found, cost = _gauss_descend(rows, pri, starts_m, 30)
+        found, cost = model.descend(starts_m, 30)
         for x, c in sorted(zip(found, cost, strict=True), key=lambda t: t[1]):
             if not np.isfinite(c) or c > c0 + MODE_WINDOW:
                 continue
@@ -143,17 +187,16 @@ def check_emitter(
         return unchanged
     centres = [(x0, cond)]
     for x, _ in modes:
-        local = _laplace(rows, pri, x)
+        local = model.laplace(x)
         centres.append((x, cond if local is None else local))
     centres += [(p, cond) for p in low]
-    second, ess = _second_moment(rows, pri, x0, c0, centres, seed)
-    cov = covariance_m2
-    if cov is not None and second is not None:
-        excess_val, excess_vec = np.linalg.eigh(second - cond)
-        excess = (excess_vec * np.clip(excess_val, 0.0, None)) @ excess_vec.T
-        cov = np.asarray(cov, dtype=float) + excess
+    second, ess = _second_moment(model, x0, c0, centres, seed)
+    excess = None
+    if second is not None:
+        val, vec = np.linalg.eigh(second - cond)
+        excess = (vec * np.clip(val, 0.0, None)) @ vec.T
     return PosteriorCheck(
-        cov,
+        excess,
         sampled=second is not None,
         modes=1 + len(modes),
         better_m=None if better is None else better[0].copy(),
@@ -165,63 +208,65 @@ def check_emitter(
 # --------------------------------------------------------------------------- the model
 
 
-def _gauss_cost(rows: _Rows, pri: tuple, e: np.ndarray) -> np.ndarray:
-    """Chi-square cost (k,) of emitter positions e (k, 3): measurements plus priors."""
-    out = np.empty(len(e))
-    for i in range(0, len(e), _CHUNK):
-        r = _whitened(rows, e[i : i + _CHUNK])
-        out[i : i + _CHUNK] = np.einsum("km,km->k", r, r)
-    axes, mean, sig = pri
-    if axes.size:
-        out += np.sum(((e[:, axes] - mean) / sig) ** 2, axis=1)
-    return out
+@dataclass(frozen=True)
+class _Model:
+    """The emitter's conditional cost: its measurement rows (receivers held), its priors
+    and the kernel."""
 
+    rows: _Rows
+    pri: tuple[np.ndarray, np.ndarray, np.ndarray]
+    kernel: Kernel
 
-def _information(rows: _Rows, pri: tuple, e: np.ndarray) -> np.ndarray:
-    """Gauss-Newton information (k, 3, 3) at e (k, 3)."""
-    _, J = _residuals(rows, e)
-    H = np.matmul(J.transpose(0, 2, 1), J)
-    axes, _, sig = pri
-    for ax, s in zip(axes, sig, strict=True):
-        H[:, ax, ax] += 1.0 / s**2
-    return H
+    def cost(self, e: np.ndarray) -> np.ndarray:
+        """Chi-square cost (k,) of emitter positions e (k, 3): measurements plus priors."""
+        out = np.empty(len(e))
+        for i in range(0, len(e), _CHUNK):
+            out[i : i + _CHUNK] = self.kernel.cost(_whitened(self.rows, e[i : i + _CHUNK])).sum(1)
+        axes, mean, sig = self.pri
+        if axes.size:
+            out += np.sum(((e[:, axes] - mean) / sig) ** 2, axis=1)
+        return out
 
-
-def _laplace(rows: _Rows, pri: tuple, e: np.ndarray) -> np.ndarray | None:
-    """The conditional Laplace covariance at e (3,), or None when singular."""
-    H = _information(rows, pri, e[None])[0]
-    try:
-        cov = np.linalg.inv(H)
-    except np.linalg.LinAlgError:
-        return None
-    return cov if np.all(np.isfinite(cov)) else None
-
-
-def _gauss_descend(rows: _Rows, pri: tuple, e: np.ndarray, iterations: int):
-    """Levenberg-Marquardt on the chi-square cost from every start at once."""
-    e = e.copy()
-    lam = np.full(len(e), 1e-3)
-    cost = _gauss_cost(rows, pri, e)
-    axes, mean, sig = pri
-    for _ in range(iterations):
-        r, J = _residuals(rows, e)
-        H = np.matmul(J.transpose(0, 2, 1), J)
-        g = np.einsum("km,kmi->ki", r, J)
+    def normal_equations(self, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """IRLS information (k, 3, 3) and gradient (k, 3) (half the cost's) at e (k, 3)."""
+        r, J = _residuals(self.rows, e)
+        wJ = J * self.kernel.weight(r)[..., None]
+        H = np.matmul(wJ.transpose(0, 2, 1), J)
+        g = np.einsum("km,kmi->ki", r, wJ)
+        axes, mean, sig = self.pri
         for ax, mu, s in zip(axes, mean, sig, strict=True):
             H[:, ax, ax] += 1.0 / s**2
             g[:, ax] += (e[:, ax] - mu) / s**2
-        diag = np.einsum("kii->ki", H)
-        Hd = H + (lam[:, None] * (diag + 1e-9))[:, :, None] * np.eye(3)[None]
-        cand = e - np.linalg.solve(Hd, g[..., None])[..., 0]
-        new = _gauss_cost(rows, pri, cand)
-        ok = new < cost
-        done = ok & (cost - new <= 1e-9 * (1.0 + cost))
-        e = np.where(ok[:, None], cand, e)
-        cost = np.where(ok, new, cost)
-        lam = np.clip(np.where(ok, lam * 0.3, lam * 10.0), 1e-9, 1e9)
-        if np.all(done | (lam >= 1e9)):
-            break
-    return e, cost
+        return H, g
+
+    def laplace(self, e: np.ndarray) -> np.ndarray | None:
+        """The conditional Laplace covariance at e (3,), or None when singular."""
+        H, _ = self.normal_equations(e[None])
+        try:
+            cov = np.linalg.inv(H[0])
+        except np.linalg.LinAlgError:
+            return None
+        return cov if np.all(np.isfinite(cov)) else None
+
+    def descend(self, e: np.ndarray, iterations: int) -> tuple[np.ndarray, np.ndarray]:
+        """Levenberg-Marquardt (IRLS) on the cost from every start at once."""
+        e = e.copy()
+        lam = np.full(len(e), 1e-3)
+        cost = self.cost(e)
+        for _ in range(iterations):
+            H, g = self.normal_equations(e)
+            diag = np.einsum("kii->ki", H)
+            Hd = H + (lam[:, None] * (diag + 1e-9))[:, :, None] * np.eye(3)[None]
+            cand = e - np.linalg.solve(Hd, g[..., None])[..., 0]
+            new = self.cost(cand)
+            ok = new < cost
+            done = ok & (cost - new <= 1e-9 * (1.0 + cost))
+            e = np.where(ok[:, None], cand, e)
+            cost = np.where(ok, new, cost)
+            lam = np.clip(np.where(ok, lam * 0.3, lam * 10.0), 1e-9, 1e9)
+            if np.all(done | (lam >= 1e9)):
+                break
+        return e, cost
 
 
 # --------------------------------------------------------------------------- the search
@@ -273,8 +318,7 @@ def _mahalanobis2(d: np.ndarray, info: np.ndarray) -> float:
 
 
 def _second_moment(
-    rows: _Rows,
-    pri: tuple,
+    model: _Model,
     x0: np.ndarray,
     c0: float,
     centres: list[tuple[np.ndarray, np.ndarray]],
@@ -296,7 +340,7 @@ def _second_moment(
     x = np.vstack(draws)
     log_q = np.stack([_log_t(x, mu, L) for (mu, _), L in zip(centres, chol, strict=True)], axis=1)
     log_q = np.logaddexp.reduce(log_q, axis=1) - np.log(k)
-    log_w = -0.5 * (_gauss_cost(rows, pri, x) - c0) - log_q
+    log_w = -0.5 * (model.cost(x) - c0) - log_q
     ok = np.isfinite(log_w)
     if not ok.any():
         return None, 0.0

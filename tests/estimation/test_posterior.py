@@ -11,7 +11,7 @@ import numpy as np
 
 from rfgraph.graph import Measurement
 from rfgraph.init import _prior_rows, _rows
-from rfgraph.posterior import _gauss_cost, _gauss_descend, _laplace, check_emitter
+from rfgraph.posterior import GAUSSIAN, Kernel, _Model, check_emitter
 
 FAR_EMITTER = np.array([450.0, -200.0, 0.0])
 """On the ground, ~500 m from a team flying at 45-55 m: its height is barely observable."""
@@ -44,17 +44,20 @@ def _tdoa(p: np.ndarray, sigma_m: float, seed: int, emitter: np.ndarray) -> list
 def _optimum(meas, at, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The least-squares optimum from ``start`` and its Laplace covariance (what a solver
     with exactly known receivers would report)."""
-    rows, pri = _rows(meas, at), _prior_rows([])
-    x, _ = _gauss_descend(rows, pri, start[None], 60)
-    return x[0], _laplace(rows, pri, x[0])
+    model = _model(meas, at)
+    x, _ = model.descend(start[None], 60)
+    return x[0], model.laplace(x[0])
+
+
+def _model(meas, at, kernel: Kernel = GAUSSIAN) -> _Model:
+    return _Model(_rows(meas, at), _prior_rows([]), kernel)
 
 
 def _grid_second_moment(meas, at, x: np.ndarray, half_m: np.ndarray) -> np.ndarray:
     """E[(e - x)(e - x)^T] under exp(-cost / 2), integrated on a grid of x +- half_m."""
-    rows, pri = _rows(meas, at), _prior_rows([])
     axes = [np.linspace(x[i] - half_m[i], x[i] + half_m[i], n) for i, n in enumerate((31, 31, 91))]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    cost = _gauss_cost(rows, pri, grid)
+    cost = _model(meas, at).cost(grid)
     w = np.exp(-0.5 * (cost - cost.min()))
     w /= w.sum()
     d = grid - x
@@ -74,8 +77,8 @@ def test_a_gaussian_posterior_keeps_its_covariance() -> None:
     ]
     at = lambda k, lever=None: p[k]  # noqa: E731
     x, cov = _optimum(meas, at, e)
-    chk = check_emitter(meas, at, [], x, cov)
-    assert chk.covariance_m2 is cov
+    chk = check_emitter(meas, at, [], x)
+    assert chk.excess_m2 is None and chk.covariance(cov) is cov
     assert not chk.sampled and chk.modes == 1 and chk.better_m is None
 
 
@@ -84,9 +87,9 @@ def test_the_height_valley_of_a_far_emitter_is_sampled_and_matches_the_grid() ->
     meas = _tdoa(p, 3.0, 0, FAR_EMITTER)
     at = lambda k, lever=None: p[k]  # noqa: E731
     x, cov = _optimum(meas, at, FAR_EMITTER)
-    chk = check_emitter(meas, at, [], x, cov)
+    chk = check_emitter(meas, at, [], x)
     assert chk.sampled and chk.effective_samples > 100
-    checked = np.sqrt(np.diag(chk.covariance_m2))
+    checked = np.sqrt(np.diag(chk.covariance(cov)))
     grid = np.sqrt(np.diag(_grid_second_moment(meas, at, x, 6.0 * checked)))
     laplace = np.sqrt(np.diag(cov))
     assert grid[2] > 1.5 * laplace[2]  # the case is really non-Gaussian (25.8 vs 14.8 m)
@@ -100,12 +103,13 @@ def test_the_mirror_in_the_receivers_plane_is_a_second_mode() -> None:
     meas = _tdoa(p, 1.0, 1, FAR_EMITTER)
     at = lambda k, lever=None: p[k]  # noqa: E731
     x, cov = _optimum(meas, at, FAR_EMITTER)
-    chk = check_emitter(meas, at, [], x, cov)
+    chk = check_emitter(meas, at, [], x)
     assert chk.modes == 2 and chk.sampled and chk.better_m is None
     offset = 2.0 * (50.0 - x[2])
     expected = np.sqrt(0.5 * offset**2 + cov[2, 2])
-    assert abs(np.sqrt(chk.covariance_m2[2, 2]) - expected) < 0.1 * expected
-    np.testing.assert_allclose(chk.covariance_m2[:2, :2], cov[:2, :2], rtol=0.2)
+    checked = chk.covariance(cov)
+    assert abs(np.sqrt(checked[2, 2]) - expected) < 0.1 * expected
+    np.testing.assert_allclose(checked[:2, :2], cov[:2, :2], rtol=0.2)
 
 
 def _jittered_level_team() -> np.ndarray:
@@ -125,36 +129,26 @@ def test_a_better_fitting_mirror_is_reported() -> None:
     truth_side, _ = _optimum(meas, at, FAR_EMITTER)
     mirror, cov = _optimum(meas, at, FAR_EMITTER + [0.0, 0.0, 100.0])
     assert mirror[2] > 60.0  # the descent from above stays on the mirror side
-    chk = check_emitter(meas, at, [], mirror, cov)
+    chk = check_emitter(meas, at, [], mirror)
     assert chk.better_m is not None and chk.gain >= 2.0 and chk.modes == 2
     assert np.linalg.norm(chk.better_m - truth_side) < 1.0
     # and from the true side nothing better is found
-    _, cov_truth = _optimum(meas, at, FAR_EMITTER)
-    assert check_emitter(meas, at, [], truth_side, cov_truth).better_m is None
-
-
-def test_without_a_covariance_only_the_modes_are_looked_for() -> None:
-    p = _jittered_level_team()
-    meas = _tdoa(p, 1.0, 2, FAR_EMITTER)
-    at = lambda k, lever=None: p[k]  # noqa: E731
-    mirror, _ = _optimum(meas, at, FAR_EMITTER + [0.0, 0.0, 100.0])
-    chk = check_emitter(meas, at, [], mirror, None)
-    assert chk.covariance_m2 is None and chk.better_m is not None
+    assert check_emitter(meas, at, [], truth_side).better_m is None
 
 
 def test_no_measurements_change_nothing() -> None:
     cov = np.eye(3)
-    chk = check_emitter([], lambda k, lever=None: np.zeros(3), [], np.zeros(3), cov)
-    assert chk.covariance_m2 is cov and not chk.sampled
+    chk = check_emitter([], lambda k, lever=None: np.zeros(3), [], np.zeros(3))
+    assert chk.covariance(cov) is cov and not chk.sampled
 
 
 def test_the_check_is_reproducible() -> None:
     p = _receivers()
     meas = _tdoa(p, 3.0, 0, FAR_EMITTER)
     at = lambda k, lever=None: p[k]  # noqa: E731
-    x, cov = _optimum(meas, at, FAR_EMITTER)
-    a = check_emitter(meas, at, [], x, cov).covariance_m2
-    b = check_emitter(meas, at, [], x, cov).covariance_m2
+    x, _ = _optimum(meas, at, FAR_EMITTER)
+    a = check_emitter(meas, at, [], x).excess_m2
+    b = check_emitter(meas, at, [], x).excess_m2
     np.testing.assert_array_equal(a, b)
 
 
@@ -212,3 +206,33 @@ def test_both_paths_widen_a_height_valley_and_only_widen(method: str) -> None:
     assert "e1" in widened
     z_sigma = np.sqrt(checked["e1"].covariance_m2[2, 2])
     assert z_sigma > 2.0 * np.sqrt(plain["e1"].covariance_m2[2, 2])
+
+
+def test_kernels_are_the_graphs() -> None:
+    assert Kernel.of("tukey") == GAUSSIAN and Kernel.of("none") == GAUSSIAN
+    assert Kernel.of("huber") == Kernel("huber", 1.345) and Kernel.of("cauchy", 3.0).k == 3.0
+    r = np.linspace(-6.0, 6.0, 2001)
+    for kernel in (Kernel.of("huber"), Kernel.of("cauchy"), GAUSSIAN):
+        c = kernel.cost(r)
+        slope = np.gradient(c, r)  # d cost / dr = 2 r w(r) (cost is twice the -log-lik)
+        np.testing.assert_allclose(slope[5:-5], 2.0 * r[5:-5] * kernel.weight(r[5:-5]), atol=0.02)
+        assert np.all(np.abs(np.diff(c)) < 0.1)  # continuous
+
+
+def test_a_robust_optimum_is_checked_with_its_own_kernel() -> None:
+    # The scene of the Gaussian test with a few 5-sigma residuals, solved with Huber: under
+    # Huber's own cost it is Gaussian enough (nothing sampled).
+    p = _receivers(altitude_spread_m=40.0)
+    e = np.array([20.0, -30.0, 5.0])
+    meas = _tdoa(p, 1.0, 0, e)
+    meas = [
+        Measurement(
+            m.kind, m.stamp, {}, m.pose_keys, "e", m.value + (5.0 if i % 15 == 0 else 0.0), 1.0
+        )
+        for i, m in enumerate(meas)
+    ]
+    at = lambda k, lever=None: p[k]  # noqa: E731
+    huber = Kernel.of("huber")
+    x, _ = _model(meas, at, huber).descend(e[None], 60)
+    chk = check_emitter(meas, at, [], x[0], kernel=huber)
+    assert not chk.sampled and chk.excess_m2 is None
