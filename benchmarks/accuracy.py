@@ -679,7 +679,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("-o", "--out", type=Path, required=True, help="output directory")
     ap.add_argument("--workers", type=int, default=default_workers(), help="processes")
     ap.add_argument(
-        "--seeds", type=int, default=None, help="seeds per scenario (default 2, --quick; else 3)"
+        "--seeds", type=int, default=None, help="seeds per scenario (default 10; 2 with --quick)"
     )
     ap.add_argument("--duration", type=float, default=120.0, help="flight length, s")
     ap.add_argument(

@@ -14,16 +14,17 @@ Gaussian, and both show up as emitters tens of metres off with a covariance of a
   altitude spread the team has, and the optimiser keeps the side it was placed on.
 
 :func:`check_emitter` looks for both around an estimate, with the trajectories held at their
-estimate (the emitter's *conditional* posterior): it probes the cost along the principal axes
-of the conditional Laplace covariance (out to 12 sigma along the weakest one) and descends from
-the reflection of the estimate in the receivers' plane and from every probe that rose less
-than a Gaussian would. If nothing is found the covariance is returned as given (the common
-case: a handful of cost evaluations). Otherwise the conditional posterior's second moment
-about the estimate is computed by importance sampling (a Student-t mixture on the estimate,
-the modes found and the low probes), and its excess over the conditional Laplace covariance
-is added to the joint covariance: total variance = E[Var(e | trajectories)] + Var(E[e |
-trajectories]), where only the first term is non-Gaussian. A mode that fits clearly better than
-the estimate is reported, so that the batch can move the emitter there and solve again.
+estimate (the emitter's *conditional* posterior): it probes the cost out to 12 sigma along the
+principal axes of the conditional Laplace covariance, the base axes and the line of sight, and
+descends from the reflection of the estimate in the receivers' plane and from every probe that
+rose less than a Gaussian would. If nothing is found there is nothing to add (the common case:
+~80 cost evaluations, a few ms). Otherwise the conditional posterior's second moment about the
+estimate is computed by importance sampling (a Student-t mixture on the estimate, the modes
+found and the low probes), and its excess over the conditional Laplace covariance is what
+:meth:`PosteriorCheck.covariance` adds to the joint covariance: total variance =
+E[Var(e | trajectories)] + Var(E[e | trajectories]), where only the first term is taken as
+non-Gaussian. A mode that fits clearly better than the estimate is reported, so that the batch
+can move the emitter there and solve again.
 
 The cost is the graph's own model: the measurements the solver kept, with their sigmas (after
 sparse-keyframe growth) and its robust kernel (Huber by default; a redescending Tukey, whose

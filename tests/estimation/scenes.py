@@ -5,8 +5,11 @@ from __future__ import annotations
 
 import functools
 
+import numpy as np
+
 from rfgraph.batch import smooth
 from rfgraph.datasets import preset, simulate
+from rfgraph.graph import Measurement
 from rfgraph.online import replay
 
 
@@ -27,3 +30,19 @@ def run(method: str, records, params=None):
 @functools.cache
 def cached_run(method: str, name: str = "default", **changes):
     return run(method, flight(name, **changes).records)
+
+
+def tdoa_between(
+    p: np.ndarray, pairs, sigma_m: float, rng: np.random.Generator, emitter: np.ndarray
+) -> list:
+    """TDOA Measurements (emitter "e") between receivers at plain positions p (key = row),
+    for tests that control the geometry exactly (no trajectories)."""
+    out = []
+    for i, (a, b) in enumerate(pairs):
+        z = np.linalg.norm(emitter - p[a]) - np.linalg.norm(emitter - p[b])
+        out.append(
+            Measurement(
+                "tdoa", float(i), {}, (a, b), "e", float(z + rng.normal(0, sigma_m)), sigma_m
+            )
+        )
+    return out

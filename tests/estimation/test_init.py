@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scenes import tdoa_between
 
 import rfgraph.init as init
 from rfgraph.graph import Measurement
@@ -25,15 +26,7 @@ def _receivers(n: int, rng: np.random.Generator, spread_m: float = 150.0) -> np.
 
 
 def _tdoa(p: np.ndarray, pairs, sigma_m: float, rng, emitter=EMITTER) -> list[Measurement]:
-    out = []
-    for i, (a, b) in enumerate(pairs):
-        z = np.linalg.norm(emitter - p[a]) - np.linalg.norm(emitter - p[b])
-        out.append(
-            Measurement(
-                "tdoa", float(i), {}, (a, b), "e", float(z + rng.normal(0, sigma_m)), sigma_m
-            )
-        )
-    return out
+    return tdoa_between(p, pairs, sigma_m, rng, emitter)
 
 
 def _ranges(p: np.ndarray, sigma_m: float, rng, emitter=EMITTER) -> list[Measurement]:

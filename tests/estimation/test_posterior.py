@@ -8,6 +8,7 @@ posterior's second moment integrated on a dense grid.
 from __future__ import annotations
 
 import numpy as np
+from scenes import tdoa_between
 
 from rfgraph.graph import Measurement
 from rfgraph.init import _prior_rows, _rows
@@ -25,20 +26,11 @@ def _receivers(n: int = 60, altitude_spread_m: float = 5.0) -> np.ndarray:
 
 
 def _tdoa(p: np.ndarray, sigma_m: float, seed: int, emitter: np.ndarray) -> list[Measurement]:
-    rng = np.random.default_rng(seed)
     n = len(p)
     pairs = [(i, (i + n // 3) % n) for i in range(n)] + [
         (i, (i + 2 * n // 3) % n) for i in range(n)
     ]
-    out = []
-    for i, (a, b) in enumerate(pairs):
-        z = np.linalg.norm(emitter - p[a]) - np.linalg.norm(emitter - p[b])
-        out.append(
-            Measurement(
-                "tdoa", float(i), {}, (a, b), "e", float(z + rng.normal(0, sigma_m)), sigma_m
-            )
-        )
-    return out
+    return tdoa_between(p, pairs, sigma_m, np.random.default_rng(seed), emitter)
 
 
 def _optimum(meas, at, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
