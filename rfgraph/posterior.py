@@ -157,19 +157,23 @@ def check_emitter(
     if rows.value.size == 0:
         return unchanged
     model = _Model(rows, _prior_rows(priors), kernel)
-    c0 = float(model.cost(x0[None])[0])
-    cond = model.laplace(x0)
+    # The search starts from the estimate's own conditional mode: the batch's optimum is one
+    # already, an online estimate may sit a fraction of a (joint) sigma off it, which is no
+    # sign of a non-Gaussian posterior.
+    found, cost = model.descend(x0[None], 30)
+    xm, c0 = found[0], float(cost[0])
+    cond = model.laplace(xm)
     if cond is None or not np.isfinite(c0):
         return unchanged
     info = np.linalg.inv(cond)
     if np.linalg.eigvalsh(cond)[0] <= 0.0:
         return unchanged
-    probes, expected = _probes(rows, x0, info, cond)
+    probes, expected = _probes(rows, xm, info, cond)
     rise = model.cost(probes) - c0
     low = probes[rise < expected / HEAVY_FACTOR]
     starts = [low]
-    mirror = _mirror(rows, x0)
-    if mirror is not None and _mahalanobis2(mirror - x0, info) > MODE_SEPARATION**2:
+    mirror = _mirror(rows, xm)
+    if mirror is not None and _mahalanobis2(mirror - xm, info) > MODE_SEPARATION**2:
         starts.append(mirror[None])
     starts_m = np.vstack(starts)
     modes: list[tuple[np.ndarray, float]] = []
@@ -178,7 +182,7 @@ def check_emitter(
         for x, c in sorted(zip(found, cost, strict=True), key=lambda t: t[1]):
             if not np.isfinite(c) or c > c0 + MODE_WINDOW:
                 continue
-            if _mahalanobis2(x - x0, info) <= MODE_SEPARATION**2:
+            if _mahalanobis2(x - xm, info) <= MODE_SEPARATION**2:
                 continue
             if any(_mahalanobis2(x - m, info) <= MODE_SEPARATION**2 for m, _ in modes):
                 continue
@@ -186,7 +190,7 @@ def check_emitter(
     better = next(((x, c0 - c) for x, c in modes if c <= c0 - BETTER_GAIN), None)
     if not len(low) and not modes:
         return unchanged
-    centres = [(x0, cond)]
+    centres = [(xm, cond)]
     for x, _ in modes:
         local = model.laplace(x)
         centres.append((x, cond if local is None else local))
@@ -325,7 +329,8 @@ def _second_moment(
     centres: list[tuple[np.ndarray, np.ndarray]],
     seed: int,
 ) -> tuple[np.ndarray | None, float]:
-    """E[(e - x0)(e - x0)^T] under the conditional posterior, by self-normalised importance
+    """E[(e - x0)(e - x0)^T] under the conditional posterior (c0: the cost at its mode, a
+    baseline against overflow), by self-normalised importance
     sampling from an equal mixture of Student-t components (one per centre, scale
     PROPOSAL_SCALE^2 times its covariance), stratified over the components; and the
     effective sample size."""
