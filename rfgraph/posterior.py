@@ -166,8 +166,6 @@ def check_emitter(
     if cond is None or not np.isfinite(c0):
         return unchanged
     info = np.linalg.inv(cond)
-    if np.linalg.eigvalsh(cond)[0] <= 0.0:
-        return unchanged
     probes, expected = _probes(rows, xm, info, cond)
     rise = model.cost(probes) - c0
     low = probes[rise < expected / HEAVY_FACTOR]
@@ -245,13 +243,15 @@ class _Model:
         return H, g
 
     def laplace(self, e: np.ndarray) -> np.ndarray | None:
-        """The conditional Laplace covariance at e (3,), or None when singular."""
+        """The conditional Laplace covariance at e (3,), or None unless positive definite."""
         H, _ = self.normal_equations(e[None])
         try:
             cov = np.linalg.inv(H[0])
         except np.linalg.LinAlgError:
             return None
-        return cov if np.all(np.isfinite(cov)) else None
+        if not np.all(np.isfinite(cov)) or np.linalg.eigvalsh(cov)[0] <= 0.0:
+            return None
+        return cov
 
     def descend(self, e: np.ndarray, iterations: int) -> tuple[np.ndarray, np.ndarray]:
         """Levenberg-Marquardt (IRLS) on the cost from every start at once."""

@@ -228,3 +228,12 @@ def test_a_robust_optimum_is_checked_with_its_own_kernel() -> None:
     x, _ = _model(meas, at, huber).descend(e[None], 60)
     chk = check_emitter(meas, at, [], x[0], kernel=huber)
     assert not chk.sampled and chk.excess_m2 is None
+
+
+def test_a_singular_geometry_changes_nothing() -> None:
+    # Two receivers only (every TDOA on one pair): the emitter is free on a hyperboloid and
+    # the conditional information is singular; the check adds nothing and does not fail.
+    p = np.array([[0.0, 0.0, 50.0], [100.0, 0.0, 50.0]])
+    meas = tdoa_between(p, [(0, 1)] * 20, 1.0, np.random.default_rng(0), FAR_EMITTER)
+    chk = check_emitter(meas, lambda k, lever=None: p[k], [], FAR_EMITTER)
+    assert chk.excess_m2 is None and not chk.sampled
