@@ -403,7 +403,7 @@ def _move_to_better_modes(st: _State) -> bool:
 def _check_posterior(st: _State, emitter: str, position_m: np.ndarray) -> PosteriorCheck:
     return check_emitter(
         _kept_measurements(st, emitter),
-        st.position_of,
+        lambda key: st.values.atPose3(key).matrix(),
         st.asm.emitter_priors.get(emitter, []),
         position_m,
         kernel=Kernel.of(st.params.robust.kernel, st.params.robust.kernel_k),

@@ -691,10 +691,10 @@ class OnlineEstimator:
         ]
         # EmitterPriors are base-frame: they hold in the solve frame only without alignment
         priors = self.asm.emitter_priors.get(e, []) if self._base_T_internal is None else []
-        position_of = functools.partial(self._placement_position, cache={})
         rb = self.params.robust
         kernel = Kernel.of(rb.kernel, rb.kernel_k)
-        return check_emitter(meas, position_of, priors, position, kernel=kernel).covariance(cov)
+        pose_of = lambda key: self._pose_estimate(key).matrix()  # noqa: E731
+        return check_emitter(meas, pose_of, priors, position, kernel=kernel).covariance(cov)
 
     def _latest_pose(self, drone: str, key: int) -> gtsam.Pose3:
         """A drone's pose at its newest Odometry message: its newest keyframe's estimate,

@@ -12,7 +12,7 @@ from scenes import tdoa_between
 
 from rfgraph.graph import Measurement
 from rfgraph.init import _prior_rows, _rows
-from rfgraph.posterior import GAUSSIAN, Kernel, _Model, check_emitter
+from rfgraph.posterior import GAUSSIAN, Kernel, _Model, antenna_rows, check_emitter
 
 FAR_EMITTER = np.array([450.0, -200.0, 0.0])
 """On the ground, ~500 m from a team flying at 45-55 m: its height is barely observable."""
@@ -42,7 +42,18 @@ def _optimum(meas, at, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _model(meas, at, kernel: Kernel = GAUSSIAN) -> _Model:
-    return _Model(_rows(meas, at), _prior_rows([]), kernel)
+    return _Model(antenna_rows(meas, at), _prior_rows([]), kernel)
+
+
+def _poses(p: np.ndarray):
+    """pose_of for receivers at plain positions p (key = row, no rotation)."""
+
+    def pose_of(key: int) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, 3] = p[key]
+        return T
+
+    return pose_of
 
 
 def _grid_second_moment(meas, at, x: np.ndarray, half_m: np.ndarray) -> np.ndarray:
@@ -67,7 +78,7 @@ def test_a_gaussian_posterior_keeps_its_covariance() -> None:
         )
         for i, q in enumerate(p)
     ]
-    at = lambda k, lever=None: p[k]  # noqa: E731
+    at = _poses(p)
     x, cov = _optimum(meas, at, e)
     chk = check_emitter(meas, at, [], x)
     assert chk.excess_m2 is None and chk.covariance(cov) is cov
@@ -77,7 +88,7 @@ def test_a_gaussian_posterior_keeps_its_covariance() -> None:
 def test_the_height_valley_of_a_far_emitter_is_sampled_and_matches_the_grid() -> None:
     p = _receivers()
     meas = _tdoa(p, 3.0, 0, FAR_EMITTER)
-    at = lambda k, lever=None: p[k]  # noqa: E731
+    at = _poses(p)
     x, cov = _optimum(meas, at, FAR_EMITTER)
     chk = check_emitter(meas, at, [], x)
     assert chk.sampled and chk.effective_samples > 100
@@ -93,7 +104,7 @@ def test_the_mirror_in_the_receivers_plane_is_a_second_mode() -> None:
     # fit the same, so half the posterior is 100 m above the estimate.
     p = _receivers(altitude_spread_m=0.0)
     meas = _tdoa(p, 1.0, 1, FAR_EMITTER)
-    at = lambda k, lever=None: p[k]  # noqa: E731
+    at = _poses(p)
     x, cov = _optimum(meas, at, FAR_EMITTER)
     chk = check_emitter(meas, at, [], x)
     assert chk.modes == 2 and chk.sampled and chk.better_m is None
@@ -117,7 +128,7 @@ def test_a_better_fitting_mirror_is_reported() -> None:
     # gets the true side back as better_m.
     p = _jittered_level_team()
     meas = _tdoa(p, 1.0, 2, FAR_EMITTER)
-    at = lambda k, lever=None: p[k]  # noqa: E731
+    at = _poses(p)
     truth_side, _ = _optimum(meas, at, FAR_EMITTER)
     mirror, cov = _optimum(meas, at, FAR_EMITTER + [0.0, 0.0, 100.0])
     assert mirror[2] > 60.0  # the descent from above stays on the mirror side
@@ -130,14 +141,14 @@ def test_a_better_fitting_mirror_is_reported() -> None:
 
 def test_no_measurements_change_nothing() -> None:
     cov = np.eye(3)
-    chk = check_emitter([], lambda k, lever=None: np.zeros(3), [], np.zeros(3))
+    chk = check_emitter([], _poses(np.zeros((1, 3))), [], np.zeros(3))
     assert chk.covariance(cov) is cov and not chk.sampled
 
 
 def test_the_check_is_reproducible() -> None:
     p = _receivers()
     meas = _tdoa(p, 3.0, 0, FAR_EMITTER)
-    at = lambda k, lever=None: p[k]  # noqa: E731
+    at = _poses(p)
     x, _ = _optimum(meas, at, FAR_EMITTER)
     a = check_emitter(meas, at, [], x).excess_m2
     b = check_emitter(meas, at, [], x).excess_m2
@@ -223,7 +234,7 @@ def test_a_robust_optimum_is_checked_with_its_own_kernel() -> None:
         )
         for i, m in enumerate(meas)
     ]
-    at = lambda k, lever=None: p[k]  # noqa: E731
+    at = _poses(p)
     huber = Kernel.of("huber")
     x, _ = _model(meas, at, huber).descend(e[None], 60)
     chk = check_emitter(meas, at, [], x[0], kernel=huber)
@@ -235,5 +246,37 @@ def test_a_singular_geometry_changes_nothing() -> None:
     # the conditional information is singular; the check adds nothing and does not fail.
     p = np.array([[0.0, 0.0, 50.0], [100.0, 0.0, 50.0]])
     meas = tdoa_between(p, [(0, 1)] * 20, 1.0, np.random.default_rng(0), FAR_EMITTER)
-    chk = check_emitter(meas, lambda k, lever=None: p[k], [], FAR_EMITTER)
+    chk = check_emitter(meas, _poses(p), [], FAR_EMITTER)
     assert chk.excess_m2 is None and not chk.sampled
+
+
+def test_antenna_rows_are_the_placement_rows() -> None:
+    # Rotated poses, lever arms on some antennas, ranges and TDOA: the vectorised rows equal
+    # init._rows built through position_of(key, lever) one measurement at a time.
+    import gtsam
+
+    rng = np.random.default_rng(3)
+    poses = {
+        k: gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(0, 1, 3)), rng.normal(0, 50, 3))
+        for k in range(6)
+    }
+    meas = []
+    for i in range(30):
+        a, b = rng.choice(6, 2, replace=False)
+        lev = [tuple(rng.normal(0, 0.3, 3)) if rng.random() < 0.7 else None for _ in range(2)]
+        if i % 3:
+            meas.append(
+                Measurement("tdoa", i, {}, (int(a), int(b)), "e", 1.0, 1.0, None, tuple(lev))
+            )
+        else:
+            meas.append(Measurement("range", i, {}, (int(a),), "e", 9.0, 0.5, None, (lev[0],)))
+    meas.append(Measurement("tdoa", 99, {}, (0, 1), "e", 2.0, 1.0))  # no levers at all
+
+    def position_of(key, lever=None):
+        T = poses[key]
+        return np.asarray(T.translation() if lever is None else T.transformFrom(np.asarray(lever)))
+
+    want = _rows(meas, position_of)
+    got = antenna_rows(meas, lambda k: poses[k].matrix())
+    for field in ("kind", "a", "b", "value", "sigma"):
+        np.testing.assert_allclose(getattr(got, field), getattr(want, field), atol=1e-12)
