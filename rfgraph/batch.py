@@ -368,23 +368,21 @@ def _move_to_better_modes(st: _State) -> bool:
     (the mirror in the team's plane, where the placement chose the wrong side and LM cannot
     cross the ridge), then solve again; kept only if the whole graph's error drops. True if
     the solution changed. The checks are kept in ``st.posterior`` while they hold."""
-    moved = []
-    before = gtsam.Values(st.values)
     for emitter in sorted(st.asm.placed):
         key = st.asm.emitter_key_of(emitter)
         if emitter in st.dropped_emitters or not st.values.exists(key):
             continue
-        chk = _check_posterior(st, emitter, np.asarray(st.values.atPoint3(key)))
-        st.posterior[emitter] = chk
-        if chk.better_m is not None:
-            st.values.update(key, chk.better_m)
-            for _, m in st.factors:  # the TDOA offsets where the moved emitter puts them
-                if m.emitter == emitter and m.offset_key is not None:
-                    b = st.asm.offset_initial(m, lambda k: point_in(st.values, k))
-                    st.values.update(m.offset_key, b)
-            moved.append((emitter, chk.gain))
+        st.posterior[emitter] = _check_posterior(st, emitter, np.asarray(st.values.atPoint3(key)))
+    moved = [(e, chk) for e, chk in st.posterior.items() if chk.better_m is not None]
     if not moved:
         return False
+    before = gtsam.Values(st.values)  # copied only when something moves
+    for emitter, chk in moved:
+        st.values.update(st.asm.emitter_key_of(emitter), chk.better_m)
+        for _, m in st.factors:  # the TDOA offsets where the moved emitter puts them
+            if m.emitter == emitter and m.offset_key is not None:
+                b = st.asm.offset_initial(m, lambda k: point_in(st.values, k))
+                st.values.update(m.offset_key, b)
     error_before = st.last_outcome.final_error if st.last_outcome else math.inf
     outcome_before = st.last_outcome
     _optimise(st)
@@ -392,10 +390,10 @@ def _move_to_better_modes(st: _State) -> bool:
         st.values, st.last_outcome = before, outcome_before
         return False
     st.posterior = {}  # every estimate moved a little: checked again for the result
-    for emitter, gain in moved:
+    for emitter, chk in moved:
         st.warnings.append(
             f"emitter {emitter} moved to a mode of its posterior that fits better by "
-            f"{gain:.0f} (chi-square; its mirror in the team's plane?)"
+            f"{chk.gain:.0f} (chi-square; its mirror in the team's plane?)"
         )
     return True
 
