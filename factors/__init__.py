@@ -12,6 +12,7 @@ constructor                      residual (metres)                              
                                  (offset ``b`` minimised out: the next line)
 ``tdoa_factor``                  ``(|e - p_a| - |e - p_b|) - tdoa_m``              Python
 ``tdoa_emission_factor``         the same for (ref, other_i), i = 1..n             Python, 1 call
+``tdoa_pairs_factor``            the same for any pairs (a_i, b_i), i = 1..n       Python, 1 call
 ``range_factor``                 ``|e - p| - range_m``                             C++ (GTSAM)
 ``peer_range_factor``            ``|p_a - p_b| - range_m``                         C++ unless 2 arms
 ``altitude_factor``              ``p_z - altitude_m``                              C++ unless arm
@@ -34,6 +35,7 @@ from rfgraph.factors.tdoa import (
     tdoa_emission_residuals_and_jacobians,
     tdoa_factor,
     tdoa_offset_initial,
+    tdoa_pairs_factor,
     tdoa_pseudorange_factors,
     tdoa_residual_and_jacobians,
 )
@@ -53,6 +55,7 @@ __all__ = [
     "tdoa_emission_residuals_and_jacobians",
     "tdoa_factor",
     "tdoa_offset_initial",
+    "tdoa_pairs_factor",
     "tdoa_pseudorange_factors",
     "tdoa_residual_and_jacobians",
 ]

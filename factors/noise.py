@@ -108,6 +108,15 @@ def noise_model(
     """
     if type(sigma) is float and math.isfinite(sigma) and sigma > 0.0:
         base = gtsam.noiseModel.Isotropic.Sigma(1, sigma)  # the common case, without NumPy
+    elif (
+        type(sigma) is list
+        and sigma
+        and type(sigma[0]) is float
+        and math.isfinite(sigma[0])
+        and sigma[0] > 0.0
+        and all(x == sigma[0] for x in sigma)
+    ):  # n equal sigmas (grouped factors), without NumPy
+        base = gtsam.noiseModel.Isotropic.Sigma(len(sigma), sigma[0])
     else:
         s = _sigmas(sigma)
         if s.size == 1 or bool(np.all(s == s[0])):

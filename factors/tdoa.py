@@ -230,6 +230,107 @@ def tdoa_emission_factor(
     return gtsam.CustomFactor(noise_model(sigmas, robust, robust_k), keys, error)
 
 
+def tdoa_pairs_factor(
+    pair_keys: Sequence[tuple[int, int]],
+    key_emitter: int,
+    tdoa_m: Sequence[float] | np.ndarray,
+    sigma_m: float | Sequence[float] | np.ndarray,
+    *,
+    robust: RobustKernel | None = None,
+    robust_k: float | None = None,
+    body_t_antenna: Sequence[LeverArms] | None = None,
+) -> gtsam.CustomFactor:
+    """One factor for any n pairs (a_i, b_i) on one emitter: n residuals, one callback.
+
+    Residual i is that of :func:`tdoa_factor` on ``pair_keys[i]``. A pose shared by several
+    pairs (the pairs of one emission: (a, b), (a, c), (b, c)) is read once per callback, and
+    each (pose, lever arm) distance is computed once. The pairs are treated as independent
+    (diagonal noise, one kernel per residual as in :func:`tdoa_emission_factor`): the
+    linearisation is exactly that of the n pair factors stacked. Only the factor's scalar
+    ``error()`` differs under a kernel (GTSAM applies it to the whitened norm), which iSAM2
+    does not use.
+
+    Args:
+        pair_keys: n pairs ``(key_a, key_b)`` of ``gtsam.Pose3`` keys, a != b in each.
+        key_emitter: Key of the emitter's ``gtsam.Point3``.
+        tdoa_m: (n,) ``c * tdoa_s`` of each pair (arrival at a minus arrival at b), metres.
+        sigma_m: Residual standard deviation(s), metres: one number or (n,).
+        robust: Optional kernel, applied to each residual separately.
+        robust_k: Kernel threshold in sigmas (default per kernel).
+        body_t_antenna: ``None``, or one entry per pair as in :func:`tdoa_factor` (``None``,
+            (3,) for both, or (2, 3) for (a, b)); metres, body frame.
+
+    Raises:
+        RecordError: No pair, mismatched lengths, non-finite measurement, bad sigma, or a pair
+            whose keys repeat.
+        ConfigError: Bad kernel or lever arm.
+    """
+    where = "tdoa pairs factor"
+    pairs = [(int(a), int(b)) for a, b in pair_keys]
+    n = len(pairs)
+    if n == 0:
+        raise RecordError(f"{where}: needs at least one pair")
+    for a, b in pairs:
+        distinct_keys([a, b, key_emitter], where)
+    if isinstance(tdoa_m, np.ndarray):
+        tdoa_m = tdoa_m.tolist()
+    tdoa = [finite("tdoa_m", x, where) for x in tdoa_m]
+    if len(tdoa) != n:
+        raise RecordError(f"{where}: {n} pairs but {len(tdoa)} tdoa_m values")
+    sigmas = [sigma_m] if isinstance(sigma_m, int | float | np.number) else list(sigma_m)
+    sigmas = [finite("sigma_m", x, where) for x in sigmas]
+    if len(sigmas) not in (1, n):
+        raise RecordError(f"{where}: sigma_m must be one number or {n}, got {sigma_m!r}")
+    arms = [None] * n if body_t_antenna is None else list(body_t_antenna)
+    if len(arms) != n:
+        raise ConfigError(f"{where}: body_t_antenna must have one entry per pair ({n})")
+    pose_keys = list(dict.fromkeys(k for pair in pairs for k in pair))
+    column = {k: i for i, k in enumerate(pose_keys)}
+    # the distinct receivers (pose, lever arm) and, per pair, the indices of its two
+    receivers: list[tuple[int, tuple[float, float, float] | None]] = []
+    sides: list[tuple[int, int]] = []
+    for (a, b), arm in zip(pairs, arms, strict=True):
+        ends = []
+        for key, lever in zip((a, b), lever_arms(arm, 2, where), strict=True):
+            receiver = (column[key], lever)
+            if receiver not in receivers:
+                receivers.append(receiver)
+            ends.append(receivers.index(receiver))
+        sides.append((ends[0], ends[1]))
+    # per pair, where its two Jacobian blocks start in a row over all keys
+    starts = [(6 * receivers[i][0], 6 * receivers[j][0]) for i, j in sides]
+    n_poses = len(pose_keys)
+    width = 6 * n_poses + 3
+
+    def error(_this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> np.ndarray:
+        e = values.atPoint3(key_emitter).tolist()
+        mats = [values.atPose3(k).matrix().tolist() for k in pose_keys]
+        terms = [range_terms(mats[p], e, lever) for p, lever in receivers]
+        res = [terms[i][0] - terms[j][0] - m for (i, j), m in zip(sides, tdoa, strict=True)]
+        if jac is not None:
+            rows = []
+            for (i, j), (sa, sb) in zip(sides, starts, strict=True):
+                _, ja, ua = terms[i]
+                _, jb, ub = terms[j]
+                row = [0.0] * width
+                row[sa : sa + 6] = ja
+                row[sb : sb + 6] = [-x for x in jb]
+                row[-3:] = [ua[0] - ub[0], ua[1] - ub[1], ua[2] - ub[2]]
+                rows.append(row)
+            a = np.array(rows)
+            for c in range(n_poses):
+                jac[c] = a[:, 6 * c : 6 * c + 6]
+            jac[n_poses] = a[:, -3:]
+        return np.array(res)
+
+    if len(sigmas) == 1 or all(x == sigmas[0] for x in sigmas):
+        sigma: float | list[float] = [sigmas[0]] * n if n > 1 else sigmas[0]
+    else:
+        sigma = sigmas
+    model = noise_model(sigma, robust, robust_k)
+    return gtsam.CustomFactor(model, [*pose_keys, key_emitter], error)
+
+
 def tdoa_pseudorange_factors(
     key_a: int,
     key_b: int,

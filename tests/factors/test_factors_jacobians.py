@@ -14,6 +14,7 @@ from rfgraph.factors import (
     range_factor,
     tdoa_emission_factor,
     tdoa_factor,
+    tdoa_pairs_factor,
 )
 
 
@@ -44,6 +45,18 @@ def _emission(values, arm, native):
     )
 
 
+def _pairs(values, arm, native):
+    # the pairs of one emission heard by three drones, and one more on a fourth pose
+    arms = None if arm is None else [[arm, None], [arm, 0.5 * arm], None, [-arm, arm]]
+    return tdoa_pairs_factor(
+        [(X(0), X(1)), (X(0), X(2)), (X(1), X(2)), (X(3), X(1))],
+        L(0),
+        [0.3, -1.0, 2.0, 0.1],
+        [1.0, 2.0, 0.5, 1.0],
+        body_t_antenna=arms,
+    )
+
+
 def _range(values, arm, native):
     return range_factor(X(0), L(0), 10.0, 1.0, body_t_antenna=arm, native=native)
 
@@ -70,6 +83,7 @@ BUILDERS = {
     "tdoa": _tdoa,
     "tdoa-arms-ab": _tdoa_per_receiver_arms,
     "tdoa-emission": _emission,
+    "tdoa-pairs": _pairs,
     "range": _range,
     "peer": _peer,
     "peer-two-arms": _peer_two_arms,

@@ -20,6 +20,7 @@ from rfgraph.factors import (
     tdoa_emission_factor,
     tdoa_emission_residuals_and_jacobians,
     tdoa_factor,
+    tdoa_pairs_factor,
     tdoa_residual_and_jacobians,
 )
 
@@ -142,6 +143,38 @@ def test_emission_factor_is_the_sum_of_its_pair_factors():
     np.testing.assert_allclose(_information(group, v, order), want, atol=1e-12)
 
 
+@pytest.mark.parametrize("robust", [None, "huber"])
+def test_pairs_factor_linearises_as_its_pair_factors_stacked(robust):
+    rng = np.random.default_rng(5)
+    poses = [random_pose(rng, np.zeros(3), 30.0) for _ in range(4)]
+    v = _values(poses, emitter_at(rng, np.zeros(3), 50.0, 300.0))
+    pairs = [(X(0), X(1)), (X(0), X(2)), (X(2), X(1)), (X(3), X(0))]
+    arm = np.array([0.1, -0.2, 0.05])
+    arms = [[arm, None], None, [arm, 2 * arm], [None, arm]]
+    singles = [
+        tdoa_factor(a, b, L(0), 0.0, 1.0, body_t_antenna=w)
+        for (a, b), w in zip(pairs, arms, strict=True)
+    ]
+    # measured so that the second pair is an outlier for the kernel, the others are not
+    offsets = [0.3, 40.0, -0.5, 1.0]
+    tdoa = [f.unwhitenedError(v)[0] + d for f, d in zip(singles, offsets, strict=True)]
+    sigma = [1.0, 1.0, 0.5, 2.0]
+    group = tdoa_pairs_factor(pairs, L(0), tdoa, sigma, robust=robust, body_t_antenna=arms)
+    singles = [
+        tdoa_factor(a, b, L(0), m, s, robust=robust, body_t_antenna=w)
+        for (a, b), m, s, w in zip(pairs, tdoa, sigma, arms, strict=True)
+    ]
+    order = [X(0), X(1), X(2), X(3), L(0)]
+    want = sum(_information(f, v, order) for f in singles)
+    np.testing.assert_allclose(_information(group, v, order), want, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        group.whitenedError(v), [f.whitenedError(v)[0] for f in singles], rtol=1e-12
+    )
+    if robust is None:  # under a kernel GTSAM's scalar error() acts on the norm
+        assert group.error(v) == pytest.approx(sum(f.error(v) for f in singles))
+    assert list(group.keys()) == [X(0), X(1), X(2), X(3), L(0)]
+
+
 def _information(factor, values, order):
     """Dense A^T A of the linearised factor, columns laid out in ``order``."""
     dims = {k: (3 if k == L(0) else 6) for k in order}
@@ -259,6 +292,16 @@ def test_coincident_peers_and_tiny_distances_are_finite():
         (lambda: tdoa_factor(X(0), X(1), L(0), 1.0, 1.0, robust="l1"), ConfigError),
         (lambda: tdoa_factor(X(0), X(1), L(0), 1.0, 1.0, body_t_antenna=[1, 2]), ConfigError),
         (lambda: tdoa_emission_factor(X(0), [], L(0), [], 1.0), RecordError),
+        (lambda: tdoa_pairs_factor([], L(0), [], 1.0), RecordError),
+        (lambda: tdoa_pairs_factor([(X(0), X(1))], L(0), [1.0, 2.0], 1.0), RecordError),
+        (lambda: tdoa_pairs_factor([(X(0), X(0))], L(0), [1.0], 1.0), RecordError),
+        (lambda: tdoa_pairs_factor([(X(0), X(1))], L(0), [float("nan")], 1.0), RecordError),
+        (lambda: tdoa_pairs_factor([(X(0), X(1))], L(0), [1.0], [1.0, 2.0]), RecordError),
+        (lambda: tdoa_pairs_factor([(X(0), X(1))], L(0), [1.0], -1.0), RecordError),
+        (
+            lambda: tdoa_pairs_factor([(X(0), X(1))], L(0), [1.0], 1.0, body_t_antenna=[]),
+            ConfigError,
+        ),
         (lambda: tdoa_emission_factor(X(0), [X(1)], L(0), [1.0, 2.0], 1.0), RecordError),
         (lambda: tdoa_emission_factor(X(0), [X(1), X(2)], L(0), [1, 2], [1, 2, 3]), RecordError),
         (lambda: tdoa_emission_factor(X(0), [X(1), X(0)], L(0), [1, 2], 1.0), RecordError),
