@@ -77,27 +77,36 @@ def _rows(meas: Sequence[Measurement], position_of: Callable[..., np.ndarray]) -
 
 
 def _residuals(rows: _Rows, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Whitened residuals (k, m) and Jacobians (k, m, 3) at emitter positions e (k, 3)."""
-    da = e[:, None, :] - rows.a[None]
-    db = e[:, None, :] - rows.b[None]
-    na = np.maximum(np.sqrt(np.einsum("kmi,kmi->km", da, da)), 1e-9)
-    nb = np.maximum(np.sqrt(np.einsum("kmi,kmi->km", db, db)), 1e-9)
-    is_tdoa = rows.kind == 0
+    """Whitened residuals (k, m) and Jacobians (k, m, 3) at emitter positions e (k, 3).
+
+    Written per coordinate on (k, m) arrays: about twice as fast as on (k, m, 3) ones, and
+    the placement's descent (an online update's costliest optional work) is mostly this."""
     w = 1.0 / rows.sigma
-    r = (na - is_tdoa * nb - rows.value) * w  # a range row has b = a and no second term
-    jac = da * (w / na)[..., None] - db * (is_tdoa * w / nb)[..., None]
+    t = (rows.kind == 0) * w  # a range row has b = a and no second term
+    ex, ey, ez = e[:, 0:1], e[:, 1:2], e[:, 2:3]
+    a, b = rows.a, rows.b
+    dax, day, daz = ex - a[:, 0], ey - a[:, 1], ez - a[:, 2]
+    dbx, dby, dbz = ex - b[:, 0], ey - b[:, 1], ez - b[:, 2]
+    na = np.maximum(np.sqrt(dax * dax + day * day + daz * daz), 1e-9)
+    nb = np.maximum(np.sqrt(dbx * dbx + dby * dby + dbz * dbz), 1e-9)
+    r = (na - rows.value) * w - t * nb
+    fa, fb = w / na, t / nb
+    jac = np.stack([dax * fa - dbx * fb, day * fa - dby * fb, daz * fa - dbz * fb], axis=-1)
     return r, jac
 
 
 def _whitened(rows: _Rows, e: np.ndarray) -> np.ndarray:
     """The residuals of :func:`_residuals` alone (k, m): costs need no Jacobian."""
-    da = e[:, None, :] - rows.a[None]
-    na = np.maximum(np.sqrt(np.einsum("kmi,kmi->km", da, da)), 1e-9)
+    ex, ey, ez = e[:, 0:1], e[:, 1:2], e[:, 2:3]
+    a = rows.a
+    dx, dy, dz = ex - a[:, 0], ey - a[:, 1], ez - a[:, 2]
+    n = np.maximum(np.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
     tdoa = rows.kind == 0
     if tdoa.any():
-        db = e[:, None, :] - rows.b[None]
-        na = na - tdoa * np.maximum(np.sqrt(np.einsum("kmi,kmi->km", db, db)), 1e-9)
-    return (na - rows.value) / rows.sigma
+        b = rows.b
+        dx, dy, dz = ex - b[:, 0], ey - b[:, 1], ez - b[:, 2]
+        n = n - tdoa * np.maximum(np.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
+    return (n - rows.value) / rows.sigma
 
 
 def _prior_rows(priors: Sequence[EmitterPrior]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
