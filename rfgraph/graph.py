@@ -218,7 +218,8 @@ class Assembled:
     """What one call to the assembler produced."""
 
     poses: list[NewPose] = field(default_factory=list)
-    factors: list[tuple[gtsam.NonlinearFactor, Measurement]] = field(default_factory=list)
+    factors: list[tuple[gtsam.NonlinearFactor | None, Measurement]] = field(default_factory=list)
+    """Each measurement's factor (``None`` for a TDOA when the assembler builds none)."""
 
     def extend(self, other: Assembled) -> None:
         self.poses.extend(other.poses)
@@ -233,11 +234,15 @@ class GraphAssembler:
         params: SmootherParams | None = None,
         *,
         pseudorange_tdoa: bool = True,
+        tdoa_factors: bool = True,
         weak_anchor: bool = False,
         keyframe_s: float = 0.0,
     ):
         """``pseudorange_tdoa``: TDOA as two C++ factors and an offset variable (default; the
-        caller inserts the offsets), else as one Python ``tdoa_factor``. ``weak_anchor``: a
+        caller inserts the offsets), else as one Python ``tdoa_factor``. ``tdoa_factors=False``
+        (with ``pseudorange_tdoa=False``): a TDOA comes with ``None`` for its factor and the
+        caller builds it (the online estimator groups the pairs of one emission into one
+        :func:`~rfgraph.factors.tdoa_pairs_factor`). ``weak_anchor``: a
         drone without a PosePrior (other than the gauge drone) gets a weak prior at its
         assumed start (:data:`WEAK_ANCHOR_SIGMAS`), which keeps a solver without damping
         (iSAM2) determinate before its TDOA and ranges tie it to the others; the batch's LM is
@@ -247,6 +252,7 @@ class GraphAssembler:
         self.params = params or SmootherParams()
         self.keyframe_s = float(keyframe_s)
         self.pseudorange_tdoa = pseudorange_tdoa
+        self.tdoa_factors = tdoa_factors or pseudorange_tdoa
         self.weak_anchor = weak_anchor
         self.tracks: dict[str, _Track] = {}
         self.emitter_index: dict[str, int] = {}
@@ -730,11 +736,13 @@ class GraphAssembler:
         out.factors.append((self.factor(m), m))
         return out
 
-    def factor(self, m: Measurement) -> gtsam.NonlinearFactor | gtsam.NonlinearFactorGraph:
+    def factor(self, m: Measurement) -> gtsam.NonlinearFactor | gtsam.NonlinearFactorGraph | None:
         """The GTSAM factor of a TDOA, range, peer-range or altitude measurement (emitter
         measurements use the emitter's current key). A TDOA gives a graph of its two
         pseudo-range factors, on ``m.offset_key`` too (one Python factor when the assembler
-        was made with ``pseudorange_tdoa=False``)."""
+        was made with ``pseudorange_tdoa=False``, None with ``tdoa_factors=False`` too)."""
+        if m.kind == "tdoa" and not self.tdoa_factors:
+            return None
         rb = self.params.robust
         kernel = None if rb.kernel == "none" else rb.kernel
         robust = {"robust": kernel, "robust_k": rb.kernel_k}
@@ -774,7 +782,7 @@ class GraphAssembler:
         raise ValueError(f"no factor is built from a {m.kind!r} measurement")  # pragma: no cover
 
     # ----------------------------------------------------------------- emitters
-    def place_emitter(self, emitter: str) -> list[tuple[gtsam.NonlinearFactor, Measurement]]:
+    def place_emitter(self, emitter: str) -> list[tuple[gtsam.NonlinearFactor | None, Measurement]]:
         """Mark ``emitter`` as placed (its variable now exists): the factors of its held
         measurements and of its priors, on its current key."""
         self.placed.add(emitter)

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
+from rfgraph import factors as F
 from rfgraph.errors import ConfigError, EstimationError, first_line
 from rfgraph.graph import (
     WEAK_ANCHOR_SIGMAS,
@@ -106,9 +107,12 @@ class OnlineEstimator:
         # variables last, so an offset would be eliminated after its poses, and Cholesky then
         # loses it to cancellation on very precise flights (measured: an indeterminate system
         # on a 3 mm TDOA flight); the batch's COLAMD eliminates offsets first.
+        # The pairs of one emission become one factor (_flush_tdoa): a pose shared by its
+        # pairs is read once, one Python callback instead of one per pair.
         self.asm = GraphAssembler(
             self.params,
             pseudorange_tdoa=False,
+            tdoa_factors=False,
             weak_anchor=True,
             keyframe_s=self.params.attach.keyframe_s,
         )
@@ -130,6 +134,8 @@ class OnlineEstimator:
         self._pending_graph = gtsam.NonlinearFactorGraph()
         # (emitter, pose keys) of each pending factor, None for factors of no emitter
         self._pending_owner: list[tuple[str, tuple[int, ...]] | None] = []
+        # accepted TDOA pairs not in a factor yet, by (emitter, stamp): one emission each
+        self._pending_tdoa: dict[tuple[str, float], list[Measurement]] = {}
         # emitter -> (index in iSAM2, pose keys) of each of its factors
         self._factor_indices: dict[str, list[tuple[int, tuple[int, ...]]]] = {}
         self._emitter_meas: dict[str, list[Measurement]] = {}  # every TDOA/range, kept
@@ -150,7 +156,6 @@ class OnlineEstimator:
         self._lag = self.online.lag_s
         self._isam_updates = 0  # iSAM2 update calls so far (see _relinearises_next)
         self._to_insert: list[tuple[str, Placement]] = []  # confirmed, for the next update
-        self._placed_last_update = False
         self.rejected: list[RejectedMeasurement] = []
         self.counters = _Counters()
 
@@ -188,13 +193,13 @@ class OnlineEstimator:
             self._take(self.asm.add(rec))
         if flush:
             self.asm.finish()
-        # The costly updates are iSAM2's batch steps, which relinearise every factor in the
-        # window: a relinearisation, the insertion of a placed emitter (its factors span
-        # the window), and the update after one. Optional work, placement attempts and
-        # re-checks (~10 ms each), waits for an update that is none of these; a confirmed
-        # placement is inserted at the next update, apart from the attempt that found it.
-        heavy = self._relinearises_next() or self._placed_last_update or bool(self._to_insert)
-        self._placed_last_update = bool(self._to_insert)
+        # The costly updates are iSAM2's batch steps, which eliminate the whole window: a
+        # relinearisation and the insertion of a placed emitter (its factors span the
+        # window; see _insert_ordered for why the update after one is not). Optional work,
+        # placement attempts and re-checks (~5-10 ms each), waits for an update that is
+        # neither; a confirmed placement is inserted at the next update, apart from the
+        # attempt that found it.
+        heavy = self._relinearises_next() or bool(self._to_insert)
         for emitter, pl in self._to_insert:
             self._insert_placement(emitter, pl)
         self._to_insert = []
@@ -202,12 +207,13 @@ class OnlineEstimator:
         remove = self._misplaced_factor_indices()
         if not (flush or heavy or attempted):  # one optional piece of work per update
             remove += self._recheck_placements()
+        self._flush_tdoa()
         if self._pending_graph.size() or self._pending_values.size() or remove:
             if self.smoother is None:
                 self._build()
             self._lag = self._effective_lag()
             self.smoother.setSmootherLag(self._lag)
-            self._save_leaving_poses()
+            leaving = self._save_leaving_poses()
             stamps = dict(self._new_stamps)
             for e in self._placed_at:  # emitters stay in the window for good
                 stamps[self.asm.emitter_key_of(e)] = self._processed
@@ -216,7 +222,11 @@ class OnlineEstimator:
             )
             try:
                 self._isam_updates += 1
-                self.smoother.update(self._pending_graph, self._pending_values, stamps, remove)
+                if placed_now and not leaving:
+                    indices = self._insert_ordered(stamps, remove)
+                else:
+                    self.smoother.update(self._pending_graph, self._pending_values, stamps, remove)
+                    indices = self.smoother.getISAM2Result().getNewFactorsIndices()
             except RuntimeError as exc:  # iSAM2 cannot go on from a failed update
                 hint = ' or online.factorization = "QR"' if self.factorization != "QR" else ""
                 raise EstimationError(
@@ -224,14 +234,13 @@ class OnlineEstimator:
                     f"({first_line(exc)}); the batch smoother (rfgraph solve without "
                     f"--online) is damped and may cope{hint}"
                 ) from exc
-            indices = self.smoother.getISAM2Result().getNewFactorsIndices()
             for owner, index in zip(self._pending_owner, indices, strict=True):
                 if owner is not None:
                     self._factor_indices.setdefault(owner[0], []).append((int(index), owner[1]))
-            if placed_now:  # a new emitter moves a lot: iterate to convergence now
+            if placed_now and self.online.relinearize_skip == 1:
+                # a new emitter moves a lot: iterate now (with a longer skip, an update
+                # without new factors that does not relinearise changes nothing)
                 for _ in range(self.online.iterations_after_placement):
-                    if self._relinearises_next():  # that one is the next update's
-                        break
                     self._isam_updates += 1
                     self.smoother.update()
             self._pending_owner = []
@@ -244,6 +253,28 @@ class OnlineEstimator:
         est = self._estimate()
         self.counters.latencies_ms.append(1e3 * (time.perf_counter() - t0))
         return est
+
+    def _insert_ordered(self, stamps: dict[int, float], remove: list[int]):
+        """The iSAM2 update that inserts a placed emitter, with the newest pose of each drone
+        and the emitters ordered last; returns the new factors' indices.
+
+        The emitter's factors span the window, so this update eliminates all of it anyway.
+        Through the fixed-lag smoother, iSAM2 orders the keys of every new factor (here:
+        every pose with a held measurement) last as one group, and COLAMD then eliminates
+        the low-degree newest poses early: the next update, whose factors are on them,
+        re-eliminated the whole window a second time (measured: 139 of 139 cliques, 7-16 ms).
+        Ordering them last leaves the next update its usual dozen cliques. The smoother's only
+        other state is its key timestamps, registered by the empty update after (nothing
+        leaves the window in this update: the caller checks)."""
+        groups = gtsam.KeyGroupMap()
+        for key in [*self._last_key.values(), *map(self.asm.emitter_key_of, self._placed_at)]:
+            if self._lin.exists(key) or self._pending_values.exists(key):  # not marginalised
+                groups.insert2(key, 1)
+        isam = self.smoother.getISAM2()
+        result = isam.update(self._pending_graph, self._pending_values, remove, groups)
+        self.smoother.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), stamps)
+        self._isam_updates += 1
+        return result.getNewFactorsIndices()
 
     def _relinearises_next(self) -> bool:
         """Whether the next iSAM2 update relinearises (GTSAM's ISAM2 does on every update
@@ -310,15 +341,41 @@ class OnlineEstimator:
                 return
         self._push(f, m)
 
-    def _push(self, f: gtsam.NonlinearFactor, m: Measurement | None) -> None:
-        self._pending_graph.push_back(f)
+    def _push(self, f: gtsam.NonlinearFactor | None, m: Measurement | None) -> None:
+        """Queue a factor for the next iSAM2 update; ``f`` None: a TDOA pair, which waits
+        for the other pairs of its emission (:meth:`_flush_tdoa`)."""
+        if f is None and m is not None:
+            self._pending_tdoa.setdefault((m.emitter, m.stamp), []).append(m)
+        else:
+            self._pending_graph.push_back(f)
         if m is not None and (
             m.kind in ("tdoa", "range", "peer_range")
             or (m.kind == "pose_prior" and m.sigma_m < WEAK_ANCHOR_SIGMAS[3])
         ):  # a factor that ties its drones to the others or to the base
             self._tied.update(m.ids[k] for k in TIE_IDS if k in m.ids)
-        owner = None if m is None or m.emitter is None else (m.emitter, m.pose_keys)
-        self._pending_owner.append(owner)
+        if f is not None:
+            owner = None if m is None or m.emitter is None else (m.emitter, m.pose_keys)
+            self._pending_owner.append(owner)
+
+    def _flush_tdoa(self) -> None:
+        """One factor per emission of the queued TDOA pairs (same emitter, same stamp), on
+        the emitter's current key."""
+        rb = self.params.robust
+        kernel = None if rb.kernel == "none" else rb.kernel
+        for (e, _), group in self._pending_tdoa.items():
+            keys = tuple(dict.fromkeys(k for m in group for k in m.pose_keys))
+            f = F.tdoa_pairs_factor(
+                [m.pose_keys for m in group],
+                self.asm.emitter_key_of(e),
+                [m.value for m in group],
+                [m.sigma_m for m in group],
+                robust=kernel,
+                robust_k=rb.kernel_k,
+                body_t_antenna=[m.levers or None for m in group],
+            )
+            self._pending_graph.push_back(f)
+            self._pending_owner.append((e, keys))
+        self._pending_tdoa = {}
 
     def _effective_lag(self) -> float:
         """The lag, held open (no marginalisation, up to ``max_hold_s`` more) while an
@@ -342,13 +399,17 @@ class OnlineEstimator:
             return o.lag_s
         return min(max(o.lag_s, now - min(waiting) + o.lag_s), o.lag_s + o.max_hold_s)
 
-    def _save_leaving_poses(self) -> None:
+    def _save_leaving_poses(self) -> int:
         """Keep the estimates of the poses the next update marginalises (older than the lag):
-        they are the online answer for that part of the trajectory from then on."""
+        they are the online answer for that part of the trajectory from then on. Returns how
+        many leave."""
         cut = self._processed - self._lag
+        n = 0
         while self._window and self._window[0][0] < cut:
             _, key = heapq.heappop(self._window)
             self._final[key] = self._pose_estimate(key)
+            n += 1
+        return n
 
     def _misplaced_factor_indices(self) -> list[int]:
         """Re-initialise emitters whose new measurements keep failing the gate.
@@ -378,6 +439,7 @@ class OnlineEstimator:
             for i, keys in self._factor_indices.pop(e, [])
             if not any(k in self._final for k in keys)
         ]
+        self._pending_tdoa = {g: ms for g, ms in self._pending_tdoa.items() if g[0] != e}
         pending = [i for i, owner in enumerate(self._pending_owner) if owner and owner[0] == e]
         if pending:  # drop its not-yet-added factors too
             g = gtsam.NonlinearFactorGraph()

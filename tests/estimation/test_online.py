@@ -197,9 +197,9 @@ def test_a_drone_without_pose_prior_gets_the_qr_factorisation() -> None:
 
 
 def test_optional_work_stays_off_the_costly_updates(monkeypatch) -> None:
-    """Placement attempts and re-checks (~10 ms each) never run in an update that
-    relinearises, inserts an emitter or follows an insertion (iSAM2's batch steps), at most
-    one of them per update, and a confirmed placement enters the graph one update later."""
+    """Placement attempts and re-checks (~5-10 ms each) never run in an update that
+    relinearises or inserts an emitter (iSAM2's batch steps), at most one of them per update,
+    and a confirmed placement enters the graph one update later."""
     import rfgraph.online as online
 
     events: list[tuple[int, str, bool]] = []  # (update, what, relinearising)
@@ -226,7 +226,54 @@ def test_optional_work_stays_off_the_costly_updates(monkeypatch) -> None:
     assert not any(relin for _, relin in attempts)
     per_update = [u for u, _ in attempts]
     assert len(per_update) == len(set(per_update))  # one optional piece of work per update
-    busy = set(inserts) | {u + 1 for u in inserts}
-    assert not busy & set(per_update)
+    assert not set(inserts) & set(per_update)
     for u in inserts:  # confirmed by the attempt of an earlier update
         assert any(a < u for a in per_update)
+
+
+def test_the_pairs_of_one_emission_are_one_factor() -> None:
+    records = sorted(
+        (r for r in flight("default", **SHORT).records if not isinstance(r, Truth)),
+        key=lambda r: r.stamp,
+    )
+    est = OnlineEstimator()
+    _feed(records, est)
+    e = next(iter(est._factor_indices))
+    factors = est.smoother.getFactors()
+    emitter_key = est.asm.emitter_key_of(e)
+    tdoa_rows = [
+        factors.at(i).dim()
+        for i, _ in est._factor_indices[e]
+        if factors.exists(i) and factors.at(i).keys()[-1] == emitter_key and factors.at(i).dim() > 0
+    ]
+    pairs = sum(isinstance(r, Tdoa) and r.emitter == e for r in records)
+    emissions = len({r.stamp for r in records if isinstance(r, Tdoa) and r.emitter == e})
+    assert pairs == 2 * emissions  # three drones: two pairs per emission in this flight
+    assert max(tdoa_rows) == 2  # both pairs in one factor
+    assert len(tdoa_rows) >= 0.9 * emissions - len(est.rejected)
+
+
+def test_the_update_after_an_insertion_does_not_eliminate_the_window_again() -> None:
+    """An inserted emitter and each drone's newest pose are ordered last in the Bayes tree,
+    so the next update re-eliminates a few cliques, not the whole window."""
+    records = sorted(
+        (r for r in flight("default", **SHORT).records if not isinstance(r, Truth)),
+        key=lambda r: r.stamp,
+    )
+    est = OnlineEstimator()
+    after_insert = []
+    inserted = False
+    next_update = records[0].stamp + 1.0
+    for r in records:
+        if r.stamp > next_update:
+            placed, relinearises = len(est._placed_at), est._relinearises_next()
+            est.update()
+            next_update += 1.0
+            if inserted and not relinearises:
+                result = est.smoother.getISAM2Result()
+                after_insert.append((result.getVariablesReeliminated(), result.getCliques()))
+            inserted = len(est._placed_at) > placed
+        est.add(r)
+    assert after_insert
+    for reeliminated, cliques in after_insert:
+        assert reeliminated < 0.25 * cliques
