@@ -21,6 +21,13 @@ constructor                      residual (metres)                              
 The estimators use ``tdoa_pseudorange_factors`` (the same cost as ``tdoa_factor``, without a
 Python callback; see its docstring and ``benchmarks/factors.py``).
 
+LINEARISATION_MEMO: the Python factors the online estimator uses (``tdoa_pairs_factor``, and
+``peer_range_factor`` with two lever arms) keep their last linearisation and return it when
+called again at bit-identical inputs (compared as bytes, which the garbage collector never
+walks). iSAM2's batch steps (an update that touches most of the
+window) re-linearise every factor at the current linearisation point, most of whose variables
+have not moved since: those calls cost a read of the inputs instead of the model.
+
 Each model also has a pure NumPy ``*_residual(s)_and_jacobian(s)`` function (no GTSAM needed;
 poses as 4x4 matrices) so that other code, e.g. an emitter initialiser, reuses the exact model.
 """

@@ -95,13 +95,20 @@ def peer_range_factor(
         body_T_antenna = gtsam.Pose3(gtsam.Rot3(), np.array(arm))
         return gtsam.RangeFactorWithTransformPose3(first, second, measured, model, body_T_antenna)
 
+    memo: list = [None, None, None]  # the last linearisation: inputs, residual, blocks
+
     def error(_this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> np.ndarray:
-        r, ja, jb = _peer(
-            values.atPose3(key_a).matrix().tolist(), values.atPose3(key_b).matrix().tolist(), la, lb
-        )
+        ma, mb = values.atPose3(key_a).matrix(), values.atPose3(key_b).matrix()
+        point = ma.tobytes() + mb.tobytes()
+        if jac is not None and memo[0] == point:  # see factors.LINEARISATION_MEMO
+            jac[0], jac[1] = memo[2]
+            return memo[1]
+        r, ja, jb = _peer(ma.tolist(), mb.tolist(), la, lb)
+        res = np.array([r - measured])
         if jac is not None:
-            jac[0] = np.array([ja])
-            jac[1] = np.array([jb])
-        return np.array([r - measured])
+            a = np.array([ja + jb])
+            jac[0], jac[1] = blocks = (a[:, :6], a[:, 6:])
+            memo[:] = [point, res, blocks]
+        return res
 
     return gtsam.CustomFactor(model, [key_a, key_b], error)

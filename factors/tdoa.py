@@ -302,11 +302,22 @@ def tdoa_pairs_factor(
     n_poses = len(pose_keys)
     width = 6 * n_poses + 3
 
+    memo: list = [None, None, None]  # the last linearisation: inputs, residuals, blocks
+
     def error(_this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> np.ndarray:
-        e = values.atPoint3(key_emitter).tolist()
-        mats = [values.atPose3(k).matrix().tolist() for k in pose_keys]
+        e_arr = values.atPoint3(key_emitter)
+        arrays = [values.atPose3(k).matrix() for k in pose_keys]
+        point = e_arr.tobytes() + b"".join(a.tobytes() for a in arrays)
+        if jac is not None and memo[0] == point:  # see factors.LINEARISATION_MEMO
+            for c, block in enumerate(memo[2]):
+                jac[c] = block
+            return memo[1]
+        e = e_arr.tolist()
+        mats = [a.tolist() for a in arrays]
         terms = [range_terms(mats[p], e, lever) for p, lever in receivers]
-        res = [terms[i][0] - terms[j][0] - m for (i, j), m in zip(sides, tdoa, strict=True)]
+        res = np.array(
+            [terms[i][0] - terms[j][0] - m for (i, j), m in zip(sides, tdoa, strict=True)]
+        )
         if jac is not None:
             rows = []
             for (i, j), (sa, sb) in zip(sides, starts, strict=True):
@@ -318,10 +329,11 @@ def tdoa_pairs_factor(
                 row[-3:] = [ua[0] - ub[0], ua[1] - ub[1], ua[2] - ub[2]]
                 rows.append(row)
             a = np.array(rows)
-            for c in range(n_poses):
-                jac[c] = a[:, 6 * c : 6 * c + 6]
-            jac[n_poses] = a[:, -3:]
-        return np.array(res)
+            blocks = [a[:, 6 * c : 6 * c + 6] for c in range(n_poses)] + [a[:, -3:]]
+            for c, block in enumerate(blocks):
+                jac[c] = block
+            memo[:] = [point, res, blocks]
+        return res
 
     if len(sigmas) == 1 or all(x == sigmas[0] for x in sigmas):
         sigma: float | list[float] = [sigmas[0]] * n if n > 1 else sigmas[0]

@@ -115,6 +115,10 @@ class _State:
                 g.add(gtsam.PriorFactorDouble(b, self.values.atDouble(b), _OFFSET_NOISE))
         return g
 
+    def pose_matrix(self, key: int) -> np.ndarray:
+        """A pose's 4x4 base_T_body at the current values."""
+        return self.values.atPose3(key).matrix()
+
     def position_of(self, key: int, lever=None) -> np.ndarray:
         """A pose's position, or that of a lever arm (body frame, m) on it."""
         if lever is None:
@@ -257,7 +261,7 @@ def _solve_window(st: _State, *, force: bool) -> None:
             continue
         pl = place_emitter(
             st.asm.held_measurements(emitter),
-            st.position_of,
+            st.pose_matrix,
             st.asm.emitter_priors.get(emitter, []),
             st.params.init,
             force=force,

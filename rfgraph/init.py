@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rfgraph.graph import Measurement, antenna_position
+from rfgraph.graph import Measurement
 from rfgraph.model import EmitterPrior
 from rfgraph.params import InitParams
 
@@ -50,37 +50,46 @@ class _Rows:
     sigma: np.ndarray
 
 
-def _rows(meas: Sequence[Measurement], position_of: Callable[..., np.ndarray]) -> _Rows:
-    kinds, a, b, v, s = [], [], [], [], []
-    for m in meas:
-        if m.kind == "tdoa":
-            kinds.append(0)
-            a.append(antenna_position(position_of, m, 0))
-            b.append(antenna_position(position_of, m, 1))
-        elif m.kind == "range":
-            kinds.append(1)
-            p = antenna_position(position_of, m, 0)
-            a.append(p)
-            b.append(p)
-        else:
+def antenna_rows(
+    measurements: Sequence[Measurement], pose_of: Callable[[int], np.ndarray]
+) -> _Rows:
+    """The fit rows of the TDOA and range measurements (antenna positions a, b, values,
+    sigmas; others are skipped), ``pose_of(key)`` giving a receiver's 4x4 ``base_T_body``:
+    each pose fetched once and every lever arm applied in one product (sparse keyframes put
+    ~5 measurements on a keyframe, each with its own lever arm)."""
+    kinds, keys, levers, value, sigma = [], [], [], [], []
+    zero = (0.0, 0.0, 0.0)
+    for m in measurements:
+        if m.kind not in ("tdoa", "range"):
             continue
-        v.append(m.value)
-        s.append(m.sigma_m)
-    z = np.zeros((0, 3))
-    return _Rows(
-        np.asarray(kinds),
-        np.asarray(a).reshape(-1, 3) if a else z,
-        np.asarray(b).reshape(-1, 3) if b else z,
-        np.asarray(v),
-        np.asarray(s),
-    )
+        la = (m.levers[0] if m.levers else None) or zero
+        if m.kind == "tdoa":
+            lb = (m.levers[1] if m.levers else None) or zero
+            keys.append((m.pose_keys[0], m.pose_keys[1]))
+        else:
+            lb = la
+            keys.append((m.pose_keys[0], m.pose_keys[0]))
+        kinds.append(0 if m.kind == "tdoa" else 1)
+        levers.append((la, lb))
+        value.append(m.value)
+        sigma.append(m.sigma_m)
+    if not kinds:
+        z = np.zeros((0, 3))
+        return _Rows(np.zeros(0, dtype=int), z, z, np.zeros(0), np.zeros(0))
+    unique = sorted({k for pair in keys for k in pair})
+    where = {k: i for i, k in enumerate(unique)}
+    T = np.array([np.asarray(pose_of(k), dtype=float) for k in unique]).reshape(-1, 4, 4)
+    idx = np.array([[where[a], where[b]] for a, b in keys])
+    lev = np.asarray(levers, dtype=float)  # (m, 2, 3)
+    a = np.einsum("mij,mj->mi", T[idx[:, 0], :3, :3], lev[:, 0]) + T[idx[:, 0], :3, 3]
+    b = np.einsum("mij,mj->mi", T[idx[:, 1], :3, :3], lev[:, 1]) + T[idx[:, 1], :3, 3]
+    return _Rows(np.asarray(kinds), a, b, np.asarray(value), np.asarray(sigma))
 
 
-def _residuals(rows: _Rows, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Whitened residuals (k, m) and Jacobians (k, m, 3) at emitter positions e (k, 3).
-
-    Written per coordinate on (k, m) arrays: about twice as fast as on (k, m, 3) ones, and
-    the placement's descent (an online update's costliest optional work) is mostly this."""
+def _residuals_xyz(rows: _Rows, e: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Whitened residuals (k, m) at emitter positions e (k, 3) and their Jacobians, one
+    (k, m) array per coordinate: about twice as fast as on (k, m, 3) arrays, and the
+    placement's descent (an online update's costliest optional work) is mostly this."""
     w = 1.0 / rows.sigma
     t = (rows.kind == 0) * w  # a range row has b = a and no second term
     ex, ey, ez = e[:, 0:1], e[:, 1:2], e[:, 2:3]
@@ -91,8 +100,13 @@ def _residuals(rows: _Rows, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     nb = np.maximum(np.sqrt(dbx * dbx + dby * dby + dbz * dbz), 1e-9)
     r = (na - rows.value) * w - t * nb
     fa, fb = w / na, t / nb
-    jac = np.stack([dax * fa - dbx * fb, day * fa - dby * fb, daz * fa - dbz * fb], axis=-1)
-    return r, jac
+    return r, dax * fa - dbx * fb, day * fa - dby * fb, daz * fa - dbz * fb
+
+
+def _residuals(rows: _Rows, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Whitened residuals (k, m) and Jacobians (k, m, 3) at emitter positions e (k, 3)."""
+    r, jx, jy, jz = _residuals_xyz(rows, e)
+    return r, np.stack([jx, jy, jz], axis=-1)
 
 
 def _whitened(rows: _Rows, e: np.ndarray) -> np.ndarray:
@@ -143,7 +157,7 @@ def worth_trying(held: Sequence[Measurement], params: InitParams) -> bool:
 
 def place_emitter(
     measurements: Sequence[Measurement],
-    position_of: Callable[[int], np.ndarray],
+    pose_of: Callable[[int], np.ndarray],
     priors: Sequence[EmitterPrior] = (),
     params: InitParams | None = None,
     *,
@@ -153,9 +167,8 @@ def place_emitter(
 
     Args:
         measurements: the emitter's TDOA and range measurements (others are ignored).
-        position_of: base-frame position (3,) of a pose key at the current estimate;
-            ``position_of(key, lever)`` that of a lever arm on it (measurements with
-            ``levers``, see :func:`rfgraph.graph.antenna_position`).
+        pose_of: a receiver pose key's 4x4 ``base_T_body`` at the current estimate (the
+            antennas are there and at the measurements' ``levers`` on it).
         priors: the emitter's EmitterPriors (null axes carry nothing).
         params: thresholds and the search grid.
         force: take the best hypothesis even when ambiguous, and accept fewer measurements
@@ -166,7 +179,7 @@ def place_emitter(
         A Placement; ``position_m`` is None when the emitter must wait (``reason`` says why).
     """
     p = params or InitParams()
-    rows = _rows(measurements, position_of)
+    rows = antenna_rows(measurements, pose_of)
     pri = _prior_rows(priors)
     n_tdoa = int(np.sum(rows.kind == 0))
     n_range = int(np.sum(rows.kind == 1))
@@ -217,13 +230,13 @@ def place_emitter(
 
 def placement_cost(
     measurements: Sequence[Measurement],
-    position_of: Callable[[int], np.ndarray],
+    pose_of: Callable[[int], np.ndarray],
     priors: Sequence[EmitterPrior],
     positions_m: np.ndarray,
 ) -> np.ndarray:
     """The placement fit's robust cost (:func:`place_emitter`'s, on the same rows) at each
     of the emitter positions ``positions_m`` (k, 3): to compare a fit with an estimate."""
-    rows = _subsample(_rows(measurements, position_of), FINE_ROWS)
+    rows = _subsample(antenna_rows(measurements, pose_of), FINE_ROWS)
     return _cost(rows, _prior_rows(priors), np.asarray(positions_m, dtype=float).reshape(-1, 3))
 
 
@@ -260,7 +273,7 @@ placement attempt is one of the slowest parts of an update)."""
 
 def _descend(rows: _Rows, pri: tuple, e: np.ndarray, iterations: int):
     lam = np.full(len(e), 1e-3)
-    r, J = _residuals(rows, e)
+    r, *J = _residuals_xyz(rows, e)
     cost = _robust_cost(r, pri, e)
     still = 0
     for _ in range(iterations):
@@ -293,17 +306,21 @@ def _lm_step(
     pri: tuple,
     e: np.ndarray,
     r: np.ndarray,
-    J: np.ndarray,
+    J: list[np.ndarray],
     cost: np.ndarray,
     lam: np.ndarray,
 ):
     """One IRLS Levenberg-Marquardt step of every start at once, from the residuals r and
-    Jacobians J at e; returns them at the new positions (a candidate's are computed once,
-    for its cost, and kept if it is taken: one evaluation per step)."""
+    Jacobians J (one (k, m) array per coordinate) at e; returns them at the new positions
+    (a candidate's are computed once, for its cost, and kept if it is taken: one evaluation
+    per step)."""
     w = 1.0 / (1.0 + (r / CAUCHY_C) ** 2)  # Cauchy IRLS weights
-    wJ = J * w[..., None]
-    H = np.matmul(wJ.transpose(0, 2, 1), J)
-    g = np.einsum("km,kmi->ki", r, wJ)
+    wJ = [j * w for j in J]
+    H = np.empty((len(e), 3, 3))
+    for i in range(3):
+        for k in range(i, 3):
+            H[:, i, k] = H[:, k, i] = np.einsum("km,km->k", wJ[i], J[k])
+    g = np.stack([np.einsum("km,km->k", r, wj) for wj in wJ], axis=1)
     axes, mean, sig = pri
     for ax, mu, s in zip(axes, mean, sig, strict=True):
         H[:, ax, ax] += 1.0 / s**2
@@ -312,12 +329,13 @@ def _lm_step(
     Hd = H + (lam[:, None] * (diag + 1e-9))[:, :, None] * np.eye(3)[None]
     step = -np.linalg.solve(Hd, g[..., None])[..., 0]
     cand = e + step
-    r_c, J_c = _residuals(rows, cand)
+    r_c, *J_c = _residuals_xyz(rows, cand)
     new_cost = _robust_cost(r_c, pri, cand)
     ok = new_cost < cost
-    e = np.where(ok[:, None], cand, e)
-    r = np.where(ok[:, None], r_c, r)
-    J = np.where(ok[:, None, None], J_c, J)
+    keep = ok[:, None]
+    e = np.where(keep, cand, e)
+    r = np.where(keep, r_c, r)
+    J = [np.where(keep, jc, j) for jc, j in zip(J_c, J, strict=True)]
     cost = np.where(ok, new_cost, cost)
     lam = np.where(ok, lam * 0.3, lam * 10.0)
     return e, r, J, cost, np.clip(lam, 1e-9, 1e9)

@@ -154,7 +154,7 @@ class OnlineEstimator:
         self._late_priors: list[PosePrior] = []  # base-frame priors after the gauge was set
         self._base_T_internal: gtsam.Pose3 | None = None  # their alignment (see _alignment)
         self._lag = self.online.lag_s
-        self._isam_updates = 0  # iSAM2 update calls so far (see _relinearises_next)
+        self._since_relin = 0  # iSAM2 steps since the last relinearisation (_relinearises_next)
         self._to_insert: list[tuple[str, Placement]] = []  # confirmed, for the next update
         self.rejected: list[RejectedMeasurement] = []
         self.counters = _Counters()
@@ -195,7 +195,7 @@ class OnlineEstimator:
             self.asm.finish()
         # The costly updates are iSAM2's batch steps, which eliminate the whole window: a
         # relinearisation and the insertion of a placed emitter (its factors span the
-        # window; see _insert_ordered for why the update after one is not). Optional work,
+        # window; see _relinearising_update for why the update after one is not). Optional work,
         # placement attempts and re-checks (~5-10 ms each), waits for an update that is
         # neither; a confirmed placement is inserted at the next update, apart from the
         # attempt that found it.
@@ -211,7 +211,10 @@ class OnlineEstimator:
         if self._pending_graph.size() or self._pending_values.size() or remove:
             if self.smoother is None:
                 self._build()
-            self._lag = self._effective_lag()
+            # A held lag is released by one marginalisation chunk per update, not at once
+            # (a hundred seconds of window marginalised in one step: one of the slowest).
+            release = max(self.online.marginalise_every_s, 1e-9)
+            self._lag = max(self._effective_lag(), self._lag - release)
             self.smoother.setSmootherLag(self._lag)
             leaving = self._save_leaving_poses()
             stamps = dict(self._new_stamps)
@@ -220,13 +223,16 @@ class OnlineEstimator:
             placed_now = any(
                 self.asm.emitter_key_of(e) in self._new_stamps for e in self._placed_at
             )
+            # Relinearise when due, or with an insertion (a batch step that linearises every
+            # factor anyway), but never in an update that marginalises: that one waits.
+            relinearise = not leaving and (placed_now or self._relinearises_next())
             try:
-                self._isam_updates += 1
-                if placed_now and not leaving:
-                    indices = self._insert_ordered(stamps, remove)
+                if relinearise:
+                    indices = self._relinearising_update(stamps, remove, placed_now)
                 else:
                     self.smoother.update(self._pending_graph, self._pending_values, stamps, remove)
                     indices = self.smoother.getISAM2Result().getNewFactorsIndices()
+                self._since_relin = 0 if relinearise else self._since_relin + 1
             except RuntimeError as exc:  # iSAM2 cannot go on from a failed update
                 hint = ' or online.factorization = "QR"' if self.factorization != "QR" else ""
                 raise EstimationError(
@@ -241,7 +247,6 @@ class OnlineEstimator:
                 # a new emitter moves a lot: iterate now (with a longer skip, an update
                 # without new factors that does not relinearise changes nothing)
                 for _ in range(self.online.iterations_after_placement):
-                    self._isam_updates += 1
                     self.smoother.update()
             self._pending_owner = []
             self._new_stamps = {}
@@ -254,34 +259,43 @@ class OnlineEstimator:
         self.counters.latencies_ms.append(1e3 * (time.perf_counter() - t0))
         return est
 
-    def _insert_ordered(self, stamps: dict[int, float], remove: list[int]):
-        """The iSAM2 update that inserts a placed emitter, with the newest pose of each drone
-        and the emitters ordered last; returns the new factors' indices.
+    def _relinearising_update(self, stamps: dict[int, float], remove: list[int], placed: bool):
+        """One iSAM2 step that relinearises, called on iSAM2 itself; returns the new factors'
+        indices. With a placed emitter (``placed``), the newest pose of each drone and the
+        emitters are ordered last.
 
-        The emitter's factors span the window, so this update eliminates all of it anyway.
-        Through the fixed-lag smoother, iSAM2 orders the keys of every new factor (here:
-        every pose with a held measurement) last as one group, and COLAMD then eliminates
-        the low-degree newest poses early: the next update, whose factors are on them,
-        re-eliminated the whole window a second time (measured: 139 of 139 cliques, 7-16 ms).
-        Ordering them last leaves the next update its usual dozen cliques. The smoother's only
-        other state is its key timestamps, registered by the empty update after (nothing
-        leaves the window in this update: the caller checks)."""
-        groups = gtsam.KeyGroupMap()
-        for key in [*self._last_key.values(), *map(self.asm.emitter_key_of, self._placed_at)]:
-            if self._lin.exists(key) or self._pending_values.exists(key):  # not marginalised
-                groups.insert2(key, 1)
+        Relinearising is scheduled here, not by iSAM2's own count (its ``relinearizeSkip``
+        is set out of reach, see _build), so that it falls on an insertion, which linearises
+        every factor of the window anyway (GTSAM's batch step, taken when an update touches
+        most variables), and never on an update that marginalises (measured: the two then
+        coincided for the rest of the flight, each of those updates paying both).
+        Inserted through the fixed-lag smoother, iSAM2 orders the keys of every new factor
+        (every pose with a held measurement) last as one group, and COLAMD then eliminates the
+        low-degree newest poses early: the next update, whose factors are on them,
+        re-eliminated the whole window a second time (measured: 139 of 139 cliques, 7-16 ms);
+        ordered last, the next update re-eliminates its usual dozen. The smoother's only other
+        state is its key timestamps, registered by the empty update after (nothing leaves the
+        window in this update: the caller checks)."""
+        groups = None
+        if placed:
+            groups = gtsam.KeyGroupMap()
+            for key in [*self._last_key.values(), *map(self.asm.emitter_key_of, self._placed_at)]:
+                if self._lin.exists(key) or self._pending_values.exists(key):  # in the window
+                    groups.insert2(key, 1)
         isam = self.smoother.getISAM2()
-        result = isam.update(self._pending_graph, self._pending_values, remove, groups)
+        result = isam.update(
+            self._pending_graph, self._pending_values, remove, groups, None, None, True
+        )
         self.smoother.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), stamps)
-        self._isam_updates += 1
         return result.getNewFactorsIndices()
 
     def _relinearises_next(self) -> bool:
-        """Whether the next iSAM2 update relinearises (GTSAM's ISAM2 does on every update
-        whose count is a multiple of ``relinearize_skip``); never with a skip of 1, where
-        every update does and nothing could wait for another."""
+        """Whether the next update is due to relinearise (every ``relinearize_skip`` iSAM2
+        steps, or at an insertion; one that marginalises waits, see _relinearising_update);
+        never with a skip of 1, where iSAM2 relinearises every step itself and nothing could
+        wait for another."""
         skip = self.online.relinearize_skip
-        return skip > 1 and (self._isam_updates + 1) % skip == 0
+        return skip > 1 and self._since_relin + 1 >= skip
 
     def _build(self) -> None:
         """Create the iSAM2 smoother. "AUTO" factorisation is Cholesky (measured ~20 % faster
@@ -296,7 +310,9 @@ class OnlineEstimator:
             factorization = "QR" if self.asm.weakly_anchored else "CHOLESKY"
         ip = gtsam.ISAM2Params()
         ip.setRelinearizeThreshold(_thresholds(o))
-        ip.relinearizeSkip = o.relinearize_skip
+        # With a skip above 1 the relinearisations are scheduled by this class (forced in
+        # _relinearising_update); iSAM2's own count would only ever reach it at its first step.
+        ip.relinearizeSkip = 1 if o.relinearize_skip <= 1 else 2**30
         ip.setFactorization(factorization)
         self.factorization = factorization
         self.smoother = gtsam.IncrementalFixedLagSmoother(o.lag_s, ip)
@@ -499,17 +515,18 @@ class OnlineEstimator:
             priors = self.asm.emitter_priors.get(e, [])
 
             poses: dict[int, np.ndarray] = {}  # this re-check's current poses (fit and cost)
+            pose_of = functools.partial(self._placement_pose, cache=poses)
             position_of = functools.partial(self._placement_position, cache=poses)
 
             # force: take the best of mirror hypotheses too; the costs decide below
-            pl = place_emitter(meas, position_of, priors, self.params.init, force=True)
+            pl = place_emitter(meas, pose_of, priors, self.params.init, force=True)
             if pl.position_m is None:
                 continue
             current = self._emitter_position(e)
             if np.linalg.norm(pl.position_m - current) <= o.recheck_sigmas * pl.sigma_m:
                 continue
             cost_now, cost_fit = placement_cost(
-                meas, position_of, priors, np.vstack([current, pl.position_m])
+                meas, pose_of, priors, np.vstack([current, pl.position_m])
             )
             if not cost_fit < cost_now - RECHECK_MIN_GAIN:
                 continue
@@ -571,14 +588,19 @@ class OnlineEstimator:
             for k in self._last_key.values()
         }
 
-    def _placement_position(self, key: int, lever=None, *, cache=None) -> np.ndarray:
-        """A pose's position (or that of a lever arm on it) for placement, cached: per-key
-        iSAM2 reads cost ~0.1 ms each and placement needs hundreds. The default cache is
-        cleared whenever an emitter is placed; a re-check passes its own."""
+    def _placement_pose(self, key: int, *, cache=None) -> np.ndarray:
+        """A pose's 4x4 base_T_body for placement, cached: per-key iSAM2 reads cost ~0.1 ms
+        each and placement needs hundreds. The default cache is cleared whenever an emitter
+        is placed; a re-check passes its own."""
         cache = self._positions_for_placement if cache is None else cache
         T = cache.get(key)
         if T is None:
             T = cache[key] = self._pose_estimate(key).matrix()
+        return T
+
+    def _placement_position(self, key: int, lever=None, *, cache=None) -> np.ndarray:
+        """A pose's position (or that of a lever arm on it) from the placement cache."""
+        T = self._placement_pose(key, cache=cache)
         if lever is None:
             return T[:3, 3].copy()
         return T[:3, 3] + T[:3, :3] @ np.asarray(lever)
@@ -616,7 +638,7 @@ class OnlineEstimator:
             held = self.asm.held_measurements(emitter)
             pl = place_emitter(
                 held,
-                self._placement_position,
+                self._placement_pose,
                 self.asm.emitter_priors.get(emitter, []),
                 self.params.init,
                 force=force,

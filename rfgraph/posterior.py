@@ -41,7 +41,7 @@ import numpy as np
 
 from rfgraph.factors.noise import DEFAULT_ROBUST_K
 from rfgraph.graph import Measurement
-from rfgraph.init import _prior_rows, _residuals, _Rows, _whitened
+from rfgraph.init import _prior_rows, _residuals, _Rows, _whitened, antenna_rows
 from rfgraph.model import EmitterPrior
 
 PROBE_SIGMAS = (1.5, 3.0, 5.0, 8.0, 12.0)
@@ -209,42 +209,6 @@ def check_emitter(
 
 
 # --------------------------------------------------------------------------- the rows
-
-
-def antenna_rows(
-    measurements: Sequence[Measurement], pose_of: Callable[[int], np.ndarray]
-) -> _Rows:
-    """The fit rows of :func:`rfgraph.init.place_emitter` (TDOA and ranges; antenna
-    positions a, b) with each receiver pose fetched once and every lever arm applied in one
-    product: the same rows at a fraction of the cost (sparse keyframes put ~5 measurements
-    on a keyframe, each with its own lever arm)."""
-    kinds, keys, levers, value, sigma = [], [], [], [], []
-    zero = (0.0, 0.0, 0.0)
-    for m in measurements:
-        if m.kind not in ("tdoa", "range"):
-            continue
-        la = (m.levers[0] if m.levers else None) or zero
-        if m.kind == "tdoa":
-            lb = (m.levers[1] if m.levers else None) or zero
-            keys.append((m.pose_keys[0], m.pose_keys[1]))
-        else:
-            lb = la
-            keys.append((m.pose_keys[0], m.pose_keys[0]))
-        kinds.append(0 if m.kind == "tdoa" else 1)
-        levers.append((la, lb))
-        value.append(m.value)
-        sigma.append(m.sigma_m)
-    if not kinds:
-        z = np.zeros((0, 3))
-        return _Rows(np.zeros(0, dtype=int), z, z, np.zeros(0), np.zeros(0))
-    unique = sorted({k for pair in keys for k in pair})
-    where = {k: i for i, k in enumerate(unique)}
-    T = np.array([np.asarray(pose_of(k), dtype=float) for k in unique]).reshape(-1, 4, 4)
-    idx = np.array([[where[a], where[b]] for a, b in keys])
-    lev = np.asarray(levers, dtype=float)  # (m, 2, 3)
-    a = np.einsum("mij,mj->mi", T[idx[:, 0], :3, :3], lev[:, 0]) + T[idx[:, 0], :3, 3]
-    b = np.einsum("mij,mj->mi", T[idx[:, 1], :3, :3], lev[:, 1]) + T[idx[:, 1], :3, 3]
-    return _Rows(np.asarray(kinds), a, b, np.asarray(value), np.asarray(sigma))
 
 
 # --------------------------------------------------------------------------- the model

@@ -45,7 +45,14 @@ def _ranges(p: np.ndarray, sigma_m: float, rng, emitter=EMITTER) -> list[Measure
 
 
 def _at(p: np.ndarray):
-    return lambda key: p[key]
+    """pose_of for receivers at positions p (key i at p[i], unrotated)."""
+
+    def pose_of(key: int) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, 3] = p[key]
+        return T
+
+    return pose_of
 
 
 def test_tdoa_placement_lands_near_the_truth_with_an_honest_sigma() -> None:

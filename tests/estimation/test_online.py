@@ -277,3 +277,55 @@ def test_the_update_after_an_insertion_does_not_eliminate_the_window_again() -> 
     assert after_insert
     for reeliminated, cliques in after_insert:
         assert reeliminated < 0.25 * cliques
+
+
+def test_relinearisations_fall_on_insertions_and_never_on_a_marginalisation() -> None:
+    """The class schedules iSAM2's relinearisations: every relinearize_skip steps and at each
+    insertion (a batch step anyway), and one that would fall on an update that marginalises
+    waits for the next; a lag held open is released one chunk per update."""
+    from rfgraph.params import OnlineParams
+
+    records = sorted(
+        (
+            r
+            for r in flight("default", duration=100.0, seed=11).records
+            if not isinstance(r, Truth)
+        ),
+        key=lambda r: r.stamp,
+    )
+    online = OnlineParams(settle_s=20.0)
+    est = OnlineEstimator(None, online)
+    log: list[tuple[bool, bool, bool, float]] = []  # relinearised, marginalised, inserted, lag
+    relinearised = []
+    real = est._relinearising_update
+
+    def spy(*args, **kwargs):
+        relinearised.append(True)
+        return real(*args, **kwargs)
+
+    est._relinearising_update = spy
+    next_update = records[0].stamp + 1.0
+    for r in records:
+        if r.stamp > next_update:
+            relinearised.clear()
+            final, placed = len(est._final), len(est._placed_at)
+            est.update()
+            log.append(
+                (bool(relinearised), len(est._final) > final, len(est._placed_at) > placed, est._lag)
+            )
+            next_update += 1.0
+        est.add(r)
+    assert any(inserted for _, _, inserted, _ in log)
+    assert any(marg for _, marg, _, _ in log)
+    for relin, marg, inserted, _ in log:
+        assert not (relin and marg)
+        assert relin or not inserted  # nothing left the window at these insertions
+    since = 0
+    for relin, marg, _, _ in log[1:]:
+        since = 0 if relin else since + 1
+        assert since < online.relinearize_skip or marg  # only a marginalisation delays it
+    lags = [lag for *_, lag in log]
+    assert max(lags) > online.lag_s + 2 * online.marginalise_every_s  # held, then released
+    assert lags[-1] == online.lag_s
+    for before, after in zip(lags, lags[1:], strict=False):
+        assert after >= before - online.marginalise_every_s - 1e-9

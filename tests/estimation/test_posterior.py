@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 from scenes import tdoa_between
 
-from rfgraph.graph import Measurement
-from rfgraph.init import _prior_rows, _rows
-from rfgraph.posterior import GAUSSIAN, Kernel, _Model, antenna_rows, check_emitter
+from rfgraph.graph import Measurement, antenna_position
+from rfgraph.init import _prior_rows, antenna_rows
+from rfgraph.posterior import GAUSSIAN, Kernel, _Model, check_emitter
 
 FAR_EMITTER = np.array([450.0, -200.0, 0.0])
 """On the ground, ~500 m from a team flying at 45-55 m: its height is barely observable."""
@@ -252,7 +252,7 @@ def test_a_singular_geometry_changes_nothing() -> None:
 
 def test_antenna_rows_are_the_placement_rows() -> None:
     # Rotated poses, lever arms on some antennas, ranges and TDOA: the vectorised rows equal
-    # init._rows built through position_of(key, lever) one measurement at a time.
+    # the antenna positions of graph.antenna_position, one measurement at a time.
     import gtsam
 
     rng = np.random.default_rng(3)
@@ -276,7 +276,11 @@ def test_antenna_rows_are_the_placement_rows() -> None:
         T = poses[key]
         return np.asarray(T.translation() if lever is None else T.transformFrom(np.asarray(lever)))
 
-    want = _rows(meas, position_of)
     got = antenna_rows(meas, lambda k: poses[k].matrix())
-    for field in ("kind", "a", "b", "value", "sigma"):
-        np.testing.assert_allclose(getattr(got, field), getattr(want, field), atol=1e-12)
+    want_a = [antenna_position(position_of, m, 0) for m in meas]
+    want_b = [antenna_position(position_of, m, 1 if m.kind == "tdoa" else 0) for m in meas]
+    np.testing.assert_allclose(got.a, want_a, atol=1e-12)
+    np.testing.assert_allclose(got.b, want_b, atol=1e-12)
+    np.testing.assert_array_equal(got.kind, [0 if m.kind == "tdoa" else 1 for m in meas])
+    np.testing.assert_array_equal(got.value, [m.value for m in meas])
+    np.testing.assert_array_equal(got.sigma, [m.sigma_m for m in meas])

@@ -319,3 +319,26 @@ def test_coincident_peers_and_tiny_distances_are_finite():
 def test_bad_input_raises_a_project_error(build, error):
     with pytest.raises(error):
         build()
+
+
+@pytest.mark.parametrize("kind", ["tdoa-pairs", "peer-two-arms"])
+def test_a_factor_called_again_at_the_same_point_linearises_the_same(kind):
+    """The Python factors keep their last linearisation (factors.LINEARISATION_MEMO): a call
+    at the same point returns it, a call anywhere else recomputes."""
+    rng = np.random.default_rng(8)
+    poses = [random_pose(rng, np.zeros(3), 30.0) for _ in range(3)]
+    v1 = _values(poses, emitter_at(rng, np.zeros(3), 50.0, 300.0))
+    arm = np.array([0.1, -0.2, 0.05])
+    if kind == "tdoa-pairs":
+        make = lambda: tdoa_pairs_factor(  # noqa: E731
+            [(X(0), X(1)), (X(0), X(2))], L(0), [1.0, -2.0], 1.0, body_t_antenna=[arm, arm]
+        )
+    else:
+        make = lambda: peer_range_factor(X(0), X(1), 9.0, 0.5, body_t_antenna=[arm, -arm])  # noqa: E731
+    v2 = gtsam.Values(v1)
+    v2.update(X(1), poses[1].compose(gtsam.Pose3(gtsam.Rot3.Rz(0.1), np.array([0.5, 0.0, 0.0]))))
+    memo = make()
+    for v in (v1, v1, v2, v2, v1):
+        got, want = memo.linearize(v).jacobian(), make().linearize(v).jacobian()
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])

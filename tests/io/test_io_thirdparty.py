@@ -189,9 +189,11 @@ def test_a_tdoa_sigma_whose_square_overflows_leaves_the_emitter_unplaced(tmp_pat
         Measurement("tdoa", 0.0, {}, (0, 1), "e1", 1.0, 1e-300),
         Measurement("tdoa", 1.0, {}, (0, 2), "e1", 2.0, 1e-300),
     ] * 8
-    positions = [start["a"], start["b"], start["c"]]
+    poses = [np.eye(4) for _ in range(3)]
+    for T, name in zip(poses, "abc", strict=True):
+        T[:3, 3] = start[name]
     with np.errstate(over="ignore"):
-        pl = place_emitter(tdoa, lambda k: positions[k], force=True)
+        pl = place_emitter(tdoa, lambda k: poses[k], force=True)
     assert pl.position_m is None and "no finite fit" in pl.reason
 
 
