@@ -198,10 +198,40 @@ def place_emitter(
     coarse = _subsample(rows, COARSE_ROWS)
     e, cost = _descend(coarse, pri, e, 10)
     keep = [i for i, _ in _distinct_minima(e, cost)[:6]]
+    return _second_stage(rows, pri, p, e[keep], force=force)
+
+
+def refit_emitter(
+    measurements: Sequence[Measurement],
+    pose_of: Callable[[int], np.ndarray],
+    priors: Sequence[EmitterPrior],
+    estimate_m: np.ndarray,
+    params: InitParams | None = None,
+) -> Placement:
+    """Fit a placed emitter again from its estimate and from the estimate's mirror in the
+    plane of the receivers: :func:`place_emitter`'s second stage alone (no grid of starts,
+    about a third of its cost), forced (the best minimum, ambiguous or not), with the same
+    checks on the result. For re-checks of an emitter that the graph may hold in a flat
+    valley away from where its measurements put it, or on the wrong side of the team."""
+    p = params or InitParams()
+    rows = antenna_rows(measurements, pose_of)
+    if rows.value.size == 0:
+        return Placement(None, np.inf, "no TDOA or range measurements")
+    x0 = np.asarray(estimate_m, dtype=float).reshape(3)
+    mirror = _mirror(rows, x0)
+    starts = np.vstack([x0] if mirror is None else [x0, mirror])
+    return _second_stage(rows, _prior_rows(priors), p, starts, force=True)
+
+
+def _second_stage(
+    rows: _Rows, pri: tuple, p: InitParams, starts: np.ndarray, *, force: bool
+) -> Placement:
+    """Descend from ``starts`` on up to FINE_ROWS rows and judge the best minimum: its
+    sigma, whether its range is resolved, and (unless ``force``) its rivals."""
     fine = _subsample(rows, FINE_ROWS)
-    if keep:
-        e, cost = _descend(fine, pri, e[keep], 25)
-    if not keep or not np.isfinite(cost).any():  # sigmas so small their squares overflow
+    if len(starts):
+        e, cost = _descend(fine, pri, starts, 25)
+    if not len(starts) or not np.isfinite(cost).any():  # sigmas so small they overflow
         return Placement(None, np.inf, "no finite fit (a measurement sigma too small?)")
     rows = fine
     best = int(np.nanargmin(np.where(np.isfinite(cost), cost, np.nan)))
@@ -226,6 +256,20 @@ def place_emitter(
             None, sigma, "ambiguous: mirror solutions fit equally well", hypotheses=1 + len(rivals)
         )
     return Placement(e[best].copy(), sigma, "", hypotheses=1 + len(rivals))
+
+
+def _mirror(rows: _Rows, x0: np.ndarray) -> np.ndarray | None:
+    """The reflection of x0 in the plane the receivers lie closest to (least squares over
+    the antenna positions of the rows; None if they are a point or a line)."""
+    pts = np.vstack([rows.a, rows.b])
+    if len(pts) < 3:
+        return None
+    centre = pts.mean(axis=0)
+    _, sv, vt = np.linalg.svd(pts - centre, full_matrices=False)
+    if len(sv) < 2 or sv[1] <= 1e-6 * max(sv[0], 1e-12):
+        return None
+    n = vt[-1]
+    return x0 - 2.0 * float((x0 - centre) @ n) * n
 
 
 def placement_cost(

@@ -22,6 +22,7 @@ for the object's life. Per-update reads use the per-key ``calculateEstimatePose3
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import functools
 import gc
@@ -46,7 +47,7 @@ from rfgraph.graph import (
     pose_at,
     xyzw,
 )
-from rfgraph.init import Placement, place_emitter, placement_cost, worth_trying
+from rfgraph.init import Placement, place_emitter, placement_cost, refit_emitter, worth_trying
 from rfgraph.model import Odometry, PosePrior, Record, Truth
 from rfgraph.params import OnlineParams, SmootherParams
 from rfgraph.posterior import Kernel, check_emitter
@@ -155,7 +156,11 @@ class OnlineEstimator:
         self._base_T_internal: gtsam.Pose3 | None = None  # their alignment (see _alignment)
         self._lag = self.online.lag_s
         self._since_relin = 0  # iSAM2 steps since the last relinearisation (_relinearises_next)
-        self._to_insert: list[tuple[str, Placement]] = []  # confirmed, for the next update
+        self._to_insert: list[tuple[str, Placement]] = []  # confirmed, waiting to be inserted
+        self._confirmed_at: dict[str, float] = {}  # their stamps of confirmation
+        # measurements made while their emitter waited, to be gated at the next update
+        self._deferred: list[tuple[gtsam.NonlinearFactor | None, Measurement]] = []
+        self._deferred_from = math.inf  # the oldest of their stamps
         self.rejected: list[RejectedMeasurement] = []
         self.counters = _Counters()
 
@@ -191,18 +196,32 @@ class OnlineEstimator:
                 self._late_prior(rec)
                 continue
             self._take(self.asm.add(rec))
+        for f, m in self._deferred:  # held while their emitter waited (see _insert_placement)
+            self._add_factor(f, m)
+        self._deferred = []
+        self._deferred_from = math.inf
         if flush:
             self.asm.finish()
         # The costly updates are iSAM2's batch steps, which eliminate the whole window: a
         # relinearisation and the insertion of a placed emitter (its factors span the
-        # window; see _relinearising_update for why the update after one is not). Optional work,
-        # placement attempts and re-checks (~5-10 ms each), waits for an update that is
-        # neither; a confirmed placement is inserted at the next update, apart from the
-        # attempt that found it.
-        heavy = self._relinearises_next() or bool(self._to_insert)
-        for emitter, pl in self._to_insert:
-            self._insert_placement(emitter, pl)
-        self._to_insert = []
+        # window; see _relinearising_update for why the update after one is not). A
+        # confirmed placement waits for the next relinearisation (insert_at_relinearisation),
+        # so that the two are one batch step; optional work, placement attempts and
+        # re-checks (~3-8 ms each), waits for an update that is neither.
+        insert = (
+            flush
+            or not self.online.insert_at_relinearisation
+            or self.online.relinearize_skip <= 1
+            or self._relinearises_next()
+        )
+        heavy = self._relinearises_next() or (insert and bool(self._to_insert))
+        if insert:
+            for emitter, pl in self._to_insert:
+                confirmed_at = self._confirmed_at.pop(emitter)
+                self._insert_placement(emitter, pl, defer_after=None if flush else confirmed_at)
+                if not flush:
+                    self._deferred_from = min(self._deferred_from, confirmed_at)
+            self._to_insert = []
         attempted = (flush or not heavy) and self._place_emitters(force=flush)
         remove = self._misplaced_factor_indices()
         if not (flush or heavy or attempted):  # one optional piece of work per update
@@ -228,7 +247,8 @@ class OnlineEstimator:
             relinearise = not leaving and (placed_now or self._relinearises_next())
             try:
                 if relinearise:
-                    indices = self._relinearising_update(stamps, remove, placed_now)
+                    last = self._deferred_from if placed_now else None
+                    indices = self._relinearising_update(stamps, remove, last)
                 else:
                     self.smoother.update(self._pending_graph, self._pending_values, stamps, remove)
                     indices = self.smoother.getISAM2Result().getNewFactorsIndices()
@@ -259,10 +279,13 @@ class OnlineEstimator:
         self.counters.latencies_ms.append(1e3 * (time.perf_counter() - t0))
         return est
 
-    def _relinearising_update(self, stamps: dict[int, float], remove: list[int], placed: bool):
+    def _relinearising_update(
+        self, stamps: dict[int, float], remove: list[int], last_from: float | None
+    ):
         """One iSAM2 step that relinearises, called on iSAM2 itself; returns the new factors'
-        indices. With a placed emitter (``placed``), the newest pose of each drone and the
-        emitters are ordered last.
+        indices. With a placed emitter (``last_from`` not None), the emitters, the newest pose
+        of each drone and every pose from ``last_from`` on (those of the measurements
+        deferred to the next update, see _insert_placement) are ordered last.
 
         Relinearising is scheduled here, not by iSAM2's own count (its ``relinearizeSkip``
         is set out of reach, see _build), so that it falls on an insertion, which linearises
@@ -277,9 +300,13 @@ class OnlineEstimator:
         state is its key timestamps, registered by the empty update after (nothing leaves the
         window in this update: the caller checks)."""
         groups = None
-        if placed:
+        if last_from is not None:
+            last = {*self._last_key.values(), *map(self.asm.emitter_key_of, self._placed_at)}
+            for tr in self.asm.tracks.values():
+                i = bisect.bisect_left(tr.key_stamps, last_from - self.params.attach.keyframe_s)
+                last.update(tr.keys[i:])
             groups = gtsam.KeyGroupMap()
-            for key in [*self._last_key.values(), *map(self.asm.emitter_key_of, self._placed_at)]:
+            for key in last:
                 if self._lin.exists(key) or self._pending_values.exists(key):  # in the window
                     groups.insert2(key, 1)
         isam = self.smoother.getISAM2()
@@ -475,7 +502,9 @@ class OnlineEstimator:
             )
             self._push(retire, None)
         self.rejected = [r for r in self.rejected if r.ids.get("emitter") != e]
-        self.asm.replace_emitter(e, self._emitter_meas.get(e, []))
+        deferred = [m for _, m in self._deferred if m.emitter == e]
+        self._deferred = [(f, m) for f, m in self._deferred if m.emitter != e]
+        self.asm.replace_emitter(e, self._emitter_meas.get(e, []) + deferred)
         self._emitter_meas[e] = []
         for name in (
             self._placed_at,
@@ -496,48 +525,54 @@ class OnlineEstimator:
         ``relinearize_skip`` updates: measured, an emitter placed 147 m off was still 66 m
         off a minute later while a fresh fit from the same measurements and trajectories was
         at 20 m. Every ``recheck_every_s`` while it is unsettled, each emitter is fitted again
-        (the placement's multi-start); if the fit lands more than ``recheck_sigmas`` of its
+        (:func:`~rfgraph.init.refit_emitter`: the placement's fit from the estimate and from
+        its mirror in the receivers' plane); if the fit lands more than ``recheck_sigmas`` of its
         sigma away at a cost lower by ``RECHECK_MIN_GAIN``, the emitter is retired and placed
-        there. At most one per update (a fit costs ~8 ms); returns the indices of the factors
-        to remove.
+        there. At most one fit per update (~3 ms); returns the indices of the factors to
+        remove.
         """
         o = self.online
         now = self._processed
         if o.recheck_every_s <= 0:
             return []
-        for e, placed in self._placed_at.items():
-            if now - placed >= o.settle_s or now - self._rechecked.get(e, placed) < (
-                o.recheck_every_s
-            ):
-                continue
-            self._rechecked[e] = now
-            meas = self._emitter_meas.get(e, [])
-            priors = self.asm.emitter_priors.get(e, [])
+        due = [
+            e
+            for e, placed in self._placed_at.items()
+            if now - placed < o.settle_s
+            and now - self._rechecked.get(e, placed) >= o.recheck_every_s
+        ]
+        if not due:
+            return []
+        # one fit per update, the emitter waiting longest first (emitters inserted together
+        # fall due together)
+        e = min(due, key=lambda e: self._rechecked.get(e, self._placed_at[e]))
+        self._rechecked[e] = now
+        meas = self._emitter_meas.get(e, [])
+        priors = self.asm.emitter_priors.get(e, [])
 
-            poses: dict[int, np.ndarray] = {}  # this re-check's current poses (fit and cost)
-            pose_of = functools.partial(self._placement_pose, cache=poses)
-            position_of = functools.partial(self._placement_position, cache=poses)
+        poses: dict[int, np.ndarray] = {}  # this re-check's current poses (fit and cost)
+        pose_of = functools.partial(self._placement_pose, cache=poses)
+        position_of = functools.partial(self._placement_position, cache=poses)
 
-            # force: take the best of mirror hypotheses too; the costs decide below
-            pl = place_emitter(meas, pose_of, priors, self.params.init, force=True)
-            if pl.position_m is None:
-                continue
-            current = self._emitter_position(e)
-            if np.linalg.norm(pl.position_m - current) <= o.recheck_sigmas * pl.sigma_m:
-                continue
-            cost_now, cost_fit = placement_cost(
-                meas, pose_of, priors, np.vstack([current, pl.position_m])
-            )
-            if not cost_fit < cost_now - RECHECK_MIN_GAIN:
-                continue
-            remove = self._retire(e)
-            self._insert_placement(e, pl, position_of)
-            self.asm.warn(
-                f"emitter {e} moved: a new fit of its measurements put it "
-                f"{np.linalg.norm(pl.position_m - current):.0f} m from its estimate"
-            )
-            return remove
-        return []
+        # from the estimate and its mirror (the best of the two; the costs decide below)
+        current = self._emitter_position(e)
+        pl = refit_emitter(meas, pose_of, priors, current, self.params.init)
+        if pl.position_m is None:
+            return []
+        if np.linalg.norm(pl.position_m - current) <= o.recheck_sigmas * pl.sigma_m:
+            return []
+        cost_now, cost_fit = placement_cost(
+            meas, pose_of, priors, np.vstack([current, pl.position_m])
+        )
+        if not cost_fit < cost_now - RECHECK_MIN_GAIN:
+            return []
+        remove = self._retire(e)
+        self._insert_placement(e, pl, position_of)
+        self.asm.warn(
+            f"emitter {e} moved: a new fit of its measurements put it "
+            f"{np.linalg.norm(pl.position_m - current):.0f} m from its estimate"
+        )
+        return remove
 
     def _gate(self, m: Measurement, e: np.ndarray | None = None, position_of=None) -> bool:
         """True (and recorded) when a measurement is rejected against the estimate."""
@@ -619,13 +654,17 @@ class OnlineEstimator:
     def _place_emitters(self, *, force: bool) -> bool:
         """Placement attempts for the emitters that are due; True if any was made."""
         ip = self.params.init
+        confirmed = {e for e, _ in self._to_insert}
         due = [
             e
             for e in self.asm.unplaced()
-            if force
-            or (
-                self._processed - self._tried.get(e, -math.inf) >= self.online.place_interval_s
-                and worth_trying(self.asm.held.get(e, []), ip)
+            if e not in confirmed
+            and (
+                force
+                or (
+                    self._processed - self._tried.get(e, -math.inf) >= self.online.place_interval_s
+                    and worth_trying(self.asm.held.get(e, []), ip)
+                )
             )
         ]
         due.sort(key=lambda e: self._tried.get(e, -math.inf))
@@ -651,14 +690,22 @@ class OnlineEstimator:
                 continue
             if force:
                 self._insert_placement(emitter, pl)
-            else:  # at the next update (see update)
-                self._reasons[emitter] = "placed, entering the graph at the next update"
+            else:  # at the next relinearisation (see update)
+                self._reasons[emitter] = "placed, entering the graph at the next relinearisation"
                 self._to_insert.append((emitter, pl))
+                self._confirmed_at[emitter] = self._processed
         return True
 
-    def _insert_placement(self, emitter: str, pl: Placement, position_of=None) -> None:
+    def _insert_placement(
+        self, emitter: str, pl: Placement, position_of=None, defer_after: float | None = None
+    ) -> None:
         """Put a placed emitter into the graph with its held measurements, gated against
-        the placement (``position_of``: pose key -> position; the placement cache)."""
+        the placement (``position_of``: pose key -> position; the placement cache). Those
+        made after ``defer_after`` (while a confirmed placement waited to be inserted) are
+        added at the next update instead, gated like any new measurement against the
+        estimate and covariance of iSAM2, which knows the emitter by then: the placement's
+        sigma, the largest of its axes and blind to the trajectories' errors, is the looser
+        gate, and it is meant only for what placed the emitter."""
         position_of = position_of or self._placement_position
         key = self.asm.emitter_key_of(emitter)
         self._pending_values.insert(key, pl.position_m)
@@ -667,6 +714,9 @@ class OnlineEstimator:
         self._new_stamps[key] = self._processed
         for f, m in self.asm.place_emitter(emitter):
             gated = m.kind in ("tdoa", "range")
+            if gated and defer_after is not None and m.stamp > defer_after:
+                self._deferred.append((f, m))
+                continue
             if gated:
                 self._emitter_meas.setdefault(emitter, []).append(m)
             if any(k in self._final for k in m.pose_keys):

@@ -194,8 +194,14 @@ class OnlineParams:
     m, NEES at sigma <= 10 ns 3.36 / 3.37, and a re-fit (~10-12 ms) in half as many updates of
     the bootstrap (10-minute flight, alternating runs: p99 21.4 / 28.4 and 20.0 / 25.4 ms)."""
     iterations_after_placement: int = 3
-    """Extra iSAM2 iterations right after an emitter is placed (one step per update is not
-    enough to pull a fresh placement tens of metres to its place)."""
+    """With ``relinearize_skip`` 1 only: extra iSAM2 iterations right after an emitter is
+    placed (one step per update is not enough to pull a fresh placement tens of metres to its
+    place). With a longer skip the insertion itself relinearises, and an iSAM2 step without
+    new factors that does not relinearise changes nothing."""
+    insert_at_relinearisation: bool = True
+    """A confirmed placement enters the graph at the next relinearisation (at most
+    ``relinearize_skip`` updates later) instead of the next update: either is an iSAM2 batch
+    step over the whole window, and together they cost about one."""
     replace_window: int = 20
     replace_fraction: float = 0.5
     """An emitter whose last ``replace_window`` gated measurements were rejected at least

@@ -41,7 +41,7 @@ import numpy as np
 
 from rfgraph.factors.noise import DEFAULT_ROBUST_K
 from rfgraph.graph import Measurement
-from rfgraph.init import _prior_rows, _residuals, _Rows, _whitened, antenna_rows
+from rfgraph.init import _mirror, _prior_rows, _residuals, _Rows, _whitened, antenna_rows
 from rfgraph.model import EmitterPrior
 
 PROBE_SIGMAS = (1.5, 3.0, 5.0, 8.0, 12.0)
@@ -302,20 +302,6 @@ def _probes(
                 pts.append(x0 + sign * s * unit)
                 expected.append(s * s)
     return np.asarray(pts), np.asarray(expected)
-
-
-def _mirror(rows: _Rows, x0: np.ndarray) -> np.ndarray | None:
-    """The reflection of x0 in the plane the receivers lie closest to (None if they are a
-    point)."""
-    pts = np.unique(np.vstack([rows.a, rows.b]).round(3), axis=0)
-    if len(pts) < 3:
-        return None
-    centre = pts.mean(axis=0)
-    _, sv, vt = np.linalg.svd(pts - centre, full_matrices=False)
-    if sv[1] <= 1e-6 * max(sv[0], 1e-12):
-        return None
-    n = vt[-1]
-    return x0 - 2.0 * float((x0 - centre) @ n) * n
 
 
 def _mahalanobis2(d: np.ndarray, info: np.ndarray) -> float:

@@ -254,8 +254,9 @@ def test_the_pairs_of_one_emission_are_one_factor() -> None:
 
 
 def test_the_update_after_an_insertion_does_not_eliminate_the_window_again() -> None:
-    """An inserted emitter and each drone's newest pose are ordered last in the Bayes tree,
-    so the next update re-eliminates a few cliques, not the whole window."""
+    """An inserted emitter, each drone's newest pose and the poses of the measurements
+    deferred to the next update are ordered last in the Bayes tree, so the next update
+    re-eliminates those, not the whole window again."""
     records = sorted(
         (r for r in flight("default", **SHORT).records if not isinstance(r, Truth)),
         key=lambda r: r.stamp,
@@ -276,7 +277,7 @@ def test_the_update_after_an_insertion_does_not_eliminate_the_window_again() -> 
         est.add(r)
     assert after_insert
     for reeliminated, cliques in after_insert:
-        assert reeliminated < 0.25 * cliques
+        assert reeliminated < 0.5 * cliques
 
 
 def test_relinearisations_fall_on_insertions_and_never_on_a_marginalisation() -> None:
@@ -286,11 +287,7 @@ def test_relinearisations_fall_on_insertions_and_never_on_a_marginalisation() ->
     from rfgraph.params import OnlineParams
 
     records = sorted(
-        (
-            r
-            for r in flight("default", duration=100.0, seed=11).records
-            if not isinstance(r, Truth)
-        ),
+        (r for r in flight("default", duration=100.0, seed=11).records if not isinstance(r, Truth)),
         key=lambda r: r.stamp,
     )
     online = OnlineParams(settle_s=20.0)
@@ -311,7 +308,12 @@ def test_relinearisations_fall_on_insertions_and_never_on_a_marginalisation() ->
             final, placed = len(est._final), len(est._placed_at)
             est.update()
             log.append(
-                (bool(relinearised), len(est._final) > final, len(est._placed_at) > placed, est._lag)
+                (
+                    bool(relinearised),
+                    len(est._final) > final,
+                    len(est._placed_at) > placed,
+                    est._lag,
+                )
             )
             next_update += 1.0
         est.add(r)
@@ -329,3 +331,28 @@ def test_relinearisations_fall_on_insertions_and_never_on_a_marginalisation() ->
     assert lags[-1] == online.lag_s
     for before, after in zip(lags, lags[1:], strict=False):
         assert after >= before - online.marginalise_every_s - 1e-9
+
+
+def test_a_placement_waiting_for_the_relinearisation_loses_no_measurement() -> None:
+    """A confirmed placement waits for the next relinearisation; what its emitter measured
+    meanwhile enters one update after the insertion, gated against iSAM2's estimate."""
+    records = sorted(
+        (r for r in flight("default", **SHORT).records if not isinstance(r, Truth)),
+        key=lambda r: r.stamp,
+    )
+    est = OnlineEstimator()
+    waited = []
+    next_update = records[0].stamp + 1.0
+    for r in records:
+        if r.stamp > next_update:
+            est.update()
+            waited += [e for e, _ in est._to_insert]
+            next_update += 1.0
+        est.add(r)
+    est.update(flush=True)
+    assert waited  # at least one confirmed placement waited for a relinearisation
+    for e in est._placed_at:
+        pairs = sum(isinstance(r, Tdoa) and r.emitter == e for r in records)
+        kept = sum(m.kind == "tdoa" for m in est._emitter_meas[e])
+        assert kept == pairs
+    assert not est._deferred
