@@ -141,3 +141,26 @@ def test_early_stop_of_the_descent_keeps_the_minimum(monkeypatch: pytest.MonkeyP
     assert early.position_m is not None and full.position_m is not None
     assert np.linalg.norm(early.position_m - full.position_m) < 1e-3 * early.sigma_m
     assert early.sigma_m == pytest.approx(full.sigma_m, rel=1e-3)
+
+
+def test_a_refit_from_an_estimate_off_in_its_valley_or_on_its_mirror_finds_the_fit() -> None:
+    """refit_emitter (the online re-check) descends from the estimate and from its mirror in
+    the receivers' plane: from either it lands where the placement's multi-start lands."""
+    rng = np.random.default_rng(3)
+    p = _receivers(90, rng)
+    pairs = [(i, (i + 30) % 90) for i in range(90)] + [(i, (i + 60) % 90) for i in range(90)]
+    meas = _tdoa(p, pairs, 3.0, rng)
+    placed = place_emitter(meas, _at(p))
+    assert placed.position_m is not None
+    centre = p.mean(axis=0)
+    along = (placed.position_m - centre) / np.linalg.norm(placed.position_m - centre)
+    off = placed.position_m + 150.0 * along  # far out along the line of sight
+    _, _, vt = np.linalg.svd(p - centre)
+    n = vt[-1]
+    mirror = placed.position_m - 2.0 * ((placed.position_m - centre) @ n) * n
+    for start in (off, mirror):
+        refit = init.refit_emitter(meas, _at(p), [], start)
+        assert refit.reason == ""
+        assert np.linalg.norm(refit.position_m - placed.position_m) < 0.5 * placed.sigma_m
+        assert refit.sigma_m == pytest.approx(placed.sigma_m, rel=0.05)
+    assert init.refit_emitter([], _at(p), [], off).position_m is None
