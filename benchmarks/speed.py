@@ -695,12 +695,16 @@ def plot(res: dict[str, Any], outdir: Path) -> list[Path]:
         "o-",
         label=f"median per bin, exponent {on['exponent']:.2f}",
     )
+    a.axhline(on["p99_ms"], color="C2", lw=1, label=f"p99 over the flight {on['p99_ms']:.1f} ms")
+    goal = GOALS["online_p99_max_ms"]
+    a.axhline(goal, color="C3", ls="--", lw=1, label=f"p99 goal {goal:g} ms")
+    a.axvspan(0.0, on["steady_from_s"], color="0.9", zorder=0, label="bootstrap: lag held open")
     a.set(
         xlabel="time into the flight (s)",
         ylabel="update latency (ms)",
         title="online (iSAM2) per-update latency",
     )
-    a.legend()
+    a.legend(fontsize=8)
     fig.tight_layout()
     p2 = outdir / "online_latency.png"
     fig.savefig(p2, dpi=110)

@@ -205,12 +205,13 @@ class OnlineEstimator:
         # The costly updates are iSAM2's batch steps, which eliminate the whole window: a
         # relinearisation and the insertion of a placed emitter (its factors span the
         # window; see _relinearising_update for why the update after one is not). A
-        # confirmed placement waits for the next relinearisation (insert_at_relinearisation),
-        # so that the two are one batch step; optional work, placement attempts and
-        # re-checks (~3-8 ms each), waits for an update that is neither.
+        # confirmed placement waits for the next relinearisation (max_insert_wait_s), so
+        # that the two are one batch step; optional work, placement attempts and re-checks
+        # (~3-8 ms each), waits for an update that is neither.
+        waited = self._processed - min(self._confirmed_at.values(), default=math.inf)
         insert = (
             flush
-            or not self.online.insert_at_relinearisation
+            or waited >= self.online.max_insert_wait_s
             or self.online.relinearize_skip <= 1
             or self._relinearises_next()
         )
@@ -243,8 +244,11 @@ class OnlineEstimator:
                 self.asm.emitter_key_of(e) in self._new_stamps for e in self._placed_at
             )
             # Relinearise when due, or with an insertion (a batch step that linearises every
-            # factor anyway), but never in an update that marginalises: that one waits.
-            relinearise = not leaving and (placed_now or self._relinearises_next())
+            # factor anyway), but not in an update that marginalises: that one waits, unless
+            # it is overdue (every update marginalises with marginalise_every_s 0).
+            due = self._relinearises_next()
+            relinearise = not leaving and (placed_now or due)
+            overdue = leaving and due and self._since_relin + 1 >= 2 * self.online.relinearize_skip
             try:
                 if relinearise:
                     last = self._deferred_from if placed_now else None
@@ -252,7 +256,11 @@ class OnlineEstimator:
                 else:
                     self.smoother.update(self._pending_graph, self._pending_values, stamps, remove)
                     indices = self.smoother.getISAM2Result().getNewFactorsIndices()
-                self._since_relin = 0 if relinearise else self._since_relin + 1
+                    if overdue:  # relinearise after the marginalisation, without new factors
+                        self.smoother.getISAM2().update(
+                            gtsam.NonlinearFactorGraph(), gtsam.Values(), [], None, None, None, True
+                        )
+                self._since_relin = 0 if relinearise or overdue else self._since_relin + 1
             except RuntimeError as exc:  # iSAM2 cannot go on from a failed update
                 hint = ' or online.factorization = "QR"' if self.factorization != "QR" else ""
                 raise EstimationError(
@@ -318,9 +326,9 @@ class OnlineEstimator:
 
     def _relinearises_next(self) -> bool:
         """Whether the next update is due to relinearise (every ``relinearize_skip`` iSAM2
-        steps, or at an insertion; one that marginalises waits, see _relinearising_update);
-        never with a skip of 1, where iSAM2 relinearises every step itself and nothing could
-        wait for another."""
+        steps, or at an insertion; one that marginalises waits, see _relinearising_update,
+        for up to another ``relinearize_skip``); never with a skip of 1, where iSAM2
+        relinearises every step itself and nothing could wait for another."""
         skip = self.online.relinearize_skip
         return skip > 1 and self._since_relin + 1 >= skip
 

@@ -198,10 +198,10 @@ class OnlineParams:
     placed (one step per update is not enough to pull a fresh placement tens of metres to its
     place). With a longer skip the insertion itself relinearises, and an iSAM2 step without
     new factors that does not relinearise changes nothing."""
-    insert_at_relinearisation: bool = True
-    """A confirmed placement enters the graph at the next relinearisation (at most
-    ``relinearize_skip`` updates later) instead of the next update: either is an iSAM2 batch
-    step over the whole window, and together they cost about one."""
+    max_insert_wait_s: float = 10.0
+    """A confirmed placement enters the graph at the next relinearisation, but after at most
+    this long (stamp time, s; 0: at the next update): either is an iSAM2 batch step over the
+    whole window, and together they cost about one."""
     replace_window: int = 20
     replace_fraction: float = 0.5
     """An emitter whose last ``replace_window`` gated measurements were rejected at least
@@ -219,6 +219,10 @@ class OnlineParams:
             raise ConfigError(
                 f"online marginalise_every_s must be in [0, lag_s = {self.lag_s}), "
                 f"got {self.marginalise_every_s}"
+            )
+        if not self.max_insert_wait_s >= 0.0:
+            raise ConfigError(
+                f"online max_insert_wait_s must be >= 0, got {self.max_insert_wait_s}"
             )
         if self.recheck_sigmas <= 0.0:
             raise ConfigError(f"online recheck_sigmas must be positive, got {self.recheck_sigmas}")

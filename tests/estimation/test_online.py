@@ -356,3 +356,55 @@ def test_a_placement_waiting_for_the_relinearisation_loses_no_measurement() -> N
         kept = sum(m.kind == "tdoa" for m in est._emitter_meas[e])
         assert kept == pairs
     assert not est._deferred
+
+
+def test_relinearisation_is_not_put_off_for_ever_when_every_update_marginalises() -> None:
+    """marginalise_every_s 0 marginalises at every update once the lag is short: a due
+    relinearisation waits at most another relinearize_skip updates, then happens anyway."""
+    from rfgraph.params import OnlineParams
+
+    records = sorted(
+        (r for r in flight("default", **SHORT).records if not isinstance(r, Truth)),
+        key=lambda r: r.stamp,
+    )
+    online = OnlineParams(marginalise_every_s=0.0, settle_s=5.0, max_hold_s=5.0)
+    est = OnlineEstimator(None, online)
+    marginalising, since = 0, []
+    next_update = records[0].stamp + 1.0
+    for r in records:
+        if r.stamp > next_update:
+            final = len(est._final)
+            est.update()
+            marginalising += len(est._final) > final
+            since.append(est._since_relin)
+            next_update += 1.0
+        est.add(r)
+    assert marginalising > 3 * online.relinearize_skip
+    assert max(since) < 2 * online.relinearize_skip
+    assert all(s.status == "ok" for s in est.update(flush=True).emitters.values())
+
+
+def test_a_confirmed_placement_waits_at_most_max_insert_wait_s() -> None:
+    """Called every 4 s, ten updates to the next relinearisation are 40 s: the placement
+    enters once it has waited max_insert_wait_s instead."""
+    records = sorted(
+        (r for r in flight("default", duration=120.0, seed=11).records if not isinstance(r, Truth)),
+        key=lambda r: r.stamp,
+    )
+    est = OnlineEstimator()
+    confirmed: dict[str, float] = {}
+    waits = []
+    next_update = records[0].stamp + 4.0
+    for r in records:
+        if r.stamp > next_update:
+            est.update()
+            for e in est._confirmed_at:
+                confirmed.setdefault(e, est._processed)
+            for e in list(confirmed):
+                if e in est._placed_at:
+                    waits.append(est._processed - confirmed.pop(e))
+            next_update += 4.0
+        est.add(r)
+    assert len(waits) >= 2
+    assert max(waits) <= est.online.max_insert_wait_s + 4.0 + 1e-9
+    assert min(waits) > 0.0  # they did wait: the relinearisation was further off
