@@ -225,6 +225,8 @@ class OnlineEstimator:
             self._to_insert = []
         attempted = (flush or not heavy) and self._place_emitters(force=flush)
         remove = self._misplaced_factor_indices()
+        if flush and self.asm.unplaced():  # the end of the log: place again what was retired
+            self._place_emitters(force=True)
         if not (flush or heavy or attempted):  # one optional piece of work per update
             remove += self._recheck_placements()
         self._flush_tdoa()

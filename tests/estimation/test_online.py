@@ -408,3 +408,24 @@ def test_a_confirmed_placement_waits_at_most_max_insert_wait_s() -> None:
     assert len(waits) >= 2
     assert max(waits) <= est.online.max_insert_wait_s + 4.0 + 1e-9
     assert min(waits) > 0.0  # they did wait: the relinearisation was further off
+
+
+def test_an_emitter_retired_at_the_end_of_the_log_is_placed_again() -> None:
+    """The flush places every emitter left, then retires those whose measurements kept
+    failing the gate: one retired there is placed again, not reported unplaced."""
+    records = sorted(
+        (r for r in flight("default", **SHORT).records if not isinstance(r, Truth)),
+        key=lambda r: r.stamp,
+    )
+    est = OnlineEstimator()
+    next_update = records[0].stamp + 1.0
+    for r in records:
+        if r.stamp > next_update:
+            est.update()
+            next_update += 1.0
+        est.add(r)
+    assert "e0" in est._placed_at
+    est._decisions["e0"] = [True] * est.online.replace_window  # as if the gate kept failing
+    final = est.update(flush=True)
+    assert any("emitter e0 re-initialised" in w for w in est.result().warnings)
+    assert final.emitters["e0"].status == "ok"
