@@ -44,6 +44,8 @@ def test_online_settings_come_from_the_same_file():
     "online, message",
     [
         ({"factorization": "LU"}, "factorization"),
+        ({"max_insert_wait_s": -1.0}, "max_insert_wait_s"),
+        ({"max_insert_wait_s": float("nan")}, "max_insert_wait_s"),
     ],
 )
 def test_bad_isam2_settings_are_one_line_errors(online, message):
