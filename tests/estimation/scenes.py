@@ -46,3 +46,15 @@ def tdoa_between(
             )
         )
     return out
+
+
+def pose_of_positions(p: np.ndarray):
+    """pose_of (key -> 4x4 base_T_body) for receivers at plain positions p (key = row, no
+    rotation): the placement and posterior fits take poses."""
+
+    def pose_of(key: int) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, 3] = p[key]
+        return T
+
+    return pose_of

@@ -8,7 +8,7 @@ posterior's second moment integrated on a dense grid.
 from __future__ import annotations
 
 import numpy as np
-from scenes import tdoa_between
+from scenes import pose_of_positions, tdoa_between
 
 from rfgraph.graph import Measurement, antenna_position
 from rfgraph.init import _prior_rows, antenna_rows
@@ -45,17 +45,6 @@ def _model(meas, at, kernel: Kernel = GAUSSIAN) -> _Model:
     return _Model(antenna_rows(meas, at), _prior_rows([]), kernel)
 
 
-def _poses(p: np.ndarray):
-    """pose_of for receivers at plain positions p (key = row, no rotation)."""
-
-    def pose_of(key: int) -> np.ndarray:
-        T = np.eye(4)
-        T[:3, 3] = p[key]
-        return T
-
-    return pose_of
-
-
 def _grid_second_moment(meas, at, x: np.ndarray, half_m: np.ndarray) -> np.ndarray:
     """E[(e - x)(e - x)^T] under exp(-cost / 2), integrated on a grid of x +- half_m."""
     axes = [np.linspace(x[i] - half_m[i], x[i] + half_m[i], n) for i, n in enumerate((31, 31, 91))]
@@ -78,7 +67,7 @@ def test_a_gaussian_posterior_keeps_its_covariance() -> None:
         )
         for i, q in enumerate(p)
     ]
-    at = _poses(p)
+    at = pose_of_positions(p)
     x, cov = _optimum(meas, at, e)
     chk = check_emitter(meas, at, [], x)
     assert chk.excess_m2 is None and chk.covariance(cov) is cov
@@ -88,7 +77,7 @@ def test_a_gaussian_posterior_keeps_its_covariance() -> None:
 def test_the_height_valley_of_a_far_emitter_is_sampled_and_matches_the_grid() -> None:
     p = _receivers()
     meas = _tdoa(p, 3.0, 0, FAR_EMITTER)
-    at = _poses(p)
+    at = pose_of_positions(p)
     x, cov = _optimum(meas, at, FAR_EMITTER)
     chk = check_emitter(meas, at, [], x)
     assert chk.sampled and chk.effective_samples > 100
@@ -104,7 +93,7 @@ def test_the_mirror_in_the_receivers_plane_is_a_second_mode() -> None:
     # fit the same, so half the posterior is 100 m above the estimate.
     p = _receivers(altitude_spread_m=0.0)
     meas = _tdoa(p, 1.0, 1, FAR_EMITTER)
-    at = _poses(p)
+    at = pose_of_positions(p)
     x, cov = _optimum(meas, at, FAR_EMITTER)
     chk = check_emitter(meas, at, [], x)
     assert chk.modes == 2 and chk.sampled and chk.better_m is None
@@ -128,7 +117,7 @@ def test_a_better_fitting_mirror_is_reported() -> None:
     # gets the true side back as better_m.
     p = _jittered_level_team()
     meas = _tdoa(p, 1.0, 2, FAR_EMITTER)
-    at = _poses(p)
+    at = pose_of_positions(p)
     truth_side, _ = _optimum(meas, at, FAR_EMITTER)
     mirror, cov = _optimum(meas, at, FAR_EMITTER + [0.0, 0.0, 100.0])
     assert mirror[2] > 60.0  # the descent from above stays on the mirror side
@@ -141,14 +130,14 @@ def test_a_better_fitting_mirror_is_reported() -> None:
 
 def test_no_measurements_change_nothing() -> None:
     cov = np.eye(3)
-    chk = check_emitter([], _poses(np.zeros((1, 3))), [], np.zeros(3))
+    chk = check_emitter([], pose_of_positions(np.zeros((1, 3))), [], np.zeros(3))
     assert chk.covariance(cov) is cov and not chk.sampled
 
 
 def test_the_check_is_reproducible() -> None:
     p = _receivers()
     meas = _tdoa(p, 3.0, 0, FAR_EMITTER)
-    at = _poses(p)
+    at = pose_of_positions(p)
     x, _ = _optimum(meas, at, FAR_EMITTER)
     a = check_emitter(meas, at, [], x).excess_m2
     b = check_emitter(meas, at, [], x).excess_m2
@@ -234,7 +223,7 @@ def test_a_robust_optimum_is_checked_with_its_own_kernel() -> None:
         )
         for i, m in enumerate(meas)
     ]
-    at = _poses(p)
+    at = pose_of_positions(p)
     huber = Kernel.of("huber")
     x, _ = _model(meas, at, huber).descend(e[None], 60)
     chk = check_emitter(meas, at, [], x[0], kernel=huber)
@@ -246,7 +235,7 @@ def test_a_singular_geometry_changes_nothing() -> None:
     # the conditional information is singular; the check adds nothing and does not fail.
     p = np.array([[0.0, 0.0, 50.0], [100.0, 0.0, 50.0]])
     meas = tdoa_between(p, [(0, 1)] * 20, 1.0, np.random.default_rng(0), FAR_EMITTER)
-    chk = check_emitter(meas, _poses(p), [], FAR_EMITTER)
+    chk = check_emitter(meas, pose_of_positions(p), [], FAR_EMITTER)
     assert chk.excess_m2 is None and not chk.sampled
 
 
