@@ -8,11 +8,12 @@ Simulated flights (``rfgraph.datasets.preset("default", ...)``: drones on loops,
 emitters, TDOA at 1 Hz, barometer, inter-drone ranges) over TDOA sigma 1..30 ns, 3..6 drones
 and late-arrival outlier fractions 0..10 %, several seeds each, solved by:
 
-- ``rfgraph-batch``: :func:`rfgraph.batch.smooth`;
-- ``rfgraph-online``: :func:`rfgraph.online.replay` (iSAM2, updates every second);
-- ``seed-two-step``: :func:`rfgraph.twostep.two_step`, the paper's pipeline.
+- ``rfgraph-batch``: :func:`rfgraph.estimation.batch.smooth`;
+- ``rfgraph-online``: :func:`rfgraph.estimation.online.replay` (iSAM2, updates every second);
+- ``seed-two-step``: :func:`rfgraph.baselines.twostep.two_step`, the paper's pipeline.
 
-Every (scenario, seed) also gets a ``crlb`` run: :func:`rfgraph.crlb.crlb` of the flight without
+Every (scenario, seed) also gets a ``crlb`` run: :func:`~rfgraph.evaluation.crlb.crlb` of the flight
+without
 outliers (the same measurements with clean values). Per emitter, efficiency is
 ``3-D error / sqrt(trace CRLB)``; a method's ``efficiency`` is its RMS over emitters and runs
 (1 is the bound). Emitters a method reports unobservable are counted (``located_fraction``),
@@ -157,19 +158,19 @@ def _flight(spec: dict[str, Any], clean: bool = False):
 
 
 def _estimate(method: str, records: list, config: dict[str, Any] | None = None) -> Any:
-    from rfgraph.params import SmootherParams, params_from_dict
+    from rfgraph.config import SmootherParams, params_from_dict
 
     params = params_from_dict(SmootherParams, config or {}, "--config")
     if method == "rfgraph-batch":
-        from rfgraph.batch import smooth
+        from rfgraph.estimation.batch import smooth
 
         return smooth(records, params)
     if method == "rfgraph-online":
-        from rfgraph.online import replay
+        from rfgraph.estimation.online import replay
 
         return replay(records, params)[0]
     if method == "seed-two-step":
-        from rfgraph.twostep import two_step
+        from rfgraph.baselines.twostep import two_step
 
         return two_step(records)
     raise ValueError(f"unknown method {method!r}")
@@ -234,11 +235,11 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
         {emitter: {"error_m", "nees"} or null when unobservable}, ``ate_m`` {drone: m} and
         ``rejection`` (see :func:`rejection_counts`); ``example`` runs add ``tracks``.
     """
-    from rfgraph.metrics import evaluate
+    from rfgraph.evaluation.metrics import evaluate
     from rfgraph.model import Truth
 
     if spec["method"] == "crlb":
-        from rfgraph.crlb import crlb, crlb_sigma_m
+        from rfgraph.evaluation.crlb import crlb, crlb_sigma_m
 
         flight = _flight(spec, clean=True)
         t0 = time.perf_counter()
@@ -409,7 +410,7 @@ def aggregate(outcomes: Sequence[dict]) -> dict[str, Any]:
 
 def goals(outcomes: Sequence[dict], bounds: dict[tuple, dict[str, float]]) -> dict[str, Any]:
     """Figures against the accuracy goals (value, target, met)."""
-    from rfgraph.metrics import nees_bounds
+    from rfgraph.evaluation.metrics import nees_bounds
 
     out: dict[str, Any] = {}
     low = _by_method(outcomes, lambda s: s["outlier_fraction"] == 0 and s["tdoa_sigma_ns"] <= 10)
@@ -689,8 +690,8 @@ def main(argv: list[str] | None = None) -> int:
         "--methods", default=",".join(METHODS), help=f"comma-separated subset of {METHODS}"
     )
     args = ap.parse_args(argv)
+    from rfgraph.config import SmootherParams, params_from_dict
     from rfgraph.errors import ConfigError
-    from rfgraph.params import SmootherParams, params_from_dict
 
     try:
         config = tomllib.loads(args.config.read_text()) if args.config else {}

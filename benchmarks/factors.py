@@ -11,7 +11,8 @@ Prints two tables and writes ``OUTDIR/factors.json`` and ``OUTDIR/factors.png``:
    ``RangeFactor3D``. Goal: TDOA within 10x of that baseline.
 2. Solve time of 3 drones' pose chains (between factors, one prior per drone) plus a few
    emitters, against the number of TDOA measurements (1k, 4k, 16k; ``--quick``: 1k, 2k, 4k),
-   by ``rfgraph.solver.levenberg_marquardt``, for both TDOA forms: the pseudo-range pair (all
+   by ``rfgraph.estimation.solver.levenberg_marquardt``, for both TDOA forms: the pseudo-range
+    pair (all
    C++, so GTSAM's C++ LM runs it) and the Python ``tdoa_factor`` (Python-driven LM; GTSAM's
    C++ optimizers would copy the whole Values into every callback, see
    ``shared/notes/gtsam-python.md``). Same optimum; the fitted exponent of time vs count
@@ -44,6 +45,7 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import B, L, X
 
+from rfgraph.estimation.solver import elimination_ordering, levenberg_marquardt
 from rfgraph.factors import (
     altitude_factor,
     peer_range_factor,
@@ -53,7 +55,6 @@ from rfgraph.factors import (
     tdoa_offset_initial,
     tdoa_pseudorange_factors,
 )
-from rfgraph.solver import elimination_ordering, levenberg_marquardt
 
 N_DRONES = 3
 N_EMITTERS = 4
@@ -386,8 +387,8 @@ def pipeline_series(tdoa_counts: list[int], seed: int = 1) -> dict:
     solve, covariances: what ``rfgraph solve`` runs) on the ``default`` preset flown long
     enough for each TDOA count (8 a second; odometry, barometer and peer ranges grow with it):
     the solve time a user meets, against the TDOA count."""
-    from rfgraph.batch import smooth
     from rfgraph.datasets import preset, simulate
+    from rfgraph.estimation.batch import smooth
     from rfgraph.model import Tdoa, Truth
 
     rows = []

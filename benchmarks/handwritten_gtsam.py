@@ -14,7 +14,8 @@ The graph is the same as rfgraph's, so that both minimise the same cost:
 
 - keyframes: every Odometry stamp, plus one at every measurement stamp farther than 1 ms from
   an Odometry stamp, obtained by splitting the odometry increment (SE(3) interpolation, sigmas
-  times sqrt(fraction)), as ``rfgraph.graph`` does; ``BetweenFactorPose3`` between keyframes;
+  times sqrt(fraction)), as ``rfgraph.graph.assembler`` does; ``BetweenFactorPose3``
+   between keyframes;
 - ``PriorFactorPose3`` from each PosePrior (position sigmas rotated into the body frame);
 - ``RangeFactor3D`` (emitter) / ``RangeFactorPose3`` (peer) behind a Huber kernel, k = 1.345;
 - ``PoseTranslationPrior3D`` with sigmas (inf, inf, sigma) for Altitude;

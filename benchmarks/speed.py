@@ -17,10 +17,10 @@ length and swarm size) and ``OUTDIR/online_latency.png``; prints a table. Logs g
    script does not; that run is timed too, ``with_truth``). Both optima are compared (beacon
    errors against the simulation's truth, final graph error), and one extra
    ``rfgraph solve`` under cProfile says where its time goes.
-2. TDOA window (``benchmarks/scipy_tdoa.py``): ``rfgraph.solver.levenberg_marquardt`` on
+2. TDOA window (``benchmarks/scipy_tdoa.py``): ``rfgraph.estimation.solver.levenberg_marquardt`` on
    rfgraph's TDOA factors against ``scipy.optimize.least_squares`` with ``jac_sparsity``,
    same start and relative tolerance; median of alternating runs, and both final costs.
-3. Batch cost (``rfgraph.batch.smooth``, ``default`` preset) against flight length and
+3. Batch cost (``rfgraph.estimation.batch.smooth``, ``default`` preset) against flight length and
    swarm size, and online (iSAM2) per-update latency against time into the flight; fitted
    exponents (least squares on log-log). Each point runs in its own child process, which
    reads the log and times the solve; its peak memory is ``ru_maxrss`` of that child from
@@ -281,7 +281,7 @@ def profile_solve(log: Path, work: Path) -> dict[str, Any]:
     }
 
 
-# --- 2. TDOA window: rfgraph.solver vs scipy least_squares -----------------------------------
+# --- 2. TDOA window: rfgraph.estimation.solver vs scipy least_squares ---------------------
 
 
 def rfgraph_window_graph(pb: scipy_tdoa.TdoaWindow):
@@ -318,9 +318,9 @@ def rfgraph_window_graph(pb: scipy_tdoa.TdoaWindow):
 
 
 def solve_rfgraph_window(pb: scipy_tdoa.TdoaWindow) -> dict[str, Any]:
-    """Build the graph and solve it with ``rfgraph.solver.levenberg_marquardt``."""
-    from rfgraph.params import SolverParams
-    from rfgraph.solver import levenberg_marquardt
+    """Build the graph and solve it with ``rfgraph.estimation.solver.levenberg_marquardt``."""
+    from rfgraph.config import SolverParams
+    from rfgraph.estimation.solver import levenberg_marquardt
 
     t0 = time.perf_counter()
     graph, values, ekeys = rfgraph_window_graph(pb)
@@ -339,7 +339,7 @@ def solve_rfgraph_window(pb: scipy_tdoa.TdoaWindow) -> dict[str, Any]:
 
 
 def tdoa_window(cfg: SpeedConfig) -> dict[str, Any]:
-    from rfgraph.params import SolverParams
+    from rfgraph.config import SolverParams
 
     pb = scipy_tdoa.window_problem(seed=cfg.seed)
     ftol = SolverParams().relative_tolerance
@@ -382,7 +382,7 @@ def child_batch(log: str) -> dict[str, Any]:
     """In a child: read the log, smooth it, report timings and memory (JSON on stdout)."""
     import resource
 
-    from rfgraph.batch import smooth
+    from rfgraph.estimation.batch import smooth
     from rfgraph.io import open_log
 
     t0 = time.perf_counter()
@@ -403,10 +403,10 @@ def child_batch(log: str) -> dict[str, Any]:
 
 def child_online(log: str, update_period_s: float = 1.0) -> dict[str, Any]:
     """In a child: replay the log through OnlineEstimator, one update per second of stamps
-    (as ``rfgraph.online.replay`` does), and report every update's latency."""
+    (as ``rfgraph.estimation.online.replay`` does), and report every update's latency."""
+    from rfgraph.estimation.online import OnlineEstimator, frozen_heap
     from rfgraph.io import open_log
     from rfgraph.model import Truth
-    from rfgraph.online import OnlineEstimator, frozen_heap
 
     recs = sorted(
         (r for r in open_log(log).records() if not isinstance(r, Truth)), key=lambda r: r.stamp
@@ -529,7 +529,7 @@ def online_scaling(cfg: SpeedConfig, work: Path, settle_s: float = 10.0, bin_s: 
     # The lag is held open until the last emitter has settled (OnlineParams.settle_s after its
     # placement): a bootstrap with a wider window. Flatness (no growth with the flight) is
     # judged after it; the figures over the whole flight are reported too.
-    from rfgraph.params import OnlineParams
+    from rfgraph.config import OnlineParams
 
     steady = all_placed + OnlineParams().settle_s
     sel = [i for i, c in enumerate(centres) if c - 0.5 * bin_s >= steady]

@@ -11,7 +11,7 @@ Three GTSAM forms of the model:
   scalar offset variable; exactly the same cost once the offset is minimised out. The batch
   smoother uses it: C++ linearisation, no Python callback.
 - :func:`tdoa_factor`: one pair, one residual (Python ``CustomFactor``); the online estimator
-  uses it (see ``rfgraph.online`` for why).
+  uses it (see ``rfgraph.estimation.online`` for why).
 - :func:`tdoa_emission_factor`: every pair (ref, other_i) of one emission, ``n`` residuals in
   one Python callback. Fewer callbacks is what makes TDOA cheap from Python (see
   ``benchmarks/factors.py``): prefer it whenever an emission was heard by three receivers or

@@ -19,10 +19,10 @@ __version__ = "0.1.0"
 _LAZY = {
     "open_log": ("rfgraph.io", "open_log"),
     "FlightLog": ("rfgraph.io", "FlightLog"),
-    "smooth": ("rfgraph.batch", "smooth"),
-    "SmootherParams": ("rfgraph.params", "SmootherParams"),
+    "smooth": ("rfgraph.estimation.batch", "smooth"),
+    "SmootherParams": ("rfgraph.config", "SmootherParams"),
     "Result": ("rfgraph.results", "Result"),
-    "OnlineEstimator": ("rfgraph.online", "OnlineEstimator"),
+    "OnlineEstimator": ("rfgraph.estimation.online", "OnlineEstimator"),
 }
 
 __all__ = [
@@ -37,10 +37,10 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:  # pragma: no cover
-    from rfgraph.batch import smooth
+    from rfgraph.config import SmootherParams
+    from rfgraph.estimation.batch import smooth
+    from rfgraph.estimation.online import OnlineEstimator
     from rfgraph.io import FlightLog, open_log
-    from rfgraph.online import OnlineEstimator
-    from rfgraph.params import SmootherParams
     from rfgraph.results import Result
 
 

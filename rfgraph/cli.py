@@ -44,7 +44,7 @@ class _Progress:
 
 
 def _load_params(path: str | None, robust: str | None):
-    from rfgraph.params import SmootherParams, params_from_dict
+    from rfgraph.config import SmootherParams, params_from_dict
 
     params = SmootherParams()
     if path is not None:
@@ -121,7 +121,7 @@ def _warning_lines(log: Any, limit: int | None = None) -> list[str]:
 
 
 def _solve_to(log_path: Path, outdir: Path, params, online: bool) -> dict:
-    from rfgraph.output_worker import OutputWorker
+    from rfgraph.outputs.worker import OutputWorker
 
     with OutputWorker.start() as worker:  # first: forked before GTSAM is imported
         from rfgraph.io import open_log
@@ -138,7 +138,7 @@ def _solve_to(log_path: Path, outdir: Path, params, online: bool) -> dict:
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
-    from rfgraph.outdir import prepare_outdir  # light: the output worker forks later
+    from rfgraph.outputs.files import prepare_outdir  # light: the output worker forks later
 
     params = _load_params(args.config, args.robust)
     prepare_outdir(args.output)  # a bad -o now, not after the solve
@@ -150,7 +150,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from rfgraph.datasets import preset, write_scenario_log
-    from rfgraph.outdir import prepare_outdir
+    from rfgraph.outputs.files import prepare_outdir
 
     outdir = prepare_outdir(args.output)
     log_path = outdir / "demo_flight.mcap"

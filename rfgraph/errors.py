@@ -1,7 +1,8 @@
 """The project's exception tree: one root, one subclass per area.
 
 Exceptions are for bad input. "Did not converge" or "this emitter is not observable" are
-results (statuses in :class:`rfgraph.batch.Result`), never exceptions. Every message is one
+results (statuses in :class:`rfgraph.results.Result`), never
+exceptions. Every message is one
 line built from the bad value and where it was found, so the CLI can print it as is.
 """
 

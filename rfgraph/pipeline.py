@@ -9,12 +9,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from rfgraph.config import SmootherParams
 from rfgraph.errors import OutputError
 from rfgraph.model import Truth
-from rfgraph.params import SmootherParams
 
 if TYPE_CHECKING:  # pragma: no cover
-    from rfgraph.output_worker import OutputWorker, Rendered
+    from rfgraph.outputs.worker import OutputWorker, Rendered
 
 
 def solve_log(
@@ -29,7 +29,7 @@ def solve_log(
     """Estimate a :class:`~rfgraph.io.FlightLog` and write every output into ``outdir``.
 
     Args:
-        worker: an :class:`~rfgraph.output_worker.OutputWorker` started before GTSAM was
+        worker: an :class:`~rfgraph.outputs.worker.OutputWorker` started before GTSAM was
             imported: it writes the Foxglove MCAP and the plots while this process computes
             the CRLB and the other outputs. None writes everything here.
 
@@ -41,18 +41,18 @@ def solve_log(
     Raises:
         OutputError: ``outdir`` cannot be created or written to.
     """
-    from rfgraph.outdir import prepare_outdir
-    from rfgraph.output_worker import OutputWorker
-    from rfgraph.report import clear_outputs, summary_table, write_outputs
+    from rfgraph.outputs.files import prepare_outdir
+    from rfgraph.outputs.report import clear_outputs, summary_table, write_outputs
+    from rfgraph.outputs.worker import OutputWorker
 
     records = list(log.records())
     extra: dict[str, Any] = {}
     if online:
-        from rfgraph.online import replay
+        from rfgraph.estimation.online import replay
 
         result, extra["online"] = replay(records, params, progress=progress)
     else:
-        from rfgraph.batch import smooth
+        from rfgraph.estimation.batch import smooth
 
         result = smooth(records, params, progress=progress)
     truths = [r for r in records if isinstance(r, Truth)]
@@ -68,7 +68,7 @@ def solve_log(
     crlb_m = _crlb_m(records, params) if truths else None
     evaluation = None
     if truths:
-        from rfgraph.metrics import evaluate
+        from rfgraph.evaluation.metrics import evaluate
 
         evaluation = evaluate(result, truths)
     rendered: Rendered = ({}, [])
@@ -105,7 +105,7 @@ def solve_log(
 
 def _crlb_m(records: list, params: SmootherParams | None) -> dict[str, float] | None:
     """RMS CRLB per emitter when the log has full Truth; None when it cannot be computed."""
-    from rfgraph.crlb import crlb, crlb_sigma_m
+    from rfgraph.evaluation.crlb import crlb, crlb_sigma_m
 
     try:
         return {e: crlb_sigma_m(c) for e, c in crlb(records, params).items()}

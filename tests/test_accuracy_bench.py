@@ -209,7 +209,7 @@ def test_aggregate_computes_efficiency_against_the_bound() -> None:
 
 
 def test_nees_goal_is_the_chi_square_band_of_the_mean() -> None:
-    from rfgraph.metrics import nees_bounds
+    from rfgraph.evaluation.metrics import nees_bounds
 
     def runs(nees: float) -> list[dict]:
         out = [_fake("rfgraph-batch", s, {"e0": 1.0, "e1": 2.0, "e2": None}) for s in range(4)]

@@ -27,7 +27,7 @@ def test_the_api_example_runs(tmp_path, monkeypatch, capsys):
 def test_the_configuration_example_is_a_valid_config():
     import tomllib
 
-    from rfgraph.params import SmootherParams, params_from_dict
+    from rfgraph.config import SmootherParams, params_from_dict
 
     text = README.read_text()
     block = text.split("```toml\n", 1)[1].split("```", 1)[0]

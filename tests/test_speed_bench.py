@@ -89,8 +89,8 @@ def test_trilaterate_in_3d_and_on_a_plane() -> None:
 
 
 def test_handwritten_script_reaches_rfgraphs_optimum(tmp_path: Path) -> None:
-    from rfgraph.batch import smooth
-    from rfgraph.params import AttachParams, SmootherParams
+    from rfgraph.config import AttachParams, SmootherParams
+    from rfgraph.estimation.batch import smooth
 
     log, flight = speed.write_log("ro", tmp_path, "range_only_planar", seed=2, duration=60.0)
     out = handwritten_gtsam.solve(log)

@@ -7,10 +7,10 @@ import functools
 
 import numpy as np
 
-from rfgraph.batch import smooth
 from rfgraph.datasets import preset, simulate
-from rfgraph.graph import Measurement
-from rfgraph.online import replay
+from rfgraph.estimation.batch import smooth
+from rfgraph.estimation.online import replay
+from rfgraph.graph.assembler import Measurement
 
 
 @functools.cache

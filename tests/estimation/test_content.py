@@ -9,9 +9,9 @@ import gtsam
 import numpy as np
 from scenes import flight, run
 
-from rfgraph.batch import smooth
-from rfgraph.graph import GraphAssembler
-from rfgraph.metrics import emitter_errors_m
+from rfgraph.estimation.batch import smooth
+from rfgraph.evaluation.metrics import emitter_errors_m
+from rfgraph.graph.assembler import GraphAssembler
 from rfgraph.model import Odometry, PosePrior, Truth, drones_of
 
 SHORT = {"duration": 60.0, "seed": 11}
@@ -107,7 +107,7 @@ def test_online_pose_priors_in_mid_flight_move_the_answer_into_the_base_frame():
     """Online, no prior is known when the first drone starts, so the frame is fixed to its
     first pose; a GPS fix at 20 s as a factor would pull against that gauge (measured:
     emitters 41-80 m off, batch 3-7 m). The fixes align the answer instead."""
-    from rfgraph.online import replay
+    from rfgraph.estimation.online import replay
 
     fl = flight("default", duration=90.0, seed=11)
     fixes = [_prior_at(fl, d, 20.03) for d in fl.drone_ids]

@@ -126,9 +126,9 @@ def test_no_pose_prior_at_all(method):
 def test_a_covariance_gtsam_cannot_compute_is_missing_not_fatal():
     """Marginals of a numerically indeterminate system fail only for some keys: those get no
     covariance, and one warning says so."""
-    from rfgraph.batch import _covariance, _State
-    from rfgraph.graph import GraphAssembler
-    from rfgraph.params import SmootherParams
+    from rfgraph.config import SmootherParams
+    from rfgraph.estimation.batch import _covariance, _State
+    from rfgraph.graph.assembler import GraphAssembler
 
     st = _State(SmootherParams(), GraphAssembler())
 
@@ -149,7 +149,7 @@ def test_a_covariance_gtsam_cannot_compute_is_missing_not_fatal():
 def test_emitters_of_dropped_drones_are_unobservable_not_an_exception():
     """With the odometry cap lifted, a z-unknown log leaves every drone unobservable; the
     emitters only those drones measured are then unobservable too (was an IndexError)."""
-    from rfgraph.params import AttachParams, OdometryParams, SmootherParams
+    from rfgraph.config import AttachParams, OdometryParams, SmootherParams
 
     records = [
         dataclasses.replace(r, sigma_position_m=(0.02, 0.02, 1e6), sigma_rotation_rad=(0.01,) * 3)

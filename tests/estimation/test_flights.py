@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scenes import cached_run, flight, run
 
-from rfgraph.crlb import crlb
-from rfgraph.metrics import ate_m, nees
+from rfgraph.evaluation.crlb import crlb
+from rfgraph.evaluation.metrics import ate_m, nees
 from rfgraph.model import PosePrior, Tdoa, Truth
 
 CHI2_3_999 = 16.27  # 99.9% quantile of chi-square with 3 dof
@@ -169,7 +169,7 @@ def test_batch_re_places_an_emitter_the_gate_mostly_rejects(monkeypatch):
     """When the gate rejects most of an emitter's measurements (forced here on e1: the
     smoother recovers from any wrong start this scene offers), the emitter is re-placed on
     a new key with new TDOA offsets, solved again, and ends where it ends without the fault."""
-    import rfgraph.batch as batch
+    import rfgraph.estimation.batch as batch
 
     fl = flight("default", **SHORT)
     reference = cached_run("batch", "default", **SHORT)
@@ -199,7 +199,7 @@ def test_batch_re_places_an_emitter_the_gate_mostly_rejects(monkeypatch):
 def test_batch_progress_moves_forward_to_done():
     """The bar never goes back and does not sit still through the final solve and the
     covariances (it used to stop where the assembly ended, ~55 %, until "done")."""
-    from rfgraph.batch import smooth
+    from rfgraph.estimation.batch import smooth
 
     calls: list[tuple[str, float]] = []
     smooth(

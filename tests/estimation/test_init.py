@@ -1,4 +1,5 @@
-"""rfgraph.init: placing an unknown emitter from its measurements, on scenes with known truth.
+"""rfgraph.estimation.placement: placing an unknown emitter from its measurements, on scenes
+with known truth.
 
 Receivers are plain positions (keys 0..n-1), so each test controls the geometry exactly.
 """
@@ -9,11 +10,11 @@ import numpy as np
 import pytest
 from scenes import pose_of_positions, tdoa_between
 
-import rfgraph.init as init
-from rfgraph.graph import Measurement
-from rfgraph.init import place_emitter, worth_trying
+import rfgraph.estimation.placement as init
+from rfgraph.config import InitParams
+from rfgraph.estimation.placement import place_emitter, worth_trying
+from rfgraph.graph.assembler import Measurement
 from rfgraph.model import EmitterPrior
-from rfgraph.params import InitParams
 
 EMITTER = np.array([420.0, -260.0, 12.0])
 

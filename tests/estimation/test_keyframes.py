@@ -9,10 +9,10 @@ import gtsam
 import numpy as np
 import pytest
 
+from rfgraph.config import OdometryParams, SmootherParams
 from rfgraph.errors import ConfigError
-from rfgraph.graph import GraphAssembler, antenna_position
+from rfgraph.graph.assembler import GraphAssembler, antenna_position
 from rfgraph.model import Altitude, Odometry, PosePrior, Range, Tdoa
-from rfgraph.params import OdometryParams, SmootherParams
 
 C = 299_792_458.0
 EMITTER = np.array([300.0, -200.0, 40.0])
@@ -165,8 +165,8 @@ def test_a_late_measurement_still_attaches_between_keyframes():
 
 
 def test_keyframe_s_is_validated():
-    from rfgraph.online import OnlineEstimator
-    from rfgraph.params import AttachParams
+    from rfgraph.config import AttachParams
+    from rfgraph.estimation.online import OnlineEstimator
 
     with pytest.raises(ConfigError, match="keyframe_s"):
         AttachParams(keyframe_s=-1.0)
@@ -178,7 +178,7 @@ def test_a_trajectory_between_keyframes_carries_the_odometry_uncertainty():
     """Batch: a message's position sigma between keyframes is its keyframe's moved along the
     lever (checked against samples of GTSAM's retraction), plus the odometry's over the
     offset; at a keyframe it is the keyframe's."""
-    from rfgraph.batch import _position_sigmas
+    from rfgraph.estimation.batch import _position_sigmas
 
     rng = np.random.default_rng(4)
     A = rng.normal(size=(6, 6))
@@ -208,8 +208,8 @@ def test_online_latest_pose_is_at_the_newest_odometry_not_the_newest_keyframe():
     to keyframe_s behind, and the odometry since it is composed on."""
     from scenes import flight
 
+    from rfgraph.estimation.online import OnlineEstimator
     from rfgraph.model import Truth
-    from rfgraph.online import OnlineEstimator
 
     fl = flight("default", duration=30.0, seed=3)
     est = OnlineEstimator()
@@ -232,7 +232,7 @@ def test_a_pose_prior_between_keyframes_keeps_its_covariance_at_its_own_stamp():
     """A PosePrior at a stamp between keyframes constrains the keyframe, T kf_T_s^-1; drawn
     from that factor's covariance, T_kf kf_T_s has the PosePrior's own covariance (a rotation
     error moves the keyframe by the lever: the adjoint)."""
-    from rfgraph.graph import _pose_prior_factor
+    from rfgraph.graph.assembler import _pose_prior_factor
 
     prior = PosePrior(3.2, "d0", (10.0, -4.0, 30.0), (0.0, 0.0, 0.38, 0.925), (2.0, 1.0, 0.5),
                       (0.02, 0.01, 0.05))  # fmt: skip

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scenes import cached_run, flight
 
+from rfgraph.estimation.online import OnlineEstimator
 from rfgraph.model import Tdoa, Truth
-from rfgraph.online import OnlineEstimator
 
 SHORT = {"duration": 60.0, "seed": 11}
 
@@ -87,8 +87,8 @@ def test_an_emitter_that_becomes_observable_late():
 
 
 def test_odometry_that_stalls_longer_than_the_lag_is_re_anchored():
+    from rfgraph.estimation.online import OnlineParams
     from rfgraph.model import Odometry
-    from rfgraph.online import OnlineParams
 
     records = sorted(flight("default", duration=90.0, seed=11).records, key=lambda r: r.stamp)
     stalled = [
@@ -130,7 +130,7 @@ def test_a_failed_isam2_update_is_one_clear_error() -> None:
 def test_frozen_heap_freezes_what_exists_and_always_unfreezes() -> None:
     import gc
 
-    from rfgraph.online import frozen_heap
+    from rfgraph.estimation.online import frozen_heap
 
     assert gc.get_freeze_count() == 0
     with frozen_heap():
@@ -150,8 +150,8 @@ def test_an_emitter_placed_far_off_is_moved_by_a_recheck() -> None:
     """On this noisy flight (30 ns, 3 drones) e2 is placed 147 m off its truth, in a flat
     valley of the cost that iSAM2 leaves by one relinearisation every 10 updates: without
     the re-check it ends 63 m off (the batch: 19 m); a re-fit moves it."""
-    from rfgraph.online import OnlineParams, replay
-    from rfgraph.params import SmootherParams
+    from rfgraph.config import SmootherParams
+    from rfgraph.estimation.online import OnlineParams, replay
 
     fl = flight("default", drones=3, tdoa_sigma_ns=30.0, duration=120.0, seed=1)
     truth = fl.base_p_emitter_m["e2"]
@@ -172,8 +172,8 @@ def test_a_drone_without_pose_prior_gets_the_qr_factorisation() -> None:
     to 1 cm odometry, GTSAM's Cholesky calls that indeterminate. "AUTO" picks QR for it and
     keeps Cholesky (faster) when every drone has a PosePrior."""
     from rfgraph.errors import EstimationError
+    from rfgraph.estimation.online import OnlineParams
     from rfgraph.model import Odometry, drones_of
-    from rfgraph.online import OnlineParams
 
     fl = flight("default", duration=30.0, seed=11)
     alone = sorted(
@@ -200,7 +200,7 @@ def test_optional_work_stays_off_the_costly_updates(monkeypatch) -> None:
     """Placement attempts and re-checks (~5-10 ms each) never run in an update that
     relinearises or inserts an emitter (iSAM2's batch steps), at most one of them per update,
     and a confirmed placement enters the graph one update later."""
-    import rfgraph.online as online
+    import rfgraph.estimation.online as online
 
     events: list[tuple[int, str, bool]] = []  # (update, what, relinearising)
     est = OnlineEstimator()
@@ -284,7 +284,7 @@ def test_relinearisations_fall_on_insertions_and_never_on_a_marginalisation() ->
     """The class schedules iSAM2's relinearisations: every relinearize_skip steps and at each
     insertion (a batch step anyway), and one that would fall on an update that marginalises
     waits for the next; a lag held open is released one chunk per update."""
-    from rfgraph.params import OnlineParams
+    from rfgraph.config import OnlineParams
 
     records = sorted(
         (r for r in flight("default", duration=100.0, seed=11).records if not isinstance(r, Truth)),
@@ -361,7 +361,7 @@ def test_a_placement_waiting_for_the_relinearisation_loses_no_measurement() -> N
 def test_relinearisation_is_not_put_off_for_ever_when_every_update_marginalises() -> None:
     """marginalise_every_s 0 marginalises at every update once the lag is short: a due
     relinearisation waits at most another relinearize_skip updates, then happens anyway."""
-    from rfgraph.params import OnlineParams
+    from rfgraph.config import OnlineParams
 
     records = sorted(
         (r for r in flight("default", **SHORT).records if not isinstance(r, Truth)),

@@ -1,4 +1,4 @@
-"""rfgraph.posterior: an emitter's covariance beyond the Laplace approximation.
+"""rfgraph.estimation.posterior: an emitter's covariance beyond the Laplace approximation.
 
 Receivers are plain positions (keys 0..n-1), as in test_init.py, so the geometry is exact and
 the conditional posterior is the whole posterior: the checked covariance is compared with the
@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 from scenes import pose_of_positions, tdoa_between
 
-from rfgraph.graph import Measurement, antenna_position
-from rfgraph.init import _prior_rows, antenna_rows
-from rfgraph.posterior import GAUSSIAN, Kernel, _Model, check_emitter
+from rfgraph.estimation.placement import _prior_rows, antenna_rows
+from rfgraph.estimation.posterior import GAUSSIAN, Kernel, _Model, check_emitter
+from rfgraph.graph.assembler import Measurement, antenna_position
 
 FAR_EMITTER = np.array([450.0, -200.0, 0.0])
 """On the ground, ~500 m from a team flying at 45-55 m: its height is barely observable."""
@@ -161,9 +161,9 @@ def _e0_error_m(result, fl) -> float:
 
 
 def test_the_batch_moves_an_emitter_off_its_mirror() -> None:
-    from rfgraph.batch import smooth
+    from rfgraph.config import SmootherParams
+    from rfgraph.estimation.batch import smooth
     from rfgraph.model import Truth
-    from rfgraph.params import SmootherParams
 
     fl = _mirror_flight()
     records = [r for r in fl.records if not isinstance(r, Truth)]
@@ -180,8 +180,8 @@ def test_both_paths_widen_a_height_valley_and_only_widen(method: str) -> None:
     # both paths reported z sigma ~13 m for an error of ~55 m.
     from scenes import flight, run
 
+    from rfgraph.config import SmootherParams
     from rfgraph.model import Truth
-    from rfgraph.params import SmootherParams
 
     fl = flight("default", tdoa_sigma_ns=30.0, duration=120.0, seed=6)
     records = [r for r in fl.records if not isinstance(r, Truth)]

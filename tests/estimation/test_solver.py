@@ -6,16 +6,16 @@ import gtsam
 import numpy as np
 import pytest
 
-from rfgraph import solver
-from rfgraph.graph import _emitter_prior_factor, emitter_key, is_emitter_key, pose_key
-from rfgraph.model import EmitterPrior
-from rfgraph.params import SolverParams
-from rfgraph.solver import (
+from rfgraph.config import SolverParams
+from rfgraph.estimation import solver
+from rfgraph.estimation.solver import (
     elimination_ordering,
     has_python_factors,
     levenberg_marquardt,
     python_levenberg_marquardt,
 )
+from rfgraph.graph.assembler import _emitter_prior_factor, emitter_key, is_emitter_key, pose_key
+from rfgraph.model import EmitterPrior
 
 
 def _range_chain(
@@ -95,9 +95,9 @@ def test_batch_tdoa_in_pseudorange_form_equals_the_pair_form(monkeypatch) -> Non
 
     from scenes import flight
 
-    import rfgraph.batch as batch
-    from rfgraph.graph import GraphAssembler
-    from rfgraph.params import SmootherParams
+    import rfgraph.estimation.batch as batch
+    from rfgraph.config import SmootherParams
+    from rfgraph.graph.assembler import GraphAssembler
 
     fl = flight("default", duration=40.0, seed=5)
     p = SmootherParams()

@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 from io_samples import ThirdPartyLog
 
-from rfgraph.batch import smooth
-from rfgraph.graph import GraphAssembler, Measurement
-from rfgraph.init import place_emitter
+from rfgraph.estimation.batch import smooth
+from rfgraph.estimation.placement import place_emitter
+from rfgraph.graph.assembler import GraphAssembler, Measurement
 from rfgraph.io import open_log
 from rfgraph.model import Altitude, Odometry
-from rfgraph.plot import plot_top_view
-from rfgraph.report import file_stem, write_outputs
+from rfgraph.outputs.plots import plot_top_view
+from rfgraph.outputs.report import file_stem, write_outputs
 
 Q = [0.0, 0.0, 0.0, 1.0]
 

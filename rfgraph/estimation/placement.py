@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rfgraph.graph import Measurement
+from rfgraph.config import InitParams
+from rfgraph.graph.assembler import Measurement
 from rfgraph.model import EmitterPrior
-from rfgraph.params import InitParams
 
 COARSE_ROWS, FINE_ROWS = 48, 400
 """Measurements (evenly spread) of the placement's first stage (every start) and second."""

@@ -8,17 +8,17 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from rfgraph.datasets import NoiseSpec, preset, simulate
-from rfgraph.errors import ConfigError
-from rfgraph.metrics import evaluate
-from rfgraph.model import Altitude, Odometry, PosePrior, Range, Tdoa, Truth
-from rfgraph.twostep import (
+from rfgraph.baselines.twostep import (
     TwoStepParams,
     _trilaterated_offsets,
     dead_reckon,
     geometric_median,
     two_step,
 )
+from rfgraph.datasets import NoiseSpec, preset, simulate
+from rfgraph.errors import ConfigError
+from rfgraph.evaluation.metrics import evaluate
+from rfgraph.model import Altitude, Odometry, PosePrior, Range, Tdoa, Truth
 
 TINY = 1e-9
 

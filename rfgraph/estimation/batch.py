@@ -1,6 +1,7 @@
 """Offline batch smoothing of a whole flight log.
 
-The log is replayed in stamp order through the :class:`~rfgraph.graph.GraphAssembler`. At a
+The log is replayed in stamp order through the :class:`~rfgraph.graph.assembler.GraphAssembler`.
+At a
 series of growing horizons (``first_horizon_s`` after the first odometry, then doubling, then
 the end of the log) the graph so far is solved: unknown emitters are placed from the current
 trajectory estimate, and new poses are dead-reckoned from the latest solved pose. So emitters
@@ -25,8 +26,12 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
+from rfgraph.config import SmootherParams
 from rfgraph.errors import EstimationError, first_line
-from rfgraph.graph import (
+from rfgraph.estimation.placement import place_emitter, worth_trying
+from rfgraph.estimation.posterior import Kernel, PosteriorCheck, check_emitter
+from rfgraph.estimation.solver import SolveOutcome, indeterminate_key, levenberg_marquardt
+from rfgraph.graph.assembler import (
     Assembled,
     GraphAssembler,
     Measurement,
@@ -38,10 +43,7 @@ from rfgraph.graph import (
     point_in,
     xyzw,
 )
-from rfgraph.init import place_emitter, worth_trying
 from rfgraph.model import Odometry, PosePrior, Record, Truth
-from rfgraph.params import SmootherParams
-from rfgraph.posterior import Kernel, PosteriorCheck, check_emitter
 from rfgraph.results import (
     DroneTrajectory,
     EmitterEstimate,
@@ -49,7 +51,6 @@ from rfgraph.results import (
     Result,
     SolverReport,
 )
-from rfgraph.solver import SolveOutcome, indeterminate_key, levenberg_marquardt
 
 Progress = Callable[[str, float], None]
 """progress(stage, fraction done in [0, 1])."""
@@ -73,7 +74,7 @@ class _State:
     warnings: list[str] = field(default_factory=list)
     last_outcome: SolveOutcome | None = None
     posterior: dict[str, PosteriorCheck] = field(default_factory=dict)
-    """Each emitter's posterior check at the final values (rfgraph.posterior)."""
+    """Each emitter's posterior check at the final values (rfgraph.estimation.posterior)."""
 
     def take(self, assembled: Assembled) -> None:
         """Add new poses (dead-reckoned from the current estimate) and factors."""
@@ -143,7 +144,7 @@ def smooth(
 
     Args:
         log: a :class:`rfgraph.io.FlightLog`, or an iterable of records.
-        params: configuration (defaults documented in :mod:`rfgraph.params`).
+        params: configuration (defaults documented in :mod:`rfgraph.config`).
         progress: optional callback ``progress(stage, fraction)``.
 
     Returns:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from rfgraph.config import RobustParams, SmootherParams, params_from_dict
 from rfgraph.errors import ConfigError
-from rfgraph.params import RobustParams, SmootherParams, params_from_dict
 
 
 def test_nested_tables_override_only_what_they_name():

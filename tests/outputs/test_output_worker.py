@@ -13,10 +13,10 @@ from pathlib import Path
 import pytest
 from test_report import make_scene
 
-from rfgraph import output_worker
 from rfgraph.cli import main
-from rfgraph.output_worker import OutputWorker, render
-from rfgraph.report import write_outputs
+from rfgraph.outputs import worker as output_worker
+from rfgraph.outputs.report import write_outputs
+from rfgraph.outputs.worker import OutputWorker, render
 
 SLOW = {"estimate.mcap", "top_view.png", "errors_over_time.png"}
 FORK = "fork" in multiprocessing.get_all_start_methods()
@@ -72,7 +72,7 @@ def test_without_truth_the_parent_writes_the_mcap_while_the_worker_draws(
 ) -> None:
     import os
 
-    import rfgraph.output_worker as ow
+    import rfgraph.outputs.worker as ow
 
     result, _ = make_scene()
     writers: dict[str, int] = {}

@@ -39,9 +39,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rfgraph.estimation.placement import (
+    _mirror,
+    _prior_rows,
+    _residuals,
+    _Rows,
+    _whitened,
+    antenna_rows,
+)
 from rfgraph.factors.noise import DEFAULT_ROBUST_K
-from rfgraph.graph import Measurement
-from rfgraph.init import _mirror, _prior_rows, _residuals, _Rows, _whitened, antenna_rows
+from rfgraph.graph.assembler import Measurement
 from rfgraph.model import EmitterPrior
 
 PROBE_SIGMAS = (1.5, 3.0, 5.0, 8.0, 12.0)

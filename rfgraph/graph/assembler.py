@@ -53,6 +53,7 @@ import gtsam
 import numpy as np
 
 from rfgraph import factors as F
+from rfgraph.config import SmootherParams
 from rfgraph.model import (
     Altitude,
     EmitterPrior,
@@ -64,7 +65,6 @@ from rfgraph.model import (
     Truth,
     drones_of,
 )
-from rfgraph.params import SmootherParams
 
 POSE_CHAR = "x"
 EMITTER_CHAR = "l"

@@ -68,7 +68,7 @@ class AttachParams:
     keyframe_s: float = 1.0
     """Sparse keyframes at least this far apart (s): a pose variable per drone only every
     keyframe_s of odometry, a measurement between two put on the nearest through the
-    odometry (see :mod:`rfgraph.graph`); 0 makes every Odometry message a keyframe."""
+    odometry (see :mod:`rfgraph.graph.assembler`); 0 makes every Odometry message a keyframe."""
 
     def __post_init__(self) -> None:
         if not (self.keyframe_s >= 0.0 and math.isfinite(self.keyframe_s)):
@@ -245,7 +245,8 @@ class SmootherParams:
     covariances: bool = True
     """Compute marginal covariances of emitters and poses."""
     posterior_check: bool = True
-    """Look at each emitter's posterior beyond the Laplace approximation (rfgraph.posterior):
+    """Look at each emitter's posterior beyond the Laplace approximation
+    (rfgraph.estimation.posterior):
     a height valley or a mirror in the team's plane widens the reported covariance, and the
     batch moves an emitter to a mode that fits clearly better. Costs ~5 ms per emitter, ~40
     ms for one whose posterior is sampled."""

@@ -1,4 +1,4 @@
-"""Tests of rfgraph.geometry: the paper's worked examples (corrected), TDOA vs its CRLB,
+"""Tests of rfgraph.baselines.geometry: the paper's worked examples (corrected), TDOA vs its CRLB,
 random well-conditioned geometries, and degenerate input."""
 
 from __future__ import annotations
@@ -9,8 +9,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import least_squares
 
-from rfgraph.errors import GeometryError
-from rfgraph.geometry import (
+from rfgraph.baselines.geometry import (
     Fix,
     TdoaNoise,
     locate_tdoa,
@@ -19,6 +18,7 @@ from rfgraph.geometry import (
     tdoa_fisher,
     trilaterate,
 )
+from rfgraph.errors import GeometryError
 
 
 def _ranges(points: np.ndarray, x: np.ndarray) -> np.ndarray:

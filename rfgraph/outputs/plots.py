@@ -21,7 +21,7 @@ import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.patches import Ellipse  # noqa: E402
 
-from rfgraph.metrics import emitter_errors_m, position_errors_m, truth_tracks  # noqa: E402
+from rfgraph.evaluation.metrics import emitter_errors_m, position_errors_m, truth_tracks  # noqa: E402
 from rfgraph.model import Truth  # noqa: E402
 from rfgraph.results import Result  # noqa: E402
 

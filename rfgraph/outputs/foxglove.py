@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from mcap.writer import Writer
 
-from rfgraph.metrics import truth_tracks
+from rfgraph.evaluation.metrics import truth_tracks
 from rfgraph.model import Truth
 from rfgraph.results import EmitterEstimate, Result
 

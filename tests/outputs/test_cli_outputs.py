@@ -102,7 +102,7 @@ def test_rerun_into_the_same_directory_leaves_no_stale_outputs(log20, tmp_path) 
 
 
 def test_interrupted_rerun_leaves_no_report_that_looks_complete(log20, tmp_path, monkeypatch):
-    import rfgraph.report
+    import rfgraph.outputs.report
 
     out = tmp_path / "o"
     assert main(["solve", str(log20), "-o", str(out)]) == 0
@@ -110,13 +110,13 @@ def test_interrupted_rerun_leaves_no_report_that_looks_complete(log20, tmp_path,
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(rfgraph.report, "write_outputs", interrupted)
+    monkeypatch.setattr(rfgraph.outputs.report, "write_outputs", interrupted)
     assert main(["solve", str(log20), "-o", str(out)]) == 130
     assert not (out / "report.json").exists()  # the old one would describe other files
 
 
 def test_an_output_is_whole_or_absent(tmp_path) -> None:
-    from rfgraph.report import write_atomically
+    from rfgraph.outputs.report import write_atomically
 
     def fails(path: Path) -> None:
         path.write_text("half")

@@ -52,17 +52,20 @@ def render(
 
     Each output is independent: one that fails is a warning line, and the others are still
     written. Each is written under a partial name and renamed when complete
-    (:func:`rfgraph.report.write_atomically`).
+    (:func:`rfgraph.outputs.report.write_atomically`).
     """
-    from rfgraph.report import write_atomically
+    from rfgraph.outputs.report import write_atomically
 
     jobs: list[tuple[str, Callable[[Path], Path]]] = []
     if only is None or MCAP in only:
-        from rfgraph.foxglove import write_foxglove_mcap
+        from rfgraph.outputs.foxglove import write_foxglove_mcap
 
         jobs.append((MCAP, lambda p: write_foxglove_mcap(result, p, truths=truths)))
     if only is None or set(PLOTS) & set(only):
-        from rfgraph.plot import plot_errors_over_time, plot_top_view  # matplotlib is heavy
+        from rfgraph.outputs.plots import (  # matplotlib is heavy
+            plot_errors_over_time,
+            plot_top_view,
+        )
 
         jobs.append(("top_view.png", lambda p: plot_top_view(result, p, truths=truths)))
         if truths is not None:
@@ -87,9 +90,9 @@ def _describe(exc: BaseException) -> str:
 def _warm_up() -> None:
     """Import what :func:`render` needs, while the parent is busy reading and solving."""
     try:
-        import rfgraph.foxglove  # noqa: F401
-        import rfgraph.plot  # noqa: F401
-        import rfgraph.report  # noqa: F401  (render's write_atomically)
+        import rfgraph.outputs.foxglove  # noqa: F401
+        import rfgraph.outputs.plots  # noqa: F401
+        import rfgraph.outputs.report  # noqa: F401  (render's write_atomically)
     except Exception:  # reported by render(), where the import is tried again
         pass
 

@@ -25,9 +25,9 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from rfgraph.config import SolverParams
 from rfgraph.errors import first_line
-from rfgraph.graph import is_emitter_key
-from rfgraph.params import SolverParams
+from rfgraph.graph.assembler import is_emitter_key
 
 _KEY_IN_MESSAGE = re.compile(r"variable\s+(\d+)")
 

@@ -15,8 +15,8 @@ seconds):
   (position and sigma fields empty when unobservable);
 - ``report.json``: statuses, errors, timing, solver, warnings, rejected measurements (see
   :func:`build_report`); strict JSON (NaN and infinities are written as null);
-- ``estimate.mcap``: the estimate for Foxglove (:mod:`rfgraph.foxglove`);
-- ``top_view.png`` and, with truth, ``errors_over_time.png`` (:mod:`rfgraph.plot`).
+- ``estimate.mcap``: the estimate for Foxglove (:mod:`rfgraph.outputs.foxglove`);
+- ``top_view.png`` and, with truth, ``errors_over_time.png`` (:mod:`rfgraph.outputs.plots`).
 
 Rejected measurements are counted per link in ``rejected_by_link``; a link key is the
 measurement kind, then the ids, with the two drones of a TDOA or a peer range in sorted
@@ -41,12 +41,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rfgraph.metrics import evaluate
+from rfgraph.evaluation.metrics import evaluate
 from rfgraph.model import Truth
 from rfgraph.results import EmitterEstimate, RejectedMeasurement, Result
 
 if TYPE_CHECKING:  # pragma: no cover
-    from rfgraph.output_worker import Rendered
+    from rfgraph.outputs.worker import Rendered
 
 TRAJECTORY_HEADER = ("drone", "stamp", "x", "y", "z", "qx", "qy", "qz", "qw")
 EMITTER_HEADER = ("emitter", "x", "y", "z", "sigma_x", "sigma_y", "sigma_z", "status")
@@ -344,13 +344,13 @@ def write_outputs(
         crlb_m: {emitter: RMS CRLB position sigma, m}, stored per emitter.
         extra: more top-level keys of report.json (e.g. ``online``).
         log_warnings: warnings of the log reader, appended to the result's.
-        evaluation: :func:`rfgraph.metrics.evaluate` of ``result`` against ``truths``, if
+        evaluation: :func:`rfgraph.evaluation.metrics.evaluate` of ``result`` against ``truths``, if
             the caller has it already (computed here otherwise).
-        rendered: what :func:`rfgraph.output_worker.render` returned when the caller has
+        rendered: what :func:`rfgraph.outputs.worker.render` returned when the caller has
             had ``estimate.mcap`` and the plots written already (by an
-            :class:`~rfgraph.output_worker.OutputWorker`), or a function that waits for them
+            :class:`~rfgraph.outputs.worker.OutputWorker`), or a function that waits for them
             and returns that (called once the CSV files are written: the worker's
-            :meth:`~rfgraph.output_worker.OutputWorker.collect`); None writes them here. An
+            :meth:`~rfgraph.outputs.worker.OutputWorker.collect`); None writes them here. An
             output that could not be written is a warning in ``report.json`` and missing from
             the returned paths.
 
@@ -360,7 +360,7 @@ def write_outputs(
         ``report.json``, ``estimate.mcap``, ``top_view.png``, and ``errors_over_time.png``
         when truth is given).
     """
-    from rfgraph.output_worker import render
+    from rfgraph.outputs.worker import render
 
     start = time.perf_counter()
     out = Path(outdir)

@@ -20,7 +20,7 @@ would have in flight; Truth records are dropped on entry):
    4-drone 120 s flights at 3 ns: 119 m with 10, 112 m with 20, 150 m with 60); the
    range to the emitter is what a window determines worst.
    With 4 or more receivers the paper locates each emission alone by its closed form
-   (:func:`rfgraph.geometry.locate_tdoa`, Theorem 2); ``snapshot_only=True`` does exactly
+   (:func:`rfgraph.baselines.geometry.locate_tdoa`, Theorem 2); ``snapshot_only=True`` does exactly
    that, but the windows are the default because they were measured better (RMS emitter
    error over 4 emitters, 3 ns, 120 s: 4 drones 92 -> 64 m and 157 -> 105 m on two seeds,
    6 drones 24 -> 18 m and 106 -> 93 m).
@@ -32,7 +32,8 @@ would have in flight; Truth records are dropped on entry):
    optimistic and the NEES shows it).
 4. **Team positions.** Where a drone has Range messages to located emitters, each epoch of
    ``epoch_s`` with at least 3 distinct emitters gives a trilateration
-   (:func:`rfgraph.geometry.trilaterate`) of the drone's offset from its dead reckoning; that
+   (:func:`rfgraph.baselines.geometry.trilaterate`) of the drone's offset from its dead
+    reckoning; that
    offset is then held until the next such epoch. Elsewhere the dead reckoning is kept. A
    drone with a barometer keeps its z and trilaterates only x, y (in 2-D, with the ranges
    projected): ground emitters seen from above fix the height about ten times worse.
@@ -48,8 +49,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rfgraph.baselines.geometry import TdoaNoise, locate_tdoa, trilaterate
 from rfgraph.errors import ConfigError, GeometryError
-from rfgraph.geometry import TdoaNoise, locate_tdoa, trilaterate
 from rfgraph.model import Altitude, Odometry, PosePrior, Range, Record, Tdoa, Truth
 from rfgraph.results import DroneTrajectory, EmitterEstimate, Result, SolverReport
 

@@ -343,8 +343,9 @@ def evaluate(result: Result, truths: Iterable[Truth]) -> dict[str, Any]:
 
 def crlb_m(records: Iterable[Any]) -> dict[str, float]:
     """The Cramér-Rao bound of a flight per emitter, as sqrt(trace) in metres (the bound on
-    the RMS 3-D error), from the log's own records and its Truth (see :mod:`rfgraph.crlb`,
+    the RMS 3-D error), from the log's own records and its Truth (see
+    :mod:`rfgraph.evaluation.crlb`,
     which also gives the full 3x3 covariances)."""
-    from rfgraph.crlb import crlb, crlb_sigma_m
+    from rfgraph.evaluation.crlb import crlb, crlb_sigma_m
 
     return {e: crlb_sigma_m(c) for e, c in crlb(list(records)).items()}

@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 from rfgraph.errors import RecordError
-from rfgraph.metrics import (
+from rfgraph.evaluation.metrics import (
     align_rigid,
     ate_m,
     chi2_quantile,

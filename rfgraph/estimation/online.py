@@ -2,7 +2,7 @@
 
 Records are added as they arrive; they may come out of order within ``reorder_window_s``
 (a small heap holds them until the newest stamp is that far ahead). Each :meth:`update`
-processes what is due through the same :class:`~rfgraph.graph.GraphAssembler` as the batch
+processes what is due through the same :class:`~rfgraph.graph.assembler.GraphAssembler` as the batch
 smoother, places emitters that have become observable (same initialiser, from the current
 estimate of the trajectories), gates measurements against the current estimate, and runs one
 step of GTSAM's ``IncrementalFixedLagSmoother`` (iSAM2 underneath).
@@ -36,8 +36,17 @@ import gtsam
 import numpy as np
 
 from rfgraph import factors as F
+from rfgraph.config import OnlineParams, SmootherParams
 from rfgraph.errors import ConfigError, EstimationError, first_line
-from rfgraph.graph import (
+from rfgraph.estimation.placement import (
+    Placement,
+    place_emitter,
+    placement_cost,
+    refit_emitter,
+    worth_trying,
+)
+from rfgraph.estimation.posterior import Kernel, check_emitter
+from rfgraph.graph.assembler import (
     WEAK_ANCHOR_SIGMAS,
     Assembled,
     GraphAssembler,
@@ -47,10 +56,7 @@ from rfgraph.graph import (
     pose_at,
     xyzw,
 )
-from rfgraph.init import Placement, place_emitter, placement_cost, refit_emitter, worth_trying
 from rfgraph.model import Odometry, PosePrior, Record, Truth
-from rfgraph.params import OnlineParams, SmootherParams
-from rfgraph.posterior import Kernel, check_emitter
 from rfgraph.results import (
     DroneTrajectory,
     EmitterEstimate,
@@ -535,7 +541,8 @@ class OnlineEstimator:
         ``relinearize_skip`` updates: measured, an emitter placed 147 m off was still 66 m
         off a minute later while a fresh fit from the same measurements and trajectories was
         at 20 m. Every ``recheck_every_s`` while it is unsettled, each emitter is fitted again
-        (:func:`~rfgraph.init.refit_emitter`: the placement's fit from the estimate and from
+        (:func:`~rfgraph.estimation.placement.refit_emitter`: the placement's fit from the estimate
+        and from
         its mirror in the receivers' plane); if the fit lands more than ``recheck_sigmas`` of its
         sigma away at a cost lower by ``RECHECK_MIN_GAIN``, the emitter is retired and placed
         there. At most one fit per update (~3 ms); returns the indices of the factors to
@@ -795,7 +802,7 @@ class OnlineEstimator:
     # ------------------------------------------------------------------ output
     def _estimate(self, *, check: bool = False) -> Estimate:
         """The current estimate; ``check``: emitter covariances checked beyond the Laplace
-        approximation (:mod:`rfgraph.posterior`; ~5-40 ms per emitter, so only for the
+        approximation (:mod:`rfgraph.estimation.posterior`; ~5-40 ms per emitter, so only for the
         final result)."""
         poses = {d: self._latest_pose(d, k) for d, k in self._last_key.items()}
         emitters: dict[str, EmitterState] = {}
@@ -967,7 +974,8 @@ def replay(
         percentiles (ms) and the realtime factor (log duration / processing time).
 
     Raises:
-        EstimationError: the log has no Odometry at all (as :func:`rfgraph.batch.smooth`).
+        EstimationError: the log has no Odometry at all (as
+            :func:`rfgraph.estimation.batch.smooth`).
     """
     recs = sorted((r for r in records if not isinstance(r, Truth)), key=lambda r: r.stamp)
     if not any(isinstance(r, Odometry) for r in recs):

@@ -12,10 +12,10 @@ import pytest
 from mcap.reader import make_reader
 from scipy.spatial.transform import Rotation
 
-from rfgraph.foxglove import SCHEMAS, ellipsoid_of, write_foxglove_mcap
-from rfgraph.metrics import evaluate
+from rfgraph.evaluation.metrics import evaluate
 from rfgraph.model import Truth
-from rfgraph.report import (
+from rfgraph.outputs.foxglove import SCHEMAS, ellipsoid_of, write_foxglove_mcap
+from rfgraph.outputs.report import (
     EMITTER_HEADER,
     TRAJECTORY_HEADER,
     link_key,

@@ -12,9 +12,9 @@ import dataclasses
 import gtsam
 import numpy as np
 
-from rfgraph.graph import GraphAssembler, point_in, pose3, pose_at
+from rfgraph.config import RobustParams, SmootherParams
+from rfgraph.graph.assembler import GraphAssembler, point_in, pose3, pose_at
 from rfgraph.model import Odometry, PosePrior, Record, Truth
-from rfgraph.params import RobustParams, SmootherParams
 
 
 def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[str, np.ndarray]:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from rfgraph.model import Truth
-from rfgraph.plot import ellipse_xy, plot_errors_over_time, plot_top_view
+from rfgraph.outputs.plots import ellipse_xy, plot_errors_over_time, plot_top_view
 from rfgraph.results import DroneTrajectory, EmitterEstimate, Result, SolverReport
 
 
@@ -86,7 +86,7 @@ def test_ellipse_of_xy_block() -> None:
 def test_twelve_drones_have_distinct_colours_and_a_legend_one_per_drone(tmp_path, monkeypatch):
     import matplotlib.colors
 
-    import rfgraph.plot
+    import rfgraph.outputs.plots
 
     t = np.linspace(0.0, 10.0, 20)
     quats = np.tile([0.0, 0.0, 0.0, 1.0], (len(t), 1))
@@ -99,9 +99,9 @@ def test_twelve_drones_have_distinct_colours_and_a_legend_one_per_drone(tmp_path
         ]
     result = Result(drones, {}, SolverReport("converged", 4, 100.0, 1.0))
     figures = []
-    real_save = rfgraph.plot._save
+    real_save = rfgraph.outputs.plots._save
     monkeypatch.setattr(
-        rfgraph.plot,
+        rfgraph.outputs.plots,
         "_save",
         lambda fig, path, **kw: figures.append(fig) or real_save(fig, path, **kw),
     )
@@ -116,12 +116,12 @@ def test_twelve_drones_have_distinct_colours_and_a_legend_one_per_drone(tmp_path
 def test_the_top_view_legend_fits_beside_the_axes_whatever_the_ids(tmp_path, monkeypatch):
     """The top view is laid out from its legend's width (no tight_layout): long ids widen
     the legend, and the axes shrink so that the legend stays inside the figure."""
-    import rfgraph.plot
+    import rfgraph.outputs.plots
 
     t = np.linspace(0.0, 10.0, 20)
     quats = np.tile([0.0, 0.0, 0.0, 1.0], (len(t), 1))
     boxes = []
-    real_save = rfgraph.plot._save
+    real_save = rfgraph.outputs.plots._save
 
     def save(fig, path, **kw):  # the layout is final when the figure is saved
         renderer = fig.canvas.get_renderer()
@@ -129,7 +129,7 @@ def test_the_top_view_legend_fits_beside_the_axes_whatever_the_ids(tmp_path, mon
         boxes.append((legend, fig.axes[0].get_window_extent(renderer), fig.bbox))
         return real_save(fig, path, **kw)
 
-    monkeypatch.setattr(rfgraph.plot, "_save", save)
+    monkeypatch.setattr(rfgraph.outputs.plots, "_save", save)
     for name in ("d0", "uav-7/base_link_with_a_very_long_frame_name"):
         p = np.stack([t * 100.0, -t * 300.0, 5 + 0 * t], axis=1)
         drones = {name: DroneTrajectory(name, "ok", t, p, quats)}

@@ -1,0 +1,1 @@
+"""Evaluation against Truth: trajectory and emitter errors, NEES, and the Cramér-Rao bound."""
