@@ -96,11 +96,12 @@ def elimination_ordering(
     emitters, which every part of the flight sees), then the hubs: the flight cut into time
     slices, an elimination tree of logarithmic depth."""
     keys = [int(k) for k in graph.keyVector()]
-    colamd = (
-        gtsam.Ordering.ColamdGaussianFactorGraph
-        if isinstance(graph, gtsam.GaussianFactorGraph)
-        else gtsam.Ordering.ColamdNonlinearFactorGraph
-    )
+
+    def colamd(graph: gtsam.GaussianFactorGraph | gtsam.NonlinearFactorGraph) -> gtsam.Ordering:
+        if isinstance(graph, gtsam.GaussianFactorGraph):
+            return gtsam.Ordering.ColamdGaussianFactorGraph(graph)
+        return gtsam.Ordering.ColamdNonlinearFactorGraph(graph)
+
     if len(keys) < min_variables:
         return colamd(graph)
     hubs = {k for k in keys if is_hub(k)}
