@@ -132,15 +132,21 @@ class SolverParams:
     otherwise; same rule either way (linear in the graph size; see solver.py)."""
 
     max_iterations: int = 100
+    """Iterations of one solve at most; a solve that reaches it reports "max_iterations"."""
     relative_tolerance: float = 1e-7
     """Stop when the relative decrease of the error falls below this."""
     window_relative_tolerance: float = 1e-3
     """The same for the intermediate (growing-horizon) solves, which only need to remove
     the drift before the next window; the final solve uses ``relative_tolerance``."""
     absolute_tolerance: float = 1e-9
+    """Stop when an iteration lowers the error by less than this (absolute)."""
     lambda_initial: float = 1e-4
+    """Initial Levenberg-Marquardt damping (lambda * I added to the normal equations)."""
     lambda_factor: float = 10.0
+    """Damping is divided by this after an accepted step, multiplied after a rejected one."""
     lambda_max: float = 1e10
+    """Largest damping tried: when no step up to it lowers the error, the solve stops there
+    (at a minimum up to numerical precision)."""
 
 
 @dataclass(frozen=True)
@@ -162,37 +168,38 @@ class OnlineParams:
     """An emitter is relinearised when it moved more than this (m). Every TDOA of an emitter
     touches it, so relinearising it relinearises the whole window (an iSAM2 batch step, the
     costliest update there is); 3 m at hundreds of metres changes the linearisation by far
-    less than the noise. Measured against 1 m (online Monte Carlo, 114 runs): emitter RMSE
-    9.15 / 9.09 m, mean NEES at sigma <= 10 ns 3.37 / 3.36; 10-minute flight p99 ~20 / ~24 ms."""
+    less than the noise (the comparison with 1 m is in docs/decisions.md)."""
     lag_s: float = 15.0
     """Fixed lag of the smoother (s): poses older than this are marginalised, which keeps
     the cost of an update flat however long the flight; emitters are never marginalised.
     A marginalised pose keeps the estimate it had then (the batch smoother revisits all), and
-    a measurement on it, arriving later than this, is dropped and counted. 15 s against 45 s
-    on a 10-minute 3-drone flight: the same emitter errors, ATE and NEES (to 0.01), the same
-    Monte Carlo efficiency, and ~105x instead of ~66x real time (the window is what every
-    update back-substitutes)."""
+    a measurement on it, arriving later than this, is dropped and counted. A longer lag buys
+    no accuracy on the flights measured, and the window is what every update back-substitutes
+    (docs/decisions.md)."""
     settle_s: float = 60.0
+    """An emitter counts as unsettled for this long after its placement (stamp time, s); the
+    lag is held open from its first measurement on meanwhile, so that its factors are not
+    marginalised at a linearisation that may still be wrong."""
     max_hold_s: float = 120.0
-    """While an emitter is unsettled the lag grows (up to lag_s + max_hold_s); see
-    OnlineEstimator._effective_lag."""
+    """While an emitter is unsettled the lag grows, up to ``lag_s + max_hold_s`` (s)."""
     marginalise_every_s: float = 10.0
     """Poses leave the window in chunks of this many seconds of flight (s)."""
     relinearize_skip: int = 10
+    """The estimator relinearises every this many updates (and at each insertion of a placed
+    emitter), never on an update that marginalises unless it has waited this long again."""
     factorization: str = "AUTO"
     """iSAM2 factorisation: "CHOLESKY", "QR", or "AUTO" (Cholesky, unless a drone has no
-    PosePrior at the first update: QR; see OnlineEstimator._build)."""
+    PosePrior at the first update: QR, which solves a pose known to 1 km next to odometry
+    known to 1 cm, where Cholesky finds the system indeterminate)."""
     confirm_sigmas: float = 1.0
     """Two consecutive placement attempts must agree within this many sigmas (of the
     placement fit) before an emitter enters the graph."""
     recheck_every_s: float = 20.0
+    """While an emitter is unsettled, its measurements are fitted again this often (stamp
+    time, s; 0 turns it off): an early placement can sit in a flat valley of the cost."""
     recheck_sigmas: float = 3.0
-    """While an emitter is unsettled, every ``recheck_every_s`` (stamp time, s) its
-    measurements are fitted again; a fit more than ``recheck_sigmas`` of its sigma from the
-    estimate, at a lower cost, moves the emitter there (OnlineEstimator._recheck_placements).
-    0 s turns it off. 20 s against 10 s: online Monte Carlo (114 runs) emitter RMSE 9.00 / 9.14
-    m, NEES at sigma <= 10 ns 3.36 / 3.37, and a re-fit (~10-12 ms) in half as many updates of
-    the bootstrap (10-minute flight, alternating runs: p99 21.4 / 28.4 and 20.0 / 25.4 ms)."""
+    """A re-fit more than this many of its sigmas from the estimate, at a lower cost, moves
+    the emitter there."""
     iterations_after_placement: int = 3
     """With ``relinearize_skip`` 1 only: extra iSAM2 iterations right after an emitter is
     placed (one step per update is not enough to pull a fresh placement tens of metres to its
@@ -203,6 +210,7 @@ class OnlineParams:
     this long (stamp time, s; 0: at the next update): either is an iSAM2 batch step over the
     whole window, and together they cost about one."""
     replace_window: int = 20
+    """How many of an emitter's latest gated measurements ``replace_fraction`` looks at."""
     replace_fraction: float = 0.5
     """An emitter whose last ``replace_window`` gated measurements were rejected at least
     this often is re-initialised from all of its measurements."""
@@ -248,8 +256,8 @@ class SmootherParams:
     """Look at each emitter's posterior beyond the Laplace approximation
     (rfgraph.estimation.posterior):
     a height valley or a mirror in the team's plane widens the reported covariance, and the
-    batch moves an emitter to a mode that fits clearly better. Costs ~5 ms per emitter, ~40
-    ms for one whose posterior is sampled."""
+    batch moves an emitter to a mode that fits clearly better. It costs a few milliseconds per
+    emitter, tens for one whose posterior is sampled."""
     max_emitter_sigma_m: float = 1e4
     """An emitter whose marginal sigma exceeds this (m) is reported unobservable."""
     online: OnlineParams = field(default_factory=OnlineParams)
