@@ -75,6 +75,18 @@ def test_the_benchmark_page_shows_the_figures_of_its_json(tmp_path: Path) -> Non
 
 def test_check_mode_reports_a_stale_page(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(make_docs, "DOCS", tmp_path)
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n{make_docs.README_BEGIN}\nold\n{make_docs.README_END}\n")
+    monkeypatch.setattr(make_docs, "README", readme)
     assert make_docs.main(["--check"]) == 1
     assert make_docs.main([]) == 0
     assert make_docs.main(["--check"]) == 0
+    assert "old" not in readme.read_text() and "| rfgraph-batch |" in readme.read_text()
+
+
+def test_the_readme_results_are_what_the_generator_renders() -> None:
+    text = make_docs.README.read_text()
+    assert text == make_docs.readme_with_results(text), (
+        "README.md's results block is stale: run python benchmarks/make_docs.py and commit it"
+    )
+    assert "| rfgraph-batch |" in text.split(make_docs.README_BEGIN, 1)[1]
