@@ -402,7 +402,20 @@ def render_benchmarks(results: Path = RESULTS) -> str:
         f"Generated from the JSON summaries in `benchmarks/results/` by `{REGENERATE}`; "
         "rerun a benchmark with `-o benchmarks/results`, then regenerate this page. All figures "
         "are from this project's 2-core machine, as measured. What was measured and not taken "
-        "is in [decisions.md](decisions.md).",
+        "is in [decisions.md](decisions.md). The scripts print a table and save JSON and "
+        "figures (they are not tests):",
+        "",
+        "```bash",
+        "python benchmarks/accuracy.py [--quick] -o out/   # Monte Carlo vs the CRLB and the "
+        "two-step method",
+        "python benchmarks/accuracy.py --methods rfgraph-online --config my.toml -o out/  "
+        "# a parameter change",
+        "python benchmarks/speed.py [--quick] -o out/      # vs hand-written GTSAM and scipy, "
+        "scaling, latency",
+        "python benchmarks/factors.py [--quick] -o out/    # factor linearisation cost, solve "
+        "scaling",
+        "python benchmarks/golden.py --check DIR           # outputs bit-identical to a recording",
+        "```",
         "",
     ]
     sections: list[tuple[str, Callable[[dict[str, Any]], list[str]]]] = [
