@@ -7,12 +7,17 @@ hashable. Quaternions are ``(qx, qy, qz, qw)``. Per-axis sigmas are always store
 3-tuple (a scalar in the log is expanded when the record is built).
 
 Building a record with a bad value raises :class:`rfgraph.errors.RecordError` whose message
-names the field and the value; readers turn that into a skipped-message warning.
+names the field and the value; readers turn that into a skipped-message warning. A value that
+parses but cannot be meant (a position 1e308 m away, a sigma of 1e308) is a bad value too: the
+physical bounds below are enforced when a record is built, so that one absurd message is one
+skipped message, never an overflow or a singular system somewhere downstream. They are
+documented in ``docs/log-format.md`` ("Bounds the reader enforces").
 """
 
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import ClassVar, TypeAlias
@@ -25,41 +30,82 @@ SPEED_OF_LIGHT_M_S = 299_792_458.0
 Vec3: TypeAlias = tuple[float, float, float]
 Quat: TypeAlias = tuple[float, float, float, float]
 
+MAX_ABS_STAMP_S = 1e12
+"""Largest |stamp| (s): year ~33700 as Unix seconds. Beyond it a stamp is nanoseconds
+written as seconds (Unix time in ns is ~1.7e18), or garbage."""
 
-def _finite(name: str, value: float) -> float:
+MAX_ABS_POSITION_M = 1e7
+"""Largest |coordinate| of any position (m), in the base or an odometry frame: any point of
+the Earth lies within 1e7 m of a base on it, on each axis."""
+
+MAX_RANGE_M = 1e7
+"""Largest range and largest |c * tdoa| (m), for the same reason."""
+
+MAX_ABS_ALTITUDE_M = 1e5
+"""Largest |altitude| (m): 100 km, the Karman line; no drone flies above it, and no base lies
+that far below one."""
+
+MAX_SIGMA = 1e6
+"""Largest sigma, in metres (positions, ranges, altitudes, c * TDOA sigma) or radians. A
+sigma this large already carries no information; a larger one (1e308) overflows to inf or 0
+when squared, and the solve fails with it."""
+
+_UNBOUNDED = sys.float_info.max
+"""The bound of a value that only has to be finite (inf and NaN fail ``-b <= x <= b``)."""
+
+MIN_QUAT_NORM, MAX_QUAT_NORM = 0.9, 1.1
+"""A quaternion's norm must lie strictly between these; it is then normalised."""
+
+STAMP_OUT_OF_BOUNDS = f"stamp is beyond ±{MAX_ABS_STAMP_S:g} s"
+"""The reason (start of a RecordError message) of a stamp beyond :data:`MAX_ABS_STAMP_S`; the
+reader counts these to recognise a log written in nanoseconds."""
+
+
+def _finite(name: str, value: float, bound: float = _UNBOUNDED, unit: str = "") -> float:
+    """``value`` as a float, refused when NaN, infinite or beyond ±``bound`` (``unit`` is
+    how the bound is written in the message, e.g. ``" m"``)."""
     if type(value) is float:  # the common case, checked first (record building is hot)
-        if value - value != 0.0:  # NaN or inf
-            raise RecordError(f"{name} is {'NaN' if math.isnan(value) else 'infinite'}")
-        return value
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise RecordError(f"{name} is not a number ({value!r})")
-    try:
-        v = float(value)
-    except OverflowError:  # a JSON integer beyond the float range (1e400 written out)
-        raise RecordError(f"{name} is infinite (an integer beyond the float range)") from None
+        if -bound <= value <= bound:  # false for NaN too
+            return value
+        v = value
+    else:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise RecordError(f"{name} is not a number ({value!r})")
+        try:
+            v = float(value)
+        except OverflowError:  # a JSON integer beyond the float range (1e400 written out)
+            msg = f"{name} is infinite (an integer beyond the float range)"
+            raise RecordError(msg) from None
     if not math.isfinite(v):
         raise RecordError(f"{name} is {'NaN' if math.isnan(v) else 'infinite'}")
+    if not -bound <= v <= bound:
+        raise RecordError(f"{name} is beyond ±{bound:g}{unit}, got {v:g}")
     return v
 
 
-def _positive(name: str, value: float) -> float:
+def _positive(name: str, value: float, bound: float = MAX_SIGMA, unit: str = "") -> float:
+    """A sigma: positive, finite, at most ``bound``."""
     v = _finite(name, value)
     if v <= 0.0:
         raise RecordError(f"{name} must be positive, got {v:g}")
+    if v > bound:
+        raise RecordError(f"{name} is above {bound:g}{unit}, got {v:g}")
     return v
 
 
-def _vec(name: str, value: Sequence[float], n: int) -> tuple[float, ...]:
+def _vec(
+    name: str, value: Sequence[float], n: int, bound: float = MAX_ABS_POSITION_M
+) -> tuple[float, ...]:
     if type(value) in (list, tuple) and len(value) == n:
         v = tuple(value)
-        # The common case (finite floats), without naming each element: x - x is 0.0 unless
-        # x is NaN or infinite. Anything else takes the element-wise path below.
-        if all(type(x) is float and x - x == 0.0 for x in v):
+        # The common case (floats within bounds), without naming each element; the bound
+        # comparison is false for NaN as well. Anything else takes the element-wise path.
+        if all(type(x) is float and -bound <= x <= bound for x in v):
             return v
-        return tuple(_finite(f"{name}[{i}]", x) for i, x in enumerate(value))
+        return tuple(_finite(f"{name}[{i}]", x, bound, " m") for i, x in enumerate(value))
     if isinstance(value, str) or not isinstance(value, Sequence) or len(value) != n:
         raise RecordError(f"{name} must be a list of {n} numbers, got {value!r}")
-    return tuple(_finite(f"{name}[{i}]", x) for i, x in enumerate(value))
+    return tuple(_finite(f"{name}[{i}]", x, bound, " m") for i, x in enumerate(value))
 
 
 def _sigma3(name: str, value: float | Sequence[float]) -> Vec3:
@@ -67,16 +113,16 @@ def _sigma3(name: str, value: float | Sequence[float]) -> Vec3:
     if isinstance(value, int | float) and not isinstance(value, bool):
         s = _positive(name, value)
         return (s, s, s)
-    v = _vec(name, value, 3)
+    v = _vec(name, value, 3, _UNBOUNDED)
     for i, x in enumerate(v):
         _positive(f"{name}[{i}]", x)
     return v  # type: ignore[return-value]
 
 
 def _quat(name: str, value: Sequence[float]) -> Quat:
-    q = _vec(name, value, 4)
+    q = _vec(name, value, 4, _UNBOUNDED)
     norm = math.sqrt(sum(x * x for x in q))
-    if not 0.9 < norm < 1.1:
+    if not MIN_QUAT_NORM < norm < MAX_QUAT_NORM:
         raise RecordError(f"{name} is not a unit quaternion (norm {norm:.3g})")
     if abs(norm - 1.0) < 1e-12:
         return q  # type: ignore[return-value]  # already unit: keep it bit-exact
@@ -96,7 +142,12 @@ def _id(name: str, value: object) -> str:
 
 
 def _stamp(value: float) -> float:
-    return _finite("stamp", value)
+    if type(value) is float and -MAX_ABS_STAMP_S <= value <= MAX_ABS_STAMP_S:
+        return value
+    v = _finite("stamp", value)
+    if not -MAX_ABS_STAMP_S <= v <= MAX_ABS_STAMP_S:
+        raise RecordError(f"{STAMP_OUT_OF_BOUNDS}, got {v:.4g}")
+    return v
 
 
 @dataclass(frozen=True, slots=True)
@@ -128,6 +179,10 @@ class Odometry:
             s(self, "sigma_rotation_rad", _sigma3("sigma_rotation", self.sigma_rotation_rad))
 
 
+_TDOA_UNIT = f" s (c·tdoa {MAX_RANGE_M:g} m)"
+_TDOA_SIGMA_UNIT = f" s (c·sigma {MAX_SIGMA:g} m)"
+
+
 @dataclass(frozen=True, slots=True)
 class Tdoa:
     """One emission heard by two drones: ``tdoa_s`` = arrival at a minus arrival at b."""
@@ -148,8 +203,9 @@ class Tdoa:
         s(self, "receiver_b", _id("receiver_b", self.receiver_b))
         if self.receiver_a == self.receiver_b:
             raise RecordError(f"receiver_a and receiver_b are the same drone ({self.receiver_a})")
-        s(self, "tdoa_s", _finite("tdoa", self.tdoa_s))
-        s(self, "sigma_s", _positive("sigma", self.sigma_s))
+        c = SPEED_OF_LIGHT_M_S
+        s(self, "tdoa_s", _finite("tdoa", self.tdoa_s, MAX_RANGE_M / c, _TDOA_UNIT))
+        s(self, "sigma_s", _positive("sigma", self.sigma_s, MAX_SIGMA / c, _TDOA_SIGMA_UNIT))
 
     @property
     def range_difference_m(self) -> float:
@@ -189,8 +245,10 @@ class Range:
         r = _finite("range", self.range_m)
         if r < 0.0:
             raise RecordError(f"range must not be negative, got {r:g}")
+        if r > MAX_RANGE_M:
+            raise RecordError(f"range is above {MAX_RANGE_M:g} m, got {r:g}")
         s(self, "range_m", r)
-        s(self, "sigma_m", _positive("sigma", self.sigma_m))
+        s(self, "sigma_m", _positive("sigma", self.sigma_m, MAX_SIGMA, " m"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -207,8 +265,8 @@ class Altitude:
         s = object.__setattr__
         s(self, "stamp", _stamp(self.stamp))
         s(self, "drone", _id("drone", self.drone))
-        s(self, "altitude_m", _finite("altitude", self.altitude_m))
-        s(self, "sigma_m", _positive("sigma", self.sigma_m))
+        s(self, "altitude_m", _finite("altitude", self.altitude_m, MAX_ABS_ALTITUDE_M, " m"))
+        s(self, "sigma_m", _positive("sigma", self.sigma_m, MAX_SIGMA, " m"))
 
 
 @dataclass(frozen=True, slots=True)
