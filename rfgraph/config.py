@@ -234,6 +234,29 @@ class OnlineParams:
 
 
 @dataclass(frozen=True)
+class RosParams:
+    """How ROS 2 odometry topics are read (``[ros]`` in a TOML file); see the ROS 2 section
+    of ``docs/log-format.md`` for how a drone id is found without a mapping."""
+
+    topic_drone: dict[str, str] = field(default_factory=dict)
+    """Topic -> drone id, for odometry topics whose drone neither a namespace (``/d0/odom``)
+    nor a frame prefix (``d0/base_link``) names, e.g. ``{ "/uav/odom" = "d0" }``. A mapped
+    topic takes this id whatever its messages say."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.topic_drone, dict):
+            raise ConfigError(f"ros topic_drone must be a table, got {self.topic_drone!r}")
+        for topic, drone in self.topic_drone.items():
+            if not (isinstance(topic, str) and topic.strip("/")):
+                raise ConfigError(f"ros topic_drone: {topic!r} is not a topic name")
+            if not (isinstance(drone, str) and drone.strip()):
+                raise ConfigError(
+                    f"ros topic_drone: the drone id of {topic} must be a non-empty string, "
+                    f"got {drone!r}"
+                )
+
+
+@dataclass(frozen=True)
 class SmootherParams:
     """Everything the batch smoother and the online estimator are configured with."""
 
@@ -254,6 +277,9 @@ class SmootherParams:
     """An emitter whose marginal sigma exceeds this (m) is reported unobservable."""
     online: OnlineParams = field(default_factory=OnlineParams)
     """Settings only the online estimator uses (``[online]`` in a TOML file)."""
+    ros: RosParams = field(default_factory=RosParams)
+    """How ROS 2 odometry is read (``[ros]``): only the reader uses it (``open_log(path,
+    ros=params.ros)``)."""
 
 
 T = TypeVar("T")

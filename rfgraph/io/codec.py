@@ -144,23 +144,61 @@ def dumps(record: Record) -> bytes:
     return json.dumps(encode(record), separators=(",", ":"), allow_nan=False).encode()
 
 
-def odometry_from_ros(msg: Any, topic: str) -> Odometry:
+def ros_drone_of_topic(topic: str, topic_drone: dict[str, str]) -> str | None:
+    """The drone id a ROS 2 odometry topic names by itself: the configured mapping first, then
+    the topic's namespace (``/d0/odom`` -> ``d0``); None when it names none (``/odom``)."""
+    name = "/" + topic.strip("/")
+    mapped = topic_drone.get(topic, topic_drone.get(name))
+    if mapped is None:
+        mapped = topic_drone.get(name[1:])  # a mapping written without the leading slash
+    if mapped is not None:
+        return mapped
+    segments = name[1:].split("/")
+    return segments[0] if len(segments) > 1 and segments[0] else None
+
+
+def ros_drone_of_frame(child_frame_id: str, topic: str) -> str:
+    """The drone id of a ROS 2 odometry message on a topic without namespace or mapping: the
+    child frame's prefix (``d0/base_link`` -> ``d0``), else ``child_frame_id`` as is, else
+    the topic's name."""
+    frame = child_frame_id.strip("/")
+    if "/" in frame:
+        return frame.split("/", 1)[0]
+    return frame or topic.strip("/")
+
+
+def odometry_from_ros(msg: Any, topic: str, drone: str | None) -> Odometry:
     """A decoded ``nav_msgs/msg/Odometry`` (ROS 2) as an Odometry record.
 
-    Drone id = ``child_frame_id``, or the topic's first path segment when that is empty;
-    stamp = header stamp; pose = ``pose.pose``. The sigmas are left ``None``: the covariance
-    describes the absolute pose, not the increment, so the configured defaults apply.
+    Drone id = ``drone`` (what the topic says, :func:`ros_drone_of_topic`), else what the
+    child frame says (:func:`ros_drone_of_frame`); stamp = header stamp; pose = ``pose.pose``.
+    The sigmas are left ``None``: the covariance describes the absolute pose, not the
+    increment, so the configured defaults apply.
 
     Raises:
-        RecordError: no drone id can be found, or the pose is bad (NaN, zero quaternion).
+        RecordError: the message lacks a field read (a partial schema), no drone id can be
+            found, or the pose is bad (NaN, zero quaternion).
     """
-    drone = msg.child_frame_id or topic.strip("/").split("/", 1)[0]
-    stamp = msg.header.stamp
-    p = msg.pose.pose.position
-    q = msg.pose.pose.orientation
+    try:
+        if drone is None:
+            child = msg.child_frame_id
+            if not isinstance(child, str):
+                raise RecordError(f"child_frame_id is not a string ({child!r})")
+            drone = ros_drone_of_frame(child, topic)
+        stamp = msg.header.stamp
+        sec, nanosec = stamp.sec, stamp.nanosec
+        p = msg.pose.pose.position
+        q = msg.pose.pose.orientation
+        position, orientation = (p.x, p.y, p.z), (q.x, q.y, q.z, q.w)
+    except AttributeError as exc:  # a schema that does not define every field read
+        field = f"field {exc.name}" if exc.name else "a field that is read"
+        raise RecordError(f"the schema lacks {field}") from None
+    for name, value in (("header.stamp.sec", sec), ("header.stamp.nanosec", nanosec)):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise RecordError(f"{name} is not an integer ({value!r})")
     return Odometry(
-        stamp=stamp.sec + stamp.nanosec * 1e-9,
+        stamp=sec + nanosec * 1e-9,
         drone=drone,
-        odom_p_body_m=(p.x, p.y, p.z),
-        odom_q_body_xyzw=(q.x, q.y, q.z, q.w),
+        odom_p_body_m=position,
+        odom_q_body_xyzw=orientation,
     )

@@ -5,9 +5,16 @@ file, a file cut mid-write and a file whose writer never finished alike: every c
 in front of the damage is kept, and so are the complete messages at the start of a chunk the
 file ends inside (zstd and lz4 decode block by block), so a crash while a 1 MiB chunk was
 being written loses its end, not all of it. Messages are dispatched on their channel's schema
-name, never on the topic; a bad message is skipped with a warning, never an error. A second
-pass over the records in memory drops those that name a drone without Odometry, or use a drone
-id as an emitter id. ``strict=True`` turns the first warning into a :class:`LogError`.
+name, never on the topic; a bad message (a value beyond the bounds of :mod:`rfgraph.model`
+included) is skipped with a warning, never an error. A second pass over the records in memory
+drops those that name a drone without Odometry, or use a drone id as an emitter id.
+``strict=True`` turns the first warning into a :class:`LogError`.
+
+Three things are errors even without ``strict``, because no solve of such a log could be meant
+and a warning would let one go ahead: a path that is not a regular file (a FIFO would block
+the read forever), stamps in nanoseconds where the format says seconds, and measurements that
+name drones whose Odometry is in the log under other ids (ROS 2 odometry whose drone id was
+not found: see ``docs/log-format.md``).
 """
 
 from __future__ import annotations
@@ -20,6 +27,8 @@ import io
 import json
 import os
 import re
+import stat
+import statistics
 import struct
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
@@ -34,10 +43,19 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
 
+from rfgraph.config import RosParams
 from rfgraph.errors import LogError, RecordError
-from rfgraph.io.codec import decoder, odometry_from_ros
+from rfgraph.io.codec import decoder, odometry_from_ros, ros_drone_of_topic
 from rfgraph.io.schema import schema as schema_of
-from rfgraph.model import SCHEMA_NAMES, Odometry, Record, drones_of, emitter_of
+from rfgraph.model import (
+    MAX_ABS_STAMP_S,
+    SCHEMA_NAMES,
+    STAMP_OUT_OF_BOUNDS,
+    Odometry,
+    Record,
+    drones_of,
+    emitter_of,
+)
 
 MCAP0_MAGIC = b"\x89MCAP0\r\n"
 """The first (and last) 8 bytes of an MCAP file (``mcap.writer`` has it too, but importing
@@ -138,35 +156,49 @@ class FlightLog:
 
 
 def open_log(
-    path: str | os.PathLike[str], *, strict: bool = False, progress: Progress | None = None
+    path: str | os.PathLike[str],
+    *,
+    strict: bool = False,
+    progress: Progress | None = None,
+    ros: RosParams | None = None,
 ) -> FlightLog:
     """Read a whole flight log into memory.
 
     Args:
-        path: the MCAP file.
+        path: the MCAP file, or a rosbag2 directory (``metadata.yaml`` beside ``.mcap``
+            files, read as one log).
         strict: raise at the first problem (bad message, unknown drone, damage) instead of
             skipping with a warning.
         progress: called every :data:`PROGRESS_EVERY` messages and once at the end with
-            (messages read, total from the file's summary or None).
+            (messages read, total from the files' summaries or None).
+        ros: how ROS 2 odometry topics map to drone ids (default: namespaces and frame
+            prefixes only).
 
     Raises:
-        LogError: the file is missing, empty or not MCAP; with ``strict``, any warning.
+        TypeError: an argument of the wrong type (``open_log(None)``).
+        LogError: the file is missing, not a regular file, empty or not MCAP; its stamps are
+            nanoseconds; its measurements name drones whose Odometry has other ids; with
+            ``strict``, any warning.
     """
+    _check_arguments(path, strict, progress, ros)
     path = Path(path)
     notes = _Warnings(path, strict)
-    with _open_mcap(path) as f, _gc_paused():
-        total = _message_total(f) if progress is not None else None
-        entries, counts = _Scan(notes, progress, total).run(f)
-        kept = _check_ids(entries, notes)
+    files = _log_files(path)
+    scan = _Scan(notes, progress, ros or RosParams())
+    with _gc_paused():
+        if progress is not None:
+            totals = [_message_total(file) for file in files]
+            scan.total = None if None in totals else sum(t for t in totals if t is not None)
+        for file in files:
+            with _open_mcap(file) as f:
+                scan.run(f)
+        if progress is not None:
+            progress(scan.read, scan.total)
+        _check_stamps(scan, path)
+        kept = _check_ids(scan.entries, notes)
         kept.sort(key=itemgetter(0, 1))  # stable: equal (stamp, log time) keep file order
         records = [e.record for e in kept]
-    if records and records[-1].stamp > NANOSECOND_LIKE_S:
-        notes.add(
-            "stamps look like nanoseconds",
-            f"stamps reach {records[-1].stamp:.4g} s (year {1970 + records[-1].stamp / 3.156e7:.0f}"
-            "): v1 stamps are seconds; nanoseconds would make every interval 1e9 times too "
-            "long",
-        )
+    counts = scan.counts
     emitters = {e for r in records if (e := emitter_of(r)) is not None}
     summary = LogSummary(
         counts=counts,
@@ -222,8 +254,14 @@ def _near_schema_name(name: str) -> str | None:
     return close[0] if close else None
 
 
-NANOSECOND_LIKE_S = 1e12
-"""A stamp above this (year ~33700 as Unix seconds) is taken as a sign of nanoseconds."""
+NANOSECOND_LIKE_S = MAX_ABS_STAMP_S
+"""A stamp above this (year ~33700 as Unix seconds) is taken as a sign of nanoseconds; the
+records refuse it (:data:`rfgraph.model.MAX_ABS_STAMP_S`)."""
+
+NANOSECOND_LIKE_INTERVAL_S = 1e5
+"""A median interval between one drone's Odometry messages above this (28 h) is taken as a
+sign of nanoseconds too: stamps near 0 multiplied by 1e9 stay below :data:`NANOSECOND_LIKE_S`,
+but odometry at 10 Hz then comes every 1e8 s."""
 
 
 class _Warnings:
@@ -250,17 +288,80 @@ class _Warnings:
         )
 
 
-def _open_mcap(path: Path) -> IO[bytes]:
-    """The file open for reading, after checking that it exists and starts like MCAP."""
+def _check_arguments(path: object, strict: object, progress: object, ros: object) -> None:
+    """TypeError for arguments of the wrong type, before anything is opened."""
+    if not isinstance(path, str | os.PathLike):
+        raise TypeError(f"open_log: path must be a str or os.PathLike, got {path!r}")
+    if not isinstance(strict, bool):
+        raise TypeError(f"open_log: strict must be a bool, got {strict!r}")
+    if progress is not None and not callable(progress):
+        raise TypeError(f"open_log: progress must be callable or None, got {progress!r}")
+    if ros is not None and not isinstance(ros, RosParams):
+        raise TypeError(f"open_log: ros must be a RosParams or None, got {ros!r}")
+
+
+_KINDS = (
+    (stat.S_ISFIFO, "a FIFO"),
+    (stat.S_ISCHR, "a character device"),
+    (stat.S_ISBLK, "a block device"),
+    (stat.S_ISSOCK, "a socket"),
+)
+
+
+def _kind(mode: int) -> str:
+    return next((name for test, name in _KINDS if test(mode)), "not a regular file")
+
+
+def _log_files(path: Path) -> list[Path]:
+    """The MCAP files of a log: the file itself, or the ``.mcap`` files of a rosbag2
+    directory in name order (their records are merged and sorted by stamp anyway)."""
     try:
-        f = open(path, "rb")  # returned to a with statement
+        mode = os.stat(path).st_mode  # stat does not open: a FIFO cannot block it
+    except FileNotFoundError:
+        raise LogError(f"no such file: {path}") from None
+    except (OSError, ValueError) as exc:  # ValueError: a NUL byte in the path
+        raise LogError(f"cannot read {path}: {getattr(exc, 'strerror', None) or exc}") from None
+    if not stat.S_ISDIR(mode):
+        return [path]
+    if not (path / "metadata.yaml").is_file():
+        raise LogError(f"not a file: {path} (a directory, and no rosbag2 metadata.yaml in it)")
+    files = sorted(p for p in path.glob("*.mcap") if p.is_file())
+    if not files:
+        other = sorted(p.name for p in path.glob("*.db3"))
+        hint = (
+            f" (its storage is sqlite3, {other[0]}: convert it with `ros2 bag convert` to mcap)"
+            if other
+            else ""
+        )
+        raise LogError(f"rosbag2 directory without .mcap files: {path}{hint}")
+    return files
+
+
+def _open_mcap(path: Path) -> IO[bytes]:
+    """The file open for reading, after checking that it is a regular file that starts like
+    MCAP. It is opened non-blocking and checked before anything is read: opening a FIFO for
+    reading would otherwise wait for a writer forever."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except FileNotFoundError:
         raise LogError(f"no such file: {path}") from None
     except IsADirectoryError:
         raise LogError(f"not a file: {path} (a directory)") from None
+    except (OSError, ValueError) as exc:
+        raise LogError(f"cannot read {path}: {getattr(exc, 'strerror', None) or exc}") from None
+    mode = os.fstat(fd).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        if stat.S_ISDIR(mode):
+            raise LogError(f"not a file: {path} (a directory)")
+        raise LogError(f"not a regular file: {path} ({_kind(mode)}); give a log file")
+    os.set_blocking(fd, True)
+    f = os.fdopen(fd, "rb")  # returned to a with statement
+    try:
+        head = f.read(len(MCAP0_MAGIC))
     except OSError as exc:
-        raise LogError(f"cannot read {path}: {exc.strerror}") from None
-    head = f.read(len(MCAP0_MAGIC))
+        f.close()
+        raise LogError(f"cannot read {path}: {exc.strerror or exc}") from None
     if head != MCAP0_MAGIC:
         f.close()
         if not head:
@@ -272,15 +373,15 @@ def _open_mcap(path: Path) -> IO[bytes]:
     return f
 
 
-def _message_total(f: IO[bytes]) -> int | None:
+def _message_total(path: Path) -> int | None:
     """The message count of the file's summary, or None (no summary, or a damaged tail)."""
     from mcap.reader import make_reader  # only for progress: its import is not free
 
-    try:
-        summary = make_reader(f).get_summary()
-    except Exception:  # a cut file has garbage where the footer should be: no total, no error
-        summary = None
-    f.seek(0)
+    with _open_mcap(path) as f:
+        try:
+            summary = make_reader(f).get_summary()
+        except Exception:  # a cut file has garbage where the footer should be: no total
+            summary = None
     if summary is None or summary.statistics is None:
         return None
     return summary.statistics.message_count
@@ -289,21 +390,29 @@ def _message_total(f: IO[bytes]) -> int | None:
 class _Scan:
     """One front-to-back pass: records with their stamp, log time, schema and topic."""
 
-    def __init__(self, notes: _Warnings, progress: Progress | None, total: int | None) -> None:
+    def __init__(self, notes: _Warnings, progress: Progress | None, ros: RosParams) -> None:
         self.notes = notes
         self.progress = progress
-        self.total = total
-        self.schemas: dict[int, Schema] = {}
-        self.channels: dict[int, _Channel] = {}
+        self.total: int | None = None
+        self.ros_params = ros
         self.ros: Any = None  # mcap_ros2's DecoderFactory, made when a ROS 2 channel shows up
         self.entries: list[_Entry] = []
-        self.orphans: list[Message] = []
-        self.waiting: dict[int, Channel] = {}
         self.hinted: set[tuple[str, str]] = set()  # (schema, topic) near a v1 name
         self.counts: dict[str, int] = {}
         self.read = 0
+        self.stamps_beyond: list[str] = []  # reasons of messages skipped for their stamp
+        self._file_state()
 
-    def run(self, f: IO[bytes]) -> tuple[list[_Entry], dict[str, int]]:
+    def _file_state(self) -> None:
+        """What one file's records define (ids are per file: a rosbag2 split reuses them)."""
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, _Channel] = {}
+        self.orphans: list[Message] = []
+        self.waiting: dict[int, Channel] = {}
+
+    def run(self, f: IO[bytes]) -> None:
+        """Read one file; its records are added to :attr:`entries`."""
+        self._file_state()
         size = os.fstat(f.fileno()).st_size
         # Chunk CRCs are checked in _chunk, where a bad chunk is skipped and reading goes on.
         # The data-section CRC is not: its failure would end the stream before the summary
@@ -326,9 +435,6 @@ class _Scan:
             else:
                 self._record(record)
         self._adopt_orphans()
-        if self.progress is not None:
-            self.progress(self.read, self.total)
-        return self.entries, self.counts
 
     def _chunk(self, chunk: Chunk) -> None:
         try:
@@ -368,7 +474,10 @@ class _Scan:
         try:
             record = channel.decode(message.data, message.log_time)
         except RecordError as exc:
-            self.notes.skip(channel.schema, channel.topic, message.log_time, str(exc))
+            reason = str(exc)
+            if reason.startswith(STAMP_OUT_OF_BOUNDS):
+                self.stamps_beyond.append(reason)
+            self.notes.skip(channel.schema, channel.topic, message.log_time, reason)
             return
         self.entries.append(
             _Entry(record.stamp, message.log_time, record, channel.schema, channel.topic)
@@ -430,13 +539,14 @@ class _Scan:
         if ros_decode is None:  # not ros2msg/cdr: foreign, skipped and counted
             return None
         topic = channel.topic
+        drone = ros_drone_of_topic(topic, self.ros_params.topic_drone)
 
         def from_cdr(data: bytes, log_time: int) -> Record:
             try:
                 msg = ros_decode(data)
             except Exception as exc:  # a bad CDR blob raises anything
                 raise RecordError(f"not valid CDR ({_describe(exc)})") from None
-            return odometry_from_ros(msg, topic)
+            return odometry_from_ros(msg, topic, drone)
 
         return from_cdr
 
@@ -465,10 +575,6 @@ class _Scan:
 
 _RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
-
-
-class _Malformed(Exception):
-    """A chunk record the fast path leaves to ``mcap``."""
 
 
 def _chunk_records(chunk: Chunk) -> list[Any]:
@@ -628,16 +734,77 @@ def _describe(exc: Exception) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
+def _check_stamps(scan: _Scan, path: Path) -> None:
+    """LogError when the stamps look like nanoseconds written as seconds (a real logger
+    mistake). It is an error, not a warning: every interval would be 1e9 times too long, so
+    odometry noise, attaching and the online estimator's lag would all be meaningless, and
+    dividing by 1e9 is the writer's fix to make, not the reader's guess."""
+    beyond = scan.stamps_beyond
+    if beyond and len(beyond) >= len(scan.entries):
+        n = len(beyond) + len(scan.entries)
+        raise LogError(
+            f"{path}: stamps look like nanoseconds written as seconds: {len(beyond)} of {n} "
+            f"messages have a stamp beyond ±{MAX_ABS_STAMP_S:g} s (year ~33700; "
+            f"{beyond[0].split(', ')[-1]}); v1 stamps are seconds: divide them by 1e9"
+        )
+    stamps: dict[str, list[float]] = {}
+    for e in scan.entries:
+        if isinstance(e.record, Odometry):
+            stamps.setdefault(e.record.drone, []).append(e.stamp)
+    steps = []
+    for one in stamps.values():
+        one.sort()
+        steps.extend(b - a for a, b in zip(one, one[1:], strict=False) if b > a)
+    if steps and (median := statistics.median(steps)) > NANOSECOND_LIKE_INTERVAL_S:
+        raise LogError(
+            f"{path}: stamps look like nanoseconds written as seconds: Odometry comes every "
+            f"{median:.3g} s (median interval); v1 stamps are seconds: divide them by 1e9"
+        )
+
+
+_LISTED = 5
+"""Ids named in one error message, at most."""
+
+
+def _listed(ids: Iterable[str]) -> str:
+    ids = sorted(ids)
+    more = f", ... ({len(ids)} in all)" if len(ids) > _LISTED else ""
+    return ", ".join(ids[:_LISTED]) + more
+
+
 def _check_ids(entries: list[_Entry], notes: _Warnings) -> list[_Entry]:
     """Drop records naming a drone without Odometry, or using a drone id as an emitter id;
     warn (and keep them) when one drone's Odometry comes on several topics: increments
-    between two sources mix their odometry frames (several ROS 2 drones whose
-    ``child_frame_id`` is ``base_link`` all become drone ``base_link``)."""
+    between two sources mix their odometry frames.
+
+    Raises:
+        LogError: drones named by more than one record have no Odometry while Odometry of
+            drones named by no record exists: the log's ids do not match (ROS 2 drones that
+            all say ``child_frame_id: base_link`` on topics without a namespace), and
+            skipping would drop most of the log. A single stray record is skipped: one
+            message never ends a read.
+    """
     topics: dict[str, set[str]] = {}
     for e in entries:
         if isinstance(e.record, Odometry):
             topics.setdefault(e.record.drone, set()).add(e.topic)
     drones = set(topics)
+    named: dict[str, int] = {}
+    for e in entries:
+        if not isinstance(e.record, Odometry):
+            for d in drones_of(e.record):
+                named[d] = named.get(d, 0) + 1
+    missing = {d for d, n in named.items() if d not in drones and n > 1}
+    unnamed = drones - set(named)
+    if missing and unnamed:
+        sources = sorted({t for d in unnamed for t in topics[d]})
+        raise LogError(
+            f"{notes.path}: measurements name drones that have no Odometry ({_listed(missing)})"
+            f", while the Odometry of {_listed(unnamed)} (on {_listed(sources)}) is named by "
+            "no measurement: the drone ids do not match. For ROS 2 odometry, put each drone "
+            "in a topic namespace (/d0/odom) or a frame prefix (d0/base_link), or map topics "
+            'in the configuration: [ros] topic_drone = { "/uav/odom" = "d0" }'
+        )
     for drone, on in sorted(topics.items()):
         if len(on) > 1:
             notes.add(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 
 import pytest
@@ -394,6 +395,42 @@ def test_a_missing_file(tmp_path):
 def test_a_directory(tmp_path):
     with pytest.raises(LogError, match="^not a file: "):
         open_log(tmp_path)
+
+
+def test_a_fifo_is_refused_before_it_is_opened(tmp_path):
+    """Opening a FIFO for reading waits for a writer: forever, if there is none."""
+    fifo = tmp_path / "log.mcap"
+    os.mkfifo(fifo)
+    with pytest.raises(LogError, match=r"^not a regular file: .*log\.mcap \(a FIFO\)"):
+        open_log(fifo)
+
+
+def test_a_character_device_is_refused(tmp_path):
+    with pytest.raises(LogError, match=r"^not a regular file: /dev/null \(a character device\)"):
+        open_log("/dev/null")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"path": None}, "open_log: path must be a str or os.PathLike, got None"),
+        ({"path": 3}, "open_log: path must be a str or os.PathLike, got 3"),
+        ({"path": b"x.mcap"}, "open_log: path must be a str or os.PathLike, got b'x.mcap'"),
+        ({"path": "x", "strict": "yes"}, "open_log: strict must be a bool, got 'yes'"),
+        ({"path": "x", "progress": 1}, "open_log: progress must be callable or None, got 1"),
+        ({"path": "x", "ros": {}}, "open_log: ros must be a RosParams or None, got {}"),
+    ],
+)
+def test_arguments_of_the_wrong_type_are_a_type_error_at_the_boundary(kwargs, message):
+    path = kwargs.pop("path")
+    with pytest.raises(TypeError) as caught:
+        open_log(path, **kwargs)
+    assert str(caught.value) == message
+
+
+def test_a_path_with_a_nul_byte(tmp_path):
+    with pytest.raises(LogError, match="^cannot read "):
+        open_log(str(tmp_path / "a\0b.mcap"))
 
 
 def test_an_empty_file(tmp_path):

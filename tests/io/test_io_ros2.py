@@ -7,11 +7,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from io_samples import ThirdPartyLog
+from mcap_ros2.writer import Writer as Ros2Writer
 from rosbags import rosbag2
 from rosbags.typesys import Stores, get_typestore
 
+from rfgraph.config import RosParams, SmootherParams, params_from_dict
+from rfgraph.errors import ConfigError, LogError
 from rfgraph.io import open_log
-from rfgraph.model import Odometry
+from rfgraph.model import Altitude, Odometry
 
 STORE = get_typestore(Stores.ROS2_HUMBLE)
 T = STORE.types
@@ -101,3 +105,143 @@ def test_a_bad_ros2_pose_is_skipped_with_a_warning(tmp_path):
     assert log.warnings[1].startswith(
         "skipped nav_msgs/msg/Odometry on /uav1/odom at 3.000 s: not valid CDR ("
     )
+
+
+def write_team_bag(root: Path, topics_children, measurements=True) -> Path:
+    """A rosbag2 directory: three drones' Odometry on the given (topic, child_frame_id)
+    pairs, and (as the rfgraph JSON a bridge node would publish) Altitudes of d0, d1, d2."""
+    bag = root / "team"
+    odom = "nav_msgs/msg/Odometry"
+    with rosbag2.Writer(bag, version=9, storage_plugin=rosbag2.StoragePlugin.MCAP) as w:
+        conns = [(w.add_connection(t, odom, typestore=STORE), c) for t, c in topics_children]
+        for i in range(8):
+            t = 10.0 + 0.5 * i
+            for k, (conn, child) in enumerate(conns):
+                msg = odometry_msg(t, child, float(i + 10 * k), 0.0)
+                w.write(conn, round(t * 1e9), STORE.serialize_cdr(msg, odom))
+    if measurements:
+        log = ThirdPartyLog(bag / "rfgraph.mcap")
+        for i in range(8):
+            t = 10.0 + 0.5 * i
+            for d in ("d0", "d1", "d2"):
+                alt = {"stamp": t, "drone": d, "altitude": 5.0, "sigma": 0.5}
+                log.add("rfgraph.Altitude", "/altitude", alt, t)
+        log.finish()
+    return bag
+
+
+def _drones(log):
+    return {r.drone: r.odom_p_body_m[0] for r in log.records(Odometry, end=10.0)}
+
+
+@pytest.mark.parametrize(
+    "topics_children",
+    [
+        [("/d0/odom", "base_link"), ("/d1/odom", "base_link"), ("/d2/odom", "base_link")],
+        [("/odom0", "d0/base_link"), ("/odom1", "d1/base_link"), ("/odom2", "/d2/base_link")],
+        [("/d0/odom", "uav/base_link"), ("/d1/odom", ""), ("/d2/mavros/odom", "x")],
+    ],
+    ids=["namespace", "frame-prefix", "namespace-first"],
+)
+def test_the_drone_id_comes_from_the_namespace_or_the_frame_prefix(tmp_path, topics_children):
+    log = open_log(write_team_bag(tmp_path, topics_children))  # the bag directory itself
+    assert log.warnings == []
+    assert log.summary().drones == ["d0", "d1", "d2"]
+    assert _drones(log) == {"d0": 0.0, "d1": 10.0, "d2": 20.0}
+    assert len(list(log.records(Altitude))) == 24
+
+
+def test_a_mapping_names_what_topic_and_frame_do_not(tmp_path):
+    bag = write_team_bag(
+        tmp_path, [("/uav/odom", "base_link"), ("/d1/odom", "base_link"), ("/odom", "d2")]
+    )
+    # the mapping comes first, even over a namespace
+    ros = RosParams(topic_drone={"/uav/odom": "d0", "d1/odom": "d2", "/odom": "d1"})
+    log = open_log(bag, ros=ros)
+    assert log.warnings == []
+    assert _drones(log) == {"d0": 0.0, "d2": 10.0, "d1": 20.0}
+
+
+def test_drones_all_named_base_link_are_one_clear_error(tmp_path):
+    """Three drones' odometry on topics without namespace, all base_link: merging them into
+    one drone and skipping every measurement would "succeed" with nothing in it."""
+    bag = write_team_bag(
+        tmp_path, [("/odom_a", "base_link"), ("/odom_b", "base_link"), ("/odom_c", "base_link")]
+    )
+    with pytest.raises(LogError) as caught:
+        open_log(bag)
+    message = str(caught.value)
+    assert "\n" not in message
+    assert "measurements name drones that have no Odometry (d0, d1, d2)" in message
+    assert "while the Odometry of base_link (on /odom_a, /odom_b, /odom_c)" in message
+    assert '[ros] topic_drone = { "/uav/odom" = "d0" }' in message
+    with pytest.raises(
+        LogError, match=r"no Odometry \(d2\), while the Odometry of base_link \(on /odom_c\)"
+    ):
+        open_log(bag, ros=RosParams(topic_drone={"/odom_a": "d0", "/odom_b": "d1"}))
+
+
+def test_a_stray_message_naming_an_unknown_drone_is_only_skipped(tmp_path):
+    """One message never ends a read, even while some odometry is named by nothing."""
+    bag = write_team_bag(
+        tmp_path, [("/d0/odom", ""), ("/d1/odom", ""), ("/d2/odom", ""), ("/d3/odom", "")]
+    )
+    log = ThirdPartyLog(bag / "stray.mcap")
+    log.add("rfgraph.Altitude", "/a", {"stamp": 11.0, "drone": "d9", "altitude": 1, "sigma": 1}, 11)
+    log.finish()
+    log = open_log(bag)
+    assert log.summary().warnings == {"skipped rfgraph.Altitude: drone has no Odometry": 1}
+    assert log.summary().drones == ["d0", "d1", "d2", "d3"]
+
+
+def test_a_rosbag2_directory_needs_metadata_and_mcap_files(tmp_path):
+    bag = write_team_bag(tmp_path, [("/d0/odom", ""), ("/d1/odom", ""), ("/d2/odom", "")])
+    for f in bag.glob("*.mcap"):
+        f.unlink()
+    with pytest.raises(LogError, match=r"^rosbag2 directory without \.mcap files: "):
+        open_log(bag)
+    (bag / "team_0.db3").write_bytes(b"SQLite format 3\0")
+    with pytest.raises(LogError, match=r"its storage is sqlite3, team_0\.db3: convert it"):
+        open_log(bag)
+    (bag / "metadata.yaml").unlink()
+    with pytest.raises(LogError, match=r"a directory, and no rosbag2 metadata\.yaml in it"):
+        open_log(bag)
+
+
+PARTIAL = {
+    "empty": ("", {}),
+    "no-pose": (
+        "std_msgs/Header header\n" + "=" * 80 + "\nMSG: std_msgs/Header\n"
+        "builtin_interfaces/Time stamp\nstring frame_id\n" + "=" * 80 + "\n"
+        "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n",
+        {"header": {"stamp": {"sec": 1, "nanosec": 0}, "frame_id": "odom"}},
+    ),
+    "no-header": ("string child_frame_id\n", {"child_frame_id": "d0/base_link"}),
+}
+
+
+@pytest.mark.parametrize("case", sorted(PARTIAL))
+def test_a_partial_odometry_schema_is_a_counted_warning_per_message(tmp_path, case):
+    """A nav_msgs/msg/Odometry schema that lacks the fields read (was an AttributeError)."""
+    text, message = PARTIAL[case]
+    path = tmp_path / "partial.mcap"
+    with open(path, "wb") as f:
+        writer = Ros2Writer(f)
+        schema = writer.register_msgdef("nav_msgs/msg/Odometry", text)
+        for i in range(3):
+            writer.write_message("/d0/odom", schema, message, log_time=i * 10**9)
+        writer.finish()
+    log = open_log(path)
+    assert len(log) == 0
+    [(key, count)] = log.summary().warnings.items()
+    field = {"empty": "header", "no-pose": "pose", "no-header": "header"}[case]
+    assert (key, count) == (f"skipped nav_msgs/msg/Odometry: the schema lacks field {field}", 3)
+
+
+def test_ros_params_are_checked():
+    with pytest.raises(ConfigError, match="is not a topic name"):
+        RosParams(topic_drone={"/": "d0"})
+    with pytest.raises(ConfigError, match="must be a non-empty string"):
+        RosParams(topic_drone={"/odom": 3})
+    params = params_from_dict(SmootherParams, {"ros": {"topic_drone": {"/uav/odom": "d0"}}})
+    assert params.ros == RosParams(topic_drone={"/uav/odom": "d0"})

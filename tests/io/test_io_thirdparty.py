@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from io_samples import ThirdPartyLog
 
+from rfgraph.errors import LogError
 from rfgraph.estimation.batch import smooth
 from rfgraph.estimation.placement import place_emitter
 from rfgraph.graph.assembler import GraphAssembler, Measurement
@@ -32,6 +33,7 @@ def with_one(path, schema, message, stamp=1.0):
     return open_log(path)
 
 
+ALT = {"stamp": 1.0, "drone": "d1", "altitude": 5.0, "sigma": 1.0}
 HUGE = 10**400  # JSON allows integers of any length; Python's float() overflows on this one
 
 
@@ -238,13 +240,30 @@ def test_a_misspelt_schema_name_is_skipped_with_a_hint(tmp_path, written, meant)
     ]
 
 
-def test_stamps_in_nanoseconds_get_a_hint(tmp_path):
+def test_stamps_in_nanoseconds_are_one_clear_error(tmp_path):
+    """Every interval would be 1e9 times too long: no solve of it could be meant."""
     log = ThirdPartyLog(tmp_path / "ns.mcap")
     for k in range(3):
         t = 1.7e18 + k * 1e8  # 0.1 s steps, written in ns
         log.add("rfgraph.Odometry", "/d1", odo(t, "d1"), k * 0.1)
     log.finish()
-    log = open_log(tmp_path / "ns.mcap")
-    assert len(log) == 3  # kept: the spec's unit is seconds, the hint says what is wrong
-    assert log.summary().warnings == {"stamps look like nanoseconds": 1}
-    assert log.warnings[0].startswith("stamps reach 1.7e+18 s (year ")
+    with pytest.raises(LogError, match=r"stamps look like nanoseconds written as seconds: 3 of 3 "):
+        open_log(tmp_path / "ns.mcap")
+
+
+def test_stamps_near_zero_times_1e9_are_one_clear_error(tmp_path):
+    """Stamps from 0 multiplied by 1e9 stay below 1e12 s; the odometry rate gives them away."""
+    log = ThirdPartyLog(tmp_path / "ns.mcap")
+    for k in range(20):
+        t = k * 0.1 * 1e9
+        log.add("rfgraph.Odometry", "/d1", odo(t, "d1") | {"position": [k, 0, 0]}, k * 0.1)
+        log.add("rfgraph.Altitude", "/a", {"stamp": t, "drone": "d1", "altitude": 5, "sigma": 1}, k)
+    log.finish()
+    with pytest.raises(LogError, match=r"Odometry comes every 1e\+08 s \(median interval\)"):
+        open_log(tmp_path / "ns.mcap")
+
+
+def test_one_stamp_in_nanoseconds_is_a_skipped_message(tmp_path):
+    log = with_one(tmp_path / "ns.mcap", "rfgraph.Altitude", {**ALT, "stamp": 1.7e18})
+    assert log.summary().warnings == {"skipped rfgraph.Altitude: stamp is beyond ±1e+12 s": 1}
+    assert len(log) == 3
