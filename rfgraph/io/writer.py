@@ -19,7 +19,7 @@ from rfgraph import __version__
 from rfgraph.errors import LogError
 from rfgraph.io.codec import dumps
 from rfgraph.io.schema import SCHEMA_ENCODING, schema_bytes
-from rfgraph.model import Record
+from rfgraph.model import RECORD_TYPES, Record
 
 MESSAGE_ENCODING = "json"
 
@@ -33,6 +33,9 @@ DEFAULT_TOPICS: dict[str, str] = {
     "rfgraph.Truth": "/truth",
 }
 """The topic each message type is written on unless ``write`` is given another."""
+
+MAX_LOG_TIME_NS = 2**64 - 1
+"""MCAP log times are unsigned 64-bit nanoseconds: up to ~1.8e10 s (year ~2554)."""
 
 _COMPRESSION = {
     "zstd": CompressionType.ZSTD,
@@ -53,6 +56,11 @@ class LogWriter:
         chunk_size: bytes of messages per chunk (a cut file loses at most the last chunk;
             64 KiB is about 10 s of a 3-drone flight).
         compression: chunk compression, ``"zstd"``, ``"lz4"`` or ``"none"``.
+
+    Raises:
+        LogError: an unknown compression, a chunk size that is not a positive integer, or an
+            output path that cannot be opened for writing.
+        TypeError: ``output`` is neither a path nor a binary file object.
     """
 
     def __init__(
@@ -62,12 +70,23 @@ class LogWriter:
         chunk_size: int = 64 * 1024,
         compression: Literal["zstd", "lz4", "none"] = "zstd",
     ) -> None:
+        if compression not in _COMPRESSION:
+            known = ", ".join(repr(k) for k in _COMPRESSION)
+            raise LogError(f"unknown compression {compression!r} (known: {known})")
+        if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size <= 0:
+            raise LogError(f"chunk_size must be a positive number of bytes, got {chunk_size!r}")
         if isinstance(output, str | os.PathLike):
-            self._file: IO[bytes] | None = open(output, "wb")  # closed in close
+            try:
+                self._file: IO[bytes] | None = open(output, "wb")  # closed in close
+            except (OSError, ValueError) as exc:  # ValueError: a NUL byte in the path
+                why = getattr(exc, "strerror", None) or str(exc)
+                raise LogError(f"cannot write {os.fsdecode(output)!r}: {why}") from None
             stream: IO[bytes] = self._file
-        else:
+        elif callable(getattr(output, "write", None)):
             self._file = None
             stream = output
+        else:
+            raise TypeError(f"LogWriter: output must be a path or a binary file, got {output!r}")
         self._mcap = Writer(
             stream,
             chunk_size=chunk_size,
@@ -92,20 +111,34 @@ class LogWriter:
                 ``round(record.stamp * 1e9)``.
 
         Raises:
-            LogError: the writer is closed, or the log time is negative.
+            LogError: the writer is closed, or the log time is negative or beyond what MCAP
+                holds (:data:`MAX_LOG_TIME_NS`).
+            TypeError: ``record`` is not a record, ``topic`` not a string, ``log_time_ns``
+                not an integer.
         """
         if self._closed:
             raise LogError("cannot write to a closed LogWriter")
+        if not isinstance(record, RECORD_TYPES):
+            raise TypeError(f"LogWriter.write: not a record of rfgraph.model: {record!r}")
         name = record.SCHEMA
         if topic is None:
             topic = DEFAULT_TOPICS[name]
+        elif not isinstance(topic, str) or not topic:
+            raise TypeError(f"LogWriter.write: topic must be a non-empty string, got {topic!r}")
+        if log_time_ns is None:
+            log_time_ns = round(record.stamp * 1e9)
+        elif isinstance(log_time_ns, bool) or not isinstance(log_time_ns, int):
+            raise TypeError(f"LogWriter.write: log_time_ns must be an int, got {log_time_ns!r}")
+        if log_time_ns < 0:
+            raise LogError(f"cannot write {name} at stamp {record.stamp}: negative log time")
+        if log_time_ns > MAX_LOG_TIME_NS:
+            raise LogError(
+                f"cannot write {name} at stamp {record.stamp:.4g} s: beyond the largest MCAP "
+                f"log time ({MAX_LOG_TIME_NS * 1e-9:.4g} s)"
+            )
         channel_id = self._channels.get((topic, name))
         if channel_id is None:
             channel_id = self._register(topic, name)
-        if log_time_ns is None:
-            log_time_ns = round(record.stamp * 1e9)
-        if log_time_ns < 0:
-            raise LogError(f"cannot write {name} at stamp {record.stamp}: negative log time")
         sequence = self._sequence[channel_id]
         self._sequence[channel_id] = sequence + 1
         self._mcap.add_message(

@@ -88,3 +88,51 @@ def test_the_file_is_finished_when_the_with_block_raises(tmp_path):
         raise RuntimeError("boom")
     with open(path, "rb") as f:
         assert make_reader(f).get_summary().statistics.message_count == 1
+
+
+def test_a_stamp_beyond_the_mcap_log_time_is_a_log_error(tmp_path):
+    """MCAP log times are unsigned 64-bit ns (was OverflowError / struct.error)."""
+    with LogWriter(tmp_path / "log.mcap") as w:
+        with pytest.raises(LogError, match=r"beyond the largest MCAP log time \(1\.845e\+10 s\)"):
+            w.write(Odometry(1e11, "d1", (0, 0, 0), Q_UNIT))
+        with pytest.raises(LogError, match="beyond the largest MCAP log time"):
+            w.write(Odometry(1.0, "d1", (0, 0, 0), Q_UNIT), log_time_ns=2**64)
+        w.write(Odometry(1.0, "d1", (0, 0, 0), Q_UNIT), log_time_ns=2**64 - 1)
+        w.write(Odometry(1.0, "d1", (0, 0, 0), Q_UNIT))  # the writer is still usable
+    with open(tmp_path / "log.mcap", "rb") as f:
+        assert make_reader(f).get_summary().statistics.message_count == 2
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"compression": "gzip"}, "unknown compression 'gzip' (known: 'zstd', 'lz4', 'none')"),
+        ({"chunk_size": 0}, "chunk_size must be a positive number of bytes, got 0"),
+        ({"chunk_size": 1.5}, "chunk_size must be a positive number of bytes, got 1.5"),
+    ],
+)
+def test_bad_writer_arguments_are_log_errors(tmp_path, kwargs, message):
+    with pytest.raises(LogError) as caught:
+        LogWriter(tmp_path / "log.mcap", **kwargs)
+    assert str(caught.value) == message
+    assert not (tmp_path / "log.mcap").exists()  # refused before anything is created
+
+
+def test_an_output_that_cannot_be_written_is_a_log_error(tmp_path):
+    with pytest.raises(LogError, match=r"^cannot write '.*': Is a directory$"):
+        LogWriter(tmp_path)
+    with pytest.raises(LogError, match=r"^cannot write '.*nowhere/log\.mcap': No such file"):
+        LogWriter(tmp_path / "nowhere" / "log.mcap")
+    with pytest.raises(TypeError, match="output must be a path or a binary file, got None"):
+        LogWriter(None)
+
+
+def test_writing_what_is_not_a_record_is_a_type_error(tmp_path):
+    with LogWriter(tmp_path / "log.mcap") as w:
+        with pytest.raises(TypeError, match="not a record of rfgraph.model: {'stamp': 1}"):
+            w.write({"stamp": 1})
+        odo = Odometry(1.0, "d1", (0, 0, 0), Q_UNIT)
+        with pytest.raises(TypeError, match="topic must be a non-empty string, got 3"):
+            w.write(odo, topic=3)
+        with pytest.raises(TypeError, match="log_time_ns must be an int, got 1.5"):
+            w.write(odo, log_time_ns=1.5)
