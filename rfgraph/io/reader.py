@@ -31,7 +31,7 @@ import stat
 import statistics
 import struct
 from collections.abc import Callable, Iterable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, redirect_stderr
 from dataclasses import dataclass
 from operator import itemgetter
 from pathlib import Path
@@ -533,7 +533,10 @@ class _Scan:
 
             self.ros = DecoderFactory()
         try:
-            ros_decode = self.ros.decoder_for(channel.message_encoding, schema)
+            # mcap_ros2's message-definition parser prints each bad line to stderr before it
+            # raises: the reason goes into the warning instead.
+            with redirect_stderr(io.StringIO()):
+                ros_decode = self.ros.decoder_for(channel.message_encoding, schema)
         except Exception as exc:  # mcap_ros2 raises several kinds on bad schemas
             return _failing(f"cannot parse the ros2msg schema ({_describe(exc)})")
         if ros_decode is None:  # not ros2msg/cdr: foreign, skipped and counted

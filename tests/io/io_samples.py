@@ -64,7 +64,8 @@ class ThirdPartyLog:
     """A log written with the stock ``mcap`` writer from hand-written JSON, as someone who
     only read ``log-format-v1.md`` would write it."""
 
-    def __init__(self, path: Path, **writer_args: Any) -> None:
+    def __init__(self, path: Path, schema_data: bytes = b"{}", **writer_args: Any) -> None:
+        self._schema_data = schema_data
         self._f = open(path, "wb")  # closed in finish
         self.writer = Writer(self._f, **writer_args)
         self.writer.start(profile="", library="someone else's logger")
@@ -83,7 +84,9 @@ class ThirdPartyLog:
     ) -> None:
         key = (schema, schema_encoding)
         if key not in self._schemas:
-            self._schemas[key] = self.writer.register_schema(schema, schema_encoding, b"{}")
+            self._schemas[key] = self.writer.register_schema(
+                schema, schema_encoding, self._schema_data
+            )
         ckey = (topic, schema, message_encoding)
         if ckey not in self._channels:
             self._channels[ckey] = self.writer.register_channel(

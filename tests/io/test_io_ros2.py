@@ -15,6 +15,7 @@ from rosbags.typesys import Stores, get_typestore
 from rfgraph.config import RosParams, SmootherParams, params_from_dict
 from rfgraph.errors import ConfigError, LogError
 from rfgraph.io import open_log
+from rfgraph.io.reader import ROS2_ODOMETRY
 from rfgraph.model import Altitude, Odometry
 
 STORE = get_typestore(Stores.ROS2_HUMBLE)
@@ -245,3 +246,18 @@ def test_ros_params_are_checked():
         RosParams(topic_drone={"/odom": 3})
     params = params_from_dict(SmootherParams, {"ros": {"topic_drone": {"/uav/odom": "d0"}}})
     assert params.ros == RosParams(topic_drone={"/uav/odom": "d0"})
+
+
+def test_an_unparsable_odometry_schema_is_counted_and_prints_nothing(tmp_path, capfd):
+    path = tmp_path / "bad.mcap"
+    log = ThirdPartyLog(path, schema_data=b"std_msgs/Header\n")  # a type without a name
+    for i in range(2):
+        log.add(ROS2_ODOMETRY, "/d0/odom", b"\0\1\0\0", i, schema_encoding="ros2msg",
+                message_encoding="cdr")  # fmt: skip
+    log.finish()
+    log = open_log(path)
+    assert len(log) == 0
+    [(key, count)] = log.summary().warnings.items()
+    assert key.startswith("skipped nav_msgs/msg/Odometry: cannot parse the ros2msg schema")
+    assert count == 2
+    assert capfd.readouterr() == ("", "")
