@@ -113,7 +113,7 @@ def _sigma3(name: str, value: float | Sequence[float]) -> Vec3:
     if isinstance(value, int | float) and not isinstance(value, bool):
         s = _positive(name, value)
         return (s, s, s)
-    v = _vec(name, value, 3, _UNBOUNDED)
+    v = _vec(name, value, 3, _UNBOUNDED)  # type: ignore[arg-type]  # a bool: refused there
     for i, x in enumerate(v):
         _positive(f"{name}[{i}]", x)
     return v  # type: ignore[return-value]

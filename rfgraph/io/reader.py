@@ -754,7 +754,7 @@ def _check_stamps(scan: _Scan, path: Path) -> None:
     for e in scan.entries:
         if isinstance(e.record, Odometry):
             stamps.setdefault(e.record.drone, []).append(e.stamp)
-    steps = []
+    steps: list[float] = []
     for one in stamps.values():
         one.sort()
         steps.extend(b - a for a, b in zip(one, one[1:], strict=False) if b > a)
@@ -819,9 +819,9 @@ def _check_ids(entries: list[_Entry], notes: _Warnings) -> list[_Entry]:
     for e in entries:
         record = e.record
         if not isinstance(record, Odometry):
-            missing = [d for d in drones_of(record) if d not in drones]
-            if missing:
-                notes.skip(e.schema, e.topic, e.log_time, f"drone has no Odometry ({missing[0]})")
+            absent = [d for d in drones_of(record) if d not in drones]
+            if absent:
+                notes.skip(e.schema, e.topic, e.log_time, f"drone has no Odometry ({absent[0]})")
                 continue
         emitter = emitter_of(record)
         if emitter is not None and emitter in drones:

@@ -73,5 +73,6 @@ def _reason(name: str, exc: fastjsonschema.JsonSchemaValueException, obj: Any) -
             return f"needs exactly one of {' or '.join(names)}"
     if exc.name == "data" and exc.rule == "type":
         return "not a JSON object"
-    field = exc.name.removeprefix("data").removeprefix(".")
-    return f"{field} {exc.message.removeprefix(exc.name).strip()}"
+    where = exc.name or "data"
+    field = where.removeprefix("data").removeprefix(".")
+    return f"{field} {(exc.message or '').removeprefix(where).strip()}"
