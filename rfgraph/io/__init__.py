@@ -10,6 +10,7 @@
         ...
     log.summary().to_dict()                      # counts, drones, emitters, start, end, warnings
     log.warnings                                 # one line per skipped message or damage
+    open_log("bag/", ros=RosParams(topic_drone={"/uav/odom": "d0"}))  # a rosbag2 directory
 """
 
 from __future__ import annotations
