@@ -148,6 +148,62 @@ def cmd_solve(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_solve_logs(args: argparse.Namespace) -> int:
+    """``rfgraph solve``: one log file as :func:`cmd_solve`; several, a directory, a glob
+    pattern or ``--scheduler`` as a fleet (:func:`cmd_solve_fleet`)."""
+    from rfgraph.fleet.logs import is_fleet
+
+    if args.scheduler is None and not is_fleet(args.logs):
+        return cmd_solve(argparse.Namespace(**vars(args), log=args.logs[0]))
+    return cmd_solve_fleet(args)
+
+
+def _fleet_progress(row: Any, done: int, total: int, t0: float) -> None:
+    """A failed log's line, always; the progress across logs when stderr is a terminal."""
+    tty = sys.stderr.isatty()
+    clear = "\r\033[K" if tty else ""
+    if row.status != "ok":
+        sys.stderr.write(f"{clear}rfgraph: warning: {row.log}: {row.error}\n")
+    if tty:
+        elapsed = time.perf_counter() - t0
+        eta = elapsed / done * (total - done)
+        sys.stderr.write(
+            f"\rrfgraph: [{done}/{total} logs] {elapsed:6.1f} s, ETA {eta:6.1f} s"
+            + ("\n" if done == total else "")
+        )
+    sys.stderr.flush()
+
+
+def cmd_solve_fleet(args: argparse.Namespace) -> int:
+    """Several logs: one sub-directory of outputs per log, fleet.csv and fleet.json."""
+    from rfgraph.errors import FleetError
+    from rfgraph.fleet.executor import scheduler_from_env
+    from rfgraph.fleet.runner import solve_fleet
+    from rfgraph.fleet.table import fleet_table
+
+    params = _load_params(args.config, args.robust)
+    scheduler = args.scheduler or scheduler_from_env()
+    t0 = time.perf_counter()
+    run = solve_fleet(
+        args.logs,
+        Path(args.output),
+        params,
+        online=args.online,
+        workers=args.workers,
+        scheduler=scheduler,
+        on_row=lambda row, done, total: _fleet_progress(row, done, total, t0),
+    )
+    print(fleet_table(run.rows))
+    ok = len(run.rows) - len(run.errors)
+    print(
+        f"{ok} of {len(run.rows)} logs solved in {run.wall_s:.1f} s; outputs in {args.output}/: "
+        "fleet.csv, fleet.json and one sub-directory per log"
+    )
+    if run.errors:
+        raise FleetError(f"{len(run.errors)} of {len(run.rows)} logs failed (see fleet.csv)")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from rfgraph.datasets import preset, write_scenario_log
     from rfgraph.outputs.files import prepare_outdir
@@ -195,8 +251,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.set_defaults(func=cmd_inspect)
 
-    s = sub.add_parser("solve", help="smooth a flight log (batch, or --online replay)")
-    s.add_argument("log")
+    s = sub.add_parser(
+        "solve",
+        help="smooth a flight log (batch, or --online replay), or a fleet of logs",
+        description="Smooth a flight log. Several logs, a directory of .mcap logs or a glob "
+        "pattern are a fleet: one sub-directory of outputs per log plus fleet.csv and "
+        "fleet.json, solved on local worker processes or, with --scheduler, a Dask cluster.",
+    )
+    s.add_argument("logs", nargs="+", metavar="LOG", help="log file(s), directory or pattern")
     s.add_argument("-o", "--output", required=True, help="output directory")
     s.add_argument("--config", help="TOML file of parameters (see README)")
     s.add_argument(
@@ -205,7 +267,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="robust kernel on TDOA and ranges (overrides the config; default huber)",
     )
     s.add_argument("--online", action="store_true", help="replay through the iSAM2 estimator")
-    s.set_defaults(func=cmd_solve)
+    s.add_argument(
+        "--workers", type=int, help="fleet: local worker processes (default: one per core)"
+    )
+    s.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="fleet: run on the Dask scheduler at tcp://HOST:PORT (default: "
+        "$DASK_SCHEDULER_ADDRESS, else local workers); logs must be readable by its workers",
+    )
+    s.set_defaults(func=cmd_solve_logs)
 
     s = sub.add_parser("demo", help="simulate the default flight, solve it, show the result")
     s.add_argument("-o", "--output", default="rfgraph-demo", help="output directory")

@@ -38,6 +38,11 @@ class EstimationError(RfgraphError):
     """Input that leaves nothing to estimate (for example a log without any odometry)."""
 
 
+class FleetError(RfgraphError):
+    """A fleet of logs that cannot be run: no log matches, a Dask scheduler out of reach,
+    some logs of the fleet failed (each has its row)."""
+
+
 def first_line(exc: BaseException) -> str:
     """The first line of an exception's message for a one-line report (GTSAM's messages
     start with a newline and run on for a page), or the exception's type name if it has
