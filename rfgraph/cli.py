@@ -163,7 +163,8 @@ def _fleet_progress(row: Any, done: int, total: int, t0: float) -> None:
     tty = sys.stderr.isatty()
     clear = "\r\033[K" if tty else ""
     if row.status != "ok":
-        sys.stderr.write(f"{clear}rfgraph: warning: {row.log}: {row.error}\n")
+        where = "" if row.log in row.error else f"{row.log}: "  # the reader's names it
+        sys.stderr.write(f"{clear}rfgraph: warning: {where}{row.error}\n")
     if tty:
         elapsed = time.perf_counter() - t0
         eta = elapsed / done * (total - done)
