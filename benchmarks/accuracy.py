@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/accuracy.py [--quick] -o OUTDIR [--workers N] [--seeds S]
+    python benchmarks/accuracy.py [--quick] -o OUTDIR [--workers N | --scheduler ADDR] [--seeds S]
 
 Simulated flights (``rfgraph.datasets.preset("default", ...)``: drones on loops, 4 ground
 emitters, TDOA at 1 Hz, barometer, inter-drone ranges) over TDOA sigma 1..30 ns, 3..6 drones
@@ -20,8 +20,9 @@ outliers (the same measurements with clean values). Per emitter, efficiency is
 not averaged.
 
 The runs are a flat list of plain dicts (scenario parameters + seed + method) handed to a
-process pool (``benchmarks/common.py``); the same list could go to a cluster engine. A run
-that raises is recorded with status "error" and its message; the benchmark goes on.
+process pool (``benchmarks/common.py``), or with ``--scheduler`` (default
+``$DASK_SCHEDULER_ADDRESS``) to the workers of a Dask cluster. A run that raises is recorded
+with status "error" and its message; the benchmark goes on.
 
 Writes ``OUTDIR/accuracy.json`` (``{"runs", "methods", "scenarios", "goals", "failures"}``;
 ``methods`` aggregates the runs without outliers), ``OUTDIR/runs.json`` (every run's own
@@ -675,10 +676,19 @@ def git_state() -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     """Parse the command line, run the plan, write the outputs, print the table."""
+    from rfgraph.fleet.executor import scheduler_from_env
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="a small plan (< 5 minutes)")
     ap.add_argument("-o", "--out", type=Path, required=True, help="output directory")
     ap.add_argument("--workers", type=int, default=default_workers(), help="processes")
+    ap.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        default=scheduler_from_env(),
+        help="run on the Dask scheduler at tcp://HOST:PORT (default: $DASK_SCHEDULER_ADDRESS, "
+        "else local processes)",
+    )
     ap.add_argument(
         "--seeds", type=int, default=None, help="seeds per scenario (default 10; 2 with --quick)"
     )
@@ -691,7 +701,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = ap.parse_args(argv)
     from rfgraph.config import SmootherParams, params_from_dict
-    from rfgraph.errors import ConfigError
+    from rfgraph.errors import ConfigError, FleetError
 
     try:
         config = tomllib.loads(args.config.read_text()) if args.config else {}
@@ -701,14 +711,24 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(exc))
     git = git_state()
     t0 = time.perf_counter()
-    print(f"{len(specs)} runs on {args.workers} worker(s)", file=sys.stderr)
+    where = f"{args.workers} worker(s)"
+    if args.scheduler:
+        where = f"the Dask scheduler {args.scheduler}"
+    print(f"{len(specs)} runs on {where}", file=sys.stderr)
     progress = Progress(len(specs))
-    outcomes = list(run_all(run, specs, workers=args.workers, progress=progress))
+    try:
+        runs = run_all(
+            run, specs, workers=args.workers, progress=progress, scheduler=args.scheduler
+        )
+        outcomes = list(runs)
+    except FleetError as exc:  # a scheduler out of reach
+        ap.error(str(exc))
     wall = time.perf_counter() - t0
     outcomes.sort(key=lambda o: (scenario_id(o["spec"]), o["spec"]["seed"], o["spec"]["method"]))
     summary = aggregate(outcomes)
     summary["wall_s"] = wall
     summary["workers"] = args.workers
+    summary["scheduler"] = args.scheduler
     summary["quick"] = args.quick
     summary["git"] = git
     args.out.mkdir(parents=True, exist_ok=True)
@@ -719,7 +739,7 @@ def main(argv: list[str] | None = None) -> int:
     plot_all(summary, outcomes, args.out)
     print(table(summary))
     modified = f", modified: {' '.join(git['modified'])}" if git["modified"] else ""
-    print(f"\nwall time {wall:.0f} s on {args.workers} worker(s); outputs in {args.out}")
+    print(f"\nwall time {wall:.0f} s on {where}; outputs in {args.out}")
     print(f"code: commit {git['commit']}{modified}")
     return 0
 

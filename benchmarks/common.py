@@ -5,20 +5,19 @@ stable on purpose: other benchmark scripts depend on it.
 
 A benchmark is a flat list of run specs (plain, picklable dicts) and one top-level function
 ``run(spec) -> dict``; :func:`run_all` maps one over the other on a process pool and never
-lets one bad run stop the others. The same list could be handed to a cluster engine.
+lets one bad run stop the others, on local processes or a Dask cluster (``scheduler``).
 """
 
 from __future__ import annotations
 
 import json
 import math
-import multiprocessing
 import os
 import sys
 import time
 import traceback
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -112,31 +111,43 @@ def run_all(
     *,
     workers: int | None = None,
     progress: Progress | None = None,
+    scheduler: str | None = None,
 ) -> Iterator[Outcome]:
     """Run ``fn`` on every spec, yielding outcomes as they finish (not in spec order).
 
     Args:
         fn: a picklable top-level function ``spec -> outcome dict``.
         specs: the run specs (picklable dicts).
-        workers: processes; None uses every core; 1 runs inline in this process (no pool).
+        workers: local processes; None uses every core; 1 runs inline in this process (no
+            pool). Ignored with ``scheduler``.
         progress: optional progress display, updated once per finished run.
+        scheduler: a Dask scheduler's address: the runs go to its workers
+            (:func:`rfgraph.fleet.executor.open_executor`), which need rfgraph installed but
+            not this directory (``fn``'s module and this one travel by value).
 
     Yields:
         One outcome per spec; a run that raised gives ``{"spec", "status": "error",
         "message", "time_s"}``, and a worker that died gives the same with its message.
     """
+    from rfgraph.fleet.executor import open_executor, submit_by_value
+
     n = min(workers or default_workers(), max(len(specs), 1))
-    if n <= 1:
+    if n <= 1 and not scheduler:
         for spec in specs:
             out = guarded(fn, spec)
             if progress:
                 progress.update(out.get("status") == "error", _note(out))
             yield out
         return
-    # spawn: workers start clean (no forked GTSAM/TBB threads); sys.path is passed along.
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
-        pending = {pool.submit(guarded, fn, spec): spec for spec in specs}
+    # Local workers are spawned (no forked GTSAM/TBB threads; sys.path is passed along) with
+    # BLAS/OpenMP pinned to one thread, as the fleet's.
+    with open_executor(n, scheduler) as pool:
+        if scheduler:
+            here = [sys.modules[__name__], sys.modules[fn.__module__]]
+            modules = [m for m in here if m.__name__ != "__main__"]  # __main__: by value anyway
+            pending = {submit_by_value(pool, guarded, fn, s, modules=modules): s for s in specs}
+        else:
+            pending = {pool.submit(guarded, fn, spec): spec for spec in specs}
         while pending:
             finished, _ = wait(pending, return_when=FIRST_COMPLETED)
             for fut in finished:

@@ -25,9 +25,11 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-from collections.abc import Iterator
-from concurrent.futures import Executor, ProcessPoolExecutor
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from contextlib import contextmanager
+from types import ModuleType
+from typing import Any, TypeVar
 
 from rfgraph.errors import FleetError, first_line
 
@@ -39,6 +41,8 @@ SCHEDULER_VARIABLE = "DASK_SCHEDULER_ADDRESS"
 
 CONNECT_TIMEOUT_S = 5.0
 """How long to try to reach a Dask scheduler before giving up, seconds."""
+
+T = TypeVar("T")
 
 
 def default_workers() -> int:
@@ -163,3 +167,27 @@ def _dask_executor(address: str, timeout_s: float) -> Iterator[Executor]:
         executor.shutdown(wait=True)
     finally:
         client.close()
+
+
+def submit_by_value(
+    executor: Executor, fn: Callable[..., T], *args: Any, modules: Sequence[ModuleType] = ()
+) -> Future[T]:
+    """Submit ``fn(*args)`` with ``fn`` and the functions of ``modules`` pickled by value.
+
+    For code that is not installed where the executor runs it: a benchmark script's functions
+    on a Dask cluster, whose workers have rfgraph but not the script. Needs cloudpickle (a
+    dependency of Dask).
+    """
+    import cloudpickle
+
+    for module in modules:
+        cloudpickle.register_pickle_by_value(module)
+    return executor.submit(call_by_value, cloudpickle.dumps((fn, args)))
+
+
+def call_by_value(payload: bytes) -> Any:
+    """Run what :func:`submit_by_value` sent."""
+    import pickle
+
+    fn, args = pickle.loads(payload)
+    return fn(*args)
