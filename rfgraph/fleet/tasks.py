@@ -60,6 +60,8 @@ class FleetRow:
         mean_nees: mean emitter NEES (3 when the covariances are honest); None without Truth.
         solve_s: the estimator's solve time, seconds.
         task_s: the whole task (read, solve, outputs), seconds.
+        cpu_s: CPU time of the thread that ran the task, seconds: below ``task_s`` when the
+            worker had less than a core (a loaded machine).
         warnings: reader warnings (each skipped message counts), estimator warnings and
             outputs that could not be written.
         worker: ``host:pid`` of the process that ran the task.
@@ -80,6 +82,7 @@ class FleetRow:
     mean_nees: float | None = None
     solve_s: float | None = None
     task_s: float | None = None
+    cpu_s: float | None = None
     warnings: int | None = None
     worker: str = ""
 
@@ -91,7 +94,7 @@ class FleetRow:
 COLUMNS = tuple(f.name for f in fields(FleetRow))
 """The columns of ``fleet.csv``, in order."""
 
-VOLATILE = frozenset({"solve_s", "task_s", "worker"})
+VOLATILE = frozenset({"solve_s", "task_s", "cpu_s", "worker"})
 """Columns that depend on the run (its timing, where it ran), not on the estimate."""
 
 
@@ -102,7 +105,7 @@ def run_task(task: FleetTask) -> FleetRow:
     worker process, and a fork after GTSAM is imported is not safe).
     """
     pin_threads()
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.thread_time()
     where = f"{socket.gethostname()}:{os.getpid()}"
     base = {"log": task.log, "outdir": Path(task.outdir).name, "worker": where}
     try:
@@ -112,8 +115,12 @@ def run_task(task: FleetTask) -> FleetRow:
     except Exception as exc:  # noqa: BLE001 - one bad log must not end the fleet
         message = f"internal error: {type(exc).__name__}: {first_line(exc)}"
     else:
-        return FleetRow(**base, status="ok", task_s=time.perf_counter() - t0, **figures)
-    return FleetRow(**base, status="error", error=message, task_s=time.perf_counter() - t0)
+        return FleetRow(**base, status="ok", **_times(t0, cpu0), **figures)
+    return FleetRow(**base, status="error", error=message, **_times(t0, cpu0))
+
+
+def _times(t0: float, cpu0: float) -> dict[str, float]:
+    return {"task_s": time.perf_counter() - t0, "cpu_s": time.thread_time() - cpu0}
 
 
 def _solve(task: FleetTask) -> dict[str, Any]:
