@@ -106,21 +106,22 @@ def run_task(task: FleetTask) -> FleetRow:
     """
     pin_threads()
     t0, cpu0 = time.perf_counter(), time.thread_time()
-    where = f"{socket.gethostname()}:{os.getpid()}"
-    base = {"log": task.log, "outdir": Path(task.outdir).name, "worker": where}
+    figures: dict[str, Any]
     try:
-        figures = _solve(task)
+        figures = {"status": "ok", **_solve(task)}
     except RfgraphError as exc:
-        message = first_line(exc)
+        figures = {"status": "error", "error": first_line(exc)}
     except Exception as exc:  # noqa: BLE001 - one bad log must not end the fleet
         message = f"internal error: {type(exc).__name__}: {first_line(exc)}"
-    else:
-        return FleetRow(**base, status="ok", **_times(t0, cpu0), **figures)
-    return FleetRow(**base, status="error", error=message, **_times(t0, cpu0))
-
-
-def _times(t0: float, cpu0: float) -> dict[str, float]:
-    return {"task_s": time.perf_counter() - t0, "cpu_s": time.thread_time() - cpu0}
+        figures = {"status": "error", "error": message}
+    return FleetRow(
+        log=task.log,
+        outdir=Path(task.outdir).name,
+        task_s=time.perf_counter() - t0,
+        cpu_s=time.thread_time() - cpu0,
+        worker=f"{socket.gethostname()}:{os.getpid()}",
+        **figures,
+    )
 
 
 def _solve(task: FleetTask) -> dict[str, Any]:
