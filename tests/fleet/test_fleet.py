@@ -141,6 +141,14 @@ def test_a_scheduler_that_is_not_there_is_one_line_and_exit_1(logs, tmp_path):
     assert address in lines[0]
 
 
+def test_dask_scheduler_address_is_the_default_scheduler(logs, tmp_path, monkeypatch, capsys):
+    address = f"tcp://127.0.0.1:{_free_port()}"
+    monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", address)
+    args = ["solve", str(logs["good"]), str(logs["twin"]), "-o", str(tmp_path / "out")]
+    assert main(args) == 1
+    assert f"cannot reach the Dask scheduler at {address}" in capsys.readouterr().err
+
+
 def test_a_malformed_scheduler_address_is_a_fleet_error(tmp_path, logs):
     with pytest.raises(FleetError, match="bad Dask scheduler address"):
         with open_executor(scheduler="no-port-here"):
