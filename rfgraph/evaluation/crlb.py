@@ -13,7 +13,9 @@ import gtsam
 import numpy as np
 
 from rfgraph.config import RobustParams, SmootherParams
-from rfgraph.graph.assembler import GraphAssembler, point_in, pose3, pose_at
+from rfgraph.graph.assembler import GraphAssembler
+from rfgraph.graph.keys import point_in
+from rfgraph.graph.poses import pose3, pose_at
 from rfgraph.model import Odometry, PosePrior, Record, Truth
 
 
@@ -35,7 +37,7 @@ def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[st
             s, ps = drone_truth.setdefault(t.drone, ([], []))
             s.append(t.stamp)
             ps.append(pose3(t.base_p_m, t.base_q_xyzw))
-    asm = GraphAssembler(p)  # every Odometry message a keyframe: the bound of the full problem
+    asm = GraphAssembler.for_crlb(p)
     asm.expect_priors(
         [r for r in records if isinstance(r, PosePrior)],
         [r for r in records if isinstance(r, Odometry)],

@@ -9,9 +9,11 @@ import gtsam
 import numpy as np
 import pytest
 
+from rfgraph import factors as F
 from rfgraph.config import OdometryParams, SmootherParams
 from rfgraph.errors import ConfigError
 from rfgraph.graph.assembler import GraphAssembler, antenna_position
+from rfgraph.graph.builders.tdoa import CALLER_BUILT
 from rfgraph.model import Altitude, Odometry, PosePrior, Range, Tdoa
 
 C = 299_792_458.0
@@ -38,7 +40,7 @@ def _prior(drone: str, t: float, offset: np.ndarray | None = None) -> PosePrior:
 
 
 def _assemble(records, keyframe_s=1.0):
-    asm = GraphAssembler(SmootherParams(), pseudorange_tdoa=False, keyframe_s=keyframe_s)
+    asm = GraphAssembler(SmootherParams(), tdoa=CALLER_BUILT, keyframe_s=keyframe_s)
     asm.expect_priors([r for r in records if isinstance(r, PosePrior)])
     asm.emitter_key_of("e0")
     asm.placed.add("e0")
@@ -46,8 +48,15 @@ def _assemble(records, keyframe_s=1.0):
     for r in sorted(records, key=lambda r: (r.stamp, not isinstance(r, Odometry))):
         out = asm.add(r)
         poses.update({p.key: p.stamp for p in out.poses})
-        factors += out.factors
+        factors += [(f or _pair_factor(asm, m), m) for f, m in out.factors]
     return asm, poses, factors
+
+
+def _pair_factor(asm, m):
+    """A TDOA as one Python pair factor (zero at the truth without an offset variable)."""
+    k = m.pose_keys
+    ek = asm.emitter_key_of(m.emitter)
+    return F.tdoa_factor(k[0], k[1], ek, m.value, m.sigma_m, body_t_antenna=m.levers or None)
 
 
 def _truth_values(asm, poses: dict[int, float], offsets: dict[str, np.ndarray]) -> gtsam.Values:
@@ -156,7 +165,7 @@ def test_a_late_measurement_still_attaches_between_keyframes():
     """Any stamp the odometry has passed attaches, however far back (full-rate keyframes
     drop a measurement once its drone's trajectory moved past it)."""
     recs, _ = _flight()
-    asm = GraphAssembler(SmootherParams(), pseudorange_tdoa=False, keyframe_s=1.0)
+    asm = GraphAssembler(SmootherParams(), keyframe_s=1.0)
     for r in sorted((r for r in recs if isinstance(r, Odometry)), key=lambda r: r.stamp):
         asm.add(r)
     out = asm.add(Altitude(0.42, "d0", 30.0, 0.5))

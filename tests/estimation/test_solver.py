@@ -14,7 +14,8 @@ from rfgraph.estimation.solver import (
     levenberg_marquardt,
     python_levenberg_marquardt,
 )
-from rfgraph.graph.assembler import _emitter_prior_factor, emitter_key, is_emitter_key, pose_key
+from rfgraph.graph.builders.priors import emitter_prior
+from rfgraph.graph.keys import emitter_key, is_emitter_key, pose_key
 from rfgraph.model import EmitterPrior
 
 
@@ -74,7 +75,7 @@ def test_an_indeterminate_graph_fails_with_a_status_not_an_exception() -> None:
 
 def test_a_partial_emitter_prior_is_a_cpp_factor_blind_to_unknown_axes() -> None:
     prior = EmitterPrior(0.0, "e1", (1.0, 2.0, 3.0), (None, None, 0.5))
-    factor, meta = _emitter_prior_factor(7, prior)
+    factor, meta = emitter_prior(7, prior)
     assert not isinstance(factor, gtsam.CustomFactor)
     assert meta.sigma_m == 0.5
     a, b = gtsam.Values(), gtsam.Values()
@@ -91,21 +92,34 @@ def test_batch_tdoa_in_pseudorange_form_equals_the_pair_form(monkeypatch) -> Non
     optimum (converged tightly: at the default tolerance they stop centimetres apart on a
     cost that is flat over metres)."""
     import dataclasses
-    import functools
 
     from scenes import flight
 
     import rfgraph.estimation.batch as batch
+    from rfgraph import factors as F
     from rfgraph.config import SmootherParams
     from rfgraph.graph.assembler import GraphAssembler
+    from rfgraph.graph.builders.tdoa import TdoaForm
+
+    class PairTdoa(TdoaForm):
+        """The same TDOA as one Python pair factor (a form only this test needs)."""
+
+        def factor(self, m, emitter_key, robust):
+            k = m.pose_keys
+            return F.tdoa_factor(
+                k[0], k[1], emitter_key, m.value, m.sigma_m,
+                robust=robust.robust, robust_k=robust.robust_k, body_t_antenna=m.levers or None,
+            )  # fmt: skip
+
+    class PairAssembler(GraphAssembler):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, tdoa=PairTdoa("pair", needs_offset=False), **kwargs)
 
     fl = flight("default", duration=40.0, seed=5)
     p = SmootherParams()
     p = dataclasses.replace(p, solver=dataclasses.replace(p.solver, relative_tolerance=1e-12))
     pseudo = batch.smooth(fl.records, p)
-    monkeypatch.setattr(
-        batch, "GraphAssembler", functools.partial(GraphAssembler, pseudorange_tdoa=False)
-    )
+    monkeypatch.setattr(batch, "GraphAssembler", PairAssembler)
     pair = batch.smooth(fl.records, p)
     assert {e: s.status for e, s in pseudo.emitters.items()} == {
         e: s.status for e, s in pair.emitters.items()

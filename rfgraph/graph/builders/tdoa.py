@@ -1,0 +1,52 @@
+"""TDOA: a pair's measurement, and its factor in one of two forms.
+
+- :data:`PSEUDORANGE` (the batch smoother, the CRLB): two C++ range factors sharing an offset
+  variable (:func:`rfgraph.factors.tdoa_pseudorange_factors`), no Python callback; whoever adds
+  them also inserts the offset (:meth:`GraphAssembler.offset_initial`) and removes it with them.
+- :data:`CALLER_BUILT` (the online estimator): no factor here; the caller groups the pairs of
+  one emission into one :func:`rfgraph.factors.tdoa_pairs_factor`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+
+from rfgraph import factors as F
+from rfgraph.graph.builders import Robust
+from rfgraph.graph.kinds import MeasurementKind
+from rfgraph.graph.measurement import Levers, Measurement
+from rfgraph.model import Tdoa
+
+
+def measurement(r: Tdoa, keys: tuple[int, ...], levers: Levers, sigma_m: float) -> Measurement:
+    ids = {"emitter": r.emitter, "receiver_a": r.receiver_a, "receiver_b": r.receiver_b}
+    return Measurement(
+        MeasurementKind.TDOA, r.stamp, ids, keys, r.emitter, r.range_difference_m, sigma_m, None,
+        levers,
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class TdoaForm:
+    """How the assembler turns a TDOA into factors (see the module docstring)."""
+
+    name: str
+    needs_offset: bool
+    """Whether each TDOA gets an offset variable (``Measurement.offset_key``)."""
+
+    def factor(
+        self, m: Measurement, emitter_key: int, robust: Robust
+    ) -> gtsam.NonlinearFactorGraph | None:
+        if not self.needs_offset:
+            return None
+        k = m.pose_keys
+        return F.tdoa_pseudorange_factors(
+            k[0], k[1], emitter_key, m.offset_key, m.value, m.sigma_m,
+            robust=robust.robust, robust_k=robust.robust_k, body_t_antenna=m.levers or None,
+        )  # fmt: skip
+
+
+PSEUDORANGE = TdoaForm("pseudorange", needs_offset=True)
+CALLER_BUILT = TdoaForm("caller_built", needs_offset=False)
