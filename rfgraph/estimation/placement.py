@@ -17,7 +17,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from rfgraph.config import InitParams
-from rfgraph.graph.assembler import Measurement
+from rfgraph.estimation.fit_rows import (
+    RANGE_ROW,
+    TDOA_ROW,
+    FitRows,
+    antenna_rows,
+    mirror,
+    prior_rows,
+    residuals,
+    residuals_xyz,
+    whitened,
+)
+from rfgraph.graph.kinds import MeasurementKind
+from rfgraph.graph.measurement import Measurement
 from rfgraph.model import EmitterPrior
 
 COARSE_ROWS, FINE_ROWS = 48, 400
@@ -41,101 +53,8 @@ class Placement:
     """Distinct minima found within the ambiguity ratio."""
 
 
-@dataclass(frozen=True)
-class _Rows:
-    kind: np.ndarray  # 0 tdoa, 1 range
-    a: np.ndarray  # (m, 3)
-    b: np.ndarray  # (m, 3) (unused for ranges)
-    value: np.ndarray
-    sigma: np.ndarray
-
-
-def antenna_rows(
-    measurements: Sequence[Measurement], pose_of: Callable[[int], np.ndarray]
-) -> _Rows:
-    """The fit rows of the TDOA and range measurements (antenna positions a, b, values,
-    sigmas; others are skipped), ``pose_of(key)`` giving a receiver's 4x4 ``base_T_body``:
-    each pose fetched once and every lever arm applied in one product (sparse keyframes put
-    ~5 measurements on a keyframe, each with its own lever arm)."""
-    kinds, keys, levers, value, sigma = [], [], [], [], []
-    zero = (0.0, 0.0, 0.0)
-    for m in measurements:
-        if m.kind not in ("tdoa", "range"):
-            continue
-        la = (m.levers[0] if m.levers else None) or zero
-        if m.kind == "tdoa":
-            lb = (m.levers[1] if m.levers else None) or zero
-            keys.append((m.pose_keys[0], m.pose_keys[1]))
-        else:
-            lb = la
-            keys.append((m.pose_keys[0], m.pose_keys[0]))
-        kinds.append(0 if m.kind == "tdoa" else 1)
-        levers.append((la, lb))
-        value.append(m.value)
-        sigma.append(m.sigma_m)
-    if not kinds:
-        z = np.zeros((0, 3))
-        return _Rows(np.zeros(0, dtype=int), z, z, np.zeros(0), np.zeros(0))
-    unique = sorted({k for pair in keys for k in pair})
-    where = {k: i for i, k in enumerate(unique)}
-    T = np.array([np.asarray(pose_of(k), dtype=float) for k in unique]).reshape(-1, 4, 4)
-    idx = np.array([[where[a], where[b]] for a, b in keys])
-    lev = np.asarray(levers, dtype=float)  # (m, 2, 3)
-    a = np.einsum("mij,mj->mi", T[idx[:, 0], :3, :3], lev[:, 0]) + T[idx[:, 0], :3, 3]
-    b = np.einsum("mij,mj->mi", T[idx[:, 1], :3, :3], lev[:, 1]) + T[idx[:, 1], :3, 3]
-    return _Rows(np.asarray(kinds), a, b, np.asarray(value), np.asarray(sigma))
-
-
-def _residuals_xyz(rows: _Rows, e: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Whitened residuals (k, m) at emitter positions e (k, 3) and their Jacobians, one
-    (k, m) array per coordinate: about twice as fast as on (k, m, 3) arrays, and the
-    placement's descent (an online update's costliest optional work) is mostly this."""
-    w = 1.0 / rows.sigma
-    t = (rows.kind == 0) * w  # a range row has b = a and no second term
-    ex, ey, ez = e[:, 0:1], e[:, 1:2], e[:, 2:3]
-    a, b = rows.a, rows.b
-    dax, day, daz = ex - a[:, 0], ey - a[:, 1], ez - a[:, 2]
-    dbx, dby, dbz = ex - b[:, 0], ey - b[:, 1], ez - b[:, 2]
-    na = np.maximum(np.sqrt(dax * dax + day * day + daz * daz), 1e-9)
-    nb = np.maximum(np.sqrt(dbx * dbx + dby * dby + dbz * dbz), 1e-9)
-    r = (na - rows.value) * w - t * nb
-    fa, fb = w / na, t / nb
-    return r, dax * fa - dbx * fb, day * fa - dby * fb, daz * fa - dbz * fb
-
-
-def _residuals(rows: _Rows, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Whitened residuals (k, m) and Jacobians (k, m, 3) at emitter positions e (k, 3)."""
-    r, jx, jy, jz = _residuals_xyz(rows, e)
-    return r, np.stack([jx, jy, jz], axis=-1)
-
-
-def _whitened(rows: _Rows, e: np.ndarray) -> np.ndarray:
-    """The residuals of :func:`_residuals` alone (k, m): costs need no Jacobian."""
-    ex, ey, ez = e[:, 0:1], e[:, 1:2], e[:, 2:3]
-    a = rows.a
-    dx, dy, dz = ex - a[:, 0], ey - a[:, 1], ez - a[:, 2]
-    n = np.maximum(np.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
-    tdoa = rows.kind == 0
-    if tdoa.any():
-        b = rows.b
-        dx, dy, dz = ex - b[:, 0], ey - b[:, 1], ez - b[:, 2]
-        n = n - tdoa * np.maximum(np.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
-    return (n - rows.value) / rows.sigma
-
-
-def _prior_rows(priors: Sequence[EmitterPrior]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    axes, mean, sig = [], [], []
-    for p in priors:
-        for i, s in enumerate(p.sigma_m):
-            if s is not None:
-                axes.append(i)
-                mean.append(p.base_p_emitter_m[i])
-                sig.append(s)
-    return np.asarray(axes, dtype=int), np.asarray(mean), np.asarray(sig)
-
-
 def _starts(
-    rows: _Rows, priors: tuple[np.ndarray, np.ndarray, np.ndarray], p: InitParams
+    rows: FitRows, priors: tuple[np.ndarray, np.ndarray, np.ndarray], p: InitParams
 ) -> np.ndarray:
     pts = np.vstack([rows.a, rows.b])
     centre = pts.mean(axis=0)
@@ -150,8 +69,8 @@ def _starts(
 
 def worth_trying(held: Sequence[Measurement], params: InitParams) -> bool:
     """Whether an emitter has enough measurements for a placement attempt (cheap: counts)."""
-    n_tdoa = sum(m.kind == "tdoa" for m in held)
-    n_range = sum(m.kind == "range" for m in held)
+    n_tdoa = sum(m.kind == MeasurementKind.TDOA for m in held)
+    n_range = sum(m.kind == MeasurementKind.RANGE for m in held)
     return n_tdoa >= params.min_tdoa or n_range >= params.min_ranges
 
 
@@ -180,9 +99,9 @@ def place_emitter(
     """
     p = params or InitParams()
     rows = antenna_rows(measurements, pose_of)
-    pri = _prior_rows(priors)
-    n_tdoa = int(np.sum(rows.kind == 0))
-    n_range = int(np.sum(rows.kind == 1))
+    pri = prior_rows(priors)
+    n_tdoa = int(np.sum(rows.kind == TDOA_ROW))
+    n_range = int(np.sum(rows.kind == RANGE_ROW))
     if pri[0].size and len(set(pri[0].tolist())) == 3 and not (n_tdoa or n_range):
         # A fully known prior is a placement of its own.
         pos = np.zeros(3)
@@ -195,7 +114,7 @@ def place_emitter(
         return Placement(None, np.inf, "no TDOA or range measurements")
     # Stage 1: every start on a subsample; stage 2: the distinct survivors on (more) rows.
     e = _starts(rows, pri, p)
-    coarse = _subsample(rows, COARSE_ROWS)
+    coarse = rows.subsample(COARSE_ROWS)
     e, cost = _descend(coarse, pri, e, 10)
     keep = [i for i, _ in _distinct_minima(e, cost)[:6]]
     return _second_stage(rows, pri, p, e[keep], force=force)
@@ -218,17 +137,17 @@ def refit_emitter(
     if rows.value.size == 0:
         return Placement(None, np.inf, "no TDOA or range measurements")
     x0 = np.asarray(estimate_m, dtype=float).reshape(3)
-    mirror = _mirror(rows, x0)
-    starts = np.vstack([x0] if mirror is None else [x0, mirror])
-    return _second_stage(rows, _prior_rows(priors), p, starts, force=True)
+    mirrored = mirror(rows, x0)
+    starts = np.vstack([x0] if mirrored is None else [x0, mirrored])
+    return _second_stage(rows, prior_rows(priors), p, starts, force=True)
 
 
 def _second_stage(
-    rows: _Rows, pri: tuple, p: InitParams, starts: np.ndarray, *, force: bool
+    rows: FitRows, pri: tuple, p: InitParams, starts: np.ndarray, *, force: bool
 ) -> Placement:
     """Descend from ``starts`` on up to FINE_ROWS rows and judge the best minimum: its
     sigma, whether its range is resolved, and (unless ``force``) its rivals."""
-    fine = _subsample(rows, FINE_ROWS)
+    fine = rows.subsample(FINE_ROWS)
     if len(starts):
         e, cost = _descend(fine, pri, starts, 25)
     if not len(starts) or not np.isfinite(cost).any():  # sigmas so small they overflow
@@ -258,20 +177,6 @@ def _second_stage(
     return Placement(e[best].copy(), sigma, "", hypotheses=1 + len(rivals))
 
 
-def _mirror(rows: _Rows, x0: np.ndarray) -> np.ndarray | None:
-    """The reflection of x0 in the plane the receivers lie closest to (least squares over
-    the antenna positions of the rows; None if they are a point or a line)."""
-    pts = np.vstack([rows.a, rows.b])
-    if len(pts) < 3:
-        return None
-    centre = pts.mean(axis=0)
-    _, sv, vt = np.linalg.svd(pts - centre, full_matrices=False)
-    if len(sv) < 2 or sv[1] <= 1e-6 * max(sv[0], 1e-12):
-        return None
-    n = vt[-1]
-    return x0 - 2.0 * float((x0 - centre) @ n) * n
-
-
 def placement_cost(
     measurements: Sequence[Measurement],
     pose_of: Callable[[int], np.ndarray],
@@ -280,8 +185,8 @@ def placement_cost(
 ) -> np.ndarray:
     """The placement fit's robust cost (:func:`place_emitter`'s, on the same rows) at each
     of the emitter positions ``positions_m`` (k, 3): to compare a fit with an estimate."""
-    rows = _subsample(antenna_rows(measurements, pose_of), FINE_ROWS)
-    return _cost(rows, _prior_rows(priors), np.asarray(positions_m, dtype=float).reshape(-1, 3))
+    rows = antenna_rows(measurements, pose_of).subsample(FINE_ROWS)
+    return _cost(rows, prior_rows(priors), np.asarray(positions_m, dtype=float).reshape(-1, 3))
 
 
 RAY_SCALES = (0.5, 0.7, 1.4, 2.0, 3.0)
@@ -291,7 +196,7 @@ RAY_SCALES costs more than this (a 5-sigma rise): otherwise the data give a bear
 position (small aperture, far emitter) and the local Hessian's sigma would be optimistic."""
 
 
-def _range_resolved(rows: _Rows, pri: tuple, e: np.ndarray, best_cost: float) -> bool:
+def _range_resolved(rows: FitRows, pri: tuple, e: np.ndarray, best_cost: float) -> bool:
     centre = np.vstack([rows.a, rows.b]).mean(axis=0)
     ray = e - centre
     if np.linalg.norm(ray) < 1e-6:
@@ -300,24 +205,15 @@ def _range_resolved(rows: _Rows, pri: tuple, e: np.ndarray, best_cost: float) ->
     return bool(np.all(_cost(rows, pri, probes) - best_cost > RAY_MIN_COST_RISE))
 
 
-def _subsample(rows: _Rows, n: int) -> _Rows:
-    """At most n rows, evenly spread over the list (the fit needs geometry, not volume)."""
-    m = rows.value.size
-    if m <= n:
-        return rows
-    i = np.linspace(0, m - 1, n).round().astype(int)
-    return _Rows(rows.kind[i], rows.a[i], rows.b[i], rows.value[i], rows.sigma[i])
-
-
 DESCENT_RTOL = 1e-9
 """A descent stops early once two steps in a row lower no start's cost by more than this
 (relative): the starts have converged, and further steps only cost time (an online
 placement attempt is one of the slowest parts of an update)."""
 
 
-def _descend(rows: _Rows, pri: tuple, e: np.ndarray, iterations: int):
+def _descend(rows: FitRows, pri: tuple, e: np.ndarray, iterations: int):
     lam = np.full(len(e), 1e-3)
-    r, *J = _residuals_xyz(rows, e)
+    r, *J = residuals_xyz(rows, e)
     cost = _robust_cost(r, pri, e)
     still = 0
     for _ in range(iterations):
@@ -341,12 +237,12 @@ def _robust_cost(r: np.ndarray, pri: tuple, e: np.ndarray) -> np.ndarray:
     return c
 
 
-def _cost(rows: _Rows, pri: tuple, e: np.ndarray) -> np.ndarray:
-    return _robust_cost(_whitened(rows, e), pri, e)
+def _cost(rows: FitRows, pri: tuple, e: np.ndarray) -> np.ndarray:
+    return _robust_cost(whitened(rows, e), pri, e)
 
 
 def _lm_step(
-    rows: _Rows,
+    rows: FitRows,
     pri: tuple,
     e: np.ndarray,
     r: np.ndarray,
@@ -373,7 +269,7 @@ def _lm_step(
     Hd = H + (lam[:, None] * (diag + 1e-9))[:, :, None] * np.eye(3)[None]
     step = -np.linalg.solve(Hd, g[..., None])[..., 0]
     cand = e + step
-    r_c, *J_c = _residuals_xyz(rows, cand)
+    r_c, *J_c = residuals_xyz(rows, cand)
     new_cost = _robust_cost(r_c, pri, cand)
     ok = new_cost < cost
     keep = ok[:, None]
@@ -385,8 +281,8 @@ def _lm_step(
     return e, r, J, cost, np.clip(lam, 1e-9, 1e9)
 
 
-def _information(rows: _Rows, pri: tuple, e: np.ndarray) -> np.ndarray:
-    r, J = _residuals(rows, e[None])
+def _information(rows: FitRows, pri: tuple, e: np.ndarray) -> np.ndarray:
+    r, J = residuals(rows, e[None])
     w = 1.0 / (1.0 + (r[0] / CAUCHY_C) ** 2)
     H = (J[0] * w[:, None]).T @ J[0]
     axes, _, sig = pri

@@ -39,16 +39,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rfgraph.estimation.placement import (
-    _mirror,
-    _prior_rows,
-    _residuals,
-    _Rows,
-    _whitened,
+from rfgraph.estimation.fit_rows import (
+    FitRows,
     antenna_rows,
+    mirror,
+    prior_rows,
+    residuals,
+    whitened,
 )
 from rfgraph.factors.noise import DEFAULT_ROBUST_K
-from rfgraph.graph.assembler import Measurement
+from rfgraph.graph.measurement import Measurement
 from rfgraph.model import EmitterPrior
 
 PROBE_SIGMAS = (1.5, 3.0, 5.0, 8.0, 12.0)
@@ -163,7 +163,7 @@ def check_emitter(
     unchanged = PosteriorCheck()
     if rows.value.size == 0:
         return unchanged
-    model = _Model(rows, _prior_rows(priors), kernel)
+    model = _Model(rows, prior_rows(priors), kernel)
     # The search starts from the estimate's own conditional mode: the batch's optimum is one
     # already, an online estimate may sit a fraction of a (joint) sigma off it, which is no
     # sign of a non-Gaussian posterior.
@@ -177,9 +177,9 @@ def check_emitter(
     rise = model.cost(probes) - c0
     low = probes[rise < expected / HEAVY_FACTOR]
     starts = [low]
-    mirror = _mirror(rows, xm)
-    if mirror is not None and _mahalanobis2(mirror - xm, info) > MODE_SEPARATION**2:
-        starts.append(mirror[None])
+    mirrored = mirror(rows, xm)
+    if mirrored is not None and _mahalanobis2(mirrored - xm, info) > MODE_SEPARATION**2:
+        starts.append(mirrored[None])
     starts_m = np.vstack(starts)
     modes: list[tuple[np.ndarray, float]] = []
     if starts_m.size:
@@ -215,9 +215,6 @@ def check_emitter(
     )
 
 
-# --------------------------------------------------------------------------- the rows
-
-
 # --------------------------------------------------------------------------- the model
 
 
@@ -226,7 +223,7 @@ class _Model:
     """The emitter's conditional cost: its measurement rows (receivers held), its priors
     and the kernel."""
 
-    rows: _Rows
+    rows: FitRows
     pri: tuple[np.ndarray, np.ndarray, np.ndarray]
     kernel: Kernel
 
@@ -234,7 +231,7 @@ class _Model:
         """Chi-square cost (k,) of emitter positions e (k, 3): measurements plus priors."""
         out = np.empty(len(e))
         for i in range(0, len(e), _CHUNK):
-            out[i : i + _CHUNK] = self.kernel.cost(_whitened(self.rows, e[i : i + _CHUNK])).sum(1)
+            out[i : i + _CHUNK] = self.kernel.cost(whitened(self.rows, e[i : i + _CHUNK])).sum(1)
         axes, mean, sig = self.pri
         if axes.size:
             out += np.sum(((e[:, axes] - mean) / sig) ** 2, axis=1)
@@ -242,7 +239,7 @@ class _Model:
 
     def normal_equations(self, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """IRLS information (k, 3, 3) and gradient (k, 3) (half the cost's) at e (k, 3)."""
-        r, J = _residuals(self.rows, e)
+        r, J = residuals(self.rows, e)
         wJ = J * self.kernel.weight(r)[..., None]
         H = np.matmul(wJ.transpose(0, 2, 1), J)
         g = np.einsum("km,kmi->ki", r, wJ)
@@ -288,7 +285,7 @@ class _Model:
 
 
 def _probes(
-    rows: _Rows, x0: np.ndarray, info: np.ndarray, cond: np.ndarray
+    rows: FitRows, x0: np.ndarray, info: np.ndarray, cond: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Probe points around x0 and the cost rise a Gaussian would give at each (d^T H d).
 

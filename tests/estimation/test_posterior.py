@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scenes import pose_of_positions, tdoa_between
 
-from rfgraph.estimation.placement import _prior_rows, antenna_rows
+from rfgraph.estimation.fit_rows import antenna_rows, prior_rows
 from rfgraph.estimation.posterior import GAUSSIAN, Kernel, _Model, check_emitter
 from rfgraph.graph.assembler import Measurement, antenna_position
 
@@ -42,7 +42,7 @@ def _optimum(meas, at, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _model(meas, at, kernel: Kernel = GAUSSIAN) -> _Model:
-    return _Model(antenna_rows(meas, at), _prior_rows([]), kernel)
+    return _Model(antenna_rows(meas, at), prior_rows([]), kernel)
 
 
 def _grid_second_moment(meas, at, x: np.ndarray, half_m: np.ndarray) -> np.ndarray:
