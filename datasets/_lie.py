@@ -3,12 +3,26 @@
 Conventions match GTSAM's ``Pose3``: a tangent vector is ``[omega (3, rad), v (3, m)]``
 (rotation first), ``expmap_se3`` is ``Pose3.Expmap``, and a homogeneous transform ``a_T_b``
 maps points of frame b into frame a. Quaternions are ``(qx, qy, qz, qw)`` with ``qw >= 0``.
-Every function takes a leading batch dimension ``(n, ...)``.
+Every function takes a leading batch dimension ``(n, ...)``. The quaternion helpers are
+:mod:`rfgraph.quaternions` (NumPy only, shared with the two-step baseline), re-exported here.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from rfgraph.quaternions import matrix_from_quat, quat_from_matrix
+
+__all__ = [
+    "expmap_se3",
+    "expmap_so3",
+    "inverse",
+    "matrix_from_quat",
+    "quat_from_matrix",
+    "rot_zyx",
+    "skew",
+    "transforms",
+]
 
 _SMALL_ANGLE_RAD = 1e-5
 """Below this rotation angle the series expansions are used (error far below 1e-15)."""
@@ -57,15 +71,6 @@ def expmap_se3(xi: np.ndarray) -> np.ndarray:
     return out
 
 
-def rot_z(yaw_rad: np.ndarray) -> np.ndarray:
-    """(n,) angles -> (n, 3, 3) rotations about z."""
-    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    out = np.zeros((*np.shape(yaw_rad), 3, 3))
-    out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = c, -s, s, c
-    out[..., 2, 2] = 1.0
-    return out
-
-
 def rot_zyx(yaw_rad: np.ndarray, pitch_rad: np.ndarray, roll_rad: np.ndarray) -> np.ndarray:
     """Aerospace convention ``Rz(yaw) Ry(pitch) Rx(roll)``, each (n,) -> (n, 3, 3)."""
     cy, sy = np.cos(yaw_rad), np.sin(yaw_rad)
@@ -100,68 +105,4 @@ def inverse(t: np.ndarray) -> np.ndarray:
     out[..., :3, :3] = rt
     out[..., :3, 3] = -np.einsum("...ij,...j->...i", rt, t[..., :3, 3])
     out[..., 3, 3] = 1.0
-    return out
-
-
-def quat_from_matrix(rot: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) rotations -> (n, 4) unit quaternions ``(x, y, z, w)`` with ``w >= 0``.
-
-    Shepperd's method: the largest of the four diagonal combinations is used as the pivot,
-    so the result is accurate for every rotation.
-    """
-    r = np.asarray(rot, dtype=float)
-    m00, m11, m22 = r[..., 0, 0], r[..., 1, 1], r[..., 2, 2]
-    diag = np.stack([m00 + m11 + m22, m00 - m11 - m22, m11 - m00 - m22, m22 - m00 - m11], -1)
-    pivot = np.argmax(diag, axis=-1)
-    q = np.empty((*r.shape[:-2], 4))
-    s = np.sqrt(np.maximum(1.0 + np.take_along_axis(diag, pivot[..., None], -1)[..., 0], 0.0))
-    s = 2.0 * s  # s = 4 * |pivot component|
-    cases = (
-        (
-            (r[..., 2, 1] - r[..., 1, 2]),
-            (r[..., 0, 2] - r[..., 2, 0]),
-            (r[..., 1, 0] - r[..., 0, 1]),
-            0.25 * s * s,
-        ),
-        (
-            0.25 * s * s,
-            (r[..., 0, 1] + r[..., 1, 0]),
-            (r[..., 0, 2] + r[..., 2, 0]),
-            (r[..., 2, 1] - r[..., 1, 2]),
-        ),
-        (
-            (r[..., 0, 1] + r[..., 1, 0]),
-            0.25 * s * s,
-            (r[..., 1, 2] + r[..., 2, 1]),
-            (r[..., 0, 2] - r[..., 2, 0]),
-        ),
-        (
-            (r[..., 0, 2] + r[..., 2, 0]),
-            (r[..., 1, 2] + r[..., 2, 1]),
-            0.25 * s * s,
-            (r[..., 1, 0] - r[..., 0, 1]),
-        ),
-    )
-    for k, (x, y, z, w) in enumerate(cases):
-        sel = pivot == k
-        q[sel] = np.stack([x[sel], y[sel], z[sel], w[sel]], -1) / s[sel, None]
-    q *= np.where(q[..., 3:4] < 0.0, -1.0, 1.0)
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-
-def matrix_from_quat(q: np.ndarray) -> np.ndarray:
-    """(n, 4) quaternions ``(x, y, z, w)`` (any norm) -> (n, 3, 3) rotations."""
-    q = np.asarray(q, dtype=float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    out = np.empty((*q.shape[:-1], 3, 3))
-    out[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    out[..., 0, 1] = 2 * (x * y - z * w)
-    out[..., 0, 2] = 2 * (x * z + y * w)
-    out[..., 1, 0] = 2 * (x * y + z * w)
-    out[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    out[..., 1, 2] = 2 * (y * z - x * w)
-    out[..., 2, 0] = 2 * (x * z - y * w)
-    out[..., 2, 1] = 2 * (y * z + x * w)
-    out[..., 2, 2] = 1 - 2 * (x * x + y * y)
     return out

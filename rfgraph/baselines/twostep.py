@@ -52,6 +52,7 @@ import numpy as np
 from rfgraph.baselines.geometry import TdoaNoise, locate_tdoa, trilaterate
 from rfgraph.errors import ConfigError, GeometryError
 from rfgraph.model import Altitude, Odometry, PosePrior, Range, Record, Tdoa, Truth
+from rfgraph.quaternions import matrix_from_quat, qconj, qmul
 from rfgraph.results import DroneTrajectory, EmitterEstimate, Result, SolverReport
 
 
@@ -102,40 +103,6 @@ class TwoStepParams:
             raise ConfigError(f"TwoStepParams.grid_points must be >= 2, got {self.grid_points}")
 
 
-# --------------------------------------------------------------------------- quaternions
-
-
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of (..., 4) xyzw quaternions."""
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ],
-        -1,
-    )
-
-
-def _qconj(q: np.ndarray) -> np.ndarray:
-    return q * np.array([-1.0, -1.0, -1.0, 1.0])
-
-
-def _qmatrix(q: np.ndarray) -> np.ndarray:
-    """(3, 3) rotation matrix of one xyzw quaternion."""
-    x, y, z, w = q / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 # --------------------------------------------------------------------------- step 1
 
 
@@ -176,12 +143,12 @@ def dead_reckon(
     p_odom = np.array([o.odom_p_body_m for o in odometry])
     q_odom = np.array([o.odom_q_body_xyzw for o in odometry])
     k = int(np.argmin(np.abs(t - prior.stamp)))
-    q_base_odom = _qmul(np.asarray(prior.base_q_body_xyzw), _qconj(q_odom[k]))
-    rot = _qmatrix(q_base_odom)
+    q_base_odom = qmul(np.asarray(prior.base_q_body_xyzw), qconj(q_odom[k]))
+    rot = matrix_from_quat(q_base_odom)
     p_at_prior = np.array([np.interp(prior.stamp, t, p_odom[:, i]) for i in range(3)])
     offset = np.asarray(prior.base_p_body_m) - rot @ p_at_prior
     p_base = p_odom @ rot.T + offset
-    q_base = _qmul(np.broadcast_to(q_base_odom, q_odom.shape), q_odom)
+    q_base = qmul(np.broadcast_to(q_base_odom, q_odom.shape), q_odom)
     if altitude and window_s > 0:
         p_base[:, 2] += _altitude_offset(t, p_base[:, 2], altitude, window_s)
     return _Track(t, p_base, q_base / np.linalg.norm(q_base, axis=1, keepdims=True))
