@@ -50,9 +50,9 @@ from rfgraph.factors import (
     altitude_factor,
     peer_range_factor,
     range_factor,
-    tdoa_emission_factor,
     tdoa_factor,
     tdoa_offset_initial,
+    tdoa_pairs_factor,
     tdoa_pseudorange_factors,
 )
 
@@ -84,10 +84,17 @@ def _truth(n_steps: int, rng: np.random.Generator) -> tuple[gtsam.Values, np.nda
 # --- 1. linearisation cost ---------------------------------------------------------------------
 
 
-def _per_measurement_us(graph: gtsam.NonlinearFactorGraph, values, n_meas: int, reps: int):
-    graph.linearize(values)  # warm up
+def _per_measurement_us(
+    build: Callable[[], gtsam.NonlinearFactorGraph], values, n_meas: int, reps: int
+) -> float:
+    """Best time of ``build().linearize(values)`` per measurement, µs, the graph built anew
+    for every repeat (outside the timer): the memoised Python factors
+    (``rfgraph.factors.LINEARISATION_MEMO``) would otherwise return their first
+    linearisation, and the model would not be measured."""
+    build().linearize(values)  # warm up
     best = math.inf
     for _ in range(reps):
+        graph = build()
         t0 = time.perf_counter()
         graph.linearize(values)
         best = min(best, time.perf_counter() - t0)
@@ -134,7 +141,8 @@ def linearisation_table(n_steps: int, reps: int) -> list[dict]:
         return 1
 
     def emission(g, s):
-        g.add(tdoa_emission_factor(k0(s), [k1(s), k2(s)], emitter(s), [1.0, 2.0], SIGMA_TDOA_M))
+        pairs = [(k0(s), k1(s)), (k0(s), k2(s))]
+        g.add(tdoa_pairs_factor(pairs, emitter(s), [1.0, 2.0], SIGMA_TDOA_M))
         return 2
 
     families = {
@@ -153,7 +161,7 @@ def linearisation_table(n_steps: int, reps: int) -> list[dict]:
         "tdoa_factor, lever arms (Python)": add_one(
             lambda s: tdoa_factor(k0(s), k1(s), emitter(s), 1.0, SIGMA_TDOA_M, body_t_antenna=ARM)
         ),
-        "tdoa_emission_factor n=2 (Python)": emission,
+        "tdoa_pairs_factor n=2 (Python)": emission,
         "tdoa_pseudorange_factors (C++ x 2)": pseudo_range_pair,
         "tdoa_pseudorange_factors, lever arms": pseudo_range_arms,
         "peer_range_factor (C++)": add_one(lambda s: peer_range_factor(k0(s), k1(s), 5.0, 0.1)),
@@ -167,15 +175,18 @@ def linearisation_table(n_steps: int, reps: int) -> list[dict]:
     }
     rows = []
     for name, add in families.items():
-        graph, count = _family(values, n_steps, add)
-        rows.append(
-            {"factor": name, "us_per_measurement": _per_measurement_us(graph, values, count, reps)}
+        _, count = _family(values, n_steps, add)
+        us = _per_measurement_us(
+            lambda add=add: _family(values, n_steps, add)[0], values, count, reps
         )
+        rows.append({"factor": name, "us_per_measurement": us})
     # The baseline is measured first and last (best of both): the first graph of a run can
     # pay for warming caches that the others do not.
-    graph, count = _family(values, n_steps, next(iter(families.values())))
+    first = next(iter(families.values()))
+    _, count = _family(values, n_steps, first)
     rows[0]["us_per_measurement"] = min(
-        rows[0]["us_per_measurement"], _per_measurement_us(graph, values, count, reps)
+        rows[0]["us_per_measurement"],
+        _per_measurement_us(lambda: _family(values, n_steps, first)[0], values, count, reps),
     )
     base = rows[0]["us_per_measurement"]
     for row in rows:

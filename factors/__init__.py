@@ -11,15 +11,15 @@ constructor                      residual (metres)                              
 ``tdoa_pseudorange_factors``     ``|e - p_a| + b - tdoa_m`` and ``|e - p_b| + b``  C++ (GTSAM) x 2
                                  (offset ``b`` minimised out: the next line)
 ``tdoa_factor``                  ``(|e - p_a| - |e - p_b|) - tdoa_m``              Python
-``tdoa_emission_factor``         the same for (ref, other_i), i = 1..n             Python, 1 call
 ``tdoa_pairs_factor``            the same for any pairs (a_i, b_i), i = 1..n       Python, 1 call
 ``range_factor``                 ``|e - p| - range_m``                             C++ (GTSAM)
 ``peer_range_factor``            ``|p_a - p_b| - range_m``                         C++ unless 2 arms
 ``altitude_factor``              ``p_z - altitude_m``                              C++ unless arm
 ===============================  ================================================  ===============
 
-The estimators use ``tdoa_pseudorange_factors`` (the same cost as ``tdoa_factor``, without a
-Python callback; see its docstring and ``benchmarks/factors.py``).
+The batch smoother and the CRLB use ``tdoa_pseudorange_factors`` (the same cost as
+``tdoa_factor``, without a Python callback; see its docstring and ``benchmarks/factors.py``),
+the online estimator ``tdoa_pairs_factor`` (one per emission).
 
 LINEARISATION_MEMO: the Python factors the online estimator uses (``tdoa_pairs_factor``, and
 ``peer_range_factor`` with two lever arms) keep their last linearisation and return it when
@@ -38,7 +38,6 @@ from rfgraph.factors.noise import DEFAULT_ROBUST_K, RobustKernel, noise_model
 from rfgraph.factors.peer_range import peer_range_factor, peer_range_residual_and_jacobians
 from rfgraph.factors.range import range_factor, range_residual_and_jacobians
 from rfgraph.factors.tdoa import (
-    tdoa_emission_factor,
     tdoa_emission_residuals_and_jacobians,
     tdoa_factor,
     tdoa_offset_initial,
@@ -58,7 +57,6 @@ __all__ = [
     "peer_range_residual_and_jacobians",
     "range_factor",
     "range_residual_and_jacobians",
-    "tdoa_emission_factor",
     "tdoa_emission_residuals_and_jacobians",
     "tdoa_factor",
     "tdoa_offset_initial",

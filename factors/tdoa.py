@@ -10,12 +10,12 @@ Three GTSAM forms of the model:
 - :func:`tdoa_pseudorange_factors`: one pair as two GTSAM C++ range-plus-offset factors and a
   scalar offset variable; exactly the same cost once the offset is minimised out. The batch
   smoother uses it: C++ linearisation, no Python callback.
-- :func:`tdoa_factor`: one pair, one residual (Python ``CustomFactor``); the online estimator
-  uses it (see ``rfgraph.estimation.online`` for why).
-- :func:`tdoa_emission_factor`: every pair (ref, other_i) of one emission, ``n`` residuals in
-  one Python callback. Fewer callbacks is what makes TDOA cheap from Python (see
-  ``benchmarks/factors.py``): prefer it whenever an emission was heard by three receivers or
-  more. With a robust kernel each of its residuals is down-weighted on its own.
+- :func:`tdoa_factor`: one pair, one residual (Python ``CustomFactor``).
+- :func:`tdoa_pairs_factor`: any pairs on one emitter (the pairs of one emission), ``n``
+  residuals in one Python callback, each pose read once. Fewer callbacks is what makes TDOA
+  cheap from Python (see ``benchmarks/factors.py``); the online estimator uses it (see
+  ``rfgraph.estimation.online`` for why not the pseudo-range form). With a robust kernel each
+  of its residuals is down-weighted on its own.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import gtsam
 import numpy as np
 
 from rfgraph.errors import ConfigError, RecordError
-from rfgraph.factors._checks import distinct_keys, finite, finite_vector
+from rfgraph.factors._checks import distinct_keys, finite
 from rfgraph.factors.antenna import Matrix4, Vec3, as_point, as_rows, lever_arms, range_terms
 from rfgraph.factors.noise import DEFAULT_ROBUST_K, RobustKernel, noise_model
 
@@ -101,7 +101,8 @@ def _emission(
     tdoa_m: Sequence[float],
     arms: Sequence[Vec3 | None],
 ) -> tuple[list[float], list[list[float]], list[list[float]], list[list[float]]]:
-    """The model on plain floats (hot path of both factors); rows as described above."""
+    """The model on plain floats (the hot path of :func:`tdoa_factor`); rows as described
+    above."""
     r0, j0, (u0x, u0y, u0z) = range_terms(base_T_ref, e, arms[0])
     res, j_ref, j_other, j_e = [], [], [], []
     for i, pose in enumerate(base_T_others):
@@ -162,74 +163,6 @@ def tdoa_factor(
     )
 
 
-def tdoa_emission_factor(
-    key_ref: int,
-    keys_other: Sequence[int],
-    key_emitter: int,
-    tdoa_m: Sequence[float] | np.ndarray,
-    sigma_m: float | Sequence[float] | np.ndarray,
-    *,
-    robust: RobustKernel | None = None,
-    robust_k: float | None = None,
-    body_t_antenna: LeverArms = None,
-) -> gtsam.CustomFactor:
-    """One factor for the n pairs (ref, other_i) of one emission: n residuals, one callback.
-
-    Residual i is ``(|e - p_ref| - |e - p_other_i|) - tdoa_m[i]``. The pairs are treated as
-    independent (diagonal noise); if the TDOAs were formed from arrival times against a common
-    reference their errors are correlated, which the caller must account for in ``sigma_m``.
-
-    Args:
-        key_ref: Key of the reference receiver's ``gtsam.Pose3``.
-        keys_other: Keys of the n other receivers' poses (distinct, none equal to ``key_ref``).
-        key_emitter: Key of the emitter's ``gtsam.Point3``.
-        tdoa_m: (n,) ``c * (t_ref - t_other_i)``, metres.
-        sigma_m: Residual standard deviation(s), metres: one number or (n,).
-        robust: Optional kernel, applied to each residual separately.
-        robust_k: Kernel threshold in sigmas (default per kernel).
-        body_t_antenna: ``None``, (3,) shared lever arm, or (n + 1, 3) with ref first.
-
-    Raises:
-        RecordError: Mismatched lengths, non-finite measurement, bad sigma, repeated key.
-        ConfigError: Bad kernel or lever arm.
-    """
-    where = "tdoa emission factor"
-    keys_other = [int(k) for k in keys_other]
-    n = len(keys_other)
-    if n == 0:
-        raise RecordError(f"{where}: needs at least one receiver besides the reference")
-    tdoa = finite_vector("tdoa_m", tdoa_m, n, where)
-    sigmas = finite_vector("sigma_m", np.atleast_1d(sigma_m), None, where)
-    if sigmas.size not in (1, n):
-        raise RecordError(f"{where}: sigma_m must be one number or {n}, got {sigma_m!r}")
-    sigmas = np.broadcast_to(sigmas, n)
-    keys = [key_ref, *keys_other, key_emitter]
-    distinct_keys(keys, where)
-    arms = lever_arms(body_t_antenna, n + 1, where)
-    tdoa_list = tdoa.tolist()
-    zero_row = [0.0] * 6
-
-    def error(_this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> np.ndarray:
-        poses = [values.atPose3(k).matrix().tolist() for k in keys_other]
-        r, j_ref, j_other, j_e = _emission(
-            values.atPose3(key_ref).matrix().tolist(),
-            poses,
-            values.atPoint3(key_emitter).tolist(),
-            tdoa_list,
-            arms,
-        )
-        if jac is not None:
-            jac[0] = np.array(j_ref)
-            for i in range(n):
-                rows = [zero_row] * n
-                rows[i] = j_other[i]
-                jac[i + 1] = np.array(rows)
-            jac[n + 1] = np.array(j_e)
-        return np.array(r)
-
-    return gtsam.CustomFactor(noise_model(sigmas, robust, robust_k), keys, error)
-
-
 def tdoa_pairs_factor(
     pair_keys: Sequence[tuple[int, int]],
     key_emitter: int,
@@ -245,7 +178,7 @@ def tdoa_pairs_factor(
     Residual i is that of :func:`tdoa_factor` on ``pair_keys[i]``. A pose shared by several
     pairs (the pairs of one emission: (a, b), (a, c), (b, c)) is read once per callback, and
     each (pose, lever arm) distance is computed once. The pairs are treated as independent
-    (diagonal noise, one kernel per residual as in :func:`tdoa_emission_factor`): the
+    (diagonal noise, one kernel per residual): the
     linearisation is exactly that of the n pair factors stacked. Only the factor's scalar
     ``error()`` differs under a kernel (GTSAM applies it to the whitened norm), which iSAM2
     does not use.

@@ -12,7 +12,6 @@ from rfgraph.factors import (
     altitude_factor,
     peer_range_factor,
     range_factor,
-    tdoa_emission_factor,
     tdoa_factor,
     tdoa_pairs_factor,
 )
@@ -36,13 +35,6 @@ def _tdoa(values, arm, native):
 def _tdoa_per_receiver_arms(values, arm, native):
     arms = None if arm is None else [arm, -2.0 * arm]
     return tdoa_factor(X(0), X(1), L(0), 0.7, 1.0, body_t_antenna=arms)
-
-
-def _emission(values, arm, native):
-    arms = None if arm is None else [arm, None, 0.5 * arm, -arm]
-    return tdoa_emission_factor(
-        X(0), [X(1), X(2), X(3)], L(0), [0.3, -1.0, 2.0], [1.0, 2.0, 0.5], body_t_antenna=arms
-    )
 
 
 def _pairs(values, arm, native):
@@ -82,7 +74,6 @@ def _altitude(values, arm, native):
 BUILDERS = {
     "tdoa": _tdoa,
     "tdoa-arms-ab": _tdoa_per_receiver_arms,
-    "tdoa-emission": _emission,
     "tdoa-pairs": _pairs,
     "range": _range,
     "peer": _peer,

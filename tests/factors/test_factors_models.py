@@ -17,7 +17,6 @@ from rfgraph.factors import (
     peer_range_residual_and_jacobians,
     range_factor,
     range_residual_and_jacobians,
-    tdoa_emission_factor,
     tdoa_emission_residuals_and_jacobians,
     tdoa_factor,
     tdoa_pairs_factor,
@@ -104,7 +103,9 @@ def test_numpy_models_match_the_factors(arm):
     r, j_ref, j_other, j_e = tdoa_emission_residuals_and_jacobians(
         mats[0], mats[1:], e, [0.4, -0.2], arm
     )
-    f = tdoa_emission_factor(X(0), [X(1), X(2)], L(0), [0.4, -0.2], 1.0, body_t_antenna=arm)
+    f = tdoa_pairs_factor(
+        [(X(0), X(1)), (X(0), X(2))], L(0), [0.4, -0.2], 1.0, body_t_antenna=[arm, arm]
+    )
     np.testing.assert_allclose(f.unwhitenedError(v), r, atol=1e-12)
     blocks = analytic_jacobians(f, v)
     np.testing.assert_allclose(blocks[0], j_ref, atol=1e-12)
@@ -128,19 +129,6 @@ def test_numpy_models_match_the_factors(arm):
     f = altitude_factor(X(0), 3.0, 1.0, body_t_antenna=arm)
     assert f.whitenedError(v)[-1] == pytest.approx(r)
     np.testing.assert_allclose(analytic_jacobians(f, v)[0][-1], jp, atol=1e-12)
-
-
-def test_emission_factor_is_the_sum_of_its_pair_factors():
-    rng = np.random.default_rng(3)
-    poses = [random_pose(rng, np.zeros(3), 30.0) for _ in range(4)]
-    v = _values(poses, emitter_at(rng, np.zeros(3), 50.0, 300.0))
-    tdoa, sigma = [1.0, -3.0, 0.5], [0.5, 1.0, 2.0]
-    group = tdoa_emission_factor(X(0), [X(1), X(2), X(3)], L(0), tdoa, sigma)
-    pairs = [tdoa_factor(X(0), X(i + 1), L(0), tdoa[i], sigma[i]) for i in range(3)]
-    assert group.error(v) == pytest.approx(sum(p.error(v) for p in pairs))
-    order = [X(0), X(1), X(2), X(3), L(0)]
-    want = sum(_information(p, v, order) for p in pairs)
-    np.testing.assert_allclose(_information(group, v, order), want, atol=1e-12)
 
 
 @pytest.mark.parametrize("robust", [None, "huber"])
@@ -251,7 +239,7 @@ def test_emitter_at_an_antenna_gives_finite_values():
     v = _values([pose, _at([5.0, 2.0, 3.0])], emitter=antenna)
     factors = [
         tdoa_factor(X(0), X(1), L(0), 0.0, 1.0, body_t_antenna=arm),
-        tdoa_emission_factor(X(0), [X(1)], L(0), [0.0], 1.0, body_t_antenna=arm),
+        tdoa_pairs_factor([(X(0), X(1))], L(0), [0.0], 1.0, body_t_antenna=[[arm, None]]),
         range_factor(X(0), L(0), 1.0, 1.0, body_t_antenna=arm, native=False),
         range_factor(X(0), L(0), 1.0, 1.0, body_t_antenna=arm),
     ]
@@ -291,7 +279,6 @@ def test_coincident_peers_and_tiny_distances_are_finite():
         (lambda: tdoa_factor(X(0), X(1), L(0), 1.0, 0.0), RecordError),
         (lambda: tdoa_factor(X(0), X(1), L(0), 1.0, 1.0, robust="l1"), ConfigError),
         (lambda: tdoa_factor(X(0), X(1), L(0), 1.0, 1.0, body_t_antenna=[1, 2]), ConfigError),
-        (lambda: tdoa_emission_factor(X(0), [], L(0), [], 1.0), RecordError),
         (lambda: tdoa_pairs_factor([], L(0), [], 1.0), RecordError),
         (lambda: tdoa_pairs_factor([(X(0), X(1))], L(0), [1.0, 2.0], 1.0), RecordError),
         (lambda: tdoa_pairs_factor([(X(0), X(0))], L(0), [1.0], 1.0), RecordError),
@@ -302,9 +289,8 @@ def test_coincident_peers_and_tiny_distances_are_finite():
             lambda: tdoa_pairs_factor([(X(0), X(1))], L(0), [1.0], 1.0, body_t_antenna=[]),
             ConfigError,
         ),
-        (lambda: tdoa_emission_factor(X(0), [X(1)], L(0), [1.0, 2.0], 1.0), RecordError),
-        (lambda: tdoa_emission_factor(X(0), [X(1), X(2)], L(0), [1, 2], [1, 2, 3]), RecordError),
-        (lambda: tdoa_emission_factor(X(0), [X(1), X(0)], L(0), [1, 2], 1.0), RecordError),
+        (lambda: tdoa_pairs_factor([(X(0), X(1))] * 2, L(0), [1, 2], [1, 2, 3]), RecordError),
+        (lambda: tdoa_pairs_factor([(X(0), L(0))], L(0), [1.0], 1.0), RecordError),
         (lambda: range_factor(X(0), L(0), float("inf"), 1.0), RecordError),
         (lambda: range_factor(X(0), L(0), 1.0, -1.0), RecordError),
         (

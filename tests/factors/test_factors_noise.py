@@ -14,8 +14,8 @@ from rfgraph.factors import (
     noise_model,
     peer_range_factor,
     range_factor,
-    tdoa_emission_factor,
     tdoa_factor,
+    tdoa_pairs_factor,
 )
 
 
@@ -73,13 +73,14 @@ def test_robust_factors_weigh_outliers_less(kernel):
             assert robust(truth + offset).error(v) <= plain(truth + offset).error(v) + 1e-12
 
 
-def test_emission_factor_robustifies_each_residual_on_its_own():
+def test_pairs_factor_robustifies_each_residual_on_its_own():
     v = _scene()
-    plain = tdoa_emission_factor(X(0), [X(1), X(2)], L(0), [0.0, 0.0], 1.0)
+    pairs = [(X(0), X(1)), (X(0), X(2))]
+    plain = tdoa_pairs_factor(pairs, L(0), [0.0, 0.0], 1.0)
     model = plain.unwhitenedError(v)
     measured = model + np.array([0.1, 50.0])  # the second pair is an outlier
-    plain = tdoa_emission_factor(X(0), [X(1), X(2)], L(0), measured, 1.0)
-    robust = tdoa_emission_factor(X(0), [X(1), X(2)], L(0), measured, 1.0, robust="huber")
+    plain = tdoa_pairs_factor(pairs, L(0), measured, 1.0)
+    robust = tdoa_pairs_factor(pairs, L(0), measured, 1.0, robust="huber")
     w_plain = plain.linearize(v).jacobian()[0]
     w_robust = robust.linearize(v).jacobian()[0]
     row_ratio = np.linalg.norm(w_robust, axis=1) / np.linalg.norm(w_plain, axis=1)
