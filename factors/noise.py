@@ -20,14 +20,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Literal, TypeAlias
 
 import gtsam
 import numpy as np
 
+from rfgraph.config import RobustKernel
 from rfgraph.errors import ConfigError, RecordError
 
-RobustKernel: TypeAlias = Literal["huber", "cauchy", "tukey"]
+__all__ = ["DEFAULT_ROBUST_K", "RobustKernel", "noise_model", "robust_estimator"]
 
 DEFAULT_ROBUST_K: dict[str, float] = {"huber": 1.345, "cauchy": 2.3849, "tukey": 4.6851}
 """Default threshold of each robust kernel, in sigmas (95 % Gaussian efficiency)."""

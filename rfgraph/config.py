@@ -13,7 +13,9 @@ from typing import Any, Literal, TypeVar
 
 from rfgraph.errors import ConfigError
 
-RobustKernel = Literal["huber", "cauchy", "tukey", "none"]
+RobustKernel = Literal["huber", "cauchy", "tukey"]
+"""A robust kernel's name: the one type of it (``rfgraph.factors`` takes it too, None there
+meaning no kernel; a TOML file has no null, so the configuration spells that "none")."""
 
 
 @dataclass(frozen=True)
@@ -105,7 +107,7 @@ class InitParams:
 class RobustParams:
     """Outlier handling: a robust kernel plus a residual gate."""
 
-    kernel: RobustKernel = "huber"
+    kernel: RobustKernel | Literal["none"] = "huber"
     """Robust kernel on TDOA and range factors; "none" disables it."""
     kernel_k: float | None = None
     """Kernel threshold in sigmas (None: the kernel's usual 95%-efficiency value)."""
