@@ -13,7 +13,8 @@ from scenes import pose_of_positions, tdoa_between
 import rfgraph.estimation.placement as init
 from rfgraph.config import InitParams
 from rfgraph.estimation.placement import place_emitter, worth_trying
-from rfgraph.graph.assembler import Measurement
+from rfgraph.graph.kinds import MeasurementKind
+from rfgraph.graph.measurement import Measurement
 from rfgraph.model import EmitterPrior
 
 EMITTER = np.array([420.0, -260.0, 12.0])
@@ -33,7 +34,7 @@ def _tdoa(p: np.ndarray, pairs, sigma_m: float, rng, emitter=EMITTER) -> list[Me
 def _ranges(p: np.ndarray, sigma_m: float, rng, emitter=EMITTER) -> list[Measurement]:
     return [
         Measurement(
-            "range",
+            MeasurementKind.RANGE,
             float(i),
             {},
             (i,),

@@ -10,9 +10,10 @@ from __future__ import annotations
 import numpy as np
 from scenes import pose_of_positions, tdoa_between
 
-from rfgraph.estimation.fit_rows import antenna_rows, prior_rows
+from rfgraph.estimation.fit_rows import RANGE_ROW, TDOA_ROW, antenna_rows, prior_rows
 from rfgraph.estimation.posterior import GAUSSIAN, Kernel, _Model, check_emitter
-from rfgraph.graph.assembler import Measurement, antenna_position
+from rfgraph.graph.kinds import MeasurementKind as K
+from rfgraph.graph.measurement import Measurement, antenna_position
 
 FAR_EMITTER = np.array([450.0, -200.0, 0.0])
 """On the ground, ~500 m from a team flying at 45-55 m: its height is barely observable."""
@@ -63,7 +64,13 @@ def test_a_gaussian_posterior_keeps_its_covariance() -> None:
     rng = np.random.default_rng(0)
     meas = _tdoa(p, 1.0, 0, e) + [
         Measurement(
-            "range", 1e3 + i, {}, (i,), "e", float(np.linalg.norm(e - q) + rng.normal()), 1.0
+            K.RANGE,
+            1e3 + i,
+            {},
+            (i,),
+            "e",
+            float(np.linalg.norm(e - q) + rng.normal()),
+            1.0,
         )
         for i, q in enumerate(p)
     ]
@@ -255,11 +262,11 @@ def test_antenna_rows_are_the_placement_rows() -> None:
         lev = [tuple(rng.normal(0, 0.3, 3)) if rng.random() < 0.7 else None for _ in range(2)]
         if i % 3:
             meas.append(
-                Measurement("tdoa", i, {}, (int(a), int(b)), "e", 1.0, 1.0, None, tuple(lev))
+                Measurement(K.TDOA, i, {}, (int(a), int(b)), "e", 1.0, 1.0, None, tuple(lev))
             )
         else:
-            meas.append(Measurement("range", i, {}, (int(a),), "e", 9.0, 0.5, None, (lev[0],)))
-    meas.append(Measurement("tdoa", 99, {}, (0, 1), "e", 2.0, 1.0))  # no levers at all
+            meas.append(Measurement(K.RANGE, i, {}, (int(a),), "e", 9.0, 0.5, None, (lev[0],)))
+    meas.append(Measurement(K.TDOA, 99, {}, (0, 1), "e", 2.0, 1.0))  # no levers at all
 
     def position_of(key, lever=None):
         T = poses[key]
@@ -267,9 +274,11 @@ def test_antenna_rows_are_the_placement_rows() -> None:
 
     got = antenna_rows(meas, lambda k: poses[k].matrix())
     want_a = [antenna_position(position_of, m, 0) for m in meas]
-    want_b = [antenna_position(position_of, m, 1 if m.kind == "tdoa" else 0) for m in meas]
+    want_b = [antenna_position(position_of, m, 1 if m.kind == K.TDOA else 0) for m in meas]
     np.testing.assert_allclose(got.a, want_a, atol=1e-12)
     np.testing.assert_allclose(got.b, want_b, atol=1e-12)
-    np.testing.assert_array_equal(got.kind, [0 if m.kind == "tdoa" else 1 for m in meas])
+    np.testing.assert_array_equal(
+        got.kind, [TDOA_ROW if m.kind == K.TDOA else RANGE_ROW for m in meas]
+    )
     np.testing.assert_array_equal(got.value, [m.value for m in meas])
     np.testing.assert_array_equal(got.sigma, [m.sigma_m for m in meas])
