@@ -41,6 +41,7 @@ import numpy as np
 
 from rfgraph.estimation.fit_rows import (
     FitRows,
+    PriorRows,
     antenna_rows,
     mirror,
     prior_rows,
@@ -163,7 +164,7 @@ def check_emitter(
     unchanged = PosteriorCheck()
     if rows.value.size == 0:
         return unchanged
-    model = _Model(rows, prior_rows(priors), kernel)
+    model = EmitterCost(rows, prior_rows(priors), kernel)
     # The search starts from the estimate's own conditional mode: the batch's optimum is one
     # already, an online estimate may sit a fraction of a (joint) sigma off it, which is no
     # sign of a non-Gaussian posterior.
@@ -219,12 +220,12 @@ def check_emitter(
 
 
 @dataclass(frozen=True)
-class _Model:
+class EmitterCost:
     """The emitter's conditional cost: its measurement rows (receivers held), its priors
     and the kernel."""
 
     rows: FitRows
-    pri: tuple[np.ndarray, np.ndarray, np.ndarray]
+    pri: PriorRows
     kernel: Kernel
 
     def cost(self, e: np.ndarray) -> np.ndarray:
@@ -316,7 +317,7 @@ def _mahalanobis2(d: np.ndarray, info: np.ndarray) -> float:
 
 
 def _second_moment(
-    model: _Model,
+    model: EmitterCost,
     x0: np.ndarray,
     c0: float,
     centres: list[tuple[np.ndarray, np.ndarray]],

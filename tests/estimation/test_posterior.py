@@ -11,7 +11,7 @@ import numpy as np
 from scenes import pose_of_positions, tdoa_between
 
 from rfgraph.estimation.fit_rows import RANGE_ROW, TDOA_ROW, antenna_rows, prior_rows
-from rfgraph.estimation.posterior import GAUSSIAN, Kernel, _Model, check_emitter
+from rfgraph.estimation.posterior import GAUSSIAN, EmitterCost, Kernel, check_emitter
 from rfgraph.graph.kinds import MeasurementKind as K
 from rfgraph.graph.measurement import Measurement, antenna_position
 
@@ -42,8 +42,8 @@ def _optimum(meas, at, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return x[0], model.laplace(x[0])
 
 
-def _model(meas, at, kernel: Kernel = GAUSSIAN) -> _Model:
-    return _Model(antenna_rows(meas, at), prior_rows([]), kernel)
+def _model(meas, at, kernel: Kernel = GAUSSIAN) -> EmitterCost:
+    return EmitterCost(antenna_rows(meas, at), prior_rows([]), kernel)
 
 
 def _grid_second_moment(meas, at, x: np.ndarray, half_m: np.ndarray) -> np.ndarray:
