@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 from collections import Counter
 from collections.abc import Callable
+from typing import cast
 
 import gtsam
 import numpy as np
@@ -323,7 +324,7 @@ class GraphAssembler:
         status, drone = self._attach_status(record)
         if status is Attach.READY:
             out.extend(self._measurement(record))
-        elif status is Attach.WAIT:
+        elif status is Attach.WAIT and drone is not None:  # WAIT always names its drone
             self._waiting.setdefault(drone, []).append(record)
 
     def finish(self) -> None:
@@ -416,6 +417,7 @@ class GraphAssembler:
         kind = _kind_of(r)
         if kind is None:  # pragma: no cover - every v1 kind is handled
             return out
+        r = cast(Tdoa | Range | Altitude, r)
         sigma = r.sigma_m
         floor = self.params.attach.min_measurement_sigma_m
         if sigma < floor:
@@ -443,7 +445,7 @@ class GraphAssembler:
         pseudo-range factors, on ``m.offset_key`` too, or None in the caller-built form."""
         ek = None if m.emitter is None else self.emitter_key_of(m.emitter)
         if m.kind == MeasurementKind.TDOA:
-            return self.tdoa.factor(m, ek, self.robust)
+            return self.tdoa.factor(m, cast(int, ek), self.robust)  # a TDOA has an emitter
         build = FACTORS.get(m.kind)
         if build is None:  # pragma: no cover
             raise ValueError(f"no factor is built from a {m.kind!r} measurement")
@@ -483,7 +485,7 @@ class GraphAssembler:
     def offset_initial(self, m: Measurement, position_of: Callable[[int], np.ndarray]) -> float:
         """Initial value of a TDOA's offset given ``position_of(key) -> (3,)`` of the poses
         and the emitter: the offset that splits the pair residual evenly."""
-        e = position_of(self.emitter_key_of(m.emitter))
+        e = position_of(self.emitter_key_of(cast(str, m.emitter)))  # a TDOA's
         da = float(np.linalg.norm(e - position_of(m.pose_keys[0])))
         db = float(np.linalg.norm(e - position_of(m.pose_keys[1])))
         return F.tdoa_offset_initial(da, db, m.value)

@@ -11,6 +11,7 @@ its TDOA and ranges tie it to the others.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import cast
 
 import gtsam
 import numpy as np
@@ -58,11 +59,11 @@ class BaseFrame:
                 if not odo or not odo[0].stamp - tol <= p.stamp <= odo[-1].stamp + tol:
                     continue
                 if p.drone not in self.priors:
-                    self._prior_odom[p.drone] = pose_at(
-                        [o.stamp for o in odo],
-                        lambda i, odo=odo: pose3(odo[i].odom_p_body_m, odo[i].odom_q_body_xyzw),
-                        p.stamp,
-                    )
+
+                    def pose_of(i: int, odo: list[Odometry] = odo) -> gtsam.Pose3:
+                        return pose3(odo[i].odom_p_body_m, odo[i].odom_q_body_xyzw)
+
+                    self._prior_odom[p.drone] = pose_at([o.stamp for o in odo], pose_of, p.stamp)
             self.priors.setdefault(p.drone, p)
         self._any_prior_expected = bool(self.priors)
 
@@ -103,7 +104,7 @@ class BaseFrame:
                 f"drone {track.drone} has no PosePrior: its odometry frame is assumed "
                 f"to be that of drone {self.gauge_drone}"
             )
-            return tracks[self.gauge_drone].base_T_odom
+            return cast(gtsam.Pose3, tracks[self.gauge_drone].base_T_odom)  # it started
         base = next(iter(self.priors.values()), None)
         self._warn(f"drone {track.drone} has no PosePrior: its start is assumed at the base")
         start = np.asarray(base.base_p_body_m) if base is not None else np.zeros(3)

@@ -31,6 +31,7 @@ import bisect
 import enum
 import math
 from collections.abc import Callable, Sequence
+from typing import cast
 
 import gtsam
 import numpy as np
@@ -92,7 +93,7 @@ class KeyframeStrategy:
         on each, and its sigma (m) there."""
         raise NotImplementedError
 
-    def prior_key(self, tr: DroneTrack, stamp: float) -> tuple[int | None, gtsam.Pose3 | None]:
+    def prior_key(self, tr: DroneTrack, stamp: float) -> tuple[int, gtsam.Pose3 | None]:
         """The keyframe a PosePrior at ``stamp`` sits on, and the prior's pose relative to it
         (None: the keyframe itself)."""
         raise NotImplementedError
@@ -120,11 +121,12 @@ class DenseKeyframes(KeyframeStrategy):
         inner = sorted({s for s in tr.pending_stamps if t0 + tol < s < t1 - tol})
         tr.pending_stamps = [s for s in tr.pending_stamps if s > t1 + tol]
         sig_p, sig_r = self.noise.step_sigmas(tr, msg, dt)
-        prev_pose = tr.last_odom_pose
+        last_pose = cast(gtsam.Pose3, tr.last_odom_pose)  # the drone has started
+        prev_pose = last_pose
         prev_stamp = t0
         for s in [*inner, t1]:
             alpha = (s - t0) / dt
-            pose = interpolate_pose(tr.last_odom_pose, odom_pose, alpha) if s != t1 else odom_pose
+            pose = interpolate_pose(last_pose, odom_pose, alpha) if s != t1 else odom_pose
             frac = (s - prev_stamp) / dt
             prev_key = tr.keys[-1]
             key = tr.new_key(s)
@@ -153,10 +155,11 @@ class DenseKeyframes(KeyframeStrategy):
     def attach(
         self, tracks: Sequence[DroneTrack], stamp: float, sigma_m: float
     ) -> tuple[tuple[int, ...], Levers, float]:
-        return tuple(tr.key_at(stamp, self.tol) for tr in tracks), (), sigma_m
+        keys = (tr.key_at(stamp, self.tol) for tr in tracks)  # READY: each has one there
+        return tuple(cast(int, k) for k in keys), (), sigma_m
 
-    def prior_key(self, tr: DroneTrack, stamp: float) -> tuple[int | None, gtsam.Pose3 | None]:
-        return tr.key_at(stamp, self.tol), None
+    def prior_key(self, tr: DroneTrack, stamp: float) -> tuple[int, gtsam.Pose3 | None]:
+        return cast(int, tr.key_at(stamp, self.tol)), None  # READY: there is one there
 
 
 class SparseKeyframes(KeyframeStrategy):
@@ -213,7 +216,9 @@ class SparseKeyframes(KeyframeStrategy):
         """The summed variance (m^2) that the odometry between keyframe and stamp adds to the
         measured distances: per drone, its largest position variance plus its largest
         rotation variance times the squared lever."""
-        keys, levers, offset_var = [], [], 0.0
+        keys: list[int] = []
+        levers: list[tuple[float, float, float] | None] = []
+        offset_var = 0.0
         for tr in tracks:
             key, offset, var = self._anchor(tr, stamp)
             x, y, z = offset.translation().tolist()
@@ -229,7 +234,7 @@ class SparseKeyframes(KeyframeStrategy):
         out_levers: Levers = tuple(levers) if any(levers) else ()
         return tuple(keys), out_levers, math.sqrt(sigma_m * sigma_m + offset_var)
 
-    def prior_key(self, tr: DroneTrack, stamp: float) -> tuple[int | None, gtsam.Pose3 | None]:
+    def prior_key(self, tr: DroneTrack, stamp: float) -> tuple[int, gtsam.Pose3 | None]:
         key, offset, _ = self._anchor(tr, stamp)
         return key, offset
 

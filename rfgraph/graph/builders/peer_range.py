@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 import gtsam
 
 from rfgraph import factors as F
@@ -12,7 +14,7 @@ from rfgraph.model import Range
 
 
 def measurement(r: Range, keys: tuple[int, ...], levers: Levers, sigma_m: float) -> Measurement:
-    ids = {"drone": r.drone, "peer": r.peer}
+    ids = {"drone": r.drone, "peer": cast(str, r.peer)}  # a Range to a drone
     return Measurement(
         MeasurementKind.PEER_RANGE, r.stamp, ids, keys, None, r.range_m, sigma_m, None, levers
     )

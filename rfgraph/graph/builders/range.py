@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 import gtsam
 
 from rfgraph import factors as F
@@ -12,9 +14,10 @@ from rfgraph.model import Range
 
 
 def measurement(r: Range, keys: tuple[int, ...], levers: Levers, sigma_m: float) -> Measurement:
-    ids = {"drone": r.drone, "emitter": r.emitter}
+    emitter = cast(str, r.emitter)  # a Range to an emitter
+    ids = {"drone": r.drone, "emitter": emitter}
     return Measurement(
-        MeasurementKind.RANGE, r.stamp, ids, keys, r.emitter, r.range_m, sigma_m, None, levers
+        MeasurementKind.RANGE, r.stamp, ids, keys, emitter, r.range_m, sigma_m, None, levers
     )
 
 
