@@ -10,9 +10,11 @@ import gtsam
 import numpy as np
 import pytest
 
+from rfgraph import factors as F
 from rfgraph.config import AttachParams, SmootherParams
 from rfgraph.graph.assembler import GraphAssembler
-from rfgraph.graph.builders.tdoa import CALLER_BUILT, PSEUDORANGE
+from rfgraph.graph.builders import Robust
+from rfgraph.graph.builders.tdoa import CALLER_BUILT, PSEUDORANGE, emission_factor
 from rfgraph.graph.keyframes import DenseKeyframes, SparseKeyframes
 from rfgraph.graph.keys import drone_index_of, emitter_key, is_offset_key, pose_key
 from rfgraph.graph.kinds import EMITTER_FIT_KINDS, GATED_KINDS, MeasurementKind
@@ -152,3 +154,25 @@ def test_measurement_kinds_are_their_names():
     assert json.dumps({"kind": k}) == '{"kind": "peer_range"}'
     assert MeasurementKind("tdoa") is MeasurementKind.TDOA
     assert MeasurementKind.ALTITUDE not in GATED_KINDS | EMITTER_FIT_KINDS
+
+
+def test_an_emission_factor_is_its_pairs_in_one_python_factor():
+    asm = GraphAssembler.for_online(SmootherParams())
+    rows = _feed(asm, _records())
+    group = [m for _, m in rows if m.kind == MeasurementKind.TDOA and m.stamp == 1.26]
+    group.append(dataclasses.replace(group[0], pose_keys=group[0].pose_keys[::-1], value=-1.0))
+    ek = asm.emitter_key_of("e0")
+    f = emission_factor(group, ek, asm.robust)
+    assert f.dim() == 2 and set(f.keys()) == {*group[0].pose_keys, ek}
+    values = gtsam.Values()
+    for d, tr in asm.tracks.items():
+        for k, t in zip(tr.keys, tr.key_stamps, strict=True):
+            values.insert(k, gtsam.Pose3(gtsam.Rot3(), _at(d, t)))
+    values.insert(ek, EMITTER)
+    plain = Robust(None, None)
+    pairs = [
+        F.tdoa_factor(*m.pose_keys, ek, m.value, m.sigma_m, body_t_antenna=m.levers or None)
+        for m in group
+    ]
+    want = sum(p.error(values) for p in pairs)
+    assert emission_factor(group, ek, plain).error(values) == pytest.approx(want, rel=1e-12)

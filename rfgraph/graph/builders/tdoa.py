@@ -3,12 +3,13 @@
 - :data:`PSEUDORANGE` (the batch smoother, the CRLB): two C++ range factors sharing an offset
   variable (:func:`rfgraph.factors.tdoa_pseudorange_factors`), no Python callback; whoever adds
   them also inserts the offset (:meth:`GraphAssembler.offset_initial`) and removes it with them.
-- :data:`CALLER_BUILT` (the online estimator): no factor here; the caller groups the pairs of
-  one emission into one :func:`rfgraph.factors.tdoa_pairs_factor`.
+- :data:`CALLER_BUILT` (the online estimator): no factor per measurement; the caller groups
+  the pairs of one emission and builds them as one factor with :func:`emission_factor`.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import gtsam
@@ -50,3 +51,20 @@ class TdoaForm:
 
 PSEUDORANGE = TdoaForm("pseudorange", needs_offset=True)
 CALLER_BUILT = TdoaForm("caller_built", needs_offset=False)
+
+
+def emission_factor(
+    group: Sequence[Measurement], emitter_key: int, robust: Robust
+) -> gtsam.CustomFactor:
+    """The TDOA pairs of one emission (same emitter, same stamp) as one
+    :func:`rfgraph.factors.tdoa_pairs_factor`: a pose shared by its pairs is read once, one
+    Python callback instead of one per pair."""
+    return F.tdoa_pairs_factor(
+        [m.pose_keys for m in group],
+        emitter_key,
+        [m.value for m in group],
+        [m.sigma_m for m in group],
+        robust=robust.robust,
+        robust_k=robust.robust_k,
+        body_t_antenna=[m.levers or None for m in group],
+    )
