@@ -70,7 +70,7 @@ class AttachParams:
     keyframe_s: float = 1.0
     """Sparse keyframes at least this far apart (s): a pose variable per drone only every
     keyframe_s of odometry, a measurement between two put on the nearest through the
-    odometry (see :mod:`rfgraph.graph.assembler`); 0 makes every Odometry message a keyframe."""
+    odometry (see :mod:`rfgraph.graph.keyframes`); 0 makes every Odometry message a keyframe."""
 
     def __post_init__(self) -> None:
         if not (self.keyframe_s >= 0.0 and math.isfinite(self.keyframe_s)):
