@@ -18,6 +18,7 @@ counted warning. Factors on an emitter that is not yet placed are held back unti
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from collections import Counter
 from collections.abc import Callable
 from typing import cast
@@ -174,9 +175,10 @@ class GraphAssembler:
         self.placed: set[str] = set()
         self.held: dict[str, list[Measurement]] = {}
         self.emitter_priors: dict[str, list[EmitterPrior]] = {}
-        self._next_emitter_index = 0
-        self._next_track_index = 0
-        self._next_offset_index = 0
+        # Indices in keys, never reused (an iSAM2 key is never reused).
+        self._emitter_indices = itertools.count()
+        self._track_indices = itertools.count()
+        self._offset_indices = itertools.count()
         self._waiting: dict[str, list[Record]] = {}  # drone -> records waiting on its odometry
         self._seen: set[Record] = set()  # measurements and priors consumed (duplicates)
 
@@ -247,8 +249,7 @@ class GraphAssembler:
         """The drone's track (made at its first mention)."""
         t = self.tracks.get(drone)
         if t is None:
-            t = self.tracks[drone] = DroneTrack(drone, self._next_track_index)
-            self._next_track_index += 1
+            t = self.tracks[drone] = DroneTrack(drone, next(self._track_indices))
         return t
 
     def drone_of_key(self, key: int) -> str:
@@ -268,8 +269,7 @@ class GraphAssembler:
 
     def emitter_key_of(self, emitter: str) -> int:
         if emitter not in self.emitter_index:
-            self.emitter_index[emitter] = self._next_emitter_index
-            self._next_emitter_index += 1
+            self.emitter_index[emitter] = next(self._emitter_indices)
             self.held.setdefault(emitter, [])
         return emitter_key(self.emitter_index[emitter])
 
@@ -467,8 +467,7 @@ class GraphAssembler:
         (re-initialisation of a misplaced emitter). Returns the retired key."""
         old = self.emitter_key_of(emitter)
         self.placed.discard(emitter)
-        self.emitter_index[emitter] = self._next_emitter_index
-        self._next_emitter_index += 1
+        self.emitter_index[emitter] = next(self._emitter_indices)
         self.held[emitter] = [
             self._new_offset(m) if m.offset_key is not None else m
             for m in measurements
@@ -478,8 +477,7 @@ class GraphAssembler:
 
     def _new_offset(self, m: Measurement) -> Measurement:
         """The same TDOA on a fresh offset key (an iSAM2 key is never reused)."""
-        b = offset_key(self._next_offset_index)
-        self._next_offset_index += 1
+        b = offset_key(next(self._offset_indices))
         return dataclasses.replace(m, offset_key=b)
 
     def offset_initial(self, m: Measurement, position_of: Callable[[int], np.ndarray]) -> float:
