@@ -13,7 +13,9 @@ from typing import Any, Literal, TypeVar
 
 from rfgraph.errors import ConfigError
 
-RobustKernel = Literal["huber", "cauchy", "tukey", "none"]
+RobustKernel = Literal["huber", "cauchy", "tukey"]
+"""A robust kernel's name: the one type of it (``rfgraph.factors`` takes it too, None there
+meaning no kernel; a TOML file has no null, so the configuration spells that "none")."""
 
 
 @dataclass(frozen=True)
@@ -68,7 +70,7 @@ class AttachParams:
     keyframe_s: float = 1.0
     """Sparse keyframes at least this far apart (s): a pose variable per drone only every
     keyframe_s of odometry, a measurement between two put on the nearest through the
-    odometry (see :mod:`rfgraph.graph.assembler`); 0 makes every Odometry message a keyframe."""
+    odometry (see :mod:`rfgraph.graph.keyframes`); 0 makes every Odometry message a keyframe."""
 
     def __post_init__(self) -> None:
         if not (self.keyframe_s >= 0.0 and math.isfinite(self.keyframe_s)):
@@ -105,7 +107,7 @@ class InitParams:
 class RobustParams:
     """Outlier handling: a robust kernel plus a residual gate."""
 
-    kernel: RobustKernel = "huber"
+    kernel: RobustKernel | Literal["none"] = "huber"
     """Robust kernel on TDOA and range factors; "none" disables it."""
     kernel_k: float | None = None
     """Kernel threshold in sigmas (None: the kernel's usual 95%-efficiency value)."""
