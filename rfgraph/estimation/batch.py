@@ -29,19 +29,29 @@ import numpy as np
 from rfgraph.config import SmootherParams
 from rfgraph.errors import EstimationError, first_line
 from rfgraph.estimation.placement import place_emitter, worth_trying
-from rfgraph.estimation.posterior import Kernel, PosteriorCheck, check_emitter
+from rfgraph.estimation.posterior import PosteriorCheck
+from rfgraph.estimation.shared import (
+    antenna,
+    check_posterior,
+    checked_records,
+    counted_warnings,
+    dead_reckoned,
+    predicted,
+    trajectory_arrays,
+    trajectory_poses,
+    unobservable_drone_warning,
+    unobservable_trajectory,
+)
 from rfgraph.estimation.solver import SolveOutcome, indeterminate_key, levenberg_marquardt
 from rfgraph.graph.assembler import (
     Assembled,
     GraphAssembler,
     Measurement,
-    antenna_position,
     drone_index_of,
     is_emitter_key,
     is_offset_key,
     is_pose_key,
     point_in,
-    xyzw,
 )
 from rfgraph.model import Odometry, PosePrior, Record, Truth
 from rfgraph.results import (
@@ -79,11 +89,7 @@ class _State:
     def take(self, assembled: Assembled) -> None:
         """Add new poses (dead-reckoned from the current estimate) and factors."""
         for new in assembled.poses:
-            if new.prev_key is None:
-                init = new.increment
-            else:
-                init = self.values.atPose3(new.prev_key).compose(new.increment)
-            self.values.insert(new.key, init)
+            self.values.insert(new.key, dead_reckoned(new, self.values.atPose3))
         self.add_factors(assembled.factors)
 
     def add_factors(self, factors: list[tuple[gtsam.NonlinearFactor, Measurement]]) -> None:
@@ -122,16 +128,14 @@ class _State:
 
     def position_of(self, key: int, lever=None) -> np.ndarray:
         """A pose's position, or that of a lever arm (body frame, m) on it."""
-        if lever is None:
-            return np.asarray(self.values.atPose3(key).translation())
-        return np.asarray(self.values.atPose3(key).transformFrom(np.asarray(lever, dtype=float)))
+        return antenna(self.values.atPose3(key), lever)
 
 
 def _records(log) -> list[Record]:
     """A FlightLog's records (already in stamp order), or any iterable of records, sorted."""
     if hasattr(log, "records"):
-        return list(log.records())
-    return sorted(log, key=lambda r: r.stamp)
+        return checked_records(log.records(), "smooth()")
+    return sorted(checked_records(log, "smooth()"), key=lambda r: r.stamp)
 
 
 def smooth(
@@ -203,8 +207,7 @@ def smooth(
         progress("done", 1.0)
     result = _result(st, marginals)
     timing["wall_s"] = time.perf_counter() - t_start
-    result.timing_s.update(timing)
-    return result
+    return dataclasses.replace(result, timing_s=timing)
 
 
 ODOMETRY_BIAS_Z = 6.0
@@ -306,15 +309,8 @@ def _whitened_residuals(st: _State) -> tuple[list[int], np.ndarray]:
     for i, (_, m) in enumerate(st.factors):
         if m.kind not in GATED_KINDS:
             continue
-        a = antenna_position(at, m, 0)
-        if m.kind == "tdoa":
-            e = at(st.asm.emitter_key_of(m.emitter))
-            pred = np.linalg.norm(e - a) - np.linalg.norm(e - antenna_position(at, m, 1))
-        elif m.kind == "range":
-            e = at(st.asm.emitter_key_of(m.emitter))
-            pred = np.linalg.norm(e - a)
-        else:
-            pred = np.linalg.norm(a - antenna_position(at, m, 1))
+        e = None if m.emitter is None else at(st.asm.emitter_key_of(m.emitter))
+        pred, _ = predicted(m, at, e)
         idx.append(i)
         res.append(abs(pred - m.value) / m.sigma_m)
     return idx, np.asarray(res)
@@ -404,13 +400,9 @@ def _move_to_better_modes(st: _State) -> bool:
 
 
 def _check_posterior(st: _State, emitter: str, position_m: np.ndarray) -> PosteriorCheck:
-    return check_emitter(
-        _kept_measurements(st, emitter),
-        lambda key: st.values.atPose3(key).matrix(),
-        st.asm.emitter_priors.get(emitter, []),
-        position_m,
-        kernel=Kernel.of(st.params.robust.kernel, st.params.robust.kernel_k),
-    )
+    priors = st.asm.emitter_priors.get(emitter, [])
+    measurements = _kept_measurements(st, emitter)
+    return check_posterior(st.params, measurements, st.pose_matrix, priors, position_m)
 
 
 def _remove_emitter(st: _State, emitter: str, reason: str) -> None:
@@ -509,24 +501,15 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
         if not tr.odometry_keys:
             continue
         if name in st.dropped_drones:
-            drones[name] = DroneTrajectory(
-                name,
-                "unobservable",
-                np.asarray(tr.odometry_stamps),
-                np.zeros((0, 3)),
-                np.zeros((0, 4)),
-            )
+            drones[name] = unobservable_trajectory(name, tr.odometry_stamps)
             continue
         # Between keyframes, a message's pose is its keyframe's composed with the odometry
         # since it (GraphAssembler.odometry_offsets); so is its position covariance.
-        offsets = st.asm.odometry_offsets(name) or [None] * len(tr.odometry_keys)
+        sparse = st.asm.odometry_offsets(name)
+        poses = trajectory_poses(tr.odometry_keys, sparse, st.values.atPose3)
+        xyz, quat = trajectory_arrays(poses)
+        offsets = sparse or [None] * len(tr.odometry_keys)
         offset_var = st.asm.odometry_offset_variances(name) or [None] * len(tr.odometry_keys)
-        poses = [
-            st.values.atPose3(k) if off is None else st.values.atPose3(k).compose(off)
-            for k, off in zip(tr.odometry_keys, offsets, strict=True)
-        ]
-        xyz = np.array([q.translation() for q in poses])
-        quat = np.array([xyzw(q.rotation()) for q in poses])
         sig = None
         if marginals is not None and p.covariances:
             covs: dict[int, np.ndarray | None] = {}
@@ -561,12 +544,11 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
         )
         for i in sorted(st.rejected)
     ]
-    warnings = [f"{reason} (x{n})" if n > 1 else reason for reason, n in st.asm.warnings.items()]
-    warnings += st.warnings
+    warnings = counted_warnings(st.asm.warnings) + st.warnings
     for name, reason in st.dropped_emitters.items():
         warnings.append(f"emitter {name} unobservable: {reason}")
     for name, reason in st.dropped_drones.items():
-        warnings.append(f"drone {name} unobservable: {reason}")
+        warnings.append(unobservable_drone_warning(name, reason))
     return Result(drones, emitters, solver, warnings, rejected, {})
 
 
