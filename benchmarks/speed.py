@@ -433,7 +433,7 @@ def child_online(log: str, update_period_s: float = 1.0) -> dict[str, Any]:
         "emitters_placed": placed,
         "wall_s": wall,
         "span_s": recs[-1].stamp - recs[0].stamp,
-        "emitters_ok": sum(s.status == "ok" for s in est.update(flush=True).emitters.values()),
+        "emitters_ok": sum(s.status == "ok" for s in est.finish().emitters.values()),
     }
 
 

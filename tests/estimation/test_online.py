@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import random
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -25,7 +26,7 @@ def _feed(records, est: OnlineEstimator, period_s: float = 1.0):
         if r.stamp > next_update:
             estimates.append(est.update())
             next_update += period_s
-    estimates.append(est.update(flush=True))
+    estimates.append(est.finish())
     return estimates
 
 
@@ -122,9 +123,9 @@ def test_a_failed_isam2_update_is_one_clear_error() -> None:
     records = flight("default", duration=20.0, seed=3).records
     for r in records[:200]:
         est.add(r)
-    est.smoother = Failing()
+    est.window.isam = SimpleNamespace(smoother=Failing(), factorization="")
     with pytest.raises(EstimationError, match=r"^online: iSAM2 failed at stamp .*Indeterminate"):
-        est.update(flush=True)
+        est.finish()
 
 
 def test_frozen_heap_freezes_what_exists_and_always_unfreezes() -> None:
@@ -200,21 +201,21 @@ def test_optional_work_stays_off_the_costly_updates(monkeypatch) -> None:
     """Placement attempts and re-checks (~5-10 ms each) never run in an update that
     relinearises or inserts an emitter (iSAM2's batch steps), at most one of them per update,
     and a confirmed placement enters the graph one update later."""
-    import rfgraph.estimation.online as online
+    import rfgraph.estimation.placement as placement
 
     events: list[tuple[int, str, bool]] = []  # (update, what, relinearising)
     est = OnlineEstimator()
-    real_place, real_insert = online.place_emitter, OnlineEstimator._insert_placement
+    real_place, real_insert = placement.place_emitter, OnlineEstimator._insert_placement
 
     def place(*args, **kwargs):
-        events.append((est.counters.updates, "attempt", est._relinearises_next()))
+        events.append((est.counters.updates, "attempt", est.window.relinearises_next()))
         return real_place(*args, **kwargs)
 
     def insert(self, *args, **kwargs):
         events.append((self.counters.updates, "insert", False))
         return real_insert(self, *args, **kwargs)
 
-    monkeypatch.setattr(online, "place_emitter", place)
+    monkeypatch.setattr(placement, "place_emitter", place)
     monkeypatch.setattr(OnlineEstimator, "_insert_placement", insert)
     records = [r for r in flight("default", **SHORT).records if not isinstance(r, Truth)]
     estimates = _feed(sorted(records, key=lambda r: r.stamp), est)
@@ -238,12 +239,12 @@ def test_the_pairs_of_one_emission_are_one_factor() -> None:
     )
     est = OnlineEstimator()
     _feed(records, est)
-    e = next(iter(est._factor_indices))
-    factors = est.smoother.getFactors()
+    e = next(t.emitter for t in est.emitters if t.factor_indices)
+    factors = est.window.smoother.getFactors()
     emitter_key = est.asm.emitter_key_of(e)
     tdoa_rows = [
         factors.at(i).dim()
-        for i, _ in est._factor_indices[e]
+        for i, _ in est.emitters[e].factor_indices
         if factors.exists(i) and factors.at(i).keys()[-1] == emitter_key and factors.at(i).dim() > 0
     ]
     pairs = sum(isinstance(r, Tdoa) and r.emitter == e for r in records)
@@ -267,13 +268,13 @@ def test_the_update_after_an_insertion_does_not_eliminate_the_window_again() -> 
     next_update = records[0].stamp + 1.0
     for r in records:
         if r.stamp > next_update:
-            placed, relinearises = len(est._placed_at), est._relinearises_next()
+            placed, relinearises = len(est.emitters.placed()), est.window.relinearises_next()
             est.update()
             next_update += 1.0
             if inserted and not relinearises:
-                result = est.smoother.getISAM2Result()
+                result = est.window.smoother.getISAM2Result()
                 after_insert.append((result.getVariablesReeliminated(), result.getCliques()))
-            inserted = len(est._placed_at) > placed
+            inserted = len(est.emitters.placed()) > placed
         est.add(r)
     assert after_insert
     for reeliminated, cliques in after_insert:
@@ -294,25 +295,25 @@ def test_relinearisations_fall_on_insertions_and_never_on_a_marginalisation() ->
     est = OnlineEstimator(None, online)
     log: list[tuple[bool, bool, bool, float]] = []  # relinearised, marginalised, inserted, lag
     relinearised = []
-    real = est._relinearising_update
+    real = est.window._relinearising_update
 
     def spy(*args, **kwargs):
         relinearised.append(True)
         return real(*args, **kwargs)
 
-    est._relinearising_update = spy
+    est.window._relinearising_update = spy  # type: ignore[method-assign]
     next_update = records[0].stamp + 1.0
     for r in records:
         if r.stamp > next_update:
             relinearised.clear()
-            final, placed = len(est._final), len(est._placed_at)
+            final, placed = len(est.window.final), len(est.emitters.placed())
             est.update()
             log.append(
                 (
                     bool(relinearised),
-                    len(est._final) > final,
-                    len(est._placed_at) > placed,
-                    est._lag,
+                    len(est.window.final) > final,
+                    len(est.emitters.placed()) > placed,
+                    est.window.lag_s,
                 )
             )
             next_update += 1.0
@@ -346,14 +347,14 @@ def test_a_placement_waiting_for_the_relinearisation_loses_no_measurement() -> N
     for r in records:
         if r.stamp > next_update:
             est.update()
-            waited += [e for e, _ in est._to_insert]
+            waited += [t.emitter for t in est.emitters.confirmed()]
             next_update += 1.0
         est.add(r)
-    est.update(flush=True)
+    est.finish()
     assert waited  # at least one confirmed placement waited for a relinearisation
-    for e in est._placed_at:
-        pairs = sum(isinstance(r, Tdoa) and r.emitter == e for r in records)
-        kept = sum(m.kind == "tdoa" for m in est._emitter_meas[e])
+    for track in est.emitters.placed():
+        pairs = sum(isinstance(r, Tdoa) and r.emitter == track.emitter for r in records)
+        kept = sum(m.kind == "tdoa" for m in track.measurements)
         assert kept == pairs
     assert not est._deferred
 
@@ -373,15 +374,15 @@ def test_relinearisation_is_not_put_off_for_ever_when_every_update_marginalises(
     next_update = records[0].stamp + 1.0
     for r in records:
         if r.stamp > next_update:
-            final = len(est._final)
+            final = len(est.window.final)
             est.update()
-            marginalising += len(est._final) > final
-            since.append(est._since_relin)
+            marginalising += len(est.window.final) > final
+            since.append(est.window.since_relinearisation)
             next_update += 1.0
         est.add(r)
     assert marginalising > 3 * online.relinearize_skip
     assert max(since) < 2 * online.relinearize_skip
-    assert all(s.status == "ok" for s in est.update(flush=True).emitters.values())
+    assert all(s.status == "ok" for s in est.finish().emitters.values())
 
 
 def test_a_confirmed_placement_waits_at_most_max_insert_wait_s() -> None:
@@ -398,11 +399,11 @@ def test_a_confirmed_placement_waits_at_most_max_insert_wait_s() -> None:
     for r in records:
         if r.stamp > next_update:
             est.update()
-            for e in est._confirmed_at:
-                confirmed.setdefault(e, est._processed)
+            for t in est.emitters.confirmed():
+                confirmed.setdefault(t.emitter, est.queue.processed)
             for e in list(confirmed):
-                if e in est._placed_at:
-                    waits.append(est._processed - confirmed.pop(e))
+                if est.emitters[e].placed:
+                    waits.append(est.queue.processed - confirmed.pop(e))
             next_update += 4.0
         est.add(r)
     assert len(waits) >= 2
@@ -424,8 +425,8 @@ def test_an_emitter_retired_at_the_end_of_the_log_is_placed_again() -> None:
             est.update()
             next_update += 1.0
         est.add(r)
-    assert "e0" in est._placed_at
-    est._decisions["e0"] = [True] * est.online.replace_window  # as if the gate kept failing
-    final = est.update(flush=True)
+    assert est.emitters["e0"].placed
+    est.emitters["e0"].decisions[:] = [True] * est.online.replace_window  # the gate kept failing
+    final = est.finish()
     assert any("emitter e0 re-initialised" in w for w in est.result().warnings)
     assert final.emitters["e0"].status == "ok"

@@ -1,0 +1,53 @@
+"""The innovation gate: a measurement is rejected when it disagrees with the estimate.
+
+The innovation is the measurement minus what the current trajectories and emitter position
+predict (:func:`rfgraph.estimation.shared.predicted`); its sigma combines the measurement's
+with the emitter's position covariance along the gradient. Trajectory uncertainty is left
+out: it is small against the emitters' while these are unsettled, when the gate matters.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rfgraph.estimation.shared import PositionOf, predicted
+from rfgraph.graph.assembler import Measurement
+from rfgraph.results import RejectedMeasurement
+
+
+class InnovationGate:
+    """The gate's threshold and the measurements it rejected so far."""
+
+    def __init__(self, gate_sigmas: float):
+        self.gate_sigmas = gate_sigmas
+        self.rejected: list[RejectedMeasurement] = []
+
+    def rejects(
+        self,
+        m: Measurement,
+        base_p_emitter_m: np.ndarray,
+        covariance_m2: np.ndarray,
+        position_of: PositionOf,
+    ) -> bool:
+        """True (and recorded) when TDOA or range ``m`` is beyond ``gate_sigmas`` of what
+        its emitter at ``base_p_emitter_m`` (covariance ``covariance_m2``) predicts."""
+        pred, g = predicted(m, position_of, base_p_emitter_m)
+        innovation_sigma = np.sqrt(m.sigma_m**2 + g @ covariance_m2 @ g)
+        r = abs(pred - m.value) / innovation_sigma
+        rejected = bool(r > self.gate_sigmas)
+        if rejected:
+            self.rejected.append(RejectedMeasurement(m.kind, m.stamp, dict(m.ids), float(r)))  # type: ignore[arg-type]
+        return rejected
+
+    def forget(self, emitter: str) -> None:
+        """Drop the rejections of an emitter that is placed again (judged anew)."""
+        self.rejected[:] = [r for r in self.rejected if r.ids.get("emitter") != emitter]
+
+    def kept(self, measurements: list[Measurement]) -> list[Measurement]:
+        """The measurements among ``measurements`` that the gate did not reject."""
+        rejected = {(r.kind, r.stamp, tuple(sorted(r.ids.items()))) for r in self.rejected}
+        return [
+            m
+            for m in measurements
+            if (m.kind, m.stamp, tuple(sorted(m.ids.items()))) not in rejected
+        ]
