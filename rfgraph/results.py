@@ -6,6 +6,8 @@ them without knowing the graph. Statuses, never exceptions, say what could not b
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -88,7 +90,11 @@ class RejectedMeasurement:
 
 @dataclass(frozen=True)
 class Result:
-    """The estimate of one flight: trajectories, emitters, solver status and warnings."""
+    """The estimate of one flight: trajectories, emitters, solver status and warnings.
+
+    Built complete by the estimator and not changed afterwards: to add warnings or timings,
+    make a new one (:meth:`with_warnings`, :meth:`with_timing`, or ``dataclasses.replace``).
+    """
 
     drones: dict[str, DroneTrajectory]
     emitters: dict[str, EmitterEstimate]
@@ -96,3 +102,12 @@ class Result:
     warnings: list[str] = field(default_factory=list)
     rejected: list[RejectedMeasurement] = field(default_factory=list)
     timing_s: dict[str, float] = field(default_factory=dict)
+
+    def with_warnings(self, extra: Iterable[str]) -> Result:
+        """The same result with ``extra`` warnings after its own (a new record: a Result is
+        not changed once built)."""
+        return dataclasses.replace(self, warnings=[*self.warnings, *extra])
+
+    def with_timing(self, **timing_s: float) -> Result:
+        """The same result with these timings (s) added to its own (a new record)."""
+        return dataclasses.replace(self, timing_s={**self.timing_s, **timing_s})

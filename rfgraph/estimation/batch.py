@@ -207,7 +207,7 @@ def smooth(
         progress("done", 1.0)
     result = _result(st, marginals)
     timing["wall_s"] = time.perf_counter() - t_start
-    return dataclasses.replace(result, timing_s=timing)
+    return result.with_timing(**timing)
 
 
 ODOMETRY_BIAS_Z = 6.0
@@ -518,7 +518,7 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
                     covs[k] = _covariance(st, marginals, k)
             if all(c is not None for c in covs.values()):
                 keys = tr.odometry_keys
-                sig = _position_sigmas(
+                sig = position_sigmas(
                     np.array([covs[k] for k in keys]).reshape(-1, 6, 6),
                     np.array([st.values.atPose3(k).rotation().matrix() for k in keys]).reshape(
                         -1, 3, 3
@@ -564,7 +564,7 @@ def _covariance(st: _State, marginals: gtsam.Marginals, key: int) -> np.ndarray 
         return None
 
 
-def _position_sigmas(
+def position_sigmas(
     full: np.ndarray, R: np.ndarray, lever: np.ndarray, offset_var: np.ndarray
 ) -> np.ndarray:
     """Base-axes position sigmas (n, 3) of n points, each a lever arm ``lever[i]`` (body

@@ -178,7 +178,7 @@ def test_a_trajectory_between_keyframes_carries_the_odometry_uncertainty():
     """Batch: a message's position sigma between keyframes is its keyframe's moved along the
     lever (checked against samples of GTSAM's retraction), plus the odometry's over the
     offset; at a keyframe it is the keyframe's."""
-    from rfgraph.estimation.batch import _position_sigmas
+    from rfgraph.estimation.batch import position_sigmas
 
     rng = np.random.default_rng(4)
     A = rng.normal(size=(6, 6))
@@ -187,7 +187,7 @@ def test_a_trajectory_between_keyframes_carries_the_odometry_uncertainty():
     R = pose.rotation().matrix()
 
     def sigmas(lever, var):
-        return _position_sigmas(full[None], R[None], np.array([lever]), np.array([var]))[0]
+        return position_sigmas(full[None], R[None], np.array([lever]), np.array([var]))[0]
 
     at_key = sigmas([0.0, 0.0, 0.0], np.zeros(6))
     np.testing.assert_allclose(at_key**2, np.diag(R @ full[3:, 3:] @ R.T))

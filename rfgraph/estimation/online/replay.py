@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import gc
 import math
 import time
@@ -74,8 +73,7 @@ def replay(
             est.add(r)
         est.finish()
         wall = time.perf_counter() - t0
-    result = est.result()
-    result = dataclasses.replace(result, timing_s={**result.timing_s, "wall_s": wall})
+    result = est.result().with_timing(wall_s=wall)
     lat = np.asarray(est.counters.latencies_ms)
     stats = {
         "updates": int(lat.size),
