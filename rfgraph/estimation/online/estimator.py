@@ -9,7 +9,7 @@ one step of GTSAM's ``IncrementalFixedLagSmoother`` (:mod:`.window`). :meth:`fin
 same with everything queued, at the end of the stream.
 
 While an emitter is unsettled its measurements are re-fitted now and then, and an emitter
-that iSAM2 holds far from where the data put it is moved (``_recheck_placement``).
+that iSAM2 holds far from where the data put it is moved (``_recheck_placements``).
 """
 
 from __future__ import annotations
@@ -275,7 +275,7 @@ class OnlineEstimator:
             if self.asm.unplaced():  # the end of the log: place again what was retired
                 self._place_emitters(force=True)
         elif not (heavy or attempted):
-            remove += self._recheck_placement()
+            remove += self._recheck_placements()
         return remove
 
     def _commit(self, remove: list[int], deferred_from: float) -> None:
@@ -550,7 +550,7 @@ class OnlineEstimator:
         self.emitters.retire(e)
         return remove
 
-    def _recheck_placement(self) -> list[int]:
+    def _recheck_placements(self) -> list[int]:
         """Move an unsettled emitter that the data place far from where iSAM2 has it.
 
         A placement taken early can sit in a flat valley of the cost (a far emitter, noisy

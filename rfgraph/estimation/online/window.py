@@ -238,7 +238,7 @@ class Window:
                     last = {*self.last_key.values(), *emitter_keys, *keys_since(last_from)}
                 indices = self._relinearising_update(stamps, remove, last)
             else:
-                smoother.update(pending.graph(), pending.values, stamps, remove)
+                smoother.update(pending.graph(), pending.values, stamps, remove)  # type: ignore[arg-type]
                 indices = smoother.getISAM2Result().getNewFactorsIndices()
                 if overdue:  # relinearise after the marginalisation, without new factors
                     smoother.getISAM2().update(
@@ -296,7 +296,7 @@ class Window:
         result = smoother.getISAM2().update(
             pending.graph(), pending.values, remove, groups, None, None, True
         )
-        smoother.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), stamps)
+        smoother.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), stamps)  # type: ignore[arg-type]
         return result.getNewFactorsIndices()
 
     def _build(self, weakly_anchored: bool) -> Isam2:
