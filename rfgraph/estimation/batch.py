@@ -18,9 +18,10 @@ status "unobservable" and removed, so it does not spoil the rest.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import gtsam
@@ -92,13 +93,16 @@ class _State:
             self.values.insert(new.key, dead_reckoned(new, self.values.atPose3))
         self.add_factors(assembled.factors)
 
-    def add_factors(self, factors: list[tuple[gtsam.NonlinearFactor, Measurement]]) -> None:
-        """Add factors, with the offset variable of each TDOA (initialised at the estimate)."""
+    def add_factors(
+        self, factors: Sequence[tuple[gtsam.NonlinearFactor | None, Measurement]]
+    ) -> None:
+        """Add factors, with the offset variable of each TDOA (initialised at the estimate).
+        The batch's assembler builds every factor (none is None)."""
         for _, m in factors:
             if m.offset_key is not None:
                 point = self.asm.offset_initial(m, lambda k: point_in(self.values, k))
                 self.values.insert(m.offset_key, point)
-        self.factors.extend(factors)
+        self.factors.extend(factors)  # type: ignore[arg-type]
 
     def drop_factors(self, gone: Callable[[Measurement], bool]) -> None:
         """Remove the factors whose measurement ``gone`` selects, with their offsets; the
@@ -233,7 +237,8 @@ def _check_odometry(st: _State) -> None:
         d = m.ids["drone"]
         if d in st.dropped_drones:
             continue
-        sums[d] = sums.get(d, 0.0) + np.asarray(f.whitenedError(st.values))
+        whitened = np.asarray(f.whitenedError(st.values))  # type: ignore[attr-defined]
+        sums[d] = sums.get(d, 0.0) + whitened
         counts[d] = counts.get(d, 0) + 1
     worst = None
     for d, total in sums.items():
@@ -242,10 +247,10 @@ def _check_odometry(st: _State) -> None:
         if worst is None or abs(z[axis]) > abs(worst[2]):
             worst = (d, axis, float(z[axis]))
     if worst is not None and abs(worst[2]) > ODOMETRY_BIAS_Z:
-        d, axis, z = worst
+        d, axis, z_worst = worst
         st.warnings.append(
             f"odometry of drone {d} disagrees systematically with the other measurements "
-            f"({_AXES[axis]}: its residuals sum to {z:+.1f} sigma over the flight): a drift "
+            f"({_AXES[axis]}: its residuals sum to {z_worst:+.1f} sigma over the flight): a drift "
             "its sigmas do not cover? (other drones may be pulled along)"
         )
 
@@ -281,12 +286,17 @@ def _solve_window(st: _State, *, force: bool) -> None:
     _optimise(st, final=force)
 
 
-def _optimise(st: _State, *, final: bool = True) -> None:
+def _optimise(st: _State, *, final: bool = True) -> SolveOutcome:
     sp = st.params.solver
     if not final:
         sp = dataclasses.replace(sp, relative_tolerance=sp.window_relative_tolerance)
-    st.last_outcome = levenberg_marquardt(st.graph(), st.values, sp)
-    st.values = st.last_outcome.values
+    outcome = st.last_outcome = levenberg_marquardt(st.graph(), st.values, sp)
+    st.values = outcome.values
+    return outcome
+
+
+def _of_emitter(emitter: str, m: Measurement) -> bool:
+    return m.emitter == emitter
 
 
 def _whitened_residuals(st: _State) -> tuple[list[int], np.ndarray]:
@@ -345,7 +355,7 @@ def _replace_misplaced(st: _State) -> bool:
             continue
         measurements = [st.factors[i][1] for i in idx]
         old = st.asm.replace_emitter(emitter, measurements)
-        st.drop_factors(lambda m, e=emitter: m.emitter == e)
+        st.drop_factors(functools.partial(_of_emitter, emitter))
         if st.values.exists(old):
             st.values.erase(old)
         st.warnings.append(
@@ -379,15 +389,14 @@ def _move_to_better_modes(st: _State) -> bool:
         return False
     before = gtsam.Values(st.values)  # copied only when something moves
     for emitter, chk in moved:
-        st.values.update(st.asm.emitter_key_of(emitter), chk.better_m)
+        st.values.update(st.asm.emitter_key_of(emitter), chk.better_m)  # type: ignore[arg-type]
         for _, m in st.factors:  # the TDOA offsets where the moved emitter puts them
             if m.emitter == emitter and m.offset_key is not None:
                 b = st.asm.offset_initial(m, lambda k: point_in(st.values, k))
                 st.values.update(m.offset_key, b)
     error_before = st.last_outcome.final_error if st.last_outcome else math.inf
     outcome_before = st.last_outcome
-    _optimise(st)
-    if not st.last_outcome.final_error < error_before:
+    if not _optimise(st).final_error < error_before:
         st.values, st.last_outcome = before, outcome_before
         return False
     st.posterior = {}  # every estimate moved a little: checked again for the result
@@ -408,7 +417,7 @@ def _check_posterior(st: _State, emitter: str, position_m: np.ndarray) -> Poster
 def _remove_emitter(st: _State, emitter: str, reason: str) -> None:
     key = st.asm.emitter_key_of(emitter)
     st.dropped_emitters[emitter] = reason
-    st.drop_factors(lambda m: m.emitter == emitter)
+    st.drop_factors(functools.partial(_of_emitter, emitter))
     if st.values.exists(key):
         st.values.erase(key)
 
@@ -445,7 +454,9 @@ def _observable_marginals(st: _State) -> gtsam.Marginals | None:
                 return None
             if is_offset_key(key):  # a TDOA's offset: its emitter is what is not fixed
                 key = next(
-                    st.asm.emitter_key_of(m.emitter) for _, m in st.factors if m.offset_key == key
+                    st.asm.emitter_key_of(m.emitter)  # type: ignore[arg-type]
+                    for _, m in st.factors
+                    if m.offset_key == key
                 )
             if is_emitter_key(key):
                 name = _emitter_name(st, key)
@@ -508,8 +519,10 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
         sparse = st.asm.odometry_offsets(name)
         poses = trajectory_poses(tr.odometry_keys, sparse, st.values.atPose3)
         xyz, quat = trajectory_arrays(poses)
-        offsets = sparse or [None] * len(tr.odometry_keys)
-        offset_var = st.asm.odometry_offset_variances(name) or [None] * len(tr.odometry_keys)
+        n = len(tr.odometry_keys)
+        nothing: list[None] = [None] * n
+        offsets: Sequence[gtsam.Pose3 | None] = sparse or nothing
+        offset_var: Sequence[np.ndarray | None] = st.asm.odometry_offset_variances(name) or nothing
         sig = None
         if marginals is not None and p.covariances:
             covs: dict[int, np.ndarray | None] = {}
@@ -529,7 +542,7 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
         drones[name] = DroneTrajectory(name, "ok", np.asarray(tr.odometry_stamps), xyz, quat, sig)
     o = st.last_outcome
     solver = (
-        SolverReport(o.status, o.iterations, o.initial_error, o.final_error, o.message)
+        SolverReport(o.status, o.iterations, o.initial_error, o.final_error, o.message)  # type: ignore[arg-type]
         if o
         else SolverReport("failed", 0, math.nan, math.nan, "nothing to solve")
     )
@@ -537,7 +550,7 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
     residual = dict(zip(idx, res, strict=True))
     rejected = [
         RejectedMeasurement(
-            st.factors[i][1].kind,
+            st.factors[i][1].kind,  # type: ignore[arg-type]
             st.factors[i][1].stamp,
             dict(st.factors[i][1].ids),
             float(residual.get(i, math.nan)),
