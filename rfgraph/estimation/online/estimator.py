@@ -15,7 +15,6 @@ that iSAM2 holds far from where the data put it is moved (``_recheck_placements`
 from __future__ import annotations
 
 import bisect
-import functools
 import math
 import time
 import warnings
@@ -32,7 +31,7 @@ from rfgraph.estimation.online.alignment import LateAlignment
 from rfgraph.estimation.online.emitters import EmitterTrack, EmitterTracks
 from rfgraph.estimation.online.gate import InnovationGate
 from rfgraph.estimation.online.reorder import ReorderBuffer
-from rfgraph.estimation.online.window import Window
+from rfgraph.estimation.online.window import PoseSnapshot, Window
 from rfgraph.estimation.placement import Placement
 from rfgraph.estimation.shared import (
     UNTIED_DRONE,
@@ -151,8 +150,7 @@ class OnlineEstimator:
         self._tied: set[str] = set()  # drones something other than odometry has touched
         # measurements made while their emitter waited, to be gated at the next update
         self._deferred: list[tuple[gtsam.NonlinearFactor | None, Measurement]] = []
-        # pose key -> 4x4 base_T_body for placement, cleared when the trajectories move
-        self._placement_poses: dict[int, np.ndarray] = {}
+        self._placement_poses = PoseSnapshot(self.window)  # what placements are fitted to
 
     @property
     def rejected(self) -> list[RejectedMeasurement]:
@@ -393,23 +391,6 @@ class OnlineEstimator:
         return self.window.point(self.asm.emitter_key_of(emitter))
 
     # ------------------------------------------------------------------ emitters
-    def _placement_pose(self, key: int, *, cache: dict[int, np.ndarray] | None = None):
-        """A pose's 4x4 base_T_body for placement, cached: per-key iSAM2 reads are slow and
-        placement needs hundreds. The default cache is cleared whenever an emitter is
-        placed; a re-check passes its own."""
-        cache = self._placement_poses if cache is None else cache
-        T = cache.get(key)
-        if T is None:
-            T = cache[key] = self.window.pose(key).matrix()
-        return T
-
-    def _placement_position(self, key: int, lever=None, *, cache=None) -> np.ndarray:
-        """A pose's position (or that of a lever arm on it) from the placement cache."""
-        T = self._placement_pose(key, cache=cache)
-        if lever is None:
-            return T[:3, 3].copy()
-        return T[:3, 3] + T[:3, :3] @ np.asarray(lever)
-
     def _confirmed(self, track: EmitterTrack, position: np.ndarray, sigma: float) -> bool:
         """Online placements are taken at the first moment the data allow, which is the
         least reliable one: a candidate counts only when the next attempt, with more data,
@@ -448,7 +429,7 @@ class OnlineEstimator:
             emitter = track.emitter
             pl = placement.place_emitter(
                 self.asm.held_measurements(emitter),
-                self._placement_pose,
+                self._placement_poses.pose,
                 self.asm.emitter_priors.get(emitter, []),
                 ip,
                 force=force,
@@ -480,7 +461,7 @@ class OnlineEstimator:
         estimate and covariance of iSAM2, which knows the emitter by then: the placement's
         sigma, the largest of its axes and blind to the trajectories' errors, is the looser
         gate, and it is meant only for what placed the emitter."""
-        position_of = position_of or self._placement_position
+        position_of = position_of or self._placement_poses.position
         now = self.queue.processed
         key = self.asm.emitter_key_of(emitter)
         assert pl.position_m is not None  # only placements that succeeded are inserted
@@ -586,24 +567,22 @@ class OnlineEstimator:
         meas = track.measurements
         priors = self.asm.emitter_priors.get(e, [])
 
-        poses: dict[int, np.ndarray] = {}  # this re-check's current poses (fit and cost)
-        pose_of = functools.partial(self._placement_pose, cache=poses)
-        position_of = functools.partial(self._placement_position, cache=poses)
+        poses = PoseSnapshot(self.window)  # this re-check's current poses (fit and cost)
 
         # from the estimate and its mirror (the best of the two; the costs decide below)
         current = self._emitter_position(e)
-        pl = placement.refit_emitter(meas, pose_of, priors, current, self.params.init)
+        pl = placement.refit_emitter(meas, poses.pose, priors, current, self.params.init)
         if pl.position_m is None:
             return []
         if np.linalg.norm(pl.position_m - current) <= o.recheck_sigmas * pl.sigma_m:
             return []
         cost_now, cost_fit = placement.placement_cost(
-            meas, pose_of, priors, np.vstack([current, pl.position_m])
+            meas, poses.pose, priors, np.vstack([current, pl.position_m])
         )
         if not cost_fit < cost_now - RECHECK_MIN_GAIN:
             return []
         remove = self._retire(e)
-        self._insert_placement(e, pl, position_of)
+        self._insert_placement(e, pl, poses.position)
         self.asm.warn(
             f"emitter {e} moved: a new fit of its measurements put it "
             f"{np.linalg.norm(pl.position_m - current):.0f} m from its estimate"

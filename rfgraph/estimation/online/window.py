@@ -331,3 +331,29 @@ class Window:
         }
         self.latest.clear()
         self.latest.update(fresh)
+
+
+class PoseSnapshot:
+    """Poses of the window as 4x4 base_T_body matrices, read once each: placement and
+    re-check fits need hundreds, and per-key iSAM2 reads are slow. Cleared whenever the
+    trajectories move (an emitter enters the graph); a re-check takes its own."""
+
+    def __init__(self, window: Window):
+        self.window = window
+        self._matrices: dict[int, np.ndarray] = {}
+
+    def pose(self, key: int) -> np.ndarray:
+        T = self._matrices.get(key)
+        if T is None:
+            T = self._matrices[key] = self.window.pose(key).matrix()
+        return T
+
+    def position(self, key: int, lever: Iterable[float] | None = None) -> np.ndarray:
+        """A pose's position (m), or that of a lever arm (body frame, m) on it."""
+        T = self.pose(key)
+        if lever is None:
+            return T[:3, 3].copy()
+        return T[:3, 3] + T[:3, :3] @ np.asarray(lever)
+
+    def clear(self) -> None:
+        self._matrices.clear()
