@@ -114,3 +114,27 @@ def test_update_flush_is_finish_with_a_deprecation_warning() -> None:
         assert s.status == flushed.emitters[e].status
         if s.position is not None:
             np.testing.assert_array_equal(s.position, flushed.emitters[e].position)
+
+
+def test_the_gate_widens_with_the_emitter_covariance_and_forgets_a_retired_emitter() -> None:
+    from rfgraph.estimation.online import InnovationGate
+    from rfgraph.graph.assembler import Measurement
+
+    receivers = {0: np.zeros(3), 1: np.array([100.0, 0.0, 0.0])}
+
+    def position_of(key: int, lever=None) -> np.ndarray:
+        return receivers[key]
+
+    e = np.array([30.0, 40.0, 0.0])
+    true_tdoa = np.linalg.norm(e - receivers[0]) - np.linalg.norm(e - receivers[1])
+    off = Measurement("tdoa", 1.0, {"emitter": "e"}, (0, 1), "e", true_tdoa + 5.0, 1.0)
+    gate = InnovationGate(3.0)
+    assert gate.rejects(off, e, np.zeros((3, 3)), position_of)  # 5 sigma off
+    assert not gate.rejects(off, e, 100.0 * np.eye(3), position_of)  # a vague emitter
+    good = Measurement("tdoa", 2.0, {"emitter": "e"}, (0, 1), "e", true_tdoa, 1.0)
+    assert not gate.rejects(good, e, np.zeros((3, 3)), position_of)
+    assert [r.stamp for r in gate.rejected] == [1.0]
+    assert gate.rejected[0].residual_sigmas == pytest.approx(5.0)
+    assert gate.kept([off, good]) == [good]
+    gate.forget("e")
+    assert not gate.rejected and gate.kept([off, good]) == [off, good]
