@@ -18,9 +18,10 @@ status "unobservable" and removed, so it does not spoil the rest.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import gtsam
@@ -29,19 +30,29 @@ import numpy as np
 from rfgraph.config import SmootherParams
 from rfgraph.errors import EstimationError, first_line
 from rfgraph.estimation.placement import place_emitter, worth_trying
-from rfgraph.estimation.posterior import Kernel, PosteriorCheck, check_emitter
+from rfgraph.estimation.posterior import PosteriorCheck
+from rfgraph.estimation.shared import (
+    antenna,
+    check_posterior,
+    checked_records,
+    counted_warnings,
+    dead_reckoned,
+    predicted,
+    trajectory_arrays,
+    trajectory_poses,
+    unobservable_drone_warning,
+    unobservable_trajectory,
+)
 from rfgraph.estimation.solver import SolveOutcome, indeterminate_key, levenberg_marquardt
 from rfgraph.graph.assembler import (
     Assembled,
     GraphAssembler,
     Measurement,
-    antenna_position,
     drone_index_of,
     is_emitter_key,
     is_offset_key,
     is_pose_key,
     point_in,
-    xyzw,
 )
 from rfgraph.model import Odometry, PosePrior, Record, Truth
 from rfgraph.results import (
@@ -79,20 +90,19 @@ class _State:
     def take(self, assembled: Assembled) -> None:
         """Add new poses (dead-reckoned from the current estimate) and factors."""
         for new in assembled.poses:
-            if new.prev_key is None:
-                init = new.increment
-            else:
-                init = self.values.atPose3(new.prev_key).compose(new.increment)
-            self.values.insert(new.key, init)
+            self.values.insert(new.key, dead_reckoned(new, self.values.atPose3))
         self.add_factors(assembled.factors)
 
-    def add_factors(self, factors: list[tuple[gtsam.NonlinearFactor, Measurement]]) -> None:
-        """Add factors, with the offset variable of each TDOA (initialised at the estimate)."""
+    def add_factors(
+        self, factors: Sequence[tuple[gtsam.NonlinearFactor | None, Measurement]]
+    ) -> None:
+        """Add factors, with the offset variable of each TDOA (initialised at the estimate).
+        The batch's assembler builds every factor (none is None)."""
         for _, m in factors:
             if m.offset_key is not None:
                 point = self.asm.offset_initial(m, lambda k: point_in(self.values, k))
                 self.values.insert(m.offset_key, point)
-        self.factors.extend(factors)
+        self.factors.extend(factors)  # type: ignore[arg-type]
 
     def drop_factors(self, gone: Callable[[Measurement], bool]) -> None:
         """Remove the factors whose measurement ``gone`` selects, with their offsets; the
@@ -122,16 +132,14 @@ class _State:
 
     def position_of(self, key: int, lever=None) -> np.ndarray:
         """A pose's position, or that of a lever arm (body frame, m) on it."""
-        if lever is None:
-            return np.asarray(self.values.atPose3(key).translation())
-        return np.asarray(self.values.atPose3(key).transformFrom(np.asarray(lever, dtype=float)))
+        return antenna(self.values.atPose3(key), lever)
 
 
 def _records(log) -> list[Record]:
     """A FlightLog's records (already in stamp order), or any iterable of records, sorted."""
     if hasattr(log, "records"):
-        return list(log.records())
-    return sorted(log, key=lambda r: r.stamp)
+        return checked_records(log.records(), "smooth()")
+    return sorted(checked_records(log, "smooth()"), key=lambda r: r.stamp)
 
 
 def smooth(
@@ -203,8 +211,7 @@ def smooth(
         progress("done", 1.0)
     result = _result(st, marginals)
     timing["wall_s"] = time.perf_counter() - t_start
-    result.timing_s.update(timing)
-    return result
+    return result.with_timing(**timing)
 
 
 ODOMETRY_BIAS_Z = 6.0
@@ -230,7 +237,8 @@ def _check_odometry(st: _State) -> None:
         d = m.ids["drone"]
         if d in st.dropped_drones:
             continue
-        sums[d] = sums.get(d, 0.0) + np.asarray(f.whitenedError(st.values))
+        whitened = np.asarray(f.whitenedError(st.values))  # type: ignore[attr-defined]
+        sums[d] = sums.get(d, 0.0) + whitened
         counts[d] = counts.get(d, 0) + 1
     worst = None
     for d, total in sums.items():
@@ -239,10 +247,10 @@ def _check_odometry(st: _State) -> None:
         if worst is None or abs(z[axis]) > abs(worst[2]):
             worst = (d, axis, float(z[axis]))
     if worst is not None and abs(worst[2]) > ODOMETRY_BIAS_Z:
-        d, axis, z = worst
+        d, axis, z_worst = worst
         st.warnings.append(
             f"odometry of drone {d} disagrees systematically with the other measurements "
-            f"({_AXES[axis]}: its residuals sum to {z:+.1f} sigma over the flight): a drift "
+            f"({_AXES[axis]}: its residuals sum to {z_worst:+.1f} sigma over the flight): a drift "
             "its sigmas do not cover? (other drones may be pulled along)"
         )
 
@@ -278,12 +286,17 @@ def _solve_window(st: _State, *, force: bool) -> None:
     _optimise(st, final=force)
 
 
-def _optimise(st: _State, *, final: bool = True) -> None:
+def _optimise(st: _State, *, final: bool = True) -> SolveOutcome:
     sp = st.params.solver
     if not final:
         sp = dataclasses.replace(sp, relative_tolerance=sp.window_relative_tolerance)
-    st.last_outcome = levenberg_marquardt(st.graph(), st.values, sp)
-    st.values = st.last_outcome.values
+    outcome = st.last_outcome = levenberg_marquardt(st.graph(), st.values, sp)
+    st.values = outcome.values
+    return outcome
+
+
+def _of_emitter(emitter: str, m: Measurement) -> bool:
+    return m.emitter == emitter
 
 
 def _whitened_residuals(st: _State) -> tuple[list[int], np.ndarray]:
@@ -306,15 +319,8 @@ def _whitened_residuals(st: _State) -> tuple[list[int], np.ndarray]:
     for i, (_, m) in enumerate(st.factors):
         if m.kind not in GATED_KINDS:
             continue
-        a = antenna_position(at, m, 0)
-        if m.kind == "tdoa":
-            e = at(st.asm.emitter_key_of(m.emitter))
-            pred = np.linalg.norm(e - a) - np.linalg.norm(e - antenna_position(at, m, 1))
-        elif m.kind == "range":
-            e = at(st.asm.emitter_key_of(m.emitter))
-            pred = np.linalg.norm(e - a)
-        else:
-            pred = np.linalg.norm(a - antenna_position(at, m, 1))
+        e = None if m.emitter is None else at(st.asm.emitter_key_of(m.emitter))
+        pred, _ = predicted(m, at, e)
         idx.append(i)
         res.append(abs(pred - m.value) / m.sigma_m)
     return idx, np.asarray(res)
@@ -349,7 +355,7 @@ def _replace_misplaced(st: _State) -> bool:
             continue
         measurements = [st.factors[i][1] for i in idx]
         old = st.asm.replace_emitter(emitter, measurements)
-        st.drop_factors(lambda m, e=emitter: m.emitter == e)
+        st.drop_factors(functools.partial(_of_emitter, emitter))
         if st.values.exists(old):
             st.values.erase(old)
         st.warnings.append(
@@ -383,15 +389,14 @@ def _move_to_better_modes(st: _State) -> bool:
         return False
     before = gtsam.Values(st.values)  # copied only when something moves
     for emitter, chk in moved:
-        st.values.update(st.asm.emitter_key_of(emitter), chk.better_m)
+        st.values.update(st.asm.emitter_key_of(emitter), chk.better_m)  # type: ignore[arg-type]
         for _, m in st.factors:  # the TDOA offsets where the moved emitter puts them
             if m.emitter == emitter and m.offset_key is not None:
                 b = st.asm.offset_initial(m, lambda k: point_in(st.values, k))
                 st.values.update(m.offset_key, b)
     error_before = st.last_outcome.final_error if st.last_outcome else math.inf
     outcome_before = st.last_outcome
-    _optimise(st)
-    if not st.last_outcome.final_error < error_before:
+    if not _optimise(st).final_error < error_before:
         st.values, st.last_outcome = before, outcome_before
         return False
     st.posterior = {}  # every estimate moved a little: checked again for the result
@@ -404,19 +409,15 @@ def _move_to_better_modes(st: _State) -> bool:
 
 
 def _check_posterior(st: _State, emitter: str, position_m: np.ndarray) -> PosteriorCheck:
-    return check_emitter(
-        _kept_measurements(st, emitter),
-        lambda key: st.values.atPose3(key).matrix(),
-        st.asm.emitter_priors.get(emitter, []),
-        position_m,
-        kernel=Kernel.of(st.params.robust.kernel, st.params.robust.kernel_k),
-    )
+    priors = st.asm.emitter_priors.get(emitter, [])
+    measurements = _kept_measurements(st, emitter)
+    return check_posterior(st.params, measurements, st.pose_matrix, priors, position_m)
 
 
 def _remove_emitter(st: _State, emitter: str, reason: str) -> None:
     key = st.asm.emitter_key_of(emitter)
     st.dropped_emitters[emitter] = reason
-    st.drop_factors(lambda m: m.emitter == emitter)
+    st.drop_factors(functools.partial(_of_emitter, emitter))
     if st.values.exists(key):
         st.values.erase(key)
 
@@ -453,7 +454,9 @@ def _observable_marginals(st: _State) -> gtsam.Marginals | None:
                 return None
             if is_offset_key(key):  # a TDOA's offset: its emitter is what is not fixed
                 key = next(
-                    st.asm.emitter_key_of(m.emitter) for _, m in st.factors if m.offset_key == key
+                    st.asm.emitter_key_of(m.emitter)  # type: ignore[arg-type]
+                    for _, m in st.factors
+                    if m.offset_key == key
                 )
             if is_emitter_key(key):
                 name = _emitter_name(st, key)
@@ -509,24 +512,17 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
         if not tr.odometry_keys:
             continue
         if name in st.dropped_drones:
-            drones[name] = DroneTrajectory(
-                name,
-                "unobservable",
-                np.asarray(tr.odometry_stamps),
-                np.zeros((0, 3)),
-                np.zeros((0, 4)),
-            )
+            drones[name] = unobservable_trajectory(name, tr.odometry_stamps)
             continue
         # Between keyframes, a message's pose is its keyframe's composed with the odometry
         # since it (GraphAssembler.odometry_offsets); so is its position covariance.
-        offsets = st.asm.odometry_offsets(name) or [None] * len(tr.odometry_keys)
-        offset_var = st.asm.odometry_offset_variances(name) or [None] * len(tr.odometry_keys)
-        poses = [
-            st.values.atPose3(k) if off is None else st.values.atPose3(k).compose(off)
-            for k, off in zip(tr.odometry_keys, offsets, strict=True)
-        ]
-        xyz = np.array([q.translation() for q in poses])
-        quat = np.array([xyzw(q.rotation()) for q in poses])
+        sparse = st.asm.odometry_offsets(name)
+        poses = trajectory_poses(tr.odometry_keys, sparse, st.values.atPose3)
+        xyz, quat = trajectory_arrays(poses)
+        n = len(tr.odometry_keys)
+        nothing: list[None] = [None] * n
+        offsets: Sequence[gtsam.Pose3 | None] = sparse or nothing
+        offset_var: Sequence[np.ndarray | None] = st.asm.odometry_offset_variances(name) or nothing
         sig = None
         if marginals is not None and p.covariances:
             covs: dict[int, np.ndarray | None] = {}
@@ -535,7 +531,7 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
                     covs[k] = _covariance(st, marginals, k)
             if all(c is not None for c in covs.values()):
                 keys = tr.odometry_keys
-                sig = _position_sigmas(
+                sig = position_sigmas(
                     np.array([covs[k] for k in keys]).reshape(-1, 6, 6),
                     np.array([st.values.atPose3(k).rotation().matrix() for k in keys]).reshape(
                         -1, 3, 3
@@ -546,7 +542,7 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
         drones[name] = DroneTrajectory(name, "ok", np.asarray(tr.odometry_stamps), xyz, quat, sig)
     o = st.last_outcome
     solver = (
-        SolverReport(o.status, o.iterations, o.initial_error, o.final_error, o.message)
+        SolverReport(o.status, o.iterations, o.initial_error, o.final_error, o.message)  # type: ignore[arg-type]
         if o
         else SolverReport("failed", 0, math.nan, math.nan, "nothing to solve")
     )
@@ -554,19 +550,18 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
     residual = dict(zip(idx, res, strict=True))
     rejected = [
         RejectedMeasurement(
-            st.factors[i][1].kind,
+            st.factors[i][1].kind,  # type: ignore[arg-type]
             st.factors[i][1].stamp,
             dict(st.factors[i][1].ids),
             float(residual.get(i, math.nan)),
         )
         for i in sorted(st.rejected)
     ]
-    warnings = [f"{reason} (x{n})" if n > 1 else reason for reason, n in st.asm.warnings.items()]
-    warnings += st.warnings
+    warnings = counted_warnings(st.asm.warnings) + st.warnings
     for name, reason in st.dropped_emitters.items():
         warnings.append(f"emitter {name} unobservable: {reason}")
     for name, reason in st.dropped_drones.items():
-        warnings.append(f"drone {name} unobservable: {reason}")
+        warnings.append(unobservable_drone_warning(name, reason))
     return Result(drones, emitters, solver, warnings, rejected, {})
 
 
@@ -582,7 +577,7 @@ def _covariance(st: _State, marginals: gtsam.Marginals, key: int) -> np.ndarray 
         return None
 
 
-def _position_sigmas(
+def position_sigmas(
     full: np.ndarray, R: np.ndarray, lever: np.ndarray, offset_var: np.ndarray
 ) -> np.ndarray:
     """Base-axes position sigmas (n, 3) of n points, each a lever arm ``lever[i]`` (body
