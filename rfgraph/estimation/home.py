@@ -120,6 +120,21 @@ def home_vector(base_T_body: np.ndarray, covariance: np.ndarray | None) -> HomeV
     )
 
 
+def home_at(
+    base_p_body_m: np.ndarray, base_q_body_xyzw: np.ndarray, covariance: np.ndarray | None
+) -> HomeVector:
+    """:func:`home_vector` of a pose given as a position and a quaternion (x, y, z, w)."""
+    x, y, z, w = np.asarray(base_q_body_xyzw, dtype=float) / np.linalg.norm(base_q_body_xyzw)
+    T = np.eye(4)
+    T[:3, :3] = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ]
+    T[:3, 3] = base_p_body_m
+    return home_vector(T, covariance)
+
+
 def covariance_after(covariance: np.ndarray, body_T_offset: np.ndarray) -> np.ndarray:
     """The 6x6 covariance of ``base_T_body @ body_T_offset`` from that of ``base_T_body``
     (the offset taken as exact: the odometry between a keyframe and the newest message).

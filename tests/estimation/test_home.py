@@ -8,7 +8,7 @@ import gtsam
 import numpy as np
 import pytest
 
-from rfgraph.estimation.home import covariance_after, home_vector
+from rfgraph.estimation.home import covariance_after, home_at, home_vector
 
 
 def _pose(yaw_deg: float, t: list[float]) -> np.ndarray:
@@ -77,3 +77,75 @@ def test_covariance_after_matches_gtsam_adjoint() -> None:
     off = gtsam.Pose3(gtsam.Rot3.RzRyRx(0.3, 0.1, -0.7), np.array([2.0, -1.0, 0.5]))
     Ad = off.inverse().AdjointMap()
     np.testing.assert_allclose(covariance_after(P, off.matrix()), Ad @ P @ Ad.T, atol=1e-10)
+
+
+def test_online_estimate_carries_the_way_home_of_every_drone() -> None:
+    from scenes import flight
+
+    from rfgraph.estimation.online import OnlineEstimator
+    from rfgraph.model import Truth
+
+    records = sorted(flight("default", duration=40.0, seed=11).records, key=lambda r: r.stamp)
+    est = OnlineEstimator()
+    next_update, estimates = records[0].stamp + 1.0, []
+    for r in records:
+        est.add(r)
+        if r.stamp > next_update:
+            estimates.append(est.update())
+            next_update += 1.0
+    final = est.update(flush=True)
+    assert set(final.home) == set(final.poses) and final.home
+    with_sigma = [h for e in estimates for h in e.home.values() if np.isfinite(h.sigma_distance_m)]
+    assert len(with_sigma) > len(estimates)  # from the first updates on
+    truths = [r for r in records if isinstance(r, Truth) and r.drone]
+    for d, h in final.home.items():
+        pose = final.poses[d]
+        np.testing.assert_allclose(h.base_v_home_m, -np.asarray(pose.translation()))
+        assert 0.0 < h.sigma_distance_m < 50.0
+        true_p = max((t for t in truths if t.drone == d), key=lambda t: t.stamp).base_p_m
+        true_d = float(np.linalg.norm(true_p))
+        assert abs(true_d - h.distance_m) < 5.0 * h.sigma_distance_m + 0.5
+    result = est.result()
+    for traj in result.drones.values():
+        if traj.status == "ok":
+            assert traj.final_covariance is not None and traj.final_covariance.shape == (6, 6)
+
+
+def test_home_at_a_quaternion_equals_home_at_its_matrix() -> None:
+    rot = gtsam.Rot3.RzRyRx(0.2, -0.1, 1.3)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = rot.matrix(), [5.0, -7.0, 3.0]
+    q = rot.toQuaternion()
+    a = home_at(T[:3, 3], np.array([q.x(), q.y(), q.z(), q.w()]), np.eye(6))
+    b = home_vector(T, np.eye(6))
+    assert a.bearing_deg == pytest.approx(b.bearing_deg)
+    assert a.sigma_bearing_deg == pytest.approx(b.sigma_bearing_deg)
+
+
+def test_report_gives_the_way_home_from_the_last_pose() -> None:
+    from rfgraph.outputs.report import build_report, to_json_value
+    from rfgraph.results import DroneTrajectory, Result, SolverReport
+
+    c = math.sqrt(0.5)
+    P = np.diag([0.0, 0.0, 0.0, 4.0, 9.0, 1.0])
+    traj = DroneTrajectory(
+        "d1",
+        "ok",
+        np.array([0.0, 1.0]),
+        np.array([[0.0, 0.0, 0.0], [30.0, 40.0, 0.0]]),
+        np.array([[0.0, 0.0, 0.0, 1.0], [0.0, 0.0, c, c]]),  # yaw 90 deg at the end
+        final_covariance=P,
+    )
+    lost = DroneTrajectory(
+        "d2", "unobservable", np.array([0.0]), np.zeros((0, 3)), np.zeros((0, 4))
+    )
+    result = Result({"d1": traj, "d2": lost}, {}, SolverReport("converged", 1, 1.0, 0.5))
+    report = to_json_value(build_report(result))
+    home = report["drones"]["d1"]["home"]
+    assert home["distance_m"] == pytest.approx(50.0)
+    assert home["sigma_distance_m"] == pytest.approx(math.sqrt(5.8))
+    assert home["bearing_deg"] == pytest.approx(math.degrees(math.atan2(30.0, -40.0)))
+    assert home["elevation_deg"] == pytest.approx(0.0)
+    np.testing.assert_allclose(home["base_v_home_m"], [-30.0, -40.0, 0.0])
+    np.testing.assert_allclose(home["covariance_m2"], np.diag([9.0, 4.0, 1.0]), atol=1e-12)
+    assert "home" not in report["drones"]["d2"]
