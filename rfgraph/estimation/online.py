@@ -38,6 +38,7 @@ import numpy as np
 from rfgraph import factors as F
 from rfgraph.config import OnlineParams, SmootherParams
 from rfgraph.errors import ConfigError, EstimationError, first_line
+from rfgraph.estimation.home import HomeVector, covariance_after, home_vector
 from rfgraph.estimation.placement import (
     Placement,
     place_emitter,
@@ -86,6 +87,8 @@ class Estimate:
     poses: dict[str, gtsam.Pose3]
     """Each drone's pose at its newest Odometry message processed (base frame)."""
     emitters: dict[str, EmitterState]
+    home: dict[str, HomeVector] = field(default_factory=dict)
+    """Each drone's way home from its pose in ``poses`` (:mod:`rfgraph.estimation.home`)."""
 
 
 @dataclass
@@ -153,6 +156,7 @@ class OnlineEstimator:
         self._tried: dict[str, float] = {}
         self._placed_at: dict[str, float] = {}
         self._emitter_cov: dict[str, np.ndarray] = {}
+        self._pose_cov: dict[str, np.ndarray] = {}  # drone -> marginal of its newest pose
         self._reasons: dict[str, str] = {}
         self._positions_for_placement: dict[int, np.ndarray] = {}
         self._candidates: dict[str, tuple[np.ndarray, float]] = {}
@@ -829,7 +833,32 @@ class OnlineEstimator:
                 position = np.asarray(T.transformFrom(position))
                 cov = None if cov is None else R @ cov @ R.T
             emitters[e] = EmitterState("ok", position, cov)
-        return Estimate(self._processed, poses, emitters)
+        home = {
+            d: home_vector(p.matrix(), self._pose_covariance(d, fresh_cov))
+            for d, p in poses.items()
+        }
+        return Estimate(self._processed, poses, emitters, home)
+
+    def _pose_covariance(self, drone: str, fresh: bool) -> np.ndarray | None:
+        """The 6x6 marginal of a drone's newest pose (body frame, unchanged by the base
+        alignment), carried from its keyframe over the odometry since; the previous one
+        while the keyframe has left the window or between ``covariance_every`` updates."""
+        key = self._last_key[drone]
+        due = fresh or drone not in self._pose_cov
+        if due and self.smoother is not None and key not in self._final:
+            try:
+                cov = np.asarray(self.smoother.marginalCovariance(key))
+            except (RuntimeError, IndexError, ValueError):  # not in iSAM2 yet, indeterminate
+                cov = None
+            offsets = self.asm.odometry_offsets(drone)
+            _, keys = self.asm.odometry_keys(drone)
+            if cov is not None and offsets and keys and keys[-1] == key:
+                cov = covariance_after(cov, offsets[-1].matrix())
+            if cov is None:
+                self._pose_cov.pop(drone, None)
+            else:
+                self._pose_cov[drone] = cov
+        return self._pose_cov.get(drone)
 
     def _checked_covariance(self, e: str, position: np.ndarray, cov: np.ndarray) -> np.ndarray:
         """An emitter's covariance widened where its posterior is not Gaussian (solve frame;
@@ -894,7 +923,8 @@ class OnlineEstimator:
                 continue
             xyz = np.array([p.translation() for p in poses]).reshape(-1, 3)
             quat = np.array([xyzw(p.rotation()) for p in poses]).reshape(-1, 4)
-            drones[d] = DroneTrajectory(d, "ok", stamps, xyz, quat)
+            cov = self._pose_covariance(d, True)
+            drones[d] = DroneTrajectory(d, "ok", stamps, xyz, quat, final_covariance=cov)
         emitters = {}
         for e, s in est.emitters.items():
             if s.status == "ok":
