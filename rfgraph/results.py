@@ -28,6 +28,9 @@ class DroneTrajectory:
         base_q_body_xyzw: (n, 4) orientations in the base frame, quaternions (x, y, z, w).
         position_sigma_m: (n, 3) marginal standard deviations of the positions (base axes),
             or None when covariances were not computed.
+        final_covariance: (6, 6) marginal covariance of the last pose (GTSAM's convention:
+            body frame, [rotation (rad), translation (m)]), or None; the way home is
+            computed from it (:mod:`rfgraph.estimation.home`).
     """
 
     drone: str
@@ -36,6 +39,7 @@ class DroneTrajectory:
     base_p_body_m: np.ndarray
     base_q_body_xyzw: np.ndarray
     position_sigma_m: np.ndarray | None = None
+    final_covariance: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

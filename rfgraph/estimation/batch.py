@@ -28,6 +28,7 @@ import numpy as np
 
 from rfgraph.config import SmootherParams
 from rfgraph.errors import EstimationError, first_line
+from rfgraph.estimation.home import covariance_after
 from rfgraph.estimation.placement import place_emitter, worth_trying
 from rfgraph.estimation.posterior import Kernel, PosteriorCheck, check_emitter
 from rfgraph.estimation.solver import SolveOutcome, indeterminate_key, levenberg_marquardt
@@ -543,7 +544,12 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
                     np.array([np.zeros(3) if o is None else o.translation() for o in offsets]),
                     np.array([np.zeros(6) if v is None else v for v in offset_var]),
                 )
-        drones[name] = DroneTrajectory(name, "ok", np.asarray(tr.odometry_stamps), xyz, quat, sig)
+        last_cov = covs.get(tr.odometry_keys[-1]) if sig is not None else None
+        if last_cov is not None and offsets[-1] is not None:  # the way home starts here
+            last_cov = covariance_after(last_cov, offsets[-1].matrix())
+        drones[name] = DroneTrajectory(
+            name, "ok", np.asarray(tr.odometry_stamps), xyz, quat, sig, last_cov
+        )
     o = st.last_outcome
     solver = (
         SolverReport(o.status, o.iterations, o.initial_error, o.final_error, o.message)
