@@ -43,7 +43,7 @@ import numpy as np
 
 from rfgraph.evaluation.metrics import evaluate
 from rfgraph.model import Truth
-from rfgraph.results import EmitterEstimate, RejectedMeasurement, Result
+from rfgraph.results import DroneTrajectory, EmitterEstimate, RejectedMeasurement, Result
 
 if TYPE_CHECKING:  # pragma: no cover
     from rfgraph.outputs.worker import Rendered
@@ -201,8 +201,18 @@ def _drones_section(result: Result, evaluation: dict[str, Any] | None) -> dict[s
         if evaluation is not None and drone in evaluation["ate_m"]:
             entry["ate_m"] = evaluation["ate_m"][drone]
             entry["ate_aligned_m"] = evaluation["ate_aligned_m"][drone]
+        if traj.status == "ok" and len(traj.base_p_body_m):
+            entry["home"] = _home(traj)
         out[drone] = entry
     return out
+
+
+def _home(traj: DroneTrajectory) -> dict[str, Any]:
+    """The way home from the drone's last pose (:mod:`rfgraph.estimation.home`)."""
+    from rfgraph.estimation.home import home_at
+
+    h = home_at(traj.base_p_body_m[-1], traj.base_q_body_xyzw[-1], traj.final_covariance)
+    return h.to_dict()
 
 
 def _emitters_section(
@@ -255,7 +265,8 @@ def build_report(
 ) -> dict[str, Any]:
     """The content of ``report.json`` as a strict-JSON-ready dict.
 
-    Keys: ``drones`` {id: {status, poses, ate_m, ate_aligned_m (with truth)}}, ``emitters``
+    Keys: ``drones`` {id: {status, poses, ate_m, ate_aligned_m (with truth), home (the way
+    home from the last pose, :meth:`rfgraph.estimation.home.HomeVector.to_dict`)}}, ``emitters``
     {id: {status, position (m), covariance (m^2), sigma (m, per axis), reason, error_m and
     nees (with truth), crlb_m (when given)}}, ``timing`` (``result.timing_s`` plus
     ``wall_s``: the estimator's own ``wall_s``/``total_s`` if present, else the sum of its
