@@ -1,4 +1,5 @@
-"""Output files of a solve: CSV/TUM, report.json, summary table and the Foxglove MCAP."""
+"""Output files of a solve: CSV/TUM, report.json and the summary table (the Foxglove MCAP:
+test_foxglove.py)."""
 
 from __future__ import annotations
 
@@ -6,15 +7,11 @@ import csv
 import json
 from pathlib import Path
 
-import fastjsonschema
 import numpy as np
 import pytest
-from mcap.reader import make_reader
-from scipy.spatial.transform import Rotation
 
 from rfgraph.evaluation.metrics import evaluate
 from rfgraph.model import Truth
-from rfgraph.outputs.foxglove import SCHEMAS, ellipsoid_of, write_foxglove_mcap
 from rfgraph.outputs.report import (
     EMITTER_HEADER,
     TRAJECTORY_HEADER,
@@ -283,163 +280,3 @@ def test_summary_table_lists_emitters_drones_and_time() -> None:
     assert "converged" in table and "0.75 s" in table
     bare = summary_table(result)
     assert "e1 " in bare and "converged" in bare
-
-
-# --- Foxglove MCAP ------------------------------------------------------------------------
-
-
-def _read_mcap(path: Path) -> list[tuple[str, str, int, dict]]:
-    with path.open("rb") as f:
-        reader = make_reader(f)
-        for schema in reader.get_summary().schemas.values():
-            assert schema.encoding == "jsonschema"
-        return [
-            (channel.topic, schema.name, message.log_time, json.loads(message.data))
-            for schema, channel, message in reader.iter_messages(log_time_order=True)
-        ]
-
-
-def test_foxglove_mcap_reads_back(tmp_path: Path) -> None:
-    result, truths = make_scene()
-    path = write_foxglove_mcap(result, tmp_path / "est.mcap", truths=truths, max_path_messages=5)
-    messages = _read_mcap(path)
-    by_topic: dict[str, list] = {}
-    for topic, schema, log_time, data in messages:
-        by_topic.setdefault(topic, []).append((schema, log_time, data))
-    expected = {
-        "/estimate/d1/path", "/estimate/d1/pose", "/estimate/d2/path", "/estimate/d2/pose",
-        "/estimate/emitters", "/truth/emitters",
-        *(f"/truth/{d}/{k}" for d in N_POSES for k in ("path", "pose")),
-    }  # fmt: skip
-    assert set(by_topic) == expected  # d3 is unobservable: no estimate topics
-    path_msgs = by_topic["/estimate/d1/path"]
-    assert {m[0] for m in path_msgs} == {"foxglove.PosesInFrame"}
-    assert len(path_msgs) == 5
-    last = path_msgs[-1][2]
-    traj = result.drones["d1"]
-    assert last["frame_id"] == "base" and len(last["poses"]) == N_POSES["d1"]
-    assert last["timestamp"] == {"sec": 21, "nsec": 0}
-    assert path_msgs[-1][1] == 21_000_000_000
-    np.testing.assert_allclose(
-        [[p["position"][k] for k in "xyz"] for p in last["poses"]], traj.base_p_body_m
-    )
-    poses = by_topic["/estimate/d1/pose"]
-    assert len(poses) == N_POSES["d1"] and poses[0][0] == "foxglove.PoseInFrame"
-    assert [m[1] for m in poses] == [round(s * 1e9) for s in traj.stamps_s]
-    log_times = [m[2] for m in messages]
-    assert log_times == sorted(log_times)
-    (scene,) = by_topic["/estimate/emitters"]
-    assert scene[0] == "foxglove.SceneUpdate"
-    entities = {e["id"]: e for e in scene[2]["entities"]}
-    assert set(entities) == {"emitter/e1", "emitter/e2"}  # e3 unobservable
-    e1 = entities["emitter/e1"]
-    assert e1["frame_id"] == "base" and len(e1["spheres"]) == 1 and "e1" in e1["texts"][0]["text"]
-    sphere = e1["spheres"][0]
-    assert [sphere["pose"]["position"][k] for k in "xyz"] == [11.0, 50.5, 1.7]
-    np.testing.assert_allclose(
-        sorted(sphere["size"].values()), sorted(4.0 * np.sqrt(np.linalg.eigvalsh(COV_E1)))
-    )
-    (truth_scene,) = by_topic["/truth/emitters"]
-    truth_ids = {e["id"] for e in truth_scene[2]["entities"]}
-    assert truth_ids == {"emitter/e1", "emitter/e2", "emitter/e3"}
-    truth_colour = truth_scene[2]["entities"][0]["spheres"][0]["color"]
-    assert truth_colour != sphere["color"]
-
-
-def test_foxglove_messages_validate_against_their_schemas(tmp_path: Path) -> None:
-    result, truths = make_scene()
-    path = write_foxglove_mcap(result, tmp_path / "est.mcap", truths=truths)
-    validators = {name: fastjsonschema.compile(make()) for name, make in SCHEMAS.items()}
-    with path.open("rb") as f:
-        reader = make_reader(f)
-        for schema in reader.get_summary().schemas.values():
-            assert json.loads(schema.data) == SCHEMAS[schema.name]()
-        count = 0
-        for schema, _, message in reader.iter_messages():
-            validators[schema.name](json.loads(message.data))
-            count += 1
-    assert count > 0
-    bad = {"timestamp": {"sec": -1, "nsec": 0}, "frame_id": "base", "poses": []}
-    with pytest.raises(fastjsonschema.JsonSchemaException):
-        validators["foxglove.PosesInFrame"](bad)
-
-
-def test_ellipsoid_axes_are_covariance_eigenvectors() -> None:
-    rotation = Rotation.from_euler("zyx", [30.0, 10.0, -20.0], degrees=True)
-    sigmas = np.array([3.0, 1.0, 0.5])
-    cov = rotation.as_matrix() @ np.diag(sigmas**2) @ rotation.as_matrix().T
-    q, diameters = ellipsoid_of(cov)
-    axes = Rotation.from_quat(q).as_matrix()  # columns: the sphere's local axes in base
-    assert np.linalg.det(axes) == pytest.approx(1.0)
-    rebuilt = axes @ np.diag((diameters / 4.0) ** 2) @ axes.T  # diameter = 2 * 2 sigma
-    np.testing.assert_allclose(rebuilt, cov, atol=1e-9)
-    np.testing.assert_allclose(sorted(diameters), sorted(4.0 * sigmas))
-
-
-# The field names Foxglove itself uses, read from foxglove-sdk's protobuf descriptors (a tiny
-# wire-format reader, so protobuf is not needed). foxglove-sdk is not a dependency: skipped
-# where it is absent.
-
-
-def _varint(b: bytes, i: int) -> tuple[int, int]:
-    shift = value = 0
-    while True:
-        c = b[i]
-        i += 1
-        value |= (c & 0x7F) << shift
-        shift += 7
-        if c < 0x80:
-            return value, i
-
-
-def _pb_fields(b: bytes) -> list[tuple[int, bytes | int]]:
-    i, out = 0, []
-    while i < len(b):
-        key, i = _varint(b, i)
-        wire = key & 7
-        if wire == 0:
-            value, i = _varint(b, i)
-        elif wire == 2:
-            n, i = _varint(b, i)
-            value, i = b[i : i + n], i + n
-        else:
-            value, i = b[i : i + (8 if wire == 1 else 4)], i + (8 if wire == 1 else 4)
-        out.append((key >> 3, value))
-    return out
-
-
-def _sdk_fields(descriptor_set: bytes) -> dict[str, list[str]]:
-    """{message full name: field names} of a protobuf FileDescriptorSet."""
-    out: dict[str, list[str]] = {}
-    for _, file in (f for f in _pb_fields(descriptor_set) if f[0] == 1):
-        parts = _pb_fields(file)
-        package = next(v.decode() for k, v in parts if k == 2)
-        for _, message in (p for p in parts if p[0] == 4):
-            m = _pb_fields(message)
-            name = next(v.decode() for k, v in m if k == 1)
-            fields = [dict(_pb_fields(v))[1].decode() for k, v in m if k == 2]
-            out[f"{package}.{name}"] = fields
-    return out
-
-
-def _schema_objects(schema: dict, found: dict[str, list[str]]) -> dict[str, list[str]]:
-    """{title: property names} of every titled object in a JSON Schema."""
-    if schema.get("type") == "object" and "title" in schema:
-        found[schema["title"]] = list(schema["properties"])
-    for value in schema.get("properties", {}).values():
-        _schema_objects(value, found)
-    if "items" in schema:
-        _schema_objects(schema["items"], found)
-    return found
-
-
-def test_schemas_match_foxglove_sdk_field_names() -> None:
-    messages = pytest.importorskip("foxglove.messages")
-    for name, make in SCHEMAS.items():
-        sdk = _sdk_fields(getattr(messages, name.split(".")[1]).get_schema().data)
-        ours = _schema_objects(make(), {})
-        assert ours.pop("time") == ["sec", "nsec"]  # JSON time is {sec, nsec}, not protobuf's
-        ours.pop("duration", None)
-        assert name in ours
-        for title, properties in ours.items():
-            assert sdk[title] == properties, title
