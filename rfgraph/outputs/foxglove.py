@@ -259,12 +259,15 @@ class Channels:
         self.context = context
         self._channels: dict[str, Any] = {}
 
-    def log(self, topic: str, message: Any, stamp_s: float) -> None:
+    def channel(self, topic: str, kind: type) -> Any:
+        """The channel of ``topic`` for messages of type ``kind`` (made if new)."""
         channel = self._channels.get(topic)
         if channel is None:
-            kind = self._KINDS[type(message)]
-            channel = self._channels[topic] = kind(topic, context=self.context)
-        channel.log(message, log_time=stamp_ns(stamp_s))
+            channel = self._channels[topic] = self._KINDS[kind](topic, context=self.context)
+        return channel
+
+    def log(self, topic: str, message: Any, stamp_s: float) -> None:
+        self.channel(topic, type(message)).log(message, log_time=stamp_ns(stamp_s))
 
     def json_channel(self, topic: str, schema: dict[str, Any]) -> foxglove.Channel:
         """A JSON channel (for rfgraph's own records: status, latency)."""

@@ -1,0 +1,190 @@
+"""The live stream, seen by a real WebSocket client speaking Foxglove's protocol."""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import json
+import math
+import socket
+import struct
+
+import gtsam
+import numpy as np
+import pytest
+import websockets
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+from rfgraph.errors import LiveError
+from rfgraph.estimation.home import home_vector
+from rfgraph.estimation.online import EmitterState, Estimate
+from rfgraph.live import LiveStream, Pacer
+
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+
+
+def _estimate(stamp: float, x: float) -> Estimate:
+    pose = gtsam.Pose3(gtsam.Rot3.Yaw(0.5), np.array([x, 40.0, 10.0]))
+    cov = np.diag([1e-4, 1e-4, 1e-3, 4.0, 4.0, 1.0])
+    emitters = {
+        "e1": EmitterState("ok", np.array([50.0, -20.0, 2.0]), np.diag([9.0, 4.0, 1.0])),
+        "e2": EmitterState("unobservable", reason="heard by one drone only"),
+    }
+    return Estimate(stamp, {"d1": pose}, emitters, {"d1": home_vector(pose.matrix(), cov)})
+
+
+def _decoder(channel: dict):
+    """A protobuf message class from an advertised channel's schema (a FileDescriptorSet)."""
+    fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(channel["schema"]))
+    pool = descriptor_pool.DescriptorPool()
+    for f in fds.file:
+        pool.Add(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(channel["schemaName"]))
+
+
+class Client:
+    """A minimal Foxglove WebSocket client: advertisements, subscriptions, message data."""
+
+    def __init__(self, ws) -> None:
+        self.ws = ws
+        self.channels: dict[int, dict] = {}
+        self.subscribed: dict[int, dict] = {}  # subscription id -> channel
+        self.time_ns = -1
+
+    async def read(self, timeout: float = 1.0):
+        """The next message data as (channel, log_time, payload); handles text ops."""
+        while True:
+            raw = await asyncio.wait_for(self.ws.recv(), timeout)
+            if isinstance(raw, str):
+                op = json.loads(raw)
+                if op["op"] == "advertise":
+                    for c in op["channels"]:
+                        self.channels[c["id"]] = c
+                continue
+            if raw[0] == 0x02:  # Time: the stamp of the newest update (ns)
+                self.time_ns = struct.unpack_from("<Q", raw, 1)[0]
+                continue
+            assert raw[0] == 0x01  # MessageData
+            sub, log_time = struct.unpack_from("<IQ", raw, 1)
+            return self.subscribed[sub], log_time, raw[13:]
+
+    async def drain(self, quiet_s: float = 0.3) -> list[tuple[dict, int, bytes]]:
+        """Every message until none has come for ``quiet_s``."""
+        got = []
+        while True:
+            try:
+                got.append(await self.read(quiet_s))
+            except TimeoutError:
+                return got
+
+    async def subscribe_all(self) -> None:
+        new = [c for c in self.channels.values() if c not in self.subscribed.values()]
+        subs = []
+        for c in new:
+            sid = len(self.subscribed) + 1
+            self.subscribed[sid] = c
+            subs.append({"id": sid, "channelId": c["id"]})
+        await self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+        await asyncio.sleep(0.1)  # the server takes the subscription before data arrives
+
+
+def test_a_client_receives_and_decodes_every_topic() -> None:
+    async def run() -> dict[str, tuple[int, object]]:
+        with LiveStream(port=0) as live:
+            async with websockets.connect(
+                f"ws://127.0.0.1:{live.port}", subprotocols=SUBPROTOCOLS
+            ) as ws:
+                client = Client(ws)
+                await client.drain()  # serverInfo, the advertisements made at start
+                await client.subscribe_all()
+                live.publish(_estimate(10.0, 100.0), latency_ms=4.5)
+                channel, _, _ = await client.read(1.0)  # the first update, within a second
+                first = {channel["topic"]} | {c["topic"] for c, _, _ in await client.drain()}
+                await client.subscribe_all()  # and the drone's channels, advertised meanwhile
+                live.publish(_estimate(11.0, 101.0), latency_ms=3.0)
+                got = {}
+                while len(got) < len(client.subscribed):
+                    channel, log_time, payload = await client.read(1.0)
+                    got[channel["topic"]] = (log_time, payload, channel)
+                await client.drain()
+                assert client.time_ns == 11_000_000_000
+                assert first == {
+                    "/estimate/emitters",
+                    "/estimate/home",
+                    "/estimate/update",
+                    "/estimate/status",
+                }
+                assert client.time_ns == 11_000_000_000
+                return got
+
+    got = asyncio.run(run())
+    assert set(got) == {
+        "/estimate/d1/pose", "/estimate/d1/path", "/estimate/emitters", "/estimate/home",
+        "/estimate/update", "/estimate/status",
+    }  # fmt: skip
+    decoded = {}
+    for topic, (log_time, payload, channel) in got.items():
+        assert log_time == 11_000_000_000
+        if channel["encoding"] == "json":
+            decoded[topic] = json.loads(payload)
+        else:
+            assert channel["encoding"] == "protobuf" and channel["schemaName"].startswith(
+                "foxglove."
+            )
+            decoded[topic] = _decoder(channel).FromString(payload)
+    pose = decoded["/estimate/d1/pose"]
+    assert pose.frame_id == "base" and pose.pose.position.x == pytest.approx(101.0)
+    assert len(decoded["/estimate/d1/path"].poses) == 2
+    scene = decoded["/estimate/emitters"]
+    assert [e.id for e in scene.entities] == ["emitter/e1"]  # e2 is not placed
+    size = scene.entities[0].spheres[0].size
+    np.testing.assert_allclose(sorted([size.x, size.y, size.z]), [4.0, 8.0, 12.0])  # 2 sigma
+    (home,) = decoded["/estimate/home"].entities
+    d = math.hypot(101.0, 40.0, 10.0)
+    assert home.id == "home/d1" and home.arrows[0].shaft_length + home.arrows[
+        0
+    ].head_length == pytest.approx(d)
+    update = decoded["/estimate/update"]
+    assert update["stamp_s"] == 11.0 and update["latency_ms"] == 3.0 and update["updates"] == 2
+    status = decoded["/estimate/status"]
+    assert status["emitters"]["e2"] == {
+        "status": "unobservable",
+        "sigma3d_m": None,
+        "reason": "heard by one drone only",
+    }
+    assert status["drones"]["d1"]["distance_m"] == pytest.approx(d)
+
+
+def test_an_emitter_that_leaves_is_deleted_from_the_scene() -> None:
+    with LiveStream(port=0) as live:
+        live.publish(_estimate(1.0, 0.0))
+        est = _estimate(2.0, 0.0)
+        est.emitters["e1"] = EmitterState("unobservable", reason="retired")
+        message = live._emitter_scene(est)
+    schema = type(message).get_schema()
+    channel = {"schema": base64.b64encode(schema.data), "schemaName": schema.name}
+    scene = _decoder(channel).FromString(message.encode())
+    assert [d.id for d in scene.deletions] == ["emitter/e1"] and not scene.entities
+
+
+def test_a_port_in_use_is_one_clear_error() -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        with pytest.raises(LiveError, match=f"127.0.0.1:{port}.*in use"):
+            LiveStream(port=port)
+
+
+def test_pacer_holds_the_replay_to_its_speed() -> None:
+    slept: list[float] = []
+    pacer = Pacer(2.0, sleep=slept.append)
+    pacer.wait(10.0)
+    pacer.wait(14.0)  # 4 s of log at twice real time: 2 s after the first
+    assert slept and slept[0] == pytest.approx(2.0, abs=0.05)
+    fast = Pacer(0.0, sleep=slept.append)
+    fast.wait(0.0)
+    fast.wait(100.0)
+    assert len(slept) == 1
+    with pytest.raises(LiveError):
+        Pacer(-1.0)
