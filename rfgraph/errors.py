@@ -44,3 +44,7 @@ def first_line(exc: BaseException) -> str:
     none."""
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
+
+
+class LiveError(RfgraphError):
+    """A live stream that cannot be started (its port in use, a host it cannot bind)."""
