@@ -30,6 +30,7 @@ import heapq
 import itertools
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import gtsam
@@ -996,8 +997,12 @@ def replay(
     *,
     update_period_s: float = 1.0,
     progress=None,
+    on_update: Callable[[Estimate, float], None] | None = None,
 ) -> tuple[Result, dict]:
     """Replay a log through the OnlineEstimator at full speed (stamp order).
+
+    ``on_update(estimate, latency_ms)`` is called after every update (the live stream, see
+    :mod:`rfgraph.live`); its time counts in the realtime factor, not in the latencies.
 
     Returns:
         The final Result and the ``online`` report section: updates, update latency
@@ -1017,14 +1022,18 @@ def replay(
         t0 = time.perf_counter()
         for r in recs:
             if r.stamp > next_update:
-                est.update()
+                now = est.update()
+                if on_update is not None:
+                    on_update(now, est.counters.latencies_ms[-1])
                 next_update += update_period_s * math.ceil(
                     (r.stamp - next_update) / update_period_s + 1e-12
                 )
                 if progress:
                     progress("online", (r.stamp - recs[0].stamp) / max(span, 1e-9))
             est.add(r)
-        est.update(flush=True)
+        now = est.update(flush=True)
+        if on_update is not None:
+            on_update(now, est.counters.latencies_ms[-1])
         wall = time.perf_counter() - t0
     result = est.result()
     result.timing_s["wall_s"] = wall
