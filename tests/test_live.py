@@ -6,8 +6,13 @@ import asyncio
 import base64
 import json
 import math
+import signal
 import socket
 import struct
+import subprocess
+import sys
+import threading
+from pathlib import Path
 
 import gtsam
 import numpy as np
@@ -15,6 +20,7 @@ import pytest
 import websockets
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
+from rfgraph.cli import main
 from rfgraph.errors import LiveError
 from rfgraph.estimation.home import home_vector
 from rfgraph.estimation.online import EmitterState, Estimate
@@ -188,3 +194,93 @@ def test_pacer_holds_the_replay_to_its_speed() -> None:
     assert len(slept) == 1
     with pytest.raises(LiveError):
         Pacer(-1.0)
+
+
+# --- rfgraph solve --online --live ----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def short_log(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("live") / "flight.mcap"
+    assert main(["simulate", "-o", str(path), "--duration", "30", "--seed", "3"]) == 0
+    return path
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_cli_streams_the_replay(short_log, tmp_path) -> None:
+    port = _free_port()
+    args = ["solve", str(short_log), "-o", str(tmp_path / "out"), "--online", "--live"]
+    args += ["--port", str(port), "--speed", "10"]
+    codes: list[int] = []
+    solver = threading.Thread(target=lambda: codes.append(main(args)))
+    solver.start()
+
+    async def watch() -> list[dict]:
+        for _ in range(100):  # until the server is up
+            try:
+                ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS)
+                break
+            except OSError:
+                await asyncio.sleep(0.1)
+        async with ws:
+            client = Client(ws)
+            await client.drain(0.2)
+            client.channels = {
+                i: c for i, c in client.channels.items() if c["topic"] == "/estimate/update"
+            }
+            await client.subscribe_all()
+            return [json.loads((await client.read(2.0))[2]) for _ in range(3)]
+
+    updates = asyncio.run(watch())
+    solver.join(timeout=60)
+    assert codes == [0]
+    stamps = [u["stamp_s"] for u in updates]
+    assert stamps == sorted(stamps) and all(u["latency_ms"] > 0 for u in updates)
+    assert (tmp_path / "out" / "report.json").exists()
+
+
+def test_cli_port_in_use_is_one_line(short_log, tmp_path, capsys) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        args = ["solve", str(short_log), "-o", str(tmp_path / "o"), "--online", "--live"]
+        assert main([*args, "--port", str(port)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("rfgraph: error: cannot start the live stream")
+
+
+def test_cli_live_needs_online(short_log, tmp_path, capsys) -> None:
+    assert main(["solve", str(short_log), "-o", str(tmp_path / "o"), "--live"]) == 1
+    assert "--online" in capsys.readouterr().err
+
+
+def test_ctrl_c_stops_the_live_replay_cleanly(short_log, tmp_path) -> None:
+    port = _free_port()
+    cmd = [sys.executable, "-m", "rfgraph.cli", "solve", str(short_log), "-o", str(tmp_path)]
+    cmd += ["--online", "--live", "--port", str(port), "--speed", "0.5"]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+    assert proc.stderr is not None
+    line = proc.stderr.readline()  # the stream is up
+    assert f":{port}" in line, line
+
+    async def first_update() -> None:
+        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS) as ws:
+            client = Client(ws)
+            await client.drain(0.2)
+            await client.subscribe_all()
+            await client.read(30.0)  # the replay runs
+
+    asyncio.run(first_update())
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "interrupted" in err
+    with socket.socket() as s:  # nothing listens there any more
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind(("127.0.0.1", port))
