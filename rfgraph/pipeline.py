@@ -25,6 +25,8 @@ def solve_log(
     online: bool = False,
     progress: Any = None,
     worker: OutputWorker | None = None,
+    live: Any = None,
+    speed: float = 1.0,
 ) -> dict[str, Any]:
     """Estimate a :class:`~rfgraph.io.FlightLog` and write every output into ``outdir``.
 
@@ -32,6 +34,8 @@ def solve_log(
         worker: an :class:`~rfgraph.outputs.worker.OutputWorker` started before GTSAM was
             imported: it writes the Foxglove MCAP and the plots while this process computes
             the CRLB and the other outputs. None writes everything here.
+        live: a :class:`rfgraph.live.LiveStream` that every online update is published on,
+            the replay paced to ``speed`` times real time (0: as fast as it goes).
 
     Returns:
         ``{"result": Result, "paths": {name: Path}, "table": str, "crlb_m": {...},
@@ -47,7 +51,11 @@ def solve_log(
 
     records = list(log.records())
     extra: dict[str, Any] = {}
-    if online:
+    if online and live is not None:
+        from rfgraph.live import replay_live
+
+        result, extra["online"] = replay_live(records, live, params, speed=speed, progress=progress)
+    elif online:
         from rfgraph.estimation.online import replay
 
         result, extra["online"] = replay(records, params, progress=progress)
