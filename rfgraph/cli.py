@@ -7,7 +7,9 @@ anything else is a bug and keeps its traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import math
 import sys
 import time
 import tomllib
@@ -120,18 +122,39 @@ def _warning_lines(log: Any, limit: int | None = None) -> list[str]:
     return lines
 
 
-def _solve_to(log_path: Path, outdir: Path, params, online: bool) -> dict:
+def _solve_to(
+    log_path: Path, outdir: Path, params, online: bool, live: tuple[str, int, float] | None = None
+) -> dict:
+    """``live``: (host, port, speed) of a live stream of the online replay."""
     from rfgraph.outputs.worker import OutputWorker
 
-    with OutputWorker.start() as worker:  # first: forked before GTSAM is imported
+    with OutputWorker.start() as worker, contextlib.ExitStack() as stack:  # forked first
         from rfgraph.io import open_log
         from rfgraph.pipeline import solve_log
 
+        stream = None
+        if live is not None:  # after the fork: the server runs threads
+            from rfgraph.live import LiveStream
+
+            stream = stack.enter_context(LiveStream(live[0], live[1]))
+            print(
+                f"rfgraph: live on ws://{live[0]}:{stream.port} (Foxglove: open connection)",
+                file=sys.stderr,
+            )
         progress = _Progress("rfgraph")
         log = open_log(log_path, progress=progress.messages if progress.enabled else None)
         for line in _warning_lines(log, MAX_WARNING_CLASSES):  # a cut log says so at once
             print(f"rfgraph: warning: {line}", file=sys.stderr)
-        out = solve_log(log, outdir, params, online=online, progress=progress, worker=worker)
+        out = solve_log(
+            log,
+            outdir,
+            params,
+            online=online,
+            progress=progress,
+            worker=worker,
+            live=stream,
+            speed=live[2] if live is not None else 1.0,
+        )
     for line in out["warnings"]:
         print(f"rfgraph: warning: {line}", file=sys.stderr)
     return out
@@ -140,9 +163,14 @@ def _solve_to(log_path: Path, outdir: Path, params, online: bool) -> dict:
 def cmd_solve(args: argparse.Namespace) -> int:
     from rfgraph.outputs.files import prepare_outdir  # light: the output worker forks later
 
+    if args.live and not args.online:
+        raise ConfigError("--live streams the online estimator: add --online")
+    if not (args.speed >= 0.0 and math.isfinite(args.speed)):
+        raise ConfigError(f"--speed must be a finite number >= 0, not {args.speed}")
     params = _load_params(args.config, args.robust)
     prepare_outdir(args.output)  # a bad -o now, not after the solve
-    out = _solve_to(Path(args.log), Path(args.output), params, args.online)
+    live = (args.host, args.port, args.speed) if args.live else None
+    out = _solve_to(Path(args.log), Path(args.output), params, args.online, live)
     print(out["table"])
     print(f"outputs in {args.output}/: " + ", ".join(sorted(p.name for p in out["paths"].values())))
     return 0
@@ -205,6 +233,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="robust kernel on TDOA and ranges (overrides the config; default huber)",
     )
     s.add_argument("--online", action="store_true", help="replay through the iSAM2 estimator")
+    s.add_argument(
+        "--live",
+        action="store_true",
+        help="with --online: stream every update to Foxglove over WebSocket (see docs/live.md)",
+    )
+    s.add_argument("--host", default="127.0.0.1", help="--live: interface (default 127.0.0.1)")
+    s.add_argument("--port", type=int, default=8765, help="--live: port (default 8765; 0: any)")
+    s.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="--live: replay at this many times real time (default 1; 0: as fast as it goes)",
+    )
     s.set_defaults(func=cmd_solve)
 
     s = sub.add_parser("demo", help="simulate the default flight, solve it, show the result")
