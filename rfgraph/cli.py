@@ -17,32 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from rfgraph.errors import ConfigError, RfgraphError
-
-
-class _Progress:
-    """A one-line progress display on stderr (only when stderr is a terminal)."""
-
-    def __init__(self, label: str) -> None:
-        self.label = label
-        self.enabled = sys.stderr.isatty()
-        self.t0 = time.perf_counter()
-        self._last = 0.0
-
-    def __call__(self, stage: str, fraction: float) -> None:
-        now = time.perf_counter()
-        if not self.enabled or (now - self._last < 0.2 and fraction < 1.0):
-            return
-        self._last = now
-        bar = "#" * int(30 * min(max(fraction, 0.0), 1.0))
-        sys.stderr.write(
-            f"\r{self.label}: {stage:<10} [{bar:<30}] {100 * fraction:5.1f}% {now - self.t0:6.1f} s"
-        )
-        if fraction >= 1.0:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-    def messages(self, done: int, total: int | None) -> None:
-        self("reading", done / total if total else 0.0)
+from rfgraph.progress import Progress, group_warnings, nees_warning
 
 
 def _load_params(path: str | None, robust: str | None):
@@ -141,10 +116,13 @@ def _solve_to(
                 f"rfgraph: live on ws://{live[0]}:{stream.port} (Foxglove: open connection)",
                 file=sys.stderr,
             )
-        progress = _Progress("rfgraph")
-        log = open_log(log_path, progress=progress.messages if progress.enabled else None)
+        with Progress("reading") as reading:
+            log = open_log(log_path, progress=reading.messages if reading.enabled else None)
         for line in _warning_lines(log, MAX_WARNING_CLASSES):  # a cut log says so at once
             print(f"rfgraph: warning: {line}", file=sys.stderr)
+        start, end = log.summary().start, log.summary().end
+        span = (end - start) if start is not None and end is not None else None
+        progress = stack.enter_context(Progress("online" if online else "batch", span_s=span))
         out = solve_log(
             log,
             outdir,
@@ -155,7 +133,10 @@ def _solve_to(
             live=stream,
             speed=live[2] if live is not None else 1.0,
         )
-    for line in out["warnings"]:
+    solve = [*out["result"].warnings, nees_warning(out.get("evaluation"))]
+    for line in group_warnings([w for w in solve if w], MAX_WARNING_CLASSES):
+        print(f"rfgraph: warning: {line}", file=sys.stderr)
+    for line in out["warnings"]:  # outputs that could not be written
         print(f"rfgraph: warning: {line}", file=sys.stderr)
     return out
 
