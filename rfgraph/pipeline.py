@@ -39,8 +39,8 @@ def solve_log(
 
     Returns:
         ``{"result": Result, "paths": {name: Path}, "table": str, "crlb_m": {...},
-        "warnings": [...]}``; ``warnings`` are the outputs that could not be written (also
-        in report.json).
+        "evaluation": {...} or None (without truth), "warnings": [...]}``; ``warnings`` are
+        the outputs that could not be written (also in report.json).
 
     Raises:
         OutputError: ``outdir`` cannot be created or written to.
@@ -107,6 +107,7 @@ def solve_log(
         "paths": paths,
         "table": table,
         "crlb_m": crlb_m,
+        "evaluation": evaluation,
         "warnings": rendered[1],
     }
 
