@@ -26,6 +26,8 @@ length and swarm size) and ``OUTDIR/online_latency.png``; prints a table. Logs g
    reads the log and times the solve; its peak memory is ``ru_maxrss`` of that child from
    ``os.wait4`` (resident set, whole process: interpreter, GTSAM and the records included),
    and the child also reports its own ``ru_maxrss`` before the solve.
+4. Live stream (``--live-only`` runs just this): the online replay's real-time factor with
+   ``rfgraph.live`` streaming at ``--speed 0`` to a subscribed viewer, against without.
 """
 
 from __future__ import annotations
@@ -96,6 +98,7 @@ GOALS = {
     "online_exponent_max": 0.2,
     "online_realtime_min": 100.0,
     "online_p99_max_ms": 20.0,
+    "live_realtime_ratio_min": 0.9,
 }
 """rfgraph/hand-written wall time, rfgraph/scipy solve time, batch cost exponent in flight
 length, online latency exponent in time into the flight ("flat": within +-0.2, judged after
@@ -437,6 +440,91 @@ def child_online(log: str, update_period_s: float = 1.0) -> dict[str, Any]:
     }
 
 
+def child_replay(log: str, live: bool) -> dict[str, Any]:
+    """In a child: ``rfgraph.estimation.online.replay`` of the log at full speed, or
+    ``rfgraph.live.replay_live`` at ``--speed 0`` with a Foxglove client subscribed to every
+    topic (in a thread of this process, as a viewer on the same machine would be)."""
+    from rfgraph.estimation.online import replay
+    from rfgraph.io import open_log
+
+    records = list(open_log(log).records())
+    if not live:
+        _, stats = replay(records)
+        return {"realtime_factor": stats["realtime_factor"], "updates": stats["updates"]}
+    import threading
+
+    from rfgraph.live import LiveStream, replay_live
+
+    with LiveStream(port=0) as stream:
+        received = [0]
+        ready, stop = threading.Event(), threading.Event()
+        viewer = threading.Thread(
+            target=_viewer, args=(stream.port, received, ready, stop), daemon=True
+        )
+        viewer.start()
+        ready.wait(10.0)
+        _, stats = replay_live(records, stream, speed=0.0)
+        stop.set()
+        viewer.join(5.0)
+    return {
+        "realtime_factor": stats["realtime_factor"],
+        "updates": stats["updates"],
+        "messages_received": received[0],
+    }
+
+
+def _viewer(port: int, received: list[int], ready, stop) -> None:
+    """A Foxglove WebSocket client that subscribes to every channel and counts messages."""
+    from websockets.sync.client import connect
+
+    subprotocols = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+    with connect(f"ws://127.0.0.1:{port}", subprotocols=subprotocols) as ws:  # type: ignore[arg-type]
+        subscribed: set[int] = set()
+        ready.set()
+        while not stop.is_set():
+            try:
+                raw = ws.recv(timeout=0.2)
+            except TimeoutError:
+                continue
+            if isinstance(raw, str):
+                op = json.loads(raw)
+                if op["op"] == "advertise":
+                    subs = [
+                        {"id": c["id"], "channelId": c["id"]}
+                        for c in op["channels"]
+                        if c["id"] not in subscribed
+                    ]
+                    subscribed.update(c["id"] for c in op["channels"])
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            elif raw[0] == 0x01:
+                received[0] += 1
+
+
+def live_streaming(cfg: SpeedConfig, work: Path, pairs: int = 2) -> dict[str, Any]:
+    """Online real-time factor with and without the live stream (issue 26: with >= 90 %
+    of without), alternating child processes on the online benchmark's flight."""
+    log, _ = write_log(
+        f"online_{cfg.online_minutes:g}min",
+        work / "logs",
+        "default",
+        seed=cfg.seed,
+        duration=60.0 * cfg.online_minutes,
+    )
+    without, with_live, received = [], [], []
+    for _ in range(pairs):
+        without.append(run_child("replay", log)["realtime_factor"])
+        live = run_child("replay-live", log)
+        with_live.append(live["realtime_factor"])
+        received.append(live["messages_received"])
+    ratio = statistics.median(w / o for w, o in zip(with_live, without, strict=True))
+    return {
+        "realtime_factor_without": without,
+        "realtime_factor_with_live": with_live,
+        "viewer_messages_received": received,
+        "median_ratio": ratio,
+    }
+
+
 def run_child(kind: str, log: Path) -> dict[str, Any]:
     run = _checked(
         run_process([sys.executable, str(Path(__file__).resolve()), "--child", kind, str(log)]),
@@ -647,7 +735,20 @@ def table(res: dict[str, Any]) -> str:
         f"{on['steady_from_s']:.0f} s   goal flat (|exp| <= {g['online_exponent_max']}) "
         f"{ok(flat)}"
     )
+    if "live" in res:
+        lines.append(live_line(res["live"]))
     return "\n".join(lines)
+
+
+def live_line(live: dict[str, Any]) -> str:
+    g = GOALS["live_realtime_ratio_min"]
+    ratio = live["median_ratio"]
+    return (
+        f"  with the live stream at --speed 0 (a viewer subscribed): real-time factor "
+        f"{statistics.median(live['realtime_factor_with_live']):.1f}x vs "
+        f"{statistics.median(live['realtime_factor_without']):.1f}x, ratio {ratio:.2f}   "
+        f"goal >= {g:g} {'met' if ratio >= g else 'MISSED'}"
+    )
 
 
 def plot(res: dict[str, Any], outdir: Path) -> list[Path]:
@@ -743,6 +844,7 @@ def run(cfg: SpeedConfig, outdir: Path) -> dict[str, Any]:
     res["tdoa_window"] = tdoa_window(cfg)
     res["batch"] = batch_scaling(cfg, outdir)
     res["online"] = online_scaling(cfg, outdir)
+    res["live"] = live_streaming(cfg, outdir)
     res["load_average_end"] = os.getloadavg()
     res["benchmark_wall_s"] = time.perf_counter() - t0
     res["table"] = table(res)
@@ -755,12 +857,29 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="shorter flights, fewer repeats")
     ap.add_argument("-o", "--output", type=Path, default=Path("speed-out"))
+    ap.add_argument(
+        "--live-only",
+        action="store_true",
+        help="only the online real-time factor with and without the live stream",
+    )
     ap.add_argument("--child", nargs=2, metavar=("KIND", "LOG"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
         kind, log = args.child
-        out = child_batch(log) if kind == "batch" else child_online(log)
-        print(json.dumps(out))
+        children = {
+            "batch": child_batch,
+            "online": child_online,
+            "replay": lambda p: child_replay(p, live=False),
+            "replay-live": lambda p: child_replay(p, live=True),
+        }
+        print(json.dumps(children[kind](log)))
+        return 0
+    if args.live_only:
+        cfg = QUICK if args.quick else SpeedConfig()
+        args.output.mkdir(parents=True, exist_ok=True)
+        live = live_streaming(cfg, args.output)
+        (args.output / "speed_live.json").write_text(json.dumps(live, indent=2) + "\n")
+        print(live_line(live))
         return 0
     res = run(QUICK if args.quick else SpeedConfig(), args.output)
     print(res["table"])

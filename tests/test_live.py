@@ -284,3 +284,17 @@ def test_ctrl_c_stops_the_live_replay_cleanly(short_log, tmp_path) -> None:
     with socket.socket() as s:  # nothing listens there any more
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         s.bind(("127.0.0.1", port))
+
+
+def test_speed_benchmark_measures_the_replay_with_a_viewer(short_log) -> None:
+    bench = Path(__file__).resolve().parents[1] / "benchmarks"
+    sys.path.insert(0, str(bench))
+    try:
+        import speed
+    finally:
+        sys.path.remove(str(bench))
+    live = speed.child_replay(str(short_log), live=True)
+    plain = speed.child_replay(str(short_log), live=False)
+    assert live["updates"] == plain["updates"] > 0
+    assert live["messages_received"] > live["updates"]  # several topics per update
+    assert live["realtime_factor"] > 0 and plain["realtime_factor"] > 0
