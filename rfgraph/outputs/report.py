@@ -207,6 +207,14 @@ def _drones_section(result: Result, evaluation: dict[str, Any] | None) -> dict[s
     return out
 
 
+def _home_cell(traj: DroneTrajectory) -> str:
+    if traj.status != "ok" or not len(traj.base_p_body_m):
+        return "-"
+    h = _home(traj)
+    sigma = h["sigma_distance_m"]
+    return f"{h['distance_m']:.1f}" + (f"±{sigma:.2g}" if math.isfinite(sigma) else "")
+
+
 def _home(traj: DroneTrajectory) -> dict[str, Any]:
     """The way home from the drone's last pose (:mod:`rfgraph.estimation.home`)."""
     from rfgraph.estimation.home import home_at
@@ -438,12 +446,21 @@ def summary_table(
             f"{_cell(_sigma3d(est)):>9} {_cell(crlb.get(name)):>9}"
         )
     lines.append("")
-    lines.append(f"{'drone':<12} {'status':<13} {'poses':>9} {'ate_m':>9} {'ate_al_m':>9}")
+    lines.append(
+        f"{'drone':<12} {'status':<13} {'poses':>9} {'ate_m':>9} {'ate_al_m':>9} {'home_m':>14}"
+    )
     for drone, traj in sorted(result.drones.items()):
         lines.append(
             f"{drone:<12} {traj.status:<13} {len(traj.stamps_s):>9} "
-            f"{_cell(ate.get(drone)):>9} {_cell(ate_aligned.get(drone)):>9}"
+            f"{_cell(ate.get(drone)):>9} {_cell(ate_aligned.get(drone)):>9} "
+            f"{_home_cell(traj):>14}"
         )
+    lines.append(
+        "(ate_m: RMS position error vs truth; ate_al_m: the same after a rigid alignment of "
+        "each\n trajectory to its truth, the error of its shape alone; home_m: distance from "
+        "the last\n pose to the base ± its sigma; sigma3d_m: sqrt(trace P), the expected 3-D "
+        "error)"
+    )
     lines.append("")
     s = result.solver
     if math.isnan(s.initial_error):  # incremental: no single error to report
