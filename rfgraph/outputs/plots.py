@@ -81,35 +81,150 @@ def _t0(result: Result) -> float:
     return min(stamps) if stamps else 0.0
 
 
-def _draw_emitters(ax: Axes, result: Result, truth_emitters: dict[str, np.ndarray]) -> None:
+def sigma3d_m(covariance_m2: np.ndarray | None) -> float:
+    """sqrt(trace P), m: the one scalar sigma rfgraph shows (the terminal's ``sigma3d_m``,
+    the errors plot's expected error, the Foxglove labels); NaN without a covariance."""
+    if covariance_m2 is None:
+        return float("nan")
+    return float(np.sqrt(max(np.trace(np.asarray(covariance_m2, dtype=float)), 0.0)))
+
+
+_EST = "tab:red"
+
+
+def _emitter_label(name: str, covariance_m2: np.ndarray | None) -> str:
+    sigma = sigma3d_m(covariance_m2)
+    return name if not np.isfinite(sigma) else f"{name} (σ3d {sigma:.2g} m)"
+
+
+def _draw_emitters(
+    ax: Axes, result: Result, truth_emitters: dict[str, np.ndarray], *, labels: bool = True
+) -> list:
+    """Estimates (cross, 2-sigma ellipse, label), truths (hollow star); returns the labels."""
     first_est, first_truth = True, True
+    texts = []
     for name, est in sorted(result.emitters.items()):
         if est.status == "ok" and est.base_p_emitter_m is not None:
             x, y = float(est.base_p_emitter_m[0]), float(est.base_p_emitter_m[1])
-            ax.plot(x, y, "x", color="tab:red", ms=9, mew=2,
+            ax.plot(x, y, "x", color=_EST, ms=9, mew=2, zorder=4,
                     label="emitter estimate (2σ ellipse)" if first_est else None)  # fmt: skip
             first_est = False
             if est.covariance_m2 is not None:
                 w, h, a = ellipse_xy(est.covariance_m2)
                 ax.add_patch(
-                    Ellipse((x, y), w, h, angle=a, fill=False, color="tab:red", lw=1.2, alpha=0.8)
+                    Ellipse(
+                        (x, y), w, h, angle=a, fill=False, color=_EST, lw=1.2, alpha=0.8, zorder=5
+                    )  # fmt: skip
                 )
-            sigma = est.sigma_m
-            label = name if sigma is None else f"{name} (σ {np.sqrt(np.mean(sigma**2)):.2g} m)"
-            ax.annotate(label, (x, y), textcoords="offset points", xytext=(6, 6), color="tab:red")
+            if labels:
+                texts.append(
+                    ax.annotate(
+                        _emitter_label(name, est.covariance_m2),
+                        (x, y),
+                        textcoords="offset points",
+                        xytext=(6, 6),
+                        color=_EST,
+                    )  # fmt: skip
+                )
         if name in truth_emitters:
             tx, ty = float(truth_emitters[name][0]), float(truth_emitters[name][1])
-            ax.plot(tx, ty, "*", color="black", ms=11, mfc="none",
+            ax.plot(tx, ty, "*", color="black", ms=11, mfc="none", zorder=3,
                     label="emitter truth" if first_truth else None)  # fmt: skip
             first_truth = False
-            if est.status != "ok":
-                ax.annotate(f"{name} (unobservable)", (tx, ty), textcoords="offset points",
-                            xytext=(6, -12), color="gray")  # fmt: skip
+            if est.status != "ok" and labels:
+                texts.append(ax.annotate(f"{name} (unobservable)", (tx, ty),
+                                         textcoords="offset points", xytext=(6, -12),
+                                         color="gray"))  # fmt: skip
     for name, p in sorted(truth_emitters.items()):  # truth of emitters the result lacks
         if name not in result.emitters:
             ax.plot(p[0], p[1], "*", color="black", ms=11, mfc="none",
                     label="emitter truth" if first_truth else None)  # fmt: skip
             first_truth = False
+    return texts
+
+
+def _keep_labels_inside(ax: Axes, texts: list) -> None:
+    """Labels right of centre are written leftwards of their point, labels near the top
+    below it: a label never runs over the axes' border."""
+    x0, x1 = ax.get_xlim()
+    y0, y1 = ax.get_ylim()
+    for t in texts:
+        x, y = t.xy
+        dx, dy = t.xyann
+        if x > x0 + 0.6 * (x1 - x0):
+            t.set_horizontalalignment("right")
+            dx = -abs(dx)
+        if y > y0 + 0.9 * (y1 - y0):
+            dy = -abs(dy) - 6
+        t.xyann = (dx, dy)
+
+
+def _draw_home(ax: Axes, result: Result, colours: dict[str, tuple[float, ...]]) -> bool:
+    """The way home of each drone from its last pose: an arrow to the base and the 2-sigma
+    ellipse of where home is seen from the drone (at the arrow's head)."""
+    from rfgraph.estimation.home import home_at
+
+    drawn = False
+    for drone, traj in sorted(result.drones.items()):
+        if traj.status != "ok" or not len(traj.base_p_body_m):
+            continue
+        p = np.asarray(traj.base_p_body_m[-1], dtype=float)
+        h = home_at(p, traj.base_q_body_xyzw[-1], traj.final_covariance)
+        ax.annotate("", (0.0, 0.0), (p[0], p[1]), zorder=2,
+                    arrowprops={"arrowstyle": "-|>", "color": colours[drone], "lw": 1.2,
+                                "ls": (0, (4, 2)), "shrinkA": 0, "shrinkB": 0})  # fmt: skip
+        sigma = f" ± {h.sigma_distance_m:.2g}" if np.isfinite(h.sigma_distance_m) else ""
+        # at the drone's end, away from the base, where the arrows of the team meet
+        away = p[:2] / max(float(np.linalg.norm(p[:2])), 1e-9)
+        ax.annotate(f"{drone} home {h.distance_m:.0f}{sigma} m", p[:2], color=colours[drone],
+                    fontsize="small", ha="left" if away[0] >= 0 else "right",
+                    va="bottom" if away[1] >= 0 else "top", textcoords="offset points",
+                    xytext=(8 * away[0], 8 * away[1]), zorder=6)  # fmt: skip
+        if np.isfinite(h.covariance_m2).all():
+            w, hh, a = ellipse_xy(h.covariance_m2)
+            ax.add_patch(Ellipse((0.0, 0.0), w, hh, angle=a, fill=False, color=colours[drone],
+                                 lw=1.0, alpha=0.8))  # fmt: skip
+        drawn = True
+    if drawn:  # one legend entry for every arrow
+        ax.plot([], [], "--", color="gray", lw=1.2, label="way home from the last pose (2σ)")
+    return drawn
+
+
+ZOOM_BELOW = 0.03
+"""An emitter whose 2-sigma ellipse is smaller than this fraction of the map's span gets a
+zoom panel (at the ~1 km scale of a flight, a few-metre ellipse hides under its marker)."""
+
+MAX_ZOOMS = 6
+
+
+def _zoom_candidates(result: Result, span_m: float) -> list[str]:
+    names = []
+    for name, est in sorted(result.emitters.items()):
+        if est.status != "ok" or est.base_p_emitter_m is None or est.covariance_m2 is None:
+            continue
+        w, h, _ = ellipse_xy(est.covariance_m2)
+        if max(w, h) < ZOOM_BELOW * span_m:
+            names.append(name)
+    return names[:MAX_ZOOMS]
+
+
+def _draw_zoom(ax: Axes, result: Result, truth_emitters: dict, name: str) -> None:
+    est = result.emitters[name]
+    if est.base_p_emitter_m is None or est.covariance_m2 is None:  # not a candidate
+        return
+    x, y = float(est.base_p_emitter_m[0]), float(est.base_p_emitter_m[1])
+    w, h, _ = ellipse_xy(est.covariance_m2)
+    half = 0.8 * max(w, h)
+    if name in truth_emitters:
+        t = np.asarray(truth_emitters[name], dtype=float)
+        half = max(half, 1.3 * float(np.max(np.abs(t[:2] - [x, y]))))
+    _draw_emitters(ax, result, truth_emitters, labels=False)
+    ax.set_xlim(x - half, x + half)
+    ax.set_ylim(y - half, y + half)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_title(_emitter_label(name, est.covariance_m2), fontsize="small", color=_EST)
+    ax.tick_params(labelsize="x-small")
+    ax.grid(True, alpha=0.3)
 
 
 @_plain_text
@@ -119,10 +234,13 @@ def plot_top_view(
     """Plot trajectories and emitters seen from above (x-y plane of the base frame).
 
     Each drone's estimated trajectory is a solid line (start marked with a circle); its truth,
-    when given, the same colour dashed. Emitter estimates are crosses with the 2-sigma ellipse
-    of the x-y block of their covariance (to scale) and a label with their sigma (RMS of the
-    per-axis sigmas, m); truths are hollow stars. The base (origin) is a
-    black triangle. Axes are equal.
+    when given, the same colour dashed; a dashed arrow from its last pose to the base is its
+    way home, labelled with the distance ± sigma, with the 2-sigma ellipse of where home is
+    seen from the drone around the base. Emitter estimates are crosses with the 2-sigma
+    ellipse of the x-y block of their covariance (to scale) and a label with their
+    ``σ3d`` = sqrt(trace P) (the terminal's ``sigma3d_m``); truths are hollow stars. The
+    base (origin) is a black triangle. Axes are equal. Emitters whose ellipse is too small
+    to see on the map get a zoom panel each below it (:data:`ZOOM_BELOW`).
 
     Args:
         result: the estimate.
@@ -133,7 +251,8 @@ def plot_top_view(
         The path written.
     """
     truth_drones, truth_emitters = truth_tracks(truths or [])
-    fig, ax = plt.subplots(figsize=(10, 7))
+    fig = plt.figure(figsize=(10, 7))
+    ax = fig.add_axes((0.09, 0.08, 0.6, 0.86))
     colours = drone_colours(set(result.drones) | set(truth_drones))
     for drone, colour in colours.items():
         traj = result.drones.get(drone)
@@ -146,21 +265,39 @@ def plot_top_view(
             note = " (estimate unobservable)" if traj is not None and traj.status != "ok" else ""
             ax.plot(tp[:, 0], tp[:, 1], "--", color=colour, lw=1.0, alpha=0.8,
                     label=f"{drone} truth{note}")  # fmt: skip
-    _draw_emitters(ax, result, truth_emitters)
-    ax.plot(0.0, 0.0, "^", color="black", ms=10, label="base (origin)")
+    texts = _draw_emitters(ax, result, truth_emitters)
+    _draw_home(ax, result, colours)
+    ax.plot(0.0, 0.0, "^", color="black", ms=10, label="base (origin)", zorder=6)
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, alpha=0.3)
     ax.set_xlabel("x [m] (base frame)")
     ax.set_ylabel("y [m] (base frame)")
-    ax.set_title("Top view: trajectories and emitters")
+    ax.set_title("Top view: trajectories, emitters and the way home")
     ax.margins(0.08)
     legend = ax.legend(
         loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", borderaxespad=0.0
     )
     # The layout from the legend's width alone: tight_layout measures every tick label and
-    # was a third of this plot's time (~35 ms, waited for at the end of every solve).
+    # was a third of this plot's time, waited for at the end of every solve.
     width = legend.get_window_extent(fig.canvas.get_renderer()).width / fig.bbox.width
-    fig.subplots_adjust(left=0.09, right=max(0.5, 0.98 - width - 0.01), top=0.94, bottom=0.08)
+    right = max(0.5, 0.98 - width - 0.01)
+    ax.apply_aspect()
+    x0, x1 = ax.get_xlim()
+    y0, y1 = ax.get_ylim()
+    zooms = _zoom_candidates(result, max(x1 - x0, y1 - y0))
+    if zooms:
+        fig.set_size_inches(10, 9.5)
+        bottom = 0.30
+        n = len(zooms)
+        size = min(0.2, (right - 0.09 - 0.04 * (n - 1)) / n)
+        for i, name in enumerate(zooms):
+            zax = fig.add_axes((0.09 + i * (size + 0.04), 0.04, size, 0.2))
+            _draw_zoom(zax, result, truth_emitters, name)
+        ax.set_position((0.09, bottom, right - 0.09, 0.94 - bottom))
+    else:
+        ax.set_position((0.09, 0.08, right - 0.09, 0.86))
+    ax.apply_aspect()
+    _keep_labels_inside(ax, texts)
     return _save(fig, path, layout=False)
 
 
@@ -196,7 +333,7 @@ def _plot_drone_errors(ax: Axes, result: Result, truth_drones: dict) -> None:
                 transform=ax.transAxes)  # fmt: skip
     else:
         if with_sigma:  # one entry for every dotted line: the legend stays one per drone
-            ax.plot([], [], ":", color="gray", lw=1.5, label="expected error sqrt(tr P)")
+            ax.plot([], [], ":", color="gray", lw=1.5, label="σ3d = sqrt(tr P), expected error")
         n = len(ax.get_legend_handles_labels()[0])
         if n > 7:  # outside, beside the axes, instead of over the curves
             ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small",
@@ -210,13 +347,6 @@ def _plot_drone_errors(ax: Axes, result: Result, truth_drones: dict) -> None:
     ax.set_ylim(bottom=0.0)
 
 
-def _expected_error_m(covariance_m2: np.ndarray | None) -> float:
-    """sqrt(trace P): the RMS Euclidean error a consistent estimate has, metres."""
-    if covariance_m2 is None:
-        return float("nan")
-    return float(np.sqrt(max(np.trace(np.asarray(covariance_m2, dtype=float)), 0.0)))
-
-
 def _plot_emitter_errors(ax: Axes, result: Result, truth_emitters: dict) -> None:
     errors = emitter_errors_m(result, truth_emitters)
     names = sorted(errors)
@@ -228,9 +358,10 @@ def _plot_emitter_errors(ax: Axes, result: Result, truth_emitters: dict) -> None
         x = np.arange(len(names))
         bars = ax.bar(x, [errors[n] for n in names], width=0.5, color="tab:red", alpha=0.7,
                       label="error")  # fmt: skip
-        expected = [_expected_error_m(result.emitters[n].covariance_m2) for n in names]
-        ax.plot(x, expected, "_", color="black", ms=30, mew=2,
-                label="expected error sqrt(tr P)")  # fmt: skip
+        expected = [sigma3d_m(result.emitters[n].covariance_m2) for n in names]
+        ax.plot(x, expected, "_", color="black", ms=30, mew=2)
+        # the legend's own handle: a 30-point tick marker would stick out of the legend box
+        ax.plot([], [], "-", color="black", lw=2, label="σ3d = sqrt(tr P), expected error")
         if len(names) <= 12:  # beyond, the numbers overlap: the axis tells the height
             ax.bar_label(bars, fmt="%.2f m", fontsize="small")
         ax.legend(loc="upper right", fontsize="small")
@@ -253,9 +384,9 @@ def plot_errors_over_time(result: Result, truths: Iterable[Truth], path: str | P
     """Plot each drone's position error over time and each emitter's final error.
 
     Top: Euclidean error of every drone with status ok against its interpolated truth, with
-    the error a consistent estimate has on average (sqrt of the trace of the marginal
-    covariance, from the per-axis sigmas) when the trajectory has sigmas. Bottom: a bar per
-    emitter with status ok (error, m) with its sqrt(trace P); unobservable emitters named.
+    the error a consistent estimate has on average, σ3d = sqrt(trace P) of the marginal
+    covariance (from the per-axis sigmas), when the trajectory has sigmas. Bottom: a bar per
+    emitter with status ok (error, m) with its σ3d; unobservable emitters named.
 
     Args:
         result: the estimate.

@@ -139,3 +139,102 @@ def test_the_top_view_legend_fits_beside_the_axes_whatever_the_ids(tmp_path, mon
     for legend, axes, figure in boxes:
         assert legend.x1 <= figure.x1 and legend.x0 >= axes.x1  # inside, beside the axes
     assert boxes[1][1].width < boxes[0][1].width  # the long id took room from the axes
+
+
+def _capture(monkeypatch) -> list:
+    import rfgraph.outputs.plots
+
+    figures: list = []
+    real_save = rfgraph.outputs.plots._save
+    monkeypatch.setattr(
+        rfgraph.outputs.plots,
+        "_save",
+        lambda fig, path, **kw: figures.append(fig) or real_save(fig, path, **kw),
+    )
+    return figures
+
+
+def _km_scene(emitter_sigma_m: float) -> tuple[Result, list[Truth]]:
+    """A drone flying 1 km out; emitters at the map's right and top edges."""
+    t = np.linspace(0.0, 100.0, 50)
+    quats = np.tile([0.0, 0.0, 0.0, 1.0], (len(t), 1))
+    p = np.stack([10.0 * t, 3.0 * t, 20 + 0 * t], axis=1)
+    cov6 = np.diag([1e-4, 1e-4, 1e-4, 4.0, 1.0, 1.0])
+    drone = DroneTrajectory("d1", "ok", t, p, quats, np.full((len(t), 3), 1.0), cov6)
+    cov = np.diag([emitter_sigma_m**2, (0.5 * emitter_sigma_m) ** 2, 1.0])
+    emitters = {
+        "east_edge_emitter": EmitterEstimate(
+            "east_edge_emitter", "ok", np.array([1000.0, 0.0, 0.0]), cov
+        ),
+        "north": EmitterEstimate("north", "ok", np.array([0.0, 300.0, 0.0]), cov),
+    }
+    truths = [Truth(stamp=0.0, base_p_m=(1002.0, 1.0, 0.0), emitter="east_edge_emitter")]
+    return Result({"d1": drone}, emitters, SolverReport("converged", 3, 1.0, 1.0)), truths
+
+
+def test_emitter_labels_stay_inside_the_axes(tmp_path, monkeypatch) -> None:
+    figures = _capture(monkeypatch)
+    result, truths = _km_scene(2.0)
+    plot_top_view(result, tmp_path / "top.png", truths=truths)
+    (fig,) = figures
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    renderer = FigureCanvasAgg(fig).get_renderer()  # saved and closed: a canvas again
+    fig.draw(renderer)
+    ax = fig.axes[0]
+    box = ax.get_window_extent(renderer)
+    labels = [t for t in ax.texts if "σ3d" in t.get_text()]
+    assert len(labels) == 2
+    for text in labels:
+        e = text.get_window_extent(renderer)
+        assert box.x0 <= e.x0 and e.x1 <= box.x1 and box.y0 <= e.y0 and e.y1 <= box.y1
+
+
+def test_small_ellipses_get_a_zoom_panel_each(tmp_path, monkeypatch) -> None:
+    figures = _capture(monkeypatch)
+    small, truths = _km_scene(2.0)  # a 8 m ellipse on a 1 km map
+    plot_top_view(small, tmp_path / "small.png", truths=truths)
+    large, _ = _km_scene(60.0)
+    plot_top_view(large, tmp_path / "large.png", truths=truths)
+    with_zoom, without = figures
+    assert len(without.axes) == 1
+    zooms = with_zoom.axes[1:]
+    assert [z.get_title() for z in zooms] == [
+        "east_edge_emitter (σ3d 2.4 m)",  # sqrt(4 + 1 + 1): the terminal's sigma3d_m
+        "north (σ3d 2.4 m)",
+    ]
+    east = zooms[0]
+    (ellipse,) = [p for p in east.patches if tuple(p.center) == (1000.0, 0.0)]
+    x0, x1 = east.get_xlim()
+    assert x0 < 1000.0 - ellipse.width / 2 and 1000.0 + ellipse.width / 2 < x1
+    assert x0 < 1002.0 < x1  # the truth is in the zoom too
+
+
+def test_the_way_home_is_drawn_with_distance_and_sigma(tmp_path, monkeypatch) -> None:
+    from rfgraph.estimation.home import home_at
+
+    figures = _capture(monkeypatch)
+    result, truths = _km_scene(2.0)
+    plot_top_view(result, tmp_path / "top.png", truths=truths)
+    ax = figures[0].axes[0]
+    arrows = [t for t in ax.texts if getattr(t, "arrow_patch", None) is not None]
+    assert len(arrows) == 1
+    assert tuple(arrows[0].xy) == (0.0, 0.0)  # pointing at the base
+    traj = result.drones["d1"]
+    h = home_at(traj.base_p_body_m[-1], traj.base_q_body_xyzw[-1], traj.final_covariance)
+    label = f"d1 home {h.distance_m:.0f} ± {h.sigma_distance_m:.2g} m"
+    assert label in [t.get_text() for t in ax.texts]
+
+
+def test_errors_plot_names_one_sigma_and_its_legend_handles_are_small(tmp_path, monkeypatch):
+    figures = _capture(monkeypatch)
+    result, truths = _scene()
+    plot_errors_over_time(result, truths, tmp_path / "errors.png")
+    (fig,) = figures
+    for ax in fig.axes:
+        legend = ax.get_legend()
+        texts = [t.get_text() for t in legend.get_texts()]
+        assert "σ3d = sqrt(tr P), expected error" in texts
+        for handle in legend.legend_handles:
+            if hasattr(handle, "get_markersize") and handle.get_marker() not in (None, "None", ""):
+                assert handle.get_markersize() <= 12
