@@ -500,9 +500,10 @@ def _viewer(port: int, received: list[int], ready, stop) -> None:
                 received[0] += 1
 
 
-def live_streaming(cfg: SpeedConfig, work: Path, pairs: int = 2) -> dict[str, Any]:
+def live_streaming(cfg: SpeedConfig, work: Path, pairs: int = 5) -> dict[str, Any]:
     """Online real-time factor with and without the live stream (issue 26: with >= 90 %
-    of without), alternating child processes on the online benchmark's flight."""
+    of without), alternating child processes on the online benchmark's flight; the median of
+    the per-pair ratios (on a shared machine single runs vary by 2x)."""
     log, _ = write_log(
         f"online_{cfg.online_minutes:g}min",
         work / "logs",
