@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import TYPE_CHECKING, Any
 
 import foxglove
@@ -132,6 +132,16 @@ class LiveStream:
         self._published = 0
         self._wall0: float | None = None
         self._stamp0 = 0.0
+
+    def advertise_drones(self, drones: Iterable[str]) -> None:
+        """Make the pose and path channels of these drones now, not at their first pose: a
+        viewer then subscribes to them with the rest. (A channel made while a viewer is
+        connected is advertised at once, but a subscription that comes back within
+        microseconds was seen refused as "unknown channel", and the viewer then misses it.)"""
+        for drone in drones:
+            prefix = f"{ESTIMATE_STYLE.path_prefix}/{drone}"
+            self._out.channel(f"{prefix}/pose", fm.PoseInFrame)
+            self._out.channel(f"{prefix}/path", fm.PosesInFrame)
 
     @property
     def port(self) -> int:
@@ -275,8 +285,10 @@ def replay_live(
         As ``replay``: the final Result and the ``online`` report section.
     """
     from rfgraph.estimation.online import replay
+    from rfgraph.model import Odometry
 
     pacer = Pacer(speed)
+    stream.advertise_drones(sorted({r.drone for r in records if isinstance(r, Odometry)}))
 
     def on_update(estimate: Estimate, latency_ms: float) -> None:
         pacer.wait(estimate.stamp)

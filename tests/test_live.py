@@ -298,3 +298,18 @@ def test_speed_benchmark_measures_the_replay_with_a_viewer(short_log) -> None:
     assert live["updates"] == plain["updates"] > 0
     assert live["messages_received"] > live["updates"]  # several topics per update
     assert live["realtime_factor"] > 0 and plain["realtime_factor"] > 0
+
+
+def test_drone_channels_can_be_advertised_before_the_first_pose() -> None:
+    async def run() -> set[str]:
+        with LiveStream(port=0) as live:
+            live.advertise_drones(["d1", "d2"])
+            async with websockets.connect(
+                f"ws://127.0.0.1:{live.port}", subprotocols=SUBPROTOCOLS
+            ) as ws:
+                client = Client(ws)
+                await client.drain(0.3)
+                return {c["topic"] for c in client.channels.values()}
+
+    topics = asyncio.run(run())
+    assert {"/estimate/d1/pose", "/estimate/d1/path", "/estimate/d2/pose"} <= topics
