@@ -39,6 +39,7 @@ import numpy as np
 from foxglove import messages as fm
 
 from rfgraph.errors import LiveError, first_line
+from rfgraph.graph.assembler import xyzw
 from rfgraph.outputs.foxglove import (
     ESTIMATE_STYLE,
     FRAME_ID,
@@ -158,8 +159,7 @@ class LiveStream:
             self._wall0, self._stamp0 = now, stamp
         ts = timestamp(stamp)
         for drone, p in sorted(estimate.poses.items()):
-            q = p.rotation().toQuaternion()
-            msg = pose(p.translation(), (q.x(), q.y(), q.z(), q.w()))
+            msg = pose(p.translation(), xyzw(p.rotation()))
             prefix = f"{ESTIMATE_STYLE.path_prefix}/{drone}"
             self._out.log(
                 f"{prefix}/pose", fm.PoseInFrame(timestamp=ts, frame_id=FRAME_ID, pose=msg), stamp

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import base64
+import contextlib
 import json
 import math
 import signal
@@ -215,7 +216,7 @@ def _free_port() -> int:
 def test_cli_streams_the_replay(short_log, tmp_path) -> None:
     port = _free_port()
     args = ["solve", str(short_log), "-o", str(tmp_path / "out"), "--online", "--live"]
-    args += ["--port", str(port), "--speed", "10"]
+    args += ["--port", str(port), "--speed", "5"]
     codes: list[int] = []
     solver = threading.Thread(target=lambda: codes.append(main(args)))
     solver.start()
@@ -234,11 +235,16 @@ def test_cli_streams_the_replay(short_log, tmp_path) -> None:
                 i: c for i, c in client.channels.items() if c["topic"] == "/estimate/update"
             }
             await client.subscribe_all()
-            return [json.loads((await client.read(2.0))[2]) for _ in range(3)]
+            updates = []
+            with contextlib.suppress(websockets.ConnectionClosed):  # the replay ended
+                while True:
+                    updates.append(json.loads((await client.read(5.0))[2]))
+            return updates
 
     updates = asyncio.run(watch())
     solver.join(timeout=60)
     assert codes == [0]
+    assert len(updates) >= 3
     stamps = [u["stamp_s"] for u in updates]
     assert stamps == sorted(stamps) and all(u["latency_ms"] > 0 for u in updates)
     assert (tmp_path / "out" / "report.json").exists()

@@ -34,6 +34,7 @@ import foxglove
 import numpy as np
 from foxglove import channels as fc
 from foxglove import messages as fm
+from numpy.typing import ArrayLike
 
 from rfgraph.estimation.home import HomeVector, home_at
 from rfgraph.evaluation.metrics import truth_tracks
@@ -66,19 +67,22 @@ def stamp_ns(stamp_s: float) -> int:
 
 
 def timestamp(stamp_s: float) -> fm.Timestamp:
+    """A Foxglove Timestamp of a stamp in seconds (negative stamps give 0)."""
     sec, nsec = divmod(stamp_ns(stamp_s), 1_000_000_000)
     return fm.Timestamp(sec=sec, nsec=nsec)
 
 
-def pose(position: Sequence[float], q_xyzw: Sequence[float]) -> fm.Pose:
-    x, y, z = (float(v) for v in position)
-    qx, qy, qz, qw = (float(v) for v in q_xyzw)
+def pose(position: ArrayLike, q_xyzw: ArrayLike) -> fm.Pose:
+    """A Foxglove Pose from a position (m) and a quaternion (x, y, z, w)."""
+    x, y, z = (float(v) for v in np.asarray(position, dtype=float))
+    qx, qy, qz, qw = (float(v) for v in np.asarray(q_xyzw, dtype=float))
     return fm.Pose(
         position=fm.Vector3(x=x, y=y, z=z), orientation=fm.Quaternion(x=qx, y=qy, z=qz, w=qw)
     )
 
 
 def color(c: Sequence[float]) -> fm.Color:
+    """A Foxglove Color from RGBA in [0, 1]."""
     r, g, b, a = (float(v) for v in c)
     return fm.Color(r=r, g=g, b=b, a=a)
 

@@ -176,7 +176,7 @@ def _draw_home(ax: Axes, result: Result, colours: dict[str, tuple[float, ...]]) 
         sigma = f" ± {h.sigma_distance_m:.2g}" if np.isfinite(h.sigma_distance_m) else ""
         # at the drone's end, away from the base, where the arrows of the team meet
         away = p[:2] / max(float(np.linalg.norm(p[:2])), 1e-9)
-        ax.annotate(f"{drone} home {h.distance_m:.0f}{sigma} m", p[:2], color=colours[drone],
+        ax.annotate(f"{drone} home {h.distance_m:.0f}{sigma} m", (p[0], p[1]), color=colours[drone],
                     fontsize="small", ha="left" if away[0] >= 0 else "right",
                     va="bottom" if away[1] >= 0 else "top", textcoords="offset points",
                     xytext=(8 * away[0], 8 * away[1]), zorder=6)  # fmt: skip
