@@ -454,8 +454,10 @@ def child_replay(log: str, live: bool) -> dict[str, Any]:
     import threading
 
     from rfgraph.live import LiveStream, replay_live
+    from rfgraph.model import Odometry
 
-    with LiveStream(port=0) as stream:
+    drones = sorted({r.drone for r in records if isinstance(r, Odometry)})
+    with LiveStream(port=0, drones=drones) as stream:
         received = [0]
         ready, stop = threading.Event(), threading.Event()
         viewer = threading.Thread(

@@ -198,13 +198,15 @@ def main(argv: list[str] | None = None) -> int:
     from rfgraph.datasets import preset, write_scenario_log
     from rfgraph.io import open_log
     from rfgraph.live import LiveStream, replay_live
+    from rfgraph.model import Odometry
 
     with tempfile.TemporaryDirectory() as tmp:
         log = write_scenario_log(
             preset("default", seed=1, duration=args.duration), Path(tmp) / "f.mcap"
         )
         records = list(open_log(log).records())
-    with LiveStream(port=0) as stream:
+    drones = sorted({r.drone for r in records if isinstance(r, Odometry)})
+    with LiveStream(port=0, drones=drones) as stream:
         viewer = Viewer(stream.port)
         viewer.start()
         viewer.ready.wait(10.0)

@@ -107,19 +107,20 @@ def _solve_to(
         from rfgraph.io import open_log
         from rfgraph.pipeline import solve_log
 
-        stream = None
-        if live is not None:  # after the fork: the server runs threads
-            from rfgraph.live import LiveStream
-
-            stream = stack.enter_context(LiveStream(live[0], live[1]))
-            print(
-                f"rfgraph: live on ws://{live[0]}:{stream.port} (Foxglove: open connection)",
-                file=sys.stderr,
-            )
         with Progress("reading") as reading:
             log = open_log(log_path, progress=reading.messages if reading.enabled else None)
         for line in _warning_lines(log, MAX_WARNING_CLASSES):  # a cut log says so at once
             print(f"rfgraph: warning: {line}", file=sys.stderr)
+        stream = None
+        if live is not None:  # after the fork (the server runs threads), knowing the drones
+            from rfgraph.live import LiveStream
+
+            drones = log.summary().drones
+            stream = stack.enter_context(LiveStream(live[0], live[1], drones=drones))
+            print(
+                f"rfgraph: live on ws://{live[0]}:{stream.port} (Foxglove: open connection)",
+                file=sys.stderr,
+            )
         start, end = log.summary().start, log.summary().end
         span = (end - start) if start is not None and end is not None else None
         progress = stack.enter_context(Progress("online" if online else "batch", span_s=span))

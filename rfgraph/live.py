@@ -18,7 +18,7 @@ given, in Foxglove's own message types, so the Foxglove app shows it without con
 
 For a team's own loop::
 
-    with LiveStream(port=8765) as live:
+    with LiveStream(port=8765, drones=["d1", "d2"]) as live:
         for record in radio:
             est.add(record)
             if time_to_publish:
@@ -98,6 +98,7 @@ class LiveStream:
     Args:
         host: interface to bind (default loopback only: the stream has no authentication).
         port: TCP port; 0 picks a free one (see :attr:`port`).
+        drones: the drones to be published, if known (see :meth:`advertise_drones`).
         max_path_poses: poses kept per drone path.
 
     Raises:
@@ -105,10 +106,21 @@ class LiveStream:
     """
 
     def __init__(
-        self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *, max_path_poses: int = 2000
+        self,
+        host: str = DEFAULT_HOST,
+        port: int = DEFAULT_PORT,
+        *,
+        drones: Iterable[str] = (),
+        max_path_poses: int = 2000,
     ) -> None:
         self.max_path_poses = max(2, max_path_poses)
         self._context = foxglove.Context()
+        self._out = Channels(self._context)
+        self._update = self._out.json_channel("/estimate/update", UPDATE_SCHEMA)
+        self._status = self._out.json_channel("/estimate/status", STATUS_SCHEMA)
+        self._out.channel("/estimate/emitters", fm.SceneUpdate)
+        self._out.channel("/estimate/home", fm.SceneUpdate)
+        self.advertise_drones(drones)
         try:
             self._server = foxglove.start_server(
                 name="rfgraph",
@@ -118,16 +130,11 @@ class LiveStream:
                 capabilities=[foxglove.Capability.Time],
             )
         except RuntimeError as exc:
+            self._out.close()
             hint = " (in use? choose another with --port)" if "in use" in str(exc) else ""
             raise LiveError(
                 f"cannot start the live stream on {host}:{port}: {first_line(exc)}{hint}"
             ) from None
-        self._out = Channels(self._context)
-        self._update = self._out.json_channel("/estimate/update", UPDATE_SCHEMA)
-        self._status = self._out.json_channel("/estimate/status", STATUS_SCHEMA)
-        # advertised from the start, so a viewer that subscribes early gets the first update
-        self._out.channel("/estimate/emitters", fm.SceneUpdate)
-        self._out.channel("/estimate/home", fm.SceneUpdate)
         self._paths: dict[str, list[fm.Pose]] = {}
         self._shown: set[str] = set()  # emitters on the scene now
         self._published = 0
@@ -135,10 +142,13 @@ class LiveStream:
         self._stamp0 = 0.0
 
     def advertise_drones(self, drones: Iterable[str]) -> None:
-        """Make the pose and path channels of these drones now, not at their first pose: a
-        viewer then subscribes to them with the rest. (A channel made while a viewer is
-        connected is advertised at once, but a subscription that comes back within
-        microseconds was seen refused as "unknown channel", and the viewer then misses it.)"""
+        """Make the pose and path channels of these drones now, not at their first pose.
+
+        Best before any viewer connects (``drones=`` of the constructor, before the server
+        starts): every channel is then in the advertisement a viewer gets on connecting. A
+        channel made while a viewer is connected is advertised to it at once, and its
+        subscription was seen refused now and then as "unknown channel" (foxglove-sdk
+        0.30), the viewer then missing that topic."""
         for drone in drones:
             prefix = f"{ESTIMATE_STYLE.path_prefix}/{drone}"
             self._out.channel(f"{prefix}/pose", fm.PoseInFrame)

@@ -308,8 +308,8 @@ def test_speed_benchmark_measures_the_replay_with_a_viewer(short_log) -> None:
 
 def test_drone_channels_can_be_advertised_before_the_first_pose() -> None:
     async def run() -> set[str]:
-        with LiveStream(port=0) as live:
-            live.advertise_drones(["d1", "d2"])
+        with LiveStream(port=0, drones=["d1"]) as live:
+            live.advertise_drones(["d2"])
             async with websockets.connect(
                 f"ws://127.0.0.1:{live.port}", subprotocols=SUBPROTOCOLS
             ) as ws:
