@@ -144,7 +144,7 @@ def draw(viewer: Viewer, path: Path) -> Path:
                         (arrow.pose.position.x, arrow.pose.position.y), zorder=3,
                         arrowprops={"arrowstyle": "-|>", "color": (c.r, c.g, c.b), "lw": 1.5,
                                     "shrinkA": 0, "shrinkB": 0})  # fmt: skip
-        spheres(entity, (0.15, 0.7, 0.25))
+        spheres(entity, (0.98, 0.78, 0.10))
         for t in entity.texts:
             c = t.color
             ax.text(t.pose.position.x, t.pose.position.y, t.text, color=(c.r, c.g, c.b),

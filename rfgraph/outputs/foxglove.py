@@ -57,8 +57,8 @@ class Style:
 
 ESTIMATE_STYLE = Style("/estimate", (0.10, 0.45, 0.95, 0.45), (0.10, 0.45, 0.95, 1.0))
 TRUTH_STYLE = Style("/truth", (0.95, 0.35, 0.10, 0.85), (0.95, 0.35, 0.10, 1.0))
-HOME_RGBA: RGBA = (0.15, 0.70, 0.25, 0.95)
-HOME_ELLIPSOID_RGBA: RGBA = (0.15, 0.70, 0.25, 0.30)
+HOME_RGBA: RGBA = (0.98, 0.78, 0.10, 0.95)
+HOME_ELLIPSOID_RGBA: RGBA = (0.98, 0.78, 0.10, 0.30)
 
 
 def stamp_ns(stamp_s: float) -> int:
@@ -253,11 +253,12 @@ class Channels:
     A context of its own keeps these topics apart from any other sink of the process (the
     SDK's default context is global)."""
 
-    _KINDS: dict[type, type] = {
+    KINDS: dict[type, type] = {
         fm.PoseInFrame: fc.PoseInFrameChannel,
         fm.PosesInFrame: fc.PosesInFrameChannel,
         fm.SceneUpdate: fc.SceneUpdateChannel,
     }
+    """Message type -> its typed channel."""
 
     def __init__(self, context: foxglove.Context) -> None:
         self.context = context
@@ -267,7 +268,7 @@ class Channels:
         """The channel of ``topic`` for messages of type ``kind`` (made if new)."""
         channel = self._channels.get(topic)
         if channel is None:
-            channel = self._channels[topic] = self._KINDS[kind](topic, context=self.context)
+            channel = self._channels[topic] = self.KINDS[kind](topic, context=self.context)
         return channel
 
     def log(self, topic: str, message: Any, stamp_s: float) -> None:
