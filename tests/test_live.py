@@ -319,3 +319,10 @@ def test_drone_channels_can_be_advertised_before_the_first_pose() -> None:
 
     topics = asyncio.run(run())
     assert {"/estimate/d1/pose", "/estimate/d1/path", "/estimate/d2/pose"} <= topics
+
+
+def test_cli_negative_speed_is_one_line(short_log, tmp_path, capsys) -> None:
+    args = ["solve", str(short_log), "-o", str(tmp_path / "o"), "--online", "--live"]
+    assert main([*args, "--speed", "-1"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["rfgraph: error: --speed must be a finite number >= 0, not -1.0"]
