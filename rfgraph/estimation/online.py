@@ -844,7 +844,9 @@ class OnlineEstimator:
         """The 6x6 marginal of a drone's newest pose (body frame, unchanged by the base
         alignment), carried from its keyframe over the odometry since; the previous one
         while the keyframe has left the window or between ``covariance_every`` updates."""
-        key = self._last_key[drone]
+        key = self._last_key.get(drone)
+        if key is None:
+            return None
         due = fresh or drone not in self._pose_cov
         if due and self.smoother is not None and key not in self._final:
             try:
