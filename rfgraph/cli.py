@@ -7,7 +7,9 @@ anything else is a bug and keeps its traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import math
 import sys
 import time
 import tomllib
@@ -15,32 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from rfgraph.errors import ConfigError, RfgraphError
-
-
-class _Progress:
-    """A one-line progress display on stderr (only when stderr is a terminal)."""
-
-    def __init__(self, label: str) -> None:
-        self.label = label
-        self.enabled = sys.stderr.isatty()
-        self.t0 = time.perf_counter()
-        self._last = 0.0
-
-    def __call__(self, stage: str, fraction: float) -> None:
-        now = time.perf_counter()
-        if not self.enabled or (now - self._last < 0.2 and fraction < 1.0):
-            return
-        self._last = now
-        bar = "#" * int(30 * min(max(fraction, 0.0), 1.0))
-        sys.stderr.write(
-            f"\r{self.label}: {stage:<10} [{bar:<30}] {100 * fraction:5.1f}% {now - self.t0:6.1f} s"
-        )
-        if fraction >= 1.0:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-    def messages(self, done: int, total: int | None) -> None:
-        self("reading", done / total if total else 0.0)
+from rfgraph.progress import Progress, group_warnings, nees_warning
 
 
 def _load_params(path: str | None, robust: str | None):
@@ -120,19 +97,47 @@ def _warning_lines(log: Any, limit: int | None = None) -> list[str]:
     return lines
 
 
-def _solve_to(log_path: Path, outdir: Path, params, online: bool) -> dict:
+def _solve_to(
+    log_path: Path, outdir: Path, params, online: bool, live: tuple[str, int, float] | None = None
+) -> dict:
+    """``live``: (host, port, speed) of a live stream of the online replay."""
     from rfgraph.outputs.worker import OutputWorker
 
-    with OutputWorker.start() as worker:  # first: forked before GTSAM is imported
+    with OutputWorker.start() as worker, contextlib.ExitStack() as stack:  # forked first
         from rfgraph.io import open_log
         from rfgraph.pipeline import solve_log
 
-        progress = _Progress("rfgraph")
-        log = open_log(log_path, progress=progress.messages if progress.enabled else None)
+        with Progress("reading") as reading:
+            log = open_log(log_path, progress=reading.messages if reading.enabled else None)
         for line in _warning_lines(log, MAX_WARNING_CLASSES):  # a cut log says so at once
             print(f"rfgraph: warning: {line}", file=sys.stderr)
-        out = solve_log(log, outdir, params, online=online, progress=progress, worker=worker)
-    for line in out["warnings"]:
+        stream = None
+        if live is not None:  # after the fork (the server runs threads), knowing the drones
+            from rfgraph.live import LiveStream
+
+            drones = log.summary().drones
+            stream = stack.enter_context(LiveStream(live[0], live[1], drones=drones))
+            print(
+                f"rfgraph: live on ws://{live[0]}:{stream.port} (Foxglove: open connection)",
+                file=sys.stderr,
+            )
+        start, end = log.summary().start, log.summary().end
+        span = (end - start) if start is not None and end is not None else None
+        progress = stack.enter_context(Progress("online" if online else "batch", span_s=span))
+        out = solve_log(
+            log,
+            outdir,
+            params,
+            online=online,
+            progress=progress,
+            worker=worker,
+            live=stream,
+            speed=live[2] if live is not None else 1.0,
+        )
+    solve = [*out["result"].warnings, nees_warning(out.get("evaluation"))]
+    for line in group_warnings([w for w in solve if w], MAX_WARNING_CLASSES):
+        print(f"rfgraph: warning: {line}", file=sys.stderr)
+    for line in out["warnings"]:  # outputs that could not be written
         print(f"rfgraph: warning: {line}", file=sys.stderr)
     return out
 
@@ -140,9 +145,14 @@ def _solve_to(log_path: Path, outdir: Path, params, online: bool) -> dict:
 def cmd_solve(args: argparse.Namespace) -> int:
     from rfgraph.outputs.files import prepare_outdir  # light: the output worker forks later
 
+    if args.live and not args.online:
+        raise ConfigError("--live streams the online estimator: add --online")
+    if not (args.speed >= 0.0 and math.isfinite(args.speed)):
+        raise ConfigError(f"--speed must be a finite number >= 0, not {args.speed}")
     params = _load_params(args.config, args.robust)
     prepare_outdir(args.output)  # a bad -o now, not after the solve
-    out = _solve_to(Path(args.log), Path(args.output), params, args.online)
+    live = (args.host, args.port, args.speed) if args.live else None
+    out = _solve_to(Path(args.log), Path(args.output), params, args.online, live)
     print(out["table"])
     print(f"outputs in {args.output}/: " + ", ".join(sorted(p.name for p in out["paths"].values())))
     return 0
@@ -178,6 +188,9 @@ def _fleet_progress(row: Any, done: int, total: int, t0: float) -> None:
 def cmd_solve_fleet(args: argparse.Namespace) -> int:
     """Several logs: one sub-directory of outputs per log, fleet.csv and fleet.json."""
     from rfgraph.errors import FleetError
+
+    if getattr(args, "live", False):
+        raise ConfigError("--live streams one log: give a single log file, without --scheduler")
     from rfgraph.fleet.executor import scheduler_from_env
     from rfgraph.fleet.runner import solve_fleet
     from rfgraph.fleet.table import fleet_table
@@ -276,6 +289,19 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="ADDRESS",
         help="fleet: run on the Dask scheduler at tcp://HOST:PORT (default: "
         "$DASK_SCHEDULER_ADDRESS, else local workers); logs must be readable by its workers",
+    )
+    s.add_argument(
+        "--live",
+        action="store_true",
+        help="with --online: stream every update to Foxglove over WebSocket (see docs/live.md)",
+    )
+    s.add_argument("--host", default="127.0.0.1", help="--live: interface (default 127.0.0.1)")
+    s.add_argument("--port", type=int, default=8765, help="--live: port (default 8765; 0: any)")
+    s.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="--live: replay at this many times real time (default 1; 0: as fast as it goes)",
     )
     s.set_defaults(func=cmd_solve_logs)
 

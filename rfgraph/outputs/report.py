@@ -43,7 +43,7 @@ import numpy as np
 
 from rfgraph.evaluation.metrics import evaluate
 from rfgraph.model import Truth
-from rfgraph.results import EmitterEstimate, RejectedMeasurement, Result
+from rfgraph.results import DroneTrajectory, EmitterEstimate, RejectedMeasurement, Result
 
 if TYPE_CHECKING:  # pragma: no cover
     from rfgraph.outputs.worker import Rendered
@@ -201,8 +201,26 @@ def _drones_section(result: Result, evaluation: dict[str, Any] | None) -> dict[s
         if evaluation is not None and drone in evaluation["ate_m"]:
             entry["ate_m"] = evaluation["ate_m"][drone]
             entry["ate_aligned_m"] = evaluation["ate_aligned_m"][drone]
+        if traj.status == "ok" and len(traj.base_p_body_m):
+            entry["home"] = _home(traj)
         out[drone] = entry
     return out
+
+
+def _home_cell(traj: DroneTrajectory) -> str:
+    if traj.status != "ok" or not len(traj.base_p_body_m):
+        return "-"
+    h = _home(traj)
+    sigma = h["sigma_distance_m"]
+    return f"{h['distance_m']:.1f}" + (f"±{sigma:.2g}" if math.isfinite(sigma) else "")
+
+
+def _home(traj: DroneTrajectory) -> dict[str, Any]:
+    """The way home from the drone's last pose (:mod:`rfgraph.estimation.home`)."""
+    from rfgraph.estimation.home import home_at
+
+    h = home_at(traj.base_p_body_m[-1], traj.base_q_body_xyzw[-1], traj.final_covariance)
+    return h.to_dict()
 
 
 def _emitters_section(
@@ -255,7 +273,8 @@ def build_report(
 ) -> dict[str, Any]:
     """The content of ``report.json`` as a strict-JSON-ready dict.
 
-    Keys: ``drones`` {id: {status, poses, ate_m, ate_aligned_m (with truth)}}, ``emitters``
+    Keys: ``drones`` {id: {status, poses, ate_m, ate_aligned_m (with truth), home (the way
+    home from the last pose, :meth:`rfgraph.estimation.home.HomeVector.to_dict`)}}, ``emitters``
     {id: {status, position (m), covariance (m^2), sigma (m, per axis), reason, error_m and
     nees (with truth), crlb_m (when given)}}, ``timing`` (``result.timing_s`` plus
     ``wall_s``: the estimator's own ``wall_s``/``total_s`` if present, else the sum of its
@@ -427,12 +446,21 @@ def summary_table(
             f"{_cell(_sigma3d(est)):>9} {_cell(crlb.get(name)):>9}"
         )
     lines.append("")
-    lines.append(f"{'drone':<12} {'status':<13} {'poses':>9} {'ate_m':>9} {'ate_al_m':>9}")
+    lines.append(
+        f"{'drone':<12} {'status':<13} {'poses':>9} {'ate_m':>9} {'ate_al_m':>9} {'home_m':>14}"
+    )
     for drone, traj in sorted(result.drones.items()):
         lines.append(
             f"{drone:<12} {traj.status:<13} {len(traj.stamps_s):>9} "
-            f"{_cell(ate.get(drone)):>9} {_cell(ate_aligned.get(drone)):>9}"
+            f"{_cell(ate.get(drone)):>9} {_cell(ate_aligned.get(drone)):>9} "
+            f"{_home_cell(traj):>14}"
         )
+    lines.append(
+        "(ate_m: RMS position error vs truth; ate_al_m: the same after a rigid alignment of "
+        "each\n trajectory to its truth, the error of its shape alone; home_m: distance from "
+        "the last\n pose to the base ± its sigma; sigma3d_m: sqrt(trace P), the expected 3-D "
+        "error)"
+    )
     lines.append("")
     s = result.solver
     if math.isnan(s.initial_error):  # incremental: no single error to report

@@ -27,6 +27,7 @@ import numpy as np
 from rfgraph.config import OnlineParams, SmootherParams
 from rfgraph.errors import ConfigError, EstimationError
 from rfgraph.estimation import placement
+from rfgraph.estimation.home import HomeVector, covariance_after, home_vector
 from rfgraph.estimation.online.alignment import LateAlignment
 from rfgraph.estimation.online.emitters import EmitterTrack, EmitterTracks
 from rfgraph.estimation.online.gate import InnovationGate
@@ -97,6 +98,8 @@ class Estimate:
     poses: dict[str, gtsam.Pose3]
     """Each drone's pose at its newest Odometry message processed (base frame)."""
     emitters: dict[str, EmitterState]
+    home: dict[str, HomeVector] = field(default_factory=dict)
+    """Each drone's way home from its pose in ``poses`` (:mod:`rfgraph.estimation.home`)."""
 
 
 @dataclass
@@ -151,6 +154,7 @@ class OnlineEstimator:
         # measurements made while their emitter waited, to be gated at the next update
         self._deferred: list[tuple[gtsam.NonlinearFactor | None, Measurement]] = []
         self._placement_poses = PoseSnapshot(self.window)  # what placements are fitted to
+        self._pose_cov: dict[str, np.ndarray] = {}  # drone -> marginal of its newest pose
 
     @property
     def rejected(self) -> list[RejectedMeasurement]:
@@ -639,7 +643,34 @@ class OnlineEstimator:
                 position = np.asarray(T.transformFrom(position))
                 cov = None if cov is None else R @ cov @ R.T
             emitters[e] = EmitterState("ok", position, cov)
-        return Estimate(self.queue.processed, poses, emitters)
+        home = {
+            d: home_vector(p.matrix(), self._pose_covariance(d, fresh_cov))
+            for d, p in poses.items()
+        }
+        return Estimate(self.queue.processed, poses, emitters, home)
+
+    def _pose_covariance(self, drone: str, fresh: bool) -> np.ndarray | None:
+        """The 6x6 marginal of a drone's newest pose (body frame, unchanged by the base
+        alignment), carried from its keyframe over the odometry since; the previous one
+        while the keyframe has left the window or between ``covariance_every`` updates."""
+        key = self.window.last_key.get(drone)
+        if key is None:
+            return None
+        due = fresh or drone not in self._pose_cov
+        if due and self.window.smoother is not None and not self.window.left(key):
+            try:
+                cov: np.ndarray | None = self.window.marginal_covariance(key)
+            except (RuntimeError, IndexError, ValueError):  # not in iSAM2 yet, indeterminate
+                cov = None
+            offsets = self.asm.odometry_offsets(drone)
+            _, keys = self.asm.odometry_keys(drone)
+            if cov is not None and offsets and keys and keys[-1] == key:
+                cov = covariance_after(cov, offsets[-1].matrix())
+            if cov is None:
+                self._pose_cov.pop(drone, None)
+            else:
+                self._pose_cov[drone] = cov
+        return self._pose_cov.get(drone)
 
     def _checked_covariance(
         self, track: EmitterTrack, position: np.ndarray, cov: np.ndarray
@@ -702,7 +733,8 @@ class OnlineEstimator:
                 drones[d] = unobservable_trajectory(d, stamps)
                 continue
             xyz, quat = trajectory_arrays(poses)
-            drones[d] = DroneTrajectory(d, "ok", stamps, xyz, quat)
+            cov = self._pose_covariance(d, True)
+            drones[d] = DroneTrajectory(d, "ok", stamps, xyz, quat, final_covariance=cov)
         emitters = {}
         for e, s in est.emitters.items():
             if s.status == "ok":
