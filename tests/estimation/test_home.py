@@ -93,7 +93,7 @@ def test_online_estimate_carries_the_way_home_of_every_drone() -> None:
         if r.stamp > next_update:
             estimates.append(est.update())
             next_update += 1.0
-    final = est.update(flush=True)
+    final = est.finish()
     assert set(final.home) == set(final.poses) and final.home
     with_sigma = [h for e in estimates for h in e.home.values() if np.isfinite(h.sigma_distance_m)]
     assert len(with_sigma) > len(estimates)  # from the first updates on
