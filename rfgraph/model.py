@@ -263,7 +263,11 @@ class EmitterPrior:
 
 @dataclass(frozen=True, slots=True)
 class Truth:
-    """Ground truth of a drone or an emitter, for evaluation only (never read by estimators)."""
+    """Ground truth of a drone or an emitter, for evaluation only (never read by estimators).
+
+    ``clock_offset_s`` (v1.1, drones only) is the true receiver-clock offset ``δ_drone`` at
+    ``stamp``, seconds.
+    """
 
     SCHEMA: ClassVar[str] = "rfgraph.Truth"
     stamp: float
@@ -271,6 +275,7 @@ class Truth:
     drone: str | None = None
     emitter: str | None = None
     base_q_xyzw: Quat | None = None
+    clock_offset_s: float | None = None
 
     def __post_init__(self) -> None:
         s = object.__setattr__
@@ -284,12 +289,105 @@ class Truth:
         s(self, "base_p_m", _vec("position", self.base_p_m, 3))
         if self.base_q_xyzw is not None:
             s(self, "base_q_xyzw", _quat("orientation", self.base_q_xyzw))
+        if self.clock_offset_s is not None:
+            if self.drone is None:
+                raise RecordError("clock_offset is a drone's: an emitter's Truth cannot carry it")
+            s(self, "clock_offset_s", _finite("clock_offset", self.clock_offset_s))
 
 
-Record: TypeAlias = Odometry | Tdoa | Range | Altitude | PosePrior | EmitterPrior | Truth
-"""Any record of log format v1."""
+def _sigma_or_null(name: str, value: float | None) -> float | None:
+    """A prior sigma that may be 0 (known exactly) or None (nothing known)."""
+    if value is None:
+        return None
+    v = _finite(name, value)
+    if v < 0.0:
+        raise RecordError(f"{name} must not be negative, got {v:g}")
+    return v
 
-RECORD_TYPES: tuple[type, ...] = (Odometry, Tdoa, Range, Altitude, PosePrior, EmitterPrior, Truth)
+
+def _density(name: str, value: float) -> float:
+    v = _finite(name, value)
+    if v < 0.0:
+        raise RecordError(f"{name} must not be negative (a noise density), got {v:g}")
+    return v
+
+
+@dataclass(frozen=True, slots=True)
+class Clock:
+    """v1.1: from ``stamp`` on, ``drone``'s receiver runs on its own clock.
+
+    Its offset ``δ`` (s) from the base clock drifts at rate ``β`` (s/s), and both wander:
+    ``dδ/dt = β + w``, ``dβ/dt = v`` with white noises of densities
+    ``offset_density_s_per_sqrt_s`` and ``drift_density_per_sqrt_s``. ``offset_s`` ±
+    ``offset_sigma_s`` and ``drift`` ± ``drift_sigma`` are what is known of ``δ`` and ``β`` at
+    ``stamp``; a sigma of 0 means known exactly, ``None`` nothing known (a receiver switched
+    on in flight). ``drift`` and ``drift_sigma`` are dimensionless (s/s: 1e-6 is 1 ppm).
+    """
+
+    SCHEMA: ClassVar[str] = "rfgraph.Clock"
+    stamp: float
+    drone: str
+    offset_sigma_s: float | None
+    drift_sigma: float | None
+    offset_density_s_per_sqrt_s: float
+    drift_density_per_sqrt_s: float
+    offset_s: float = 0.0
+    drift: float = 0.0
+
+    def __post_init__(self) -> None:
+        s = object.__setattr__
+        s(self, "stamp", _stamp(self.stamp))
+        s(self, "drone", _id("drone", self.drone))
+        s(self, "offset_sigma_s", _sigma_or_null("offset_sigma", self.offset_sigma_s))
+        s(self, "drift_sigma", _sigma_or_null("drift_sigma", self.drift_sigma))
+        s(
+            self,
+            "offset_density_s_per_sqrt_s",
+            _density("offset_density", self.offset_density_s_per_sqrt_s),
+        )
+        s(
+            self,
+            "drift_density_per_sqrt_s",
+            _density("drift_density", self.drift_density_per_sqrt_s),
+        )
+        s(self, "offset_s", _finite("offset", self.offset_s))
+        s(self, "drift", _finite("drift", self.drift))
+
+
+@dataclass(frozen=True, slots=True)
+class ClockOffset:
+    """v1.1: a measured ``δ_drone − δ_peer`` at ``stamp`` (two-way time transfer between
+    drones), or ``δ_drone`` against the base clock when ``peer`` is None (a sync with the base
+    station). Seconds."""
+
+    SCHEMA: ClassVar[str] = "rfgraph.ClockOffset"
+    stamp: float
+    drone: str
+    offset_s: float
+    sigma_s: float
+    peer: str | None = None
+
+    def __post_init__(self) -> None:
+        s = object.__setattr__
+        s(self, "stamp", _stamp(self.stamp))
+        s(self, "drone", _id("drone", self.drone))
+        if self.peer is not None:
+            s(self, "peer", _id("peer", self.peer))
+            if self.peer == self.drone:
+                raise RecordError(f"peer is the drone itself ({self.drone})")
+        s(self, "offset_s", _finite("offset", self.offset_s))
+        s(self, "sigma_s", _positive("sigma", self.sigma_s))
+
+
+Record: TypeAlias = (
+    Odometry | Tdoa | Range | Altitude | PosePrior | EmitterPrior | Truth | Clock | ClockOffset
+)
+"""Any record of log format v1 (v1.1: Clock, ClockOffset)."""
+
+RECORD_TYPES: tuple[type, ...] = (
+    *(Odometry, Tdoa, Range, Altitude, PosePrior, EmitterPrior, Truth),
+    *(Clock, ClockOffset),
+)
 SCHEMA_NAMES: dict[str, type] = {t.SCHEMA: t for t in RECORD_TYPES}  # type: ignore[attr-defined]
 
 
@@ -297,7 +395,7 @@ def drones_of(record: Record) -> tuple[str, ...]:
     """The drone ids a record involves (both receivers of a Tdoa, both ends of a peer Range)."""
     if isinstance(record, Tdoa):
         return (record.receiver_a, record.receiver_b)
-    if isinstance(record, Range) and record.peer is not None:
+    if isinstance(record, Range | ClockOffset) and record.peer is not None:
         return (record.drone, record.peer)
     drone = getattr(record, "drone", None)
     return (drone,) if drone is not None else ()

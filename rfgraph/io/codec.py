@@ -18,6 +18,8 @@ from rfgraph.io.schema import validator
 from rfgraph.model import (
     SCHEMA_NAMES,
     Altitude,
+    Clock,
+    ClockOffset,
     EmitterPrior,
     Odometry,
     PosePrior,
@@ -80,8 +82,29 @@ _FIELDS: dict[type, tuple[tuple[str, str], ...]] = {
         ("emitter", "emitter"),
         ("position", "base_p_m"),
         ("orientation", "base_q_xyzw"),
+        ("clock_offset", "clock_offset_s"),
+    ),
+    Clock: (
+        ("stamp", "stamp"),
+        ("drone", "drone"),
+        ("offset_sigma", "offset_sigma_s"),
+        ("offset", "offset_s"),
+        ("drift_sigma", "drift_sigma"),
+        ("drift", "drift"),
+        ("offset_density", "offset_density_s_per_sqrt_s"),
+        ("drift_density", "drift_density_per_sqrt_s"),
+    ),
+    ClockOffset: (
+        ("stamp", "stamp"),
+        ("drone", "drone"),
+        ("peer", "peer"),
+        ("offset", "offset_s"),
+        ("sigma", "sigma_s"),
     ),
 }
+
+# Required fields whose value may be null (written as null, not omitted, when None).
+_NULLABLE: dict[type, frozenset[str]] = {Clock: frozenset({"offset_sigma_s", "drift_sigma"})}
 
 
 _ID_FIELDS = frozenset({"drone", "emitter", "peer", "receiver_a", "receiver_b"})
@@ -132,10 +155,13 @@ def encode(record: Record) -> dict[str, Any]:
     Per-axis sigmas are written as lists of three (the record keeps no scalar form).
     """
     out: dict[str, Any] = {}
+    nullable = _NULLABLE.get(type(record), frozenset())
     for key, attr in _FIELDS[type(record)]:
         value = getattr(record, attr)
         if value is not None:
             out[key] = list(value) if isinstance(value, tuple) else value
+        elif attr in nullable:
+            out[key] = None
     return out
 
 

@@ -35,6 +35,7 @@ from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
 
 from rfgraph.errors import LogError, RecordError
+from rfgraph.io.clock_checks import check_clock_records
 from rfgraph.io.codec import decoder, odometry_from_ros
 from rfgraph.io.schema import schema as schema_of
 from rfgraph.model import SCHEMA_NAMES, Odometry, Record, drones_of, emitter_of
@@ -160,6 +161,7 @@ def open_log(
         kept = _check_ids(entries, notes)
         kept.sort(key=itemgetter(0, 1))  # stable: equal (stamp, log time) keep file order
         records = [e.record for e in kept]
+        check_clock_records(records, notes.add)
     if records and records[-1].stamp > NANOSECOND_LIKE_S:
         notes.add(
             "stamps look like nanoseconds",

@@ -31,6 +31,8 @@ DEFAULT_TOPICS: dict[str, str] = {
     "rfgraph.PosePrior": "/pose_prior",
     "rfgraph.EmitterPrior": "/emitter_prior",
     "rfgraph.Truth": "/truth",
+    "rfgraph.Clock": "/clock",
+    "rfgraph.ClockOffset": "/clock_offset",
 }
 """The topic each message type is written on unless ``write`` is given another."""
 

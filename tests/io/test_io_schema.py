@@ -90,6 +90,15 @@ def test_required_fields_per_the_spec():
         ],
         "rfgraph.EmitterPrior": ["emitter", "position", "sigma", "stamp"],
         "rfgraph.Truth": ["position", "stamp"],
+        "rfgraph.Clock": [
+            "drift_density",
+            "drift_sigma",
+            "drone",
+            "offset_density",
+            "offset_sigma",
+            "stamp",
+        ],
+        "rfgraph.ClockOffset": ["drone", "offset", "sigma", "stamp"],
     }
 
 
