@@ -16,6 +16,8 @@ constructor                      residual (metres)                              
 ``range_factor``                 ``|e - p| - range_m``                             C++ (GTSAM)
 ``peer_range_factor``            ``|p_a - p_b| - range_m``                         C++ unless 2 arms
 ``altitude_factor``              ``p_z - altitude_m``                              C++ unless arm
+``tdoa_clock_factor``            ``tdoa_factor``'s plus ``c(δ_a(t) - δ_b(t))``     Python
+``clock_*_factor``               receiver clocks (v1.1): see :mod:`.clock`         C++ (GTSAM)
 ===============================  ================================================  ===============
 
 The estimators use ``tdoa_pseudorange_factors`` (the same cost as ``tdoa_factor``, without a
@@ -34,6 +36,13 @@ poses as 4x4 matrices) so that other code, e.g. an emitter initialiser, reuses t
 
 from rfgraph.factors.altitude import altitude_factor, altitude_residual_and_jacobian
 from rfgraph.factors.antenna import MIN_DISTANCE_M
+from rfgraph.factors.clock import (
+    clock_offset_factor,
+    clock_prior_factor,
+    clock_transition_factor,
+    tdoa_clock_factor,
+    tdoa_clock_residual_and_jacobians,
+)
 from rfgraph.factors.noise import DEFAULT_ROBUST_K, RobustKernel, noise_model
 from rfgraph.factors.peer_range import peer_range_factor, peer_range_residual_and_jacobians
 from rfgraph.factors.range import range_factor, range_residual_and_jacobians
@@ -53,11 +62,16 @@ __all__ = [
     "RobustKernel",
     "altitude_factor",
     "altitude_residual_and_jacobian",
+    "clock_offset_factor",
+    "clock_prior_factor",
+    "clock_transition_factor",
     "noise_model",
     "peer_range_factor",
     "peer_range_residual_and_jacobians",
     "range_factor",
     "range_residual_and_jacobians",
+    "tdoa_clock_factor",
+    "tdoa_clock_residual_and_jacobians",
     "tdoa_emission_factor",
     "tdoa_emission_residuals_and_jacobians",
     "tdoa_factor",
