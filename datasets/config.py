@@ -17,6 +17,7 @@ from typing import Any
 
 from rfgraph.errors import ConfigError
 
+from .clocks import ClockSpec
 from .scenario import (
     DroneSpec,
     EmitterField,
@@ -33,6 +34,7 @@ _NESTED: dict[str, type] = {
     "noise": NoiseSpec,
     "sensors": SensorSet,
     "trajectory": TrajectorySpec,
+    "clock": ClockSpec,
 }
 
 
@@ -69,6 +71,8 @@ def _build(kind: type, data: Any, where: str) -> Any:
 
 def _field_value(kind: type, name: str, value: Any, where: str) -> Any:
     if name in _NESTED and kind in (Scenario, DroneSpec):
+        if value is None and name == "clock":  # no clocks of their own (JSON null)
+            return None
         return _build(_NESTED[name], value, where)
     if kind is Scenario and name == "drones":
         if not isinstance(value, list | tuple):

@@ -22,6 +22,8 @@ from typing import Any
 
 from rfgraph.errors import ConfigError
 
+from .clocks import ClockSpec
+
 SHAPES = ("loop", "lawnmower", "waypoints", "static")
 """Trajectory shapes a :class:`TrajectorySpec` may name."""
 
@@ -447,6 +449,9 @@ class Scenario:
             -delay if it is b. In [0, 1]. Default 0.
         duration_s: flight length, s (odometry at 0, 1/rate, ... up to duration). Default 120.
         seed: seed of every random draw (emitter positions, phases, noise), >= 0. Default 0.
+        clock: the receivers' own clocks (log format v1.1; see
+            :mod:`rfgraph.datasets.clocks`), or None: every receiver on the base clock, a
+            v1 log. Default None.
     """
 
     drones: tuple[DroneSpec, ...] = loop_team(3)
@@ -457,6 +462,7 @@ class Scenario:
     outlier_fraction: float = 0.0
     duration_s: float = 120.0
     seed: int = 0
+    clock: ClockSpec | None = None
 
     def __post_init__(self) -> None:
         self._check_drones()
@@ -478,6 +484,7 @@ class Scenario:
         _set(self, "outlier_fraction", frac)
         _set(self, "duration_s", _finite("Scenario.duration_s", self.duration_s, lo=0.0))
         _set(self, "seed", _int("Scenario.seed", self.seed, lo=0))
+        self._check_clock()
         samples = len(self.drones) * self.duration_s * self.rates.odometry_hz
         if samples > MAX_SAMPLES:
             raise ConfigError(
@@ -500,6 +507,19 @@ class Scenario:
         if dup:
             raise ConfigError(f"Scenario.drones: duplicate drone ids {dup}")
         _set(self, "drones", drones)
+
+    def _check_clock(self) -> None:
+        clock = self.clock
+        if clock is None:
+            return
+        if not isinstance(clock, ClockSpec):
+            raise ConfigError(f"Scenario.clock must be a ClockSpec or None, got {clock!r}")
+        ids = [d.id for d in self.drones]
+        if clock.reference_drone is not None and clock.reference_drone not in ids:
+            raise ConfigError(
+                f"Scenario.clock.reference_drone {clock.reference_drone!r} is not a drone "
+                f"({', '.join(ids)})"
+            )
 
     @property
     def drone_ids(self) -> tuple[str, ...]:

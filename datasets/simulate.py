@@ -21,13 +21,18 @@ exact stamp of each measurement):
   pairs (ref, other) of the drones within hearing range, plus late arrivals (outliers) as
   described in ``Scenario.outlier_fraction``.
 - EmitterPrior: true value + N(0, sigma) on the known axes; unknown axes carry 0.
+- Receiver clocks (``Scenario.clock``, log format v1.1; none by default, which leaves every
+  other record as it was): each drone but the reference gets a clock drawn exactly
+  (:mod:`.clocks`) at every odometry, emission and sync stamp, a Clock message at t = 0
+  stating its prior, ``δ_a(t) − δ_b(t)`` added to each of its Tdoa, its ``δ`` in its Truth,
+  and, with syncs, ClockOffset messages ``δ_drone − δ_peer`` (or ``δ_drone``) + N(0, sigma).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +40,8 @@ import numpy as np
 from rfgraph.model import (
     SPEED_OF_LIGHT_M_S,
     Altitude,
+    Clock,
+    ClockOffset,
     EmitterPrior,
     Odometry,
     PosePrior,
@@ -45,6 +52,7 @@ from rfgraph.model import (
 )
 
 from ._lie import expmap_se3, expmap_so3, inverse, quat_from_matrix
+from .clocks import ClockTrack, simulate_clock
 from .scenario import Scenario
 from .trajectory import Trajectory
 
@@ -54,6 +62,7 @@ LATE_ARRIVAL_M = (30.0, 300.0)
 # Random stream ids: one per kind of draw (never reorder; it would change every flight).
 _EMITTERS, _POSE_PRIOR, _EMITTER_PRIOR, _ODOMETRY, _ALTITUDE = 1, 2, 3, 4, 5
 _PEER_RANGE, _EMITTER_RANGE, _TDOA = 6, 7, 8
+_CLOCK, _CLOCK_SYNC = 9, 10
 
 
 @dataclass(frozen=True)
@@ -82,6 +91,8 @@ class SimulatedFlight:
         base_p_emitter_m: true (3,) emitter position per emitter id, m.
         base_T_odom: (4, 4) pose of each drone's odometry frame in the base frame.
         late_arrivals: the TDOA outliers, in record order.
+        clocks: the true receiver clock of each drone that runs on its own (none without
+            ``Scenario.clock``).
     """
 
     scenario: Scenario
@@ -90,6 +101,7 @@ class SimulatedFlight:
     base_p_emitter_m: Mapping[str, np.ndarray]
     base_T_odom: Mapping[str, np.ndarray]
     late_arrivals: tuple[LateArrival, ...]
+    clocks: Mapping[str, ClockTrack] = field(default_factory=dict)
 
     @property
     def drone_ids(self) -> tuple[str, ...]:
@@ -188,7 +200,12 @@ class _Collector:
 
 
 def _odometry(
-    sc: Scenario, i: int, traj: Trajectory, stamps: np.ndarray, out: _Collector
+    sc: Scenario,
+    i: int,
+    traj: Trajectory,
+    stamps: np.ndarray,
+    out: _Collector,
+    clock: ClockTrack | None = None,
 ) -> np.ndarray:
     """Odometry (and drone Truth) of drone ``i``; returns ``base_T_odom``."""
     drone = sc.drones[i].id
@@ -210,8 +227,9 @@ def _odometry(
     if sc.sensors.truth:
         tp = base_T_body[:, :3, 3].tolist()
         tq = _stable_quats(base_T_body[:, :3, :3])
+        offsets = [None] * len(t) if clock is None else clock.offset_at(stamps).tolist()
         for k in range(len(t)):
-            out.add(Truth(t[k], tp[k], drone=drone, base_q_xyzw=tq[k]))
+            out.add(Truth(t[k], tp[k], drone=drone, base_q_xyzw=tq[k], clock_offset_s=offsets[k]))
     return base_T_body[0]
 
 
@@ -295,8 +313,18 @@ def _emission_tdoa(
     return ref, valid, tdoa, late, late_at_a, delay_m
 
 
+def _emission_stamps(sc: Scenario, m: int, t_end: float) -> np.ndarray:
+    """The emission stamps of emitter ``m``: the first draws of its TDOA stream."""
+    return _stamps(_rng(sc, _TDOA, m), sc.rates.emission_hz, t_end)
+
+
 def _tdoa(
-    sc: Scenario, trajs: list[Trajectory], emitters: np.ndarray, t_end: float, out: _Collector
+    sc: Scenario,
+    trajs: list[Trajectory],
+    emitters: np.ndarray,
+    t_end: float,
+    out: _Collector,
+    clocks: Mapping[str, ClockTrack],
 ) -> None:
     sigma = sc.noise.tdoa_sigma_s
     drones = sc.drone_ids
@@ -305,6 +333,10 @@ def _tdoa(
         t = _stamps(rng, sc.rates.emission_hz, t_end)
         dist = np.stack([np.linalg.norm(tr.position(t) - e, axis=1) for tr in trajs], 1)
         ref, valid, tdoa, late, late_at_a, delay_m = _emission_tdoa(sc, rng, dist)
+        if clocks:  # each receiver stamps its arrival on its own clock: + δ_a(t) − δ_b(t)
+            zero = np.zeros(t.size)
+            off = np.stack([clocks[d].offset_at(t) if d in clocks else zero for d in drones], 1)
+            tdoa = tdoa + (off[np.arange(t.size), ref][:, None] - off)
         for k, j in zip(*np.nonzero(valid), strict=True):
             a, b = drones[ref[k]], drones[j]
             idx = out.add(Tdoa(float(t[k]), eid, a, b, float(tdoa[k, j]), sigma))
@@ -324,6 +356,64 @@ def _emitter_priors(sc: Scenario, emitters: np.ndarray, out: _Collector) -> None
             out.add(EmitterPrior(0.0, eid, p, (sxy, sxy, sz)))
 
 
+def _sync_stamps(sc: Scenario, t_end: float) -> np.ndarray:
+    """Sync times k * period, k >= 1, up to the end of the flight (none without syncs)."""
+    if sc.clock is None or sc.clock.sync == "none":
+        return np.zeros(0)
+    period = sc.clock.sync_period_s
+    return period * np.arange(1, int(math.floor(t_end / period + 1e-9)) + 1)
+
+
+def _clocks(sc: Scenario, stamps: np.ndarray, t_end: float, out: _Collector) -> dict:
+    """Draw the receiver clocks and write their Clock messages; {drone: ClockTrack}."""
+    spec = sc.clock
+    if spec is None:
+        return {}
+    times = [stamps, _sync_stamps(sc, t_end)]
+    times += [_emission_stamps(sc, m, t_end) for m in range(sc.emitters.count)]
+    grid = np.concatenate(times)
+    tracks = {}
+    for i, d in enumerate(sc.drone_ids):
+        if d == spec.reference_drone:
+            continue
+        tracks[d] = simulate_clock(spec, _rng(sc, _CLOCK, i), grid)
+        out.add(
+            Clock(
+                0.0,
+                d,
+                spec.offset_sigma_s,
+                spec.drift_sigma,
+                spec.offset_density_s_per_sqrt_s,
+                spec.drift_density_per_sqrt_s,
+            )
+        )
+    return tracks
+
+
+def _clock_syncs(
+    sc: Scenario, tracks: Mapping[str, ClockTrack], t_end: float, out: _Collector
+) -> None:
+    """ClockOffset messages: consecutive drones against each other, or each against the base."""
+    spec = sc.clock
+    t = _sync_stamps(sc, t_end)
+    if spec is None or t.size == 0:
+        return
+    drones = sc.drone_ids
+    if spec.sync == "peers":
+        pairs = [(drones[i], drones[i + 1]) for i in range(len(drones) - 1)]
+    else:
+        pairs = [(d, None) for d in drones if d in tracks]
+    noise = _rng(sc, _CLOCK_SYNC).normal(0.0, spec.sync_sigma_s, (t.size, len(pairs)))
+
+    def offset(d: str | None) -> np.ndarray:
+        return tracks[d].offset_at(t) if d in tracks else np.zeros(t.size)
+
+    for j, (d, peer) in enumerate(pairs):
+        measured = (offset(d) - offset(peer) + noise[:, j]).tolist()
+        for tk, mk in zip(t.tolist(), measured, strict=True):
+            out.add(ClockOffset(tk, d, mk, spec.sync_sigma_s, peer=peer))
+
+
 def simulate(scenario: Scenario) -> SimulatedFlight:
     """Simulate a flight: every record of ``scenario`` plus the truth behind them.
 
@@ -339,6 +429,7 @@ def simulate(scenario: Scenario) -> SimulatedFlight:
     trajs = [Trajectory(d, t_end) for d in sc.drones]
     emitters = emitter_truth(sc)
     out = _Collector()
+    clocks = _clocks(sc, stamps, t_end, out)
     if sc.sensors.emitter_priors != "none":
         _emitter_priors(sc, emitters, out)
     if sc.sensors.truth:
@@ -348,7 +439,8 @@ def simulate(scenario: Scenario) -> SimulatedFlight:
     for i, traj in enumerate(trajs):
         if sc.sensors.pose_priors:
             _pose_prior(sc, i, traj, out)
-        base_T_odom[sc.drones[i].id] = _odometry(sc, i, traj, stamps, out)
+        drone = sc.drones[i].id
+        base_T_odom[drone] = _odometry(sc, i, traj, stamps, out, clocks.get(drone))
         if sc.sensors.altitude:
             _altitude(sc, i, traj, t_end, out)
     if sc.sensors.peer_ranges:
@@ -356,7 +448,8 @@ def simulate(scenario: Scenario) -> SimulatedFlight:
     if sc.sensors.emitter_ranges:
         _emitter_ranges(sc, trajs, emitters, t_end, out)
     if sc.sensors.tdoa:
-        _tdoa(sc, trajs, emitters, t_end, out)
+        _tdoa(sc, trajs, emitters, t_end, out, clocks)
+    _clock_syncs(sc, clocks, t_end, out)
     records, late = out.sorted()
     return SimulatedFlight(
         scenario=sc,
@@ -365,6 +458,7 @@ def simulate(scenario: Scenario) -> SimulatedFlight:
         base_p_emitter_m={eid: e for eid, e in zip(sc.emitters.ids, emitters, strict=True)},
         base_T_odom=base_T_odom,
         late_arrivals=late,
+        clocks=clocks,
     )
 
 

@@ -76,6 +76,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         value = getattr(args, name)
         if value is not None:
             overrides[name] = value
+    if args.clock != "none":
+        from rfgraph.datasets.clocks import clock_class
+
+        overrides["clock"] = clock_class(args.clock)
     scenario = preset(args.preset, **overrides)
     path = write_scenario_log(scenario, Path(args.output))
     print(f"wrote {path}")
@@ -188,6 +192,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--emitters", type=int, help="number of emitters")
     s.add_argument("--tdoa-sigma-ns", type=float, help="TDOA noise sigma, ns")
     s.add_argument("--outlier-fraction", type=float, help="fraction of late (multipath) TDOA")
+    s.add_argument(
+        "--clock",
+        choices=["none", "tcxo", "ocxo"],
+        default="none",
+        help="receivers on their own clocks (log format v1.1), of this oscillator class "
+        "(default none: one shared clock)",
+    )
     s.set_defaults(func=cmd_simulate)
 
     s = sub.add_parser("inspect", help="summarise a flight log")

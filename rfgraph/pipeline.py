@@ -40,12 +40,15 @@ def solve_log(
 
     Raises:
         OutputError: ``outdir`` cannot be created or written to.
+        EstimationError: the log's receivers run on their own clocks (v1.1 Clock messages),
+            which this version does not estimate.
     """
+    from rfgraph.estimation.clock_guard import require_shared_clock
     from rfgraph.outputs.files import prepare_outdir
     from rfgraph.outputs.report import clear_outputs, summary_table, write_outputs
     from rfgraph.outputs.worker import OutputWorker
 
-    records = list(log.records())
+    records = require_shared_clock(log.records())  # v1.1 receiver clocks: refused for now
     extra: dict[str, Any] = {}
     if online:
         from rfgraph.estimation.online import replay
