@@ -1,0 +1,179 @@
+"""The emitters' Cramér-Rao bound with receiver clocks, at known drone poses (evaluation only).
+
+A standalone cross-check of the clock model (log format v1.1), NumPy only: the drones' true
+positions (from Truth, interpolated to each stamp) are taken as known, and the unknowns are
+the emitters and every receiver clock, one state ``[c·δ, c·β]`` per ``keyframe_s`` from its
+Clock message on, read at a stamp through the rate and chained by the exact transition
+(:mod:`rfgraph.factors.clock`). The information of Tdoa, the Clock priors, the transitions and
+the ClockOffsets is summed and inverted. A stamp between two states reads the earlier one
+through its rate, which leaves out the random walk since that state: its variance
+``c²(q1·dt + q2·dt³/3)`` is added to the measurement's, as the graph does for a pose read
+between sparse keyframes. Knowing the poses makes it a lower bound on the full
+bound (:func:`rfgraph.evaluation.crlb.crlb`, which will include clock states once the graph
+does); the ratio of this bound with and without clocks (``clocks=False``) is what the
+clocks cost the emitters.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from rfgraph.model import SPEED_OF_LIGHT_M_S, Clock, ClockOffset, Record, Tdoa, Truth
+
+KNOWN_SIGMA_M = 1e-3
+"""A prior sigma of 0 (known exactly) is taken as this, metres (as the factors do)."""
+
+MIN_DENSITY = 1e-15
+"""A zero density (s/√s or 1/√s) is taken as this: far below any real oscillator's, it keeps
+the transition's information finite."""
+
+
+class _Clocks:
+    """Where each clock's states sit in the parameter vector, and how a stamp reads them."""
+
+    def __init__(self, clocks: dict[str, Clock], end_s: float, keyframe_s: float, start: int):
+        self.clock = clocks
+        self.keyframe_s = keyframe_s
+        self.first: dict[str, int] = {}
+        self.count: dict[str, int] = {}
+        n = start
+        for d, c in sorted(clocks.items()):
+            self.first[d] = n
+            self.count[d] = int(math.floor(max(end_s - c.stamp, 0.0) / keyframe_s)) + 1
+            n += 2 * self.count[d]
+        self.size = n
+
+    def read(self, drone: str, t_s: float) -> tuple[int, float, float] | None:
+        """(column of the state that ``t_s`` reads, dt from its knot, variance (m²) of the
+        random walk since the knot), or None for a receiver on the base clock."""
+        c = self.clock.get(drone)
+        if c is None or t_s < c.stamp:
+            return None
+        k = min(int(math.floor((t_s - c.stamp) / self.keyframe_s)), self.count[drone] - 1)
+        dt = t_s - (c.stamp + k * self.keyframe_s)
+        q1 = (SPEED_OF_LIGHT_M_S * c.offset_density_s_per_sqrt_s) ** 2
+        q2 = (SPEED_OF_LIGHT_M_S * c.drift_density_per_sqrt_s) ** 2
+        return self.first[drone] + 2 * k, dt, q1 * dt + q2 * dt**3 / 3.0
+
+
+def _positions(truths: Sequence[Truth]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    by_drone: dict[str, list[tuple[float, tuple[float, float, float]]]] = {}
+    for t in truths:
+        if t.drone is not None:
+            by_drone.setdefault(t.drone, []).append((t.stamp, t.base_p_m))
+    out = {}
+    for d, rows in by_drone.items():
+        rows.sort(key=lambda r: r[0])
+        out[d] = (np.array([r[0] for r in rows]), np.array([r[1] for r in rows]))
+    return out
+
+
+def _at(track: tuple[np.ndarray, np.ndarray], t_s: float) -> np.ndarray:
+    stamps, p = track
+    return np.array([np.interp(t_s, stamps, p[:, i]) for i in range(3)])
+
+
+def _transition_rows(c: Clock, dt_s: float) -> np.ndarray:
+    """The whitened (2, 4) rows ``W [−Φ, I]`` of one exact transition, state units (m, m/s)."""
+    s1 = SPEED_OF_LIGHT_M_S * max(c.offset_density_s_per_sqrt_s, MIN_DENSITY)
+    s2 = SPEED_OF_LIGHT_M_S * max(c.drift_density_per_sqrt_s, MIN_DENSITY)
+    q1, q2 = s1 * s1, s2 * s2
+    q11 = q1 * dt_s + q2 * dt_s**3 / 3.0
+    l11 = math.sqrt(q11)
+    l21 = q2 * dt_s**2 / 2.0 / l11
+    l22 = math.sqrt((q1 * q2 * dt_s**2 + q2 * q2 * dt_s**4 / 12.0) / q11)
+    w = np.array([[1.0 / l11, 0.0], [-l21 / (l11 * l22), 1.0 / l22]])
+    phi = np.array([[1.0, dt_s], [0.0, 1.0]])
+    return np.hstack([-w @ phi, w])
+
+
+def emitter_crlb_known_poses(
+    records: Sequence[Record], *, keyframe_s: float = 1.0, clocks: bool = True
+) -> dict[str, np.ndarray]:
+    """Per-emitter 3x3 bound (m²) from Tdoa (and, with ``clocks``, the clock records).
+
+    Args:
+        records: a log's records with Truth of the drones (positions) and the emitters.
+        keyframe_s: spacing of the clock states, s.
+        clocks: model the Clock / ClockOffset records; False gives the shared-clock bound
+            of the same Tdoa.
+
+    Returns:
+        emitter id -> covariance bound; a matrix of inf for an emitter the measurements
+        cannot locate (alone, or apart from a clock only it could tell).
+    """
+    truths = [r for r in records if isinstance(r, Truth)]
+    drones = _positions(truths)
+    emitters = {t.emitter: np.asarray(t.base_p_m) for t in truths if t.emitter is not None}
+    col = {e: 3 * i for i, e in enumerate(sorted(emitters))}
+    first_clock: dict[str, Clock] = {}
+    for r in sorted((r for r in records if isinstance(r, Clock)), key=lambda r: r.stamp):
+        if clocks:
+            first_clock.setdefault(r.drone, r)
+    end = max((r.stamp for r in records), default=0.0)
+    layout = _Clocks(first_clock, end, keyframe_s, 3 * len(emitters))
+    info = np.zeros((layout.size, layout.size))
+
+    def add(row: dict[int, np.ndarray], sigma_m: float) -> None:
+        cols = sorted(row)
+        idx = np.concatenate([np.arange(c, c + row[c].size) for c in cols])
+        h = np.concatenate([row[c] for c in cols]) / sigma_m
+        info[np.ix_(idx, idx)] += np.outer(h, h)
+
+    def clock_terms(row: dict[int, np.ndarray], drone: str | None, t: float, sign: float) -> float:
+        """Add a receiver's clock columns to ``row``; the variance its read adds, m²."""
+        read = None if drone is None else layout.read(drone, t)
+        if read is None:
+            return 0.0
+        c, dt, var = read
+        row[c] = row.get(c, np.zeros(2)) + sign * np.array([1.0, dt])
+        return var
+
+    for r in records:
+        if isinstance(r, Tdoa) and r.emitter in emitters:
+            if r.receiver_a not in drones or r.receiver_b not in drones:
+                continue
+            e = emitters[r.emitter]
+            ua, ub = (e - _at(drones[d], r.stamp) for d in (r.receiver_a, r.receiver_b))
+            row = {col[r.emitter]: ua / np.linalg.norm(ua) - ub / np.linalg.norm(ub)}
+            var = clock_terms(row, r.receiver_a, r.stamp, 1.0)
+            var += clock_terms(row, r.receiver_b, r.stamp, -1.0)
+            add(row, math.sqrt(r.sigma_m**2 + var))
+        elif isinstance(r, ClockOffset) and clocks:
+            row = {}
+            var = clock_terms(row, r.drone, r.stamp, 1.0)
+            var += clock_terms(row, r.peer, r.stamp, -1.0)
+            if row:
+                add(row, math.sqrt((SPEED_OF_LIGHT_M_S * r.sigma_s) ** 2 + var))
+    for d, c in first_clock.items():
+        k0 = layout.first[d]
+        for i, s in enumerate((c.offset_sigma_s, c.drift_sigma)):
+            if s is not None:
+                sigma = max(SPEED_OF_LIGHT_M_S * s, KNOWN_SIGMA_M)
+                info[k0 + i, k0 + i] += 1.0 / sigma**2
+        a = _transition_rows(c, keyframe_s)
+        for k in range(layout.count[d] - 1):
+            idx = np.arange(k0 + 2 * k, k0 + 2 * k + 4)
+            info[np.ix_(idx, idx)] += a.T @ a
+    return _emitter_blocks(info, col)
+
+
+def _emitter_blocks(info: np.ndarray, col: dict[str, int]) -> dict[str, np.ndarray]:
+    """The emitters' blocks of the pseudo-inverse of ``info``.
+
+    A direction without information that moves no emitter (the common offset of clocks with
+    null priors and no sync: only differences enter TDOA) is a gauge and leaves the emitters'
+    bound finite; an emitter that such a direction moves gets a matrix of inf.
+    """
+    eigval, eigvec = np.linalg.eigh(info)
+    null = eigval <= 1e-12 * max(float(eigval[-1]), 1e-300)
+    inv = np.where(null, 0.0, 1.0 / np.where(null, 1.0, eigval))
+    cov = (eigvec * inv) @ eigvec.T
+    out = {}
+    for e, c in col.items():
+        moved = np.abs(eigvec[c : c + 3, null]).max(initial=0.0) > 1e-6
+        out[e] = np.full((3, 3), np.inf) if moved else cov[c : c + 3, c : c + 3].copy()
+    return out
