@@ -399,6 +399,7 @@ def _clock_syncs(
     if spec is None or t.size == 0:
         return
     drones = sc.drone_ids
+    pairs: list[tuple[str, str | None]]
     if spec.sync == "peers":
         pairs = [(drones[i], drones[i + 1]) for i in range(len(drones) - 1)]
     else:
@@ -406,7 +407,7 @@ def _clock_syncs(
     noise = _rng(sc, _CLOCK_SYNC).normal(0.0, spec.sync_sigma_s, (t.size, len(pairs)))
 
     def offset(d: str | None) -> np.ndarray:
-        return tracks[d].offset_at(t) if d in tracks else np.zeros(t.size)
+        return tracks[d].offset_at(t) if d is not None and d in tracks else np.zeros(t.size)
 
     for j, (d, peer) in enumerate(pairs):
         measured = (offset(d) - offset(peer) + noise[:, j]).tolist()

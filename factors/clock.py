@@ -19,7 +19,8 @@ Factors (residuals in metres):
   GTSAM's linear factor (C++).
 - :func:`clock_prior_factor`: ``x − x_prior`` (a null sigma: no information on that row);
   GTSAM's ``PriorFactorVector`` (C++).
-- :func:`clock_offset_factor`: ``c·δ_drone(t) − c·δ_peer(t) − c·offset``; linear (C++).
+- :func:`clock_offset_factor`: ``c·δ_drone(t) − c·δ_peer(t) − c·offset``; linear (C++ up
+  to three clock states, Python with four).
 - :func:`tdoa_clock_factor`: ``|e − p_a| − |e − p_b| + c·δ_a(t) − c·δ_b(t) − c·tdoa``;
   a Python ``CustomFactor`` (nothing in GTSAM has this model).
 
@@ -152,14 +153,30 @@ def _zero_point(keys: Sequence[int]) -> gtsam.Values:
 
 def _linear_factor(
     blocks: Sequence[tuple[int, np.ndarray]], b: np.ndarray
-) -> gtsam.LinearContainerFactor:
-    """The exact factor ``Σ A_j x_j − b`` (already whitened) on Vector2 states."""
+) -> gtsam.NonlinearFactor:
+    """The exact factor ``Σ A_j x_j − b`` (already whitened) on Vector2 states.
+
+    GTSAM's Python constructors of a ``JacobianFactor`` take at most three keys; a ClockOffset
+    between two receivers read in the anchored form has four, and becomes a Python factor
+    with the same constant Jacobians (rare: one per sync).
+    """
     keys = [k for k, _ in blocks]
-    args: list = []
-    for k, a in blocks:
-        args.extend([k, a])
-    jf = gtsam.JacobianFactor(*args, b, gtsam.noiseModel.Unit.Create(b.size))
-    return gtsam.LinearContainerFactor(jf, _zero_point(keys))
+    unit = gtsam.noiseModel.Unit.Create(b.size)
+    if len(blocks) <= 3:
+        args: list[object] = []
+        for k, a in blocks:
+            args.extend([k, a])
+        jf = gtsam.JacobianFactor(*args, b, unit)  # type: ignore[call-overload]
+        return gtsam.LinearContainerFactor(jf, _zero_point(keys))
+    mats = [a for _, a in blocks]
+
+    def error(_this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> np.ndarray:
+        if jac is not None:
+            for i, a in enumerate(mats):
+                jac[i] = a
+        return sum((a @ values.atVector(k) for k, a in blocks), -b)
+
+    return gtsam.CustomFactor(unit, keys, error)
 
 
 def clock_transition_factor(
@@ -183,7 +200,8 @@ def clock_transition_factor(
     """
     distinct_keys([key_from, key_to], "clock transition")
     w = transition_whitener(dt_s, offset_density_m_per_sqrt_s, drift_density_m_per_s_per_sqrt_s)
-    return _linear_factor([(key_from, -w @ transition_matrix(dt_s)), (key_to, w)], np.zeros(2))
+    blocks = [(key_from, -w @ transition_matrix(dt_s)), (key_to, w)]
+    return _linear_factor(blocks, np.zeros(2))  # type: ignore[return-value]  # 2 keys: C++
 
 
 def clock_prior_factor(
@@ -236,7 +254,7 @@ def clock_offset_factor(
     reads_peer: ClockReads,
     offset_m: float,
     sigma_m: float,
-) -> gtsam.LinearContainerFactor:
+) -> gtsam.NonlinearFactor:
     """A measured offset (ClockOffset): ``c·δ_drone(t) − c·δ_peer(t) − c·offset``.
 
     Args:

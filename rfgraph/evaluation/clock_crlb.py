@@ -110,9 +110,9 @@ def emitter_crlb_known_poses(
     emitters = {t.emitter: np.asarray(t.base_p_m) for t in truths if t.emitter is not None}
     col = {e: 3 * i for i, e in enumerate(sorted(emitters))}
     first_clock: dict[str, Clock] = {}
-    for r in sorted((r for r in records if isinstance(r, Clock)), key=lambda r: r.stamp):
-        if clocks:
-            first_clock.setdefault(r.drone, r)
+    if clocks:
+        for clock in sorted((r for r in records if isinstance(r, Clock)), key=lambda r: r.stamp):
+            first_clock.setdefault(clock.drone, clock)
     end = max((r.stamp for r in records), default=0.0)
     layout = _Clocks(first_clock, end, keyframe_s, 3 * len(emitters))
     info = np.zeros((layout.size, layout.size))

@@ -282,6 +282,18 @@ def test_the_offset_factor_between_two_drones_and_against_the_base():
         clock_offset_factor([], [], 0.0, 1.0)
 
 
+def test_the_offset_factor_between_two_anchored_clocks_has_four_keys():
+    values = gtsam.Values()
+    for k, x in enumerate([[100.0, 2.0], [1.0, 0.1], [-50.0, -1.0], [-2.0, 0.3]]):
+        values.insert(C(k), np.array(x))
+    factor = clock_offset_factor(
+        [(C(0), 30.0), (C(1), 0.5)], [(C(2), 30.0), (C(3), 0.25)], 9.0, 2.0
+    )
+    r = (100 + 60 + 1 + 0.05) - (-50 - 30 - 2 + 0.075) - 9.0
+    assert factor.error(values) == pytest.approx(0.5 * (r / 2.0) ** 2)
+    assert_jacobians_match(factor, values)
+
+
 def test_a_clock_chain_with_priors_and_syncs_solves_in_gtsams_optimisers():
     # a two-drone chain: priors at take-off, one sync against the base and one between the
     # drones, the exact transition between 10 states each; LM and iSAM2 both accept it
