@@ -161,7 +161,8 @@ def open_log(
         kept = _check_ids(entries, notes)
         kept.sort(key=itemgetter(0, 1))  # stable: equal (stamp, log time) keep file order
         records = [e.record for e in kept]
-        check_clock_records(records, notes.add)
+        if "rfgraph.Clock" in counts or "rfgraph.ClockOffset" in counts:  # v1.1 only
+            check_clock_records(records, notes.add)
     if records and records[-1].stamp > NANOSECOND_LIKE_S:
         notes.add(
             "stamps look like nanoseconds",
