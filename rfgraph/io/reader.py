@@ -45,6 +45,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_strea
 
 from rfgraph.config import RosParams
 from rfgraph.errors import LogError, RecordError
+from rfgraph.io.clock_checks import check_clock_records
 from rfgraph.io.codec import decoder, odometry_from_ros, ros_drone_of_topic
 from rfgraph.io.schema import schema as schema_of
 from rfgraph.model import (
@@ -199,6 +200,8 @@ def open_log(
         kept.sort(key=itemgetter(0, 1))  # stable: equal (stamp, log time) keep file order
         records = [e.record for e in kept]
     counts = scan.counts
+    if "rfgraph.Clock" in counts or "rfgraph.ClockOffset" in counts:  # v1.1 only
+        check_clock_records(records, notes.add)
     emitters = {e for r in records if (e := emitter_of(r)) is not None}
     summary = LogSummary(
         counts=counts,
