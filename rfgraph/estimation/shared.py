@@ -17,6 +17,7 @@ import gtsam
 import numpy as np
 
 from rfgraph.config import SmootherParams
+from rfgraph.estimation.clock_guard import require_shared_clock
 from rfgraph.estimation.posterior import Kernel, PosteriorCheck, check_emitter
 from rfgraph.graph.assembler import Measurement, NewPose, antenna_position, xyzw
 from rfgraph.model import RECORD_TYPES, EmitterPrior, Record
@@ -49,7 +50,8 @@ def checked_records(records: object, caller: str) -> list[Record]:
     for r in out:
         if not isinstance(r, RECORD_TYPES):
             raise TypeError(f"{caller}: {type(r).__name__} {r!r:.60} is not an rfgraph record")
-    return out
+    # Receivers on their own clocks (v1.1) solved as one shared clock would be kilometres off.
+    return require_shared_clock(out)
 
 
 def dead_reckoned(new: NewPose, pose_of: Callable[[int], gtsam.Pose3]) -> gtsam.Pose3:

@@ -78,3 +78,20 @@ def test_simulate_with_clocks_then_solve_is_one_clear_error(tmp_path, capsys):
         assert len(err) == 1
         assert err[0].startswith("rfgraph: error: this log's receivers run on their own clocks")
         assert "(3 Clock messages for d0, d1, d2)" in err[0]
+
+
+@pytest.mark.parametrize("path", ["smooth", "replay", "add"])
+def test_the_library_refuses_a_clocked_log_as_the_cli_does(path):
+    from rfgraph.estimation.batch import smooth
+    from rfgraph.estimation.online import OnlineEstimator, replay
+
+    records = [tcxo("d0"), *base_log()]
+    with pytest.raises(EstimationError, match="own clocks"):
+        if path == "smooth":
+            smooth(records)
+        elif path == "replay":
+            replay(records)
+        else:
+            est = OnlineEstimator()
+            for r in records:
+                est.add(r)

@@ -27,6 +27,7 @@ import numpy as np
 from rfgraph.config import OnlineParams, SmootherParams
 from rfgraph.errors import ConfigError, EstimationError
 from rfgraph.estimation import placement
+from rfgraph.estimation.clock_guard import require_shared_clock
 from rfgraph.estimation.home import HomeVector, covariance_after, home_vector
 from rfgraph.estimation.online.alignment import LateAlignment
 from rfgraph.estimation.online.emitters import EmitterTrack, EmitterTracks
@@ -53,7 +54,7 @@ from rfgraph.graph.assembler import (
     Measurement,
     pose_at,
 )
-from rfgraph.model import RECORD_TYPES, PosePrior, Record, Truth
+from rfgraph.model import RECORD_TYPES, Clock, ClockOffset, PosePrior, Record, Truth
 from rfgraph.results import (
     DroneTrajectory,
     EmitterEstimate,
@@ -178,7 +179,9 @@ class OnlineEstimator:
             raise TypeError(
                 f"OnlineEstimator.add() takes an rfgraph record, not {type(record).__name__}"
             )
-        if isinstance(record, Truth):
+        if isinstance(record, Truth | Clock | ClockOffset):
+            if isinstance(record, Clock):  # its own clock (v1.1): refused, as in the batch
+                require_shared_clock([record])
             return
         if isinstance(record, PosePrior):
             self.asm.priors.setdefault(record.drone, record)
