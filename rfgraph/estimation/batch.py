@@ -168,7 +168,7 @@ def smooth(
     odometry_stamps = [r.stamp for r in records if isinstance(r, Odometry)]
     if not odometry_stamps:
         raise EstimationError("the log has no rfgraph.Odometry messages: nothing to smooth")
-    asm = GraphAssembler(p, keyframe_s=p.attach.keyframe_s)
+    asm = GraphAssembler.for_batch(p)
     asm.expect_priors(
         [r for r in records if isinstance(r, PosePrior)],
         [r for r in records if isinstance(r, Odometry)],

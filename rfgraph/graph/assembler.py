@@ -36,7 +36,6 @@ from rfgraph.graph.builders import tdoa as _tdoa
 from rfgraph.graph.builders.odometry import OdometryNoise
 from rfgraph.graph.builders.priors import emitter_prior as _emitter_prior_factor
 from rfgraph.graph.builders.priors import pose_prior
-from rfgraph.graph.builders.priors import pose_prior_factor as _pose_prior_factor  # noqa: F401 (old name, tests)
 from rfgraph.graph.builders.tdoa import CALLER_BUILT, PSEUDORANGE, TdoaForm
 from rfgraph.graph.frames import GAUGE_SIGMA, WEAK_ANCHOR_SIGMAS, BaseFrame
 from rfgraph.graph.keyframes import Attach, KeyframeStrategy, keyframes

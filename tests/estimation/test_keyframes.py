@@ -241,13 +241,13 @@ def test_a_pose_prior_between_keyframes_keeps_its_covariance_at_its_own_stamp():
     """A PosePrior at a stamp between keyframes constrains the keyframe, T kf_T_s^-1; drawn
     from that factor's covariance, T_kf kf_T_s has the PosePrior's own covariance (a rotation
     error moves the keyframe by the lever: the adjoint)."""
-    from rfgraph.graph.assembler import _pose_prior_factor
+    from rfgraph.graph.builders.priors import pose_prior_factor
 
     prior = PosePrior(3.2, "d0", (10.0, -4.0, 30.0), (0.0, 0.0, 0.38, 0.925), (2.0, 1.0, 0.5),
                       (0.02, 0.01, 0.05))  # fmt: skip
     offset = gtsam.Pose3(gtsam.Rot3.Yaw(0.2), np.array([6.0, 1.0, -0.5]))
-    at_stamp = _pose_prior_factor(1, prior)
-    on_key = _pose_prior_factor(1, prior, offset)
+    at_stamp = pose_prior_factor(1, prior)
+    on_key = pose_prior_factor(1, prior, offset)
     cov_s = np.linalg.inv(at_stamp.noiseModel().information())
     cov_k = np.linalg.inv(on_key.noiseModel().information())
     mean_k = on_key.prior()

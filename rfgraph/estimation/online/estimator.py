@@ -138,13 +138,7 @@ class OnlineEstimator:
         # loses it to cancellation on very precise flights (an indeterminate system on a 3 mm
         # TDOA flight); the batch's COLAMD eliminates offsets first. The pairs of one
         # emission become one factor (PendingBatch.group_tdoa).
-        self.asm = GraphAssembler(
-            self.params,
-            pseudorange_tdoa=False,
-            tdoa_factors=False,
-            weak_anchor=True,
-            keyframe_s=self.params.attach.keyframe_s,
-        )
+        self.asm = GraphAssembler.for_online(self.params)
         self.queue = ReorderBuffer(self.online.reorder_window_s)
         self.window = Window(self.online)
         self.emitters = EmitterTracks()
