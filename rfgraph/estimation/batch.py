@@ -55,6 +55,7 @@ from rfgraph.graph.assembler import (
     is_pose_key,
     point_in,
 )
+from rfgraph.graph.kinds import EMITTER_FIT_KINDS, GATED_KINDS, MeasurementKind
 from rfgraph.model import Odometry, PosePrior, Record, Truth
 from rfgraph.results import (
     DroneTrajectory,
@@ -67,7 +68,6 @@ from rfgraph.results import (
 Progress = Callable[[str, float], None]
 """progress(stage, fraction done in [0, 1])."""
 
-GATED_KINDS = ("tdoa", "range", "peer_range")
 _OFFSET_NOISE = gtsam.noiseModel.Isotropic.Sigma(1, 1.0)
 """Prior keeping the offset of a rejected TDOA determinate (it touches nothing else)."""
 
@@ -233,7 +233,7 @@ def _check_odometry(st: _State) -> None:
     sums: dict[str, np.ndarray] = {}
     counts: dict[str, int] = {}
     for i, (f, m) in enumerate(st.factors):
-        if m.kind != "odometry" or i in st.rejected:
+        if m.kind != MeasurementKind.ODOMETRY or i in st.rejected:
             continue
         d = m.ids["drone"]
         if d in st.dropped_drones:
@@ -371,7 +371,7 @@ def _kept_measurements(st: _State, emitter: str) -> list[Measurement]:
     return [
         m
         for i, (_, m) in enumerate(st.factors)
-        if m.emitter == emitter and m.kind in ("tdoa", "range") and i not in st.rejected
+        if m.emitter == emitter and m.kind in EMITTER_FIT_KINDS and i not in st.rejected
     ]
 
 

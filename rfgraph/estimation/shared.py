@@ -20,6 +20,7 @@ from rfgraph.config import SmootherParams
 from rfgraph.estimation.clock_guard import require_shared_clock
 from rfgraph.estimation.posterior import Kernel, PosteriorCheck, check_emitter
 from rfgraph.graph.assembler import Measurement, NewPose, antenna_position, xyzw
+from rfgraph.graph.kinds import MeasurementKind
 from rfgraph.model import RECORD_TYPES, EmitterPrior, Record
 from rfgraph.results import DroneTrajectory
 
@@ -81,14 +82,14 @@ def predicted(
         base_p_emitter_m: the emitter's position; unused for a peer range.
     """
     a = antenna_position(position_of, m, 0)
-    if m.kind == "peer_range":
+    if m.kind == MeasurementKind.PEER_RANGE:
         return float(np.linalg.norm(a - antenna_position(position_of, m, 1))), None
     if base_p_emitter_m is None:
         raise ValueError(f"a {m.kind} measurement predicts nothing without its emitter")
     da = base_p_emitter_m - a
     na = np.linalg.norm(da)
     gradient = da / max(na, 1e-9)
-    if m.kind != "tdoa":
+    if m.kind != MeasurementKind.TDOA:
         return float(na), gradient
     db = base_p_emitter_m - antenna_position(position_of, m, 1)
     nb = np.linalg.norm(db)

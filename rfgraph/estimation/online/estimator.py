@@ -54,6 +54,7 @@ from rfgraph.graph.assembler import (
     Measurement,
     pose_at,
 )
+from rfgraph.graph.kinds import EMITTER_FIT_KINDS, GATED_KINDS, MeasurementKind
 from rfgraph.model import RECORD_TYPES, Clock, ClockOffset, PosePrior, Record, Truth
 from rfgraph.results import (
     DroneTrajectory,
@@ -75,8 +76,6 @@ STALL_SIGMA = 1.0
 
 RETIRED_SIGMA_M = 1e4
 """Prior that keeps a retired emitter variable determinate once its factors are removed."""
-
-GATED_KINDS = ("tdoa", "range")
 
 
 @dataclass(frozen=True)
@@ -348,7 +347,7 @@ class OnlineEstimator:
         if any(self.window.left(k) for k in m.pose_keys):
             self.asm.warn(f"dropped a {m.kind} measurement: its pose left the smoother window")
             return
-        if m.emitter is not None and m.kind in GATED_KINDS:
+        if m.emitter is not None and m.kind in EMITTER_FIT_KINDS:
             self.emitters[m.emitter].measurements.append(m)
             if self._gate(m):
                 return
@@ -361,8 +360,8 @@ class OnlineEstimator:
         if f is None and m is not None:
             pending.tdoa.setdefault((m.emitter, m.stamp), []).append(m)  # type: ignore[arg-type]
         if m is not None and (
-            m.kind in ("tdoa", "range", "peer_range")
-            or (m.kind == "pose_prior" and m.sigma_m < WEAK_ANCHOR_SIGMAS[3])
+            m.kind in GATED_KINDS
+            or (m.kind == MeasurementKind.POSE_PRIOR and m.sigma_m < WEAK_ANCHOR_SIGMAS[3])
         ):  # a factor that ties its drones to the others or to the base
             self._tied.update(m.ids[k] for k in TIE_IDS if k in m.ids)
         if f is not None:
@@ -470,7 +469,7 @@ class OnlineEstimator:
         track = self.emitters.place(emitter, now, pl.sigma_m**2 * np.eye(3))
         self.window.pending.stamps[key] = now
         for f, m in self.asm.place_emitter(emitter):
-            gated = m.kind in GATED_KINDS
+            gated = m.kind in EMITTER_FIT_KINDS
             if gated and defer_after is not None and m.stamp > defer_after:
                 self._deferred.append((f, m))
                 continue
