@@ -6,6 +6,10 @@ objects) so scripts and benchmarks can call it too.
 
 from __future__ import annotations
 
+import dataclasses
+import datetime
+import hashlib
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -19,7 +23,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 def solve_log(
     log: Any,
-    outdir: Path,
+    outdir: str | os.PathLike[str],
     params: SmootherParams | None = None,
     *,
     online: bool = False,
@@ -27,6 +31,11 @@ def solve_log(
     worker: OutputWorker | None = None,
 ) -> dict[str, Any]:
     """Estimate a :class:`~rfgraph.io.FlightLog` and write every output into ``outdir``.
+
+    The outputs are written into a staging directory and moved into ``outdir`` once all are
+    complete (:class:`~rfgraph.outputs.files.StagedOutput`): ``outdir`` holds this solve, or
+    (interrupted) its previous solve untouched, or no ``report.json``. ``outdir`` is checked
+    before the estimate is computed. ``report.json`` names its log under ``provenance``.
 
     Args:
         worker: an :class:`~rfgraph.outputs.worker.OutputWorker` started before GTSAM was
@@ -39,60 +48,69 @@ def solve_log(
         in report.json).
 
     Raises:
+        TypeError: ``log`` is not a :class:`~rfgraph.io.FlightLog`.
         OutputError: ``outdir`` cannot be created or written to.
     """
-    from rfgraph.outputs.files import prepare_outdir
-    from rfgraph.outputs.report import clear_outputs, summary_table, write_outputs
+    from rfgraph.io import FlightLog
+    from rfgraph.outputs.files import StagedOutput
+    from rfgraph.outputs.report import summary_table, write_outputs
     from rfgraph.outputs.worker import OutputWorker
 
-    records = list(log.records())
-    extra: dict[str, Any] = {}
-    if online:
-        from rfgraph.estimation.online import replay
+    if not isinstance(log, FlightLog):
+        raise TypeError(f"solve_log() needs a FlightLog (open_log(path)), got {type(log).__name__}")
+    if params is not None and not isinstance(params, SmootherParams):
+        raise TypeError(f"solve_log(): params must be SmootherParams, got {type(params).__name__}")
+    started = datetime.datetime.now(datetime.UTC)
+    with StagedOutput(outdir) as stage:  # a bad outdir fails now, before the estimate
+        records = list(log.records())
+        extra: dict[str, Any] = {}
+        if online:
+            from rfgraph.estimation.online import replay
 
-        result, extra["online"] = replay(records, params, progress=progress)
-    else:
-        from rfgraph.estimation.batch import smooth
+            result, extra["online"] = replay(records, params, progress=progress)
+        else:
+            from rfgraph.estimation.batch import smooth
 
-        result = smooth(records, params, progress=progress)
-    truths = [r for r in records if isinstance(r, Truth)]
-    unmeasured = sorted({t.emitter for t in truths if t.emitter} - set(result.emitters))
-    result.warnings.extend(
-        f"emitter {e} is in the log's Truth but no measurement names it: not estimated"
-        for e in unmeasured
-    )
-    worker = worker or OutputWorker()  # inline unless the caller forked one early
-    outdir = prepare_outdir(outdir)
-    clear_outputs(outdir)  # report.json first: what is left if interrupted is not "complete"
-    worker.submit(result, Path(outdir), truths or None)  # a forked worker starts now
-    crlb_m = _crlb_m(records, params) if truths else None
-    evaluation = None
-    if truths:
-        from rfgraph.evaluation.metrics import evaluate
+            result = smooth(records, params, progress=progress)
+        truths = [r for r in records if isinstance(r, Truth)]
+        unmeasured = sorted({t.emitter for t in truths if t.emitter} - set(result.emitters))
+        notes = [
+            f"emitter {e} is in the log's Truth but no measurement names it: not estimated"
+            for e in unmeasured
+        ]
+        extra["provenance"] = provenance(log.path, params, online=online, started=started)
+        worker = worker or OutputWorker()  # inline unless the caller forked one early
+        worker.submit(result, stage.path, truths or None)  # a forked worker starts now
+        crlb_m = _crlb_m(records, params) if truths else None
+        evaluation = None
+        if truths:
+            from rfgraph.evaluation.metrics import evaluate
 
-        evaluation = evaluate(result, truths)
-    rendered: Rendered = ({}, [])
+            evaluation = evaluate(result, truths)
+        rendered: Rendered = ({}, [])
 
-    def collect() -> Rendered:  # called after the CSV files: they are written while it draws
-        nonlocal rendered
-        rendered = worker.collect()
-        return rendered
+        def collect() -> Rendered:  # called after the CSV files: they are written while it draws
+            nonlocal rendered
+            rendered = worker.collect()
+            return rendered
 
-    try:
-        paths = write_outputs(
-            result,
-            outdir,
-            truths=truths or None,
-            log_summary=log.summary().to_dict(),
-            crlb_m=crlb_m,
-            extra=extra,
-            log_warnings=list(log.warnings),
-            evaluation=evaluation,
-            rendered=collect,
-        )
-    except OSError as exc:  # a full disk, a file made read-only meanwhile
-        where = exc.filename or outdir
-        raise OutputError(f"cannot write {where}: {exc.strerror or exc}") from None
+        try:
+            write_outputs(
+                result,
+                stage.path,
+                truths=truths or None,
+                log_summary=log.summary().to_dict(),
+                crlb_m=crlb_m,
+                extra=extra,
+                log_warnings=list(log.warnings),
+                solve_warnings=notes,
+                evaluation=evaluation,
+                rendered=collect,
+            )
+        except OSError as exc:  # a full disk, a file made read-only meanwhile
+            where = exc.filename or outdir
+            raise OutputError(f"cannot write {where}: {exc.strerror or exc}") from None
+        paths = stage.commit()
     table = summary_table(result, evaluation, crlb_m)
     return {
         "result": result,
@@ -100,6 +118,46 @@ def solve_log(
         "table": table,
         "crlb_m": crlb_m,
         "warnings": rendered[1],
+    }
+
+
+def provenance(
+    log_path: str | os.PathLike[str],
+    params: SmootherParams | None,
+    *,
+    online: bool,
+    started: datetime.datetime,
+) -> dict[str, Any]:
+    """What produced a solve: the ``provenance`` section of ``report.json``.
+
+    Keys: ``log`` {``path`` (absolute), ``size_bytes``, ``sha256``}, ``mode`` ("batch" or
+    "online"), ``kernel`` (the robust kernel), ``config`` (every parameter, as a dict),
+    ``rfgraph_version``, ``gtsam_version`` (None if unknown), ``started_utc`` (ISO 8601).
+    """
+    import gtsam
+
+    from rfgraph import __version__
+
+    path = Path(log_path).resolve()
+    digest = hashlib.sha256()
+    size: int | None = 0
+    try:
+        with path.open("rb") as f:
+            while chunk := f.read(1 << 20):
+                digest.update(chunk)
+                size += len(chunk)  # type: ignore[operator]
+        sha256: str | None = digest.hexdigest()
+    except OSError:  # removed or made unreadable since it was read: say so, do not fail
+        size = sha256 = None
+    config = params if params is not None else SmootherParams()
+    return {
+        "log": {"path": str(path), "size_bytes": size, "sha256": sha256},
+        "mode": "online" if online else "batch",
+        "kernel": config.robust.kernel,
+        "config": dataclasses.asdict(config),
+        "rfgraph_version": __version__,
+        "gtsam_version": getattr(gtsam, "__version__", None),
+        "started_utc": started.isoformat(timespec="seconds"),
     }
 
 

@@ -31,7 +31,6 @@ import functools
 import hashlib
 import json
 import math
-import os
 import re
 import time
 from collections import Counter
@@ -43,6 +42,13 @@ import numpy as np
 
 from rfgraph.evaluation.metrics import evaluate
 from rfgraph.model import Truth
+from rfgraph.outputs.files import (  # noqa: F401  (clear_outputs, OUTPUT_FILES: re-exported)
+    OUTPUT_FILES,
+    PARTIAL_PREFIX,
+    StagedOutput,
+    clear_outputs,
+    write_atomically,
+)
 from rfgraph.results import EmitterEstimate, RejectedMeasurement, Result
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -51,61 +57,6 @@ if TYPE_CHECKING:  # pragma: no cover
 TRAJECTORY_HEADER = ("drone", "stamp", "x", "y", "z", "qx", "qy", "qz", "qw")
 EMITTER_HEADER = ("emitter", "x", "y", "z", "sigma_x", "sigma_y", "sigma_z", "status")
 _TOTAL_KEYS = ("wall_s", "total_s", "total")
-
-
-OUTPUT_FILES = (
-    "trajectories.csv",
-    "emitters.csv",
-    "estimate.mcap",
-    "top_view.png",
-    "errors_over_time.png",
-)
-"""The outputs with fixed names besides ``report.json`` (``trajectory_<drone>.tum`` aside)."""
-
-PARTIAL_PREFIX = ".partial-"
-"""An output is written as ``.partial-<name>`` and renamed when complete, so a file under
-its own name is always whole (an interrupted solve leaves only hidden partial files)."""
-
-
-def clear_outputs(outdir: str | Path) -> list[Path]:
-    """Remove the outputs of an earlier solve from ``outdir``, before a new one is written.
-
-    ``report.json`` goes first: it is written last, so a directory holding it holds a
-    complete solve, never a new ``estimate.mcap`` beside an old report. Then the other
-    outputs (:data:`OUTPUT_FILES`, every ``trajectory_*.tum``, partial files), which would
-    otherwise outlive a rerun that does not write them (an older ``errors_over_time.png``
-    after a solve without truth, the TUM file of a drone no longer there). Nothing else in
-    the directory is touched.
-
-    Returns:
-        The files removed.
-    """
-    out = Path(outdir)
-    names = ["report.json", *OUTPUT_FILES]
-    stale = [out / n for n in names]
-    stale += sorted(out.glob("trajectory_*.tum")) + sorted(out.glob(PARTIAL_PREFIX + "*"))
-    removed = []
-    for path in stale:
-        if path.is_file() or path.is_symlink():
-            path.unlink()
-            removed.append(path)
-    return removed
-
-
-def write_atomically(path: Path, write: Any) -> Path:
-    """Call ``write(partial_path)`` and rename its file to ``path`` once it is complete.
-
-    The partial file (``.partial-<name>``, same suffix, so writers that go by the suffix
-    still work) is removed if ``write`` fails.
-    """
-    partial = path.with_name(PARTIAL_PREFIX + path.name)
-    try:
-        write(partial)
-        os.replace(partial, path)
-    except BaseException:
-        partial.unlink(missing_ok=True)
-        raise
-    return path
 
 
 def to_json_value(value: Any) -> Any:
@@ -297,12 +248,32 @@ _UNSAFE = re.compile(r"[^\w.-]")
 def file_stem(name: str) -> str:
     """``name`` (a drone id) as a file name stem: itself when it is 1 to 64 letters, digits,
     ``.``, ``-`` or ``_``; otherwise those characters (the rest as ``_``), cut to 64, then
-    ``-`` and the first 8 hex digits of its SHA-1, so distinct ids keep distinct files and
-    none can reach outside the output directory."""
+    ``-`` and the first 8 hex digits of its SHA-1, so that none can reach outside the output
+    directory. Two ids can still meet (``a/b`` and ``a_b-3ec69c85``): :func:`file_stems`
+    keeps the stems of one solve apart."""
     if _PLAIN_STEM.fullmatch(name):
         return name
     digest = hashlib.sha1(name.encode("utf-8", "surrogatepass")).hexdigest()[:8]
     return f"{_UNSAFE.sub('_', name)[:64]}-{digest}"
+
+
+def file_stems(names: Iterable[str]) -> dict[str, str]:
+    """{id: stem}, distinct per solve: :func:`file_stem` of each id, the ids that are plain
+    file names first (they keep their own name), each group in sorted order; an id whose
+    stem is taken already (case aside, for file systems that ignore case) gets ``+2``,
+    ``+3``, ... appended. No :func:`file_stem` contains ``+``, so a suffixed stem can meet
+    neither another id's stem nor another suffixed one."""
+    stems: dict[str, str] = {}
+    taken: set[str] = set()
+    for name in sorted(set(names), key=lambda n: (file_stem(n) != n, n)):
+        base = stem = file_stem(name)
+        k = 1
+        while stem.casefold() in taken:
+            k += 1
+            stem = f"{base}+{k}"
+        taken.add(stem.casefold())
+        stems[name] = stem
+    return stems
 
 
 def _tum_columns(traj: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -326,15 +297,17 @@ def write_outputs(
     crlb_m: Mapping[str, float] | None = None,
     extra: Mapping[str, Any] | None = None,
     log_warnings: Iterable[str] | None = None,
+    solve_warnings: Iterable[str] | None = None,
     evaluation: Mapping[str, Any] | None = None,
     rendered: Rendered | Callable[[], Rendered] | None = None,
 ) -> dict[str, Path]:
     """Write every output of a solve into ``outdir`` (created if needed).
 
-    Each file is written under a partial name and renamed when complete, ``report.json``
-    last: a directory with a ``report.json`` holds one whole solve. When this writes the
-    rendered outputs itself (``rendered`` None), the outputs of an earlier solve are removed
-    first (:func:`clear_outputs`); otherwise the caller did that before rendering.
+    With ``rendered`` None this writes everything itself, into a staging directory that is
+    moved into ``outdir`` once complete (:class:`~rfgraph.outputs.files.StagedOutput`): the
+    directory then holds this solve and nothing of an earlier one, or, if interrupted, the
+    earlier solve untouched. With ``rendered`` given, ``outdir`` is the caller's own staging
+    directory, where the rendered files already are, and the caller commits it.
 
     Args:
         result: the estimate.
@@ -342,10 +315,11 @@ def write_outputs(
         truths: ground truth (evaluation, truth layers of the MCAP and plots), optional.
         log_summary: the reader's summary of the log, stored under ``log``.
         crlb_m: {emitter: RMS CRLB position sigma, m}, stored per emitter.
-        extra: more top-level keys of report.json (e.g. ``online``).
-        log_warnings: warnings of the log reader, appended to the result's.
-        evaluation: :func:`rfgraph.evaluation.metrics.evaluate` of ``result`` against ``truths``, if
-            the caller has it already (computed here otherwise).
+        extra: more top-level keys of report.json (e.g. ``online``, ``provenance``).
+        log_warnings: warnings of the log reader, after the result's and ``solve_warnings``.
+        solve_warnings: the caller's own warnings about the solve, after the result's.
+        evaluation: :func:`rfgraph.evaluation.metrics.evaluate` of ``result`` against
+            ``truths``, if the caller has it already (computed here otherwise).
         rendered: what :func:`rfgraph.outputs.worker.render` returned when the caller has
             had ``estimate.mcap`` and the plots written already (by an
             :class:`~rfgraph.outputs.worker.OutputWorker`), or a function that waits for them
@@ -359,31 +333,64 @@ def write_outputs(
         ``trajectory_<drone>.tum`` per drone with status ok, ``emitters.csv``,
         ``report.json``, ``estimate.mcap``, ``top_view.png``, and ``errors_over_time.png``
         when truth is given).
+
+    Raises:
+        TypeError: ``result`` is not a :class:`~rfgraph.results.Result`.
+        OutputError: ``outdir`` cannot be made or written to.
     """
+    if not isinstance(result, Result):
+        raise TypeError(f"write_outputs() needs a Result, got {type(result).__name__}")
+    truth_list = list(truths) if truths is not None else None
+    if truth_list is not None and not all(isinstance(t, Truth) for t in truth_list):
+        raise TypeError("write_outputs(): truths must be Truth records")
+    kwargs: dict[str, Any] = {
+        "truths": truth_list,
+        "log_summary": log_summary,
+        "crlb_m": crlb_m,
+        "extra": extra,
+        "warnings": [*(solve_warnings or []), *(log_warnings or [])],
+        "evaluation": evaluation,
+    }
+    if rendered is not None:
+        out = Path(outdir)
+        out.mkdir(parents=True, exist_ok=True)
+        return _write_into(result, out, rendered=rendered, **kwargs)
     from rfgraph.outputs.worker import render
 
+    with StagedOutput(outdir) as stage:
+        _write_into(result, stage.path, rendered=lambda: render(result, stage.path, truth_list),
+                    **kwargs)  # fmt: skip
+        return stage.commit()
+
+
+def _write_into(
+    result: Result,
+    out: Path,
+    *,
+    truths: list[Truth] | None,
+    log_summary: Mapping[str, Any] | None,
+    crlb_m: Mapping[str, float] | None,
+    extra: Mapping[str, Any] | None,
+    warnings: list[str],
+    evaluation: Mapping[str, Any] | None,
+    rendered: Rendered | Callable[[], Rendered],
+) -> dict[str, Path]:
+    """Write the outputs into ``out``, ``report.json`` last (see :func:`write_outputs`)."""
     start = time.perf_counter()
-    out = Path(outdir)
-    out.mkdir(parents=True, exist_ok=True)
-    if rendered is None:  # else the caller cleared it before the worker wrote its files
-        clear_outputs(out)
-    truth_list = list(truths) if truths is not None else None
     paths: dict[str, Path] = {}
 
     def add(path: Path) -> None:
         paths[path.name] = path
 
     add(write_atomically(out / "trajectories.csv", lambda p: write_trajectories_csv(result, p)))
-    for drone, traj in sorted(result.drones.items()):
-        if traj.status == "ok":
-            tum = out / f"trajectory_{file_stem(drone)}.tum"
-            add(write_atomically(tum, functools.partial(write_tum, *_tum_columns(traj))))
+    ok = {drone: traj for drone, traj in result.drones.items() if traj.status == "ok"}
+    for drone, stem in sorted(file_stems(ok).items()):
+        tum = out / f"trajectory_{stem}.tum"
+        add(write_atomically(tum, functools.partial(write_tum, *_tum_columns(ok[drone]))))
     add(write_atomically(out / "emitters.csv", lambda p: write_emitters_csv(result, p)))
-    if truth_list is not None and evaluation is None:
-        evaluation = evaluate(result, truth_list)
-    if callable(rendered):
-        rendered = rendered()
-    rendered_paths, render_warnings = rendered or render(result, out, truth_list)
+    if truths is not None and evaluation is None:
+        evaluation = evaluate(result, truths)
+    rendered_paths, render_warnings = rendered() if callable(rendered) else rendered
     paths.update(rendered_paths)
     report = build_report(
         result,
@@ -391,7 +398,7 @@ def write_outputs(
         log_summary=log_summary,
         crlb_m=crlb_m,
         extra=extra,
-        warnings=[*(log_warnings or []), *_omitted_warnings(result), *render_warnings],
+        warnings=[*warnings, *_omitted_warnings(result), *render_warnings],
     )
     report["timing"]["outputs_s"] = time.perf_counter() - start
     text = json.dumps(report, indent=2, allow_nan=False) + "\n"

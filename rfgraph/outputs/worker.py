@@ -16,14 +16,22 @@ same outputs are written inline by :meth:`~OutputWorker.collect`, with the same 
 same warnings. A failed output never loses the others: it becomes a warning line
 (``could not write top_view.png (ValueError: ...)``) and is missing from the paths; a worker
 that dies or hangs becomes a warning too, and the worker process is always reaped.
+
+No worker outlives its parent, however the parent ends (SIGKILL included): on Linux the
+kernel kills it when the parent dies (``PR_SET_PDEATHSIG``), and everywhere a thread of the
+worker watches its parent's pid and exits once the worker has been re-parented. The worker
+also lets go of the standard streams it inherited (it reports through its pipe), so that
+``rfgraph solve ... | cat`` never waits on a pipe held by a worker.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -52,9 +60,9 @@ def render(
 
     Each output is independent: one that fails is a warning line, and the others are still
     written. Each is written under a partial name and renamed when complete
-    (:func:`rfgraph.outputs.report.write_atomically`).
+    (:func:`rfgraph.outputs.files.write_atomically`).
     """
-    from rfgraph.outputs.report import write_atomically
+    from rfgraph.outputs.files import write_atomically
 
     jobs: list[tuple[str, Callable[[Path], Path]]] = []
     if only is None or MCAP in only:
@@ -92,14 +100,59 @@ def _warm_up() -> None:
     try:
         import rfgraph.outputs.foxglove  # noqa: F401
         import rfgraph.outputs.plots  # noqa: F401
-        import rfgraph.outputs.report  # noqa: F401  (render's write_atomically)
     except Exception:  # reported by render(), where the import is tried again
         pass
 
 
-def _serve(conn: Connection) -> None:
+PARENT_POLL_S = 0.5
+"""How often the worker checks that its parent is alive (where the kernel does not tell)."""
+
+_PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Make this process end when ``parent_pid`` does: by the kernel on Linux, and by a
+    watching thread everywhere (it also covers a kernel that refuses the request)."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):  # no libc prctl: the thread below still watches
+            pass
+    if os.getppid() != parent_pid:  # the parent died before the request was made
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="rfgraph-outputs-parent", daemon=True).start()
+
+
+def _release_standard_streams() -> None:
+    """Point stdin, stdout and stderr at the null device: the worker reports through its
+    pipe, and a copy of the caller's pipes held here would keep a reader waiting."""
+    try:
+        null = os.open(os.devnull, os.O_RDWR)
+    except OSError:
+        return
+    for fd in (0, 1, 2):
+        try:
+            os.dup2(null, fd)
+        except OSError:
+            pass
+    os.close(null)
+
+
+def _serve(conn: Connection, parent_end: Connection, parent_pid: int) -> None:
     """The worker: warm up, wait for one job, render it, send back what it wrote."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    parent_end.close()  # the fork copied it: held here, the parent's death would not be EOF
+    _die_with_parent(parent_pid)
+    _release_standard_streams()
     _warm_up()
     try:
         job = conn.recv()
@@ -152,7 +205,9 @@ class OutputWorker:
             stream.flush()
         ctx = multiprocessing.get_context("fork")
         parent, child = ctx.Pipe()
-        process = ctx.Process(target=_serve, args=(child,), name="rfgraph-outputs", daemon=True)
+        process = ctx.Process(
+            target=_serve, args=(child, parent, os.getpid()), name="rfgraph-outputs", daemon=True
+        )
         try:
             process.start()
         except OSError:  # no more processes: write inline
@@ -179,7 +234,9 @@ class OutputWorker:
         if self._conn is not None:
             # From a thread: the pipe holds less than one job, and the worker may still be
             # importing matplotlib, which would block this process until it is done.
-            self._sender = threading.Thread(target=self._send, args=(self._conn, self._job))
+            self._sender = threading.Thread(  # daemon: a second Ctrl-C must not wait on it
+                target=self._send, args=(self._conn, self._job), daemon=True
+            )
             self._sender.start()
 
     @staticmethod

@@ -101,22 +101,8 @@ def test_rerun_into_the_same_directory_leaves_no_stale_outputs(log20, tmp_path) 
     assert not any(n.startswith(".partial-") for n in names)
 
 
-def test_interrupted_rerun_leaves_no_report_that_looks_complete(log20, tmp_path, monkeypatch):
-    import rfgraph.outputs.report
-
-    out = tmp_path / "o"
-    assert main(["solve", str(log20), "-o", str(out)]) == 0
-
-    def interrupted(*args, **kwargs):
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(rfgraph.outputs.report, "write_outputs", interrupted)
-    assert main(["solve", str(log20), "-o", str(out)]) == 130
-    assert not (out / "report.json").exists()  # the old one would describe other files
-
-
 def test_an_output_is_whole_or_absent(tmp_path) -> None:
-    from rfgraph.outputs.report import write_atomically
+    from rfgraph.outputs.files import write_atomically
 
     def fails(path: Path) -> None:
         path.write_text("half")

@@ -43,15 +43,20 @@ def test_render_writes_the_slow_outputs(tmp_path: Path) -> None:
     assert set(paths) == {"estimate.mcap", "top_view.png"} and warnings == []
 
 
-def test_a_failed_output_is_a_warning_and_the_others_are_written(tmp_path: Path) -> None:
+def test_a_failed_output_is_a_warning_and_the_others_are_written(tmp_path: Path, monkeypatch):
+    import rfgraph.outputs.plots
+
+    def fails(*args, **kwargs):
+        raise ValueError("cannot draw this\nsecond line")
+
+    monkeypatch.setattr(rfgraph.outputs.plots, "plot_top_view", fails)
     result, truths = make_scene()
-    (tmp_path / "top_view.png").mkdir()  # savefig cannot write over a directory
     paths = write_outputs(result, tmp_path, truths=truths)
-    assert "top_view.png" not in paths
+    assert "top_view.png" not in paths and not (tmp_path / "top_view.png").exists()
     assert {"estimate.mcap", "errors_over_time.png", "report.json"} <= set(paths)
     warnings = json.loads(paths["report.json"].read_text())["warnings"]
     lines = [w for w in warnings if w.startswith("could not write top_view.png (")]
-    assert len(lines) == 1 and "\n" not in lines[0]
+    assert lines == ["could not write top_view.png (ValueError: cannot draw this)"]
 
 
 @needs_fork
@@ -148,18 +153,49 @@ def _run_cli(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
+FAILING_PLOT = """
+import sys
+import rfgraph.outputs.plots as plots
+
+def fails(*args, **kwargs):
+    raise ValueError("no figure today")
+
+plots.plot_errors_over_time = fails  # before the fork: the worker inherits it
+from rfgraph.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
 @needs_fork
 def test_solve_forks_and_a_failed_plot_is_one_warning_line(short_log: Path, tmp_path: Path):
     out = tmp_path / "out"
-    (out / "errors_over_time.png").mkdir(parents=True)
-    proc = _run_cli("solve", str(short_log), "-o", str(out))
+    proc = subprocess.run(
+        [sys.executable, "-c", FAILING_PLOT, "solve", str(short_log), "-o", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0 and "Traceback" not in proc.stderr
     warning = [line for line in proc.stderr.splitlines() if "could not write" in line]
-    assert len(warning) == 1 and warning[0].startswith("rfgraph: warning: could not write")
+    assert warning == [
+        "rfgraph: warning: could not write errors_over_time.png (ValueError: no figure today)"
+    ]
     names = {p.name for p in out.iterdir() if p.is_file()}
     assert {"estimate.mcap", "top_view.png", "report.json", "trajectories.csv"} <= names
+    assert "errors_over_time.png" not in names
     report = json.loads((out / "report.json").read_text())
     assert any(w.startswith("could not write errors_over_time.png") for w in report["warnings"])
+
+
+def test_an_output_name_taken_by_a_directory_is_one_line_before_solving(short_log, tmp_path):
+    out = tmp_path / "out"
+    (out / "errors_over_time.png").mkdir(parents=True)
+    proc = _run_cli("solve", str(short_log), "-o", str(out))
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        f"rfgraph: error: {out / 'errors_over_time.png'} is a directory: it is in the way of "
+        "an output"
+    ]
 
 
 def test_solve_with_a_bad_log_leaves_no_worker_behind(tmp_path: Path) -> None:
