@@ -175,6 +175,24 @@ PRESETS: dict[str, tuple[int, Callable[[int], Scenario]]] = {
 """name -> (default number of drones, builder taking the number of drones)."""
 
 
+MAX_PRESET_DRONES = 1000
+"""The largest team :func:`preset` builds (checking a team's ids costs the square of it)."""
+
+
+def expected_messages(scenario: Scenario) -> float:
+    """An upper bound on the messages :func:`rfgraph.datasets.simulate` makes of ``scenario``
+    (every emission and range heard): the size of the log and of the simulation's work."""
+    n = len(scenario.drones)
+    e = scenario.emitters.count
+    r, on = scenario.rates, scenario.sensors
+    per_s = n * r.odometry_hz * (2.0 if on.truth else 1.0)
+    per_s += n * r.altitude_hz if on.altitude else 0.0
+    per_s += n * (n - 1) / 2 * r.peer_range_hz if on.peer_ranges else 0.0
+    per_s += e * r.emission_hz * max(n - 1, 0) if on.tdoa else 0.0
+    per_s += n * e * r.emitter_range_hz if on.emitter_ranges else 0.0
+    return per_s * scenario.duration_s + 2.0 * (n + e)
+
+
 def preset_names() -> tuple[str, ...]:
     """The names :func:`preset` accepts."""
     return tuple(PRESETS)
@@ -208,7 +226,8 @@ def preset(
         The scenario.
 
     Raises:
-        ConfigError: unknown name or field, or a bad value.
+        ConfigError: unknown name or field, or a bad value (more than
+            :data:`MAX_PRESET_DRONES` drones among them).
 
     Example (the CLI's ``--tdoa-sigma-ns 5 --drones 6``)::
 
@@ -228,6 +247,8 @@ def preset(
             changes[field_name] = alias * scale
     n_default, build = PRESETS[name]
     n = n_default if drones is None else _int("preset drones", drones, lo=1)
+    if n > MAX_PRESET_DRONES:
+        raise ConfigError(f"preset drones must be <= {MAX_PRESET_DRONES}, got {n}")
     scenario = build(n)
     if emitters is not None:
         field = scenario.emitters

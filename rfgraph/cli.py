@@ -1,20 +1,56 @@
 """The ``rfgraph`` command: a thin layer that parses, calls the library, prints.
 
 Every :class:`~rfgraph.errors.RfgraphError` becomes one line on stderr and exit code 1;
-anything else is a bug and keeps its traceback.
+anything else is a bug and keeps its traceback. Ctrl-C is ``rfgraph: interrupted`` and exit
+code 130 (also when it lands inside an extension module's import, which turns it into an
+ImportError); a second Ctrl-C while the first one is being handled ends the process at once
+(the output worker dies with it; the next solve removes what it left). Standard output
+closed early (``| head``) ends the command quietly with exit code 141, as SIGPIPE would;
+standard output that cannot be written (``> /dev/full``) is one error line and exit code 1.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import sys
+import threading
 import time
 import tomllib
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from rfgraph.errors import ConfigError, RfgraphError
+from rfgraph.errors import ConfigError, OutputError, RfgraphError
+
+EXIT_INTERRUPTED = 130
+"""Exit code after Ctrl-C (128 + SIGINT)."""
+
+EXIT_BROKEN_PIPE = 141
+"""Exit code when standard output was closed early (128 + SIGPIPE)."""
+
+
+class _StdoutClosed(Exception):
+    """Standard output was closed by its reader (``rfgraph inspect --json f | head``)."""
+
+
+class _StdoutUnwritable(OutputError):
+    """Standard output cannot be written (``rfgraph inspect f > /dev/full``)."""
+
+
+def _emit(text: str) -> None:
+    """Print ``text`` on standard output and flush it, so that a failed write is raised
+    here, where it is mapped, and not at interpreter exit as an ignored traceback."""
+    try:
+        sys.stdout.write(text + "\n")
+        sys.stdout.flush()
+    except BrokenPipeError:
+        raise _StdoutClosed from None
+    except OSError as exc:
+        raise _StdoutUnwritable(f"cannot write to standard output: {exc.strerror or exc}") from None
 
 
 class _Progress:
@@ -68,17 +104,36 @@ def _load_params(path: str | None, robust: str | None):
     return params
 
 
+MAX_SIMULATED_MESSAGES = 2_000_000
+"""``rfgraph simulate`` refuses a scenario expected to make more messages than this (about a
+minute of simulating; the message count grows with the square of the team, through the
+peer ranges)."""
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     from rfgraph.datasets import preset, write_scenario_log
+    from rfgraph.datasets.presets import expected_messages
+    from rfgraph.outputs.files import prepare_output_file
 
+    path = prepare_output_file(args.output)  # a bad -o now, not after simulating
     overrides: dict[str, Any] = {}
     for name in ("seed", "duration", "drones", "emitters", "tdoa_sigma_ns", "outlier_fraction"):
         value = getattr(args, name)
         if value is not None:
             overrides[name] = value
     scenario = preset(args.preset, **overrides)
-    path = write_scenario_log(scenario, Path(args.output))
-    print(f"wrote {path}")
+    n = expected_messages(scenario)
+    if n > MAX_SIMULATED_MESSAGES:
+        raise ConfigError(
+            f"this scenario would make about {n:.3g} messages, more than the "
+            f"{MAX_SIMULATED_MESSAGES:.3g} rfgraph simulate writes: fewer drones, emitters "
+            "or a shorter --duration"
+        )
+    try:
+        write_scenario_log(scenario, path)
+    except OSError as exc:  # the disk filled, the directory went away meanwhile
+        raise OutputError(f"cannot write {exc.filename or path}: {exc.strerror or exc}") from None
+    _emit(f"wrote {path}")
     return 0
 
 
@@ -88,18 +143,19 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     log = open_log(args.log)
     summary = log.summary().to_dict()
     if args.json:
-        print(json.dumps(summary, indent=2))
+        _emit(json.dumps(summary, indent=2))
         return 0
-    print(f"{args.log}")
+    lines = [f"{args.log}"]
     span = (summary["end"] or 0.0) - (summary["start"] or 0.0)
     if summary["start"] is not None:
-        print(f"  stamps   {summary['start']:.3f} .. {summary['end']:.3f} s ({span:.1f} s)")
-    print(f"  drones   {', '.join(summary['drones']) or '-'}")
-    print(f"  emitters {', '.join(summary['emitters']) or '-'}")
+        lines.append(f"  stamps   {summary['start']:.3f} .. {summary['end']:.3f} s ({span:.1f} s)")
+    lines.append(f"  drones   {', '.join(summary['drones']) or '-'}")
+    lines.append(f"  emitters {', '.join(summary['emitters']) or '-'}")
     for name, n in sorted(summary["counts"].items()):
-        print(f"  {n:>9}  {name}")
+        lines.append(f"  {n:>9}  {name}")
     for line in _warning_lines(log):
-        print(f"  warning: {line}")
+        lines.append(f"  warning: {line}")
+    _emit("\n".join(lines))
     return 0
 
 
@@ -120,7 +176,7 @@ def _warning_lines(log: Any, limit: int | None = None) -> list[str]:
     return lines
 
 
-def _solve_to(log_path: Path, outdir: Path, params, online: bool) -> dict:
+def _solve_to(log_path: Path, outdir: Path, params: Any, online: bool) -> dict:
     from rfgraph.outputs.worker import OutputWorker
 
     with OutputWorker.start() as worker:  # first: forked before GTSAM is imported
@@ -138,13 +194,12 @@ def _solve_to(log_path: Path, outdir: Path, params, online: bool) -> dict:
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
-    from rfgraph.outputs.files import prepare_outdir  # light: the output worker forks later
-
+    if not args.output:  # Path("") is the current directory
+        raise OutputError("output directory is an empty string: name a directory")
     params = _load_params(args.config, args.robust)
-    prepare_outdir(args.output)  # a bad -o now, not after the solve
     out = _solve_to(Path(args.log), Path(args.output), params, args.online)
-    print(out["table"])
-    print(f"outputs in {args.output}/: " + ", ".join(sorted(p.name for p in out["paths"].values())))
+    names = ", ".join(sorted(p.name for p in out["paths"].values()))
+    _emit(f"{out['table']}\noutputs in {args.output}/: {names}")
     return 0
 
 
@@ -152,17 +207,19 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from rfgraph.datasets import preset, write_scenario_log
     from rfgraph.outputs.files import prepare_outdir
 
-    outdir = prepare_outdir(args.output)
+    outdir = prepare_outdir(args.output)  # the simulated log goes in it too
     log_path = outdir / "demo_flight.mcap"
     t0 = time.perf_counter()
     scenario = preset("default", seed=args.seed)
-    write_scenario_log(scenario, log_path)
-    print(f"simulated the default scenario (seed {args.seed}) -> {log_path}")
+    try:
+        write_scenario_log(scenario, log_path)
+    except OSError as exc:
+        raise OutputError(f"cannot write {log_path}: {exc.strerror or exc}") from None
+    _emit(f"simulated the default scenario (seed {args.seed}) -> {log_path}")
     out = _solve_to(log_path, outdir, _load_params(None, None), online=False)
-    print(out["table"])
-    print(
-        f"total {time.perf_counter() - t0:.1f} s; outputs in {outdir}/ (report.json, "
-        "trajectories.csv, emitters.csv, estimate.mcap for Foxglove, PNG plots)"
+    _emit(
+        f"{out['table']}\ntotal {time.perf_counter() - t0:.1f} s; outputs in {outdir}/ "
+        "(report.json, trajectories.csv, emitters.csv, estimate.mcap for Foxglove, PNG plots)"
     )
     return 0
 
@@ -179,7 +236,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--version", action="version", version=f"rfgraph {__version__}")
     sub = ap.add_subparsers(dest="command", required=True)
 
-    s = sub.add_parser("simulate", help="simulate a flight and write a v1 MCAP log")
+    s = sub.add_parser(
+        "simulate",
+        help="simulate a flight and write a v1 MCAP log",
+        description="Simulate a flight and write a v1 MCAP log. Sizes are bounded: at most "
+        f"1000 drones, and about {MAX_SIMULATED_MESSAGES:,} messages (the team's peer "
+        "ranges grow with the square of its size).",
+    )
     s.add_argument("-o", "--output", required=True, help="output log (.mcap)")
     s.add_argument("--preset", default="default", help="scenario preset (default: default)")
     s.add_argument("--seed", type=int)
@@ -214,16 +277,86 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def _interrupted_import(exc: ImportError) -> bool:
+    """Whether ``exc`` is a Ctrl-C inside an extension module's initialisation (pybind11
+    reports it as ``ImportError: initialization failed`` caused by the KeyboardInterrupt)."""
+    seen: set[int] = set()
+    cause: BaseException | None = exc
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, KeyboardInterrupt):
+            return True
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
+    return False
+
+
+@contextmanager
+def _interrupt_handling() -> Iterator[Callable[[], None]]:
+    """Ctrl-C raises KeyboardInterrupt once; a second one while the first is handled ends
+    the process at once (cleanup that waits, e.g. on the output worker, must not turn it
+    into a traceback). Yields the function that reports the interruption (once)."""
+    reported = False
+
+    def report() -> None:
+        nonlocal reported
+        if not reported:
+            reported = True
+            print("rfgraph: interrupted", file=sys.stderr, flush=True)
+
+    count = 0
+
+    def on_sigint(signum: int, frame: Any) -> None:
+        nonlocal count
+        count += 1
+        if count > 1:
+            report()
+            os._exit(EXIT_INTERRUPTED)
+        raise KeyboardInterrupt
+
+    install = (
+        threading.current_thread() is threading.main_thread()
+        and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    )
+    previous = signal.signal(signal.SIGINT, on_sigint) if install else None
     try:
-        return int(args.func(args))
-    except RfgraphError as exc:
-        print(f"rfgraph: error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("rfgraph: interrupted", file=sys.stderr)
-        return 130
+        yield report
+    finally:
+        if install and count == 0:  # once interrupted, a later Ctrl-C (on the way out,
+            signal.signal(signal.SIGINT, previous)  # after main returns) must not be a traceback
+
+
+def _silence_stdout() -> None:
+    """Point standard output at the null device, so that the interpreter's last flush of
+    what could not be written is not an ignored-exception traceback."""
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, sys.stdout.fileno())
+        os.close(null)
+    except (OSError, ValueError, AttributeError):  # no real stdout (embedded, pytest)
+        pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    with _interrupt_handling() as report_interrupt:
+        try:
+            args = build_parser().parse_args(argv)
+            return int(args.func(args))
+        except RfgraphError as exc:
+            if isinstance(exc, _StdoutUnwritable):
+                _silence_stdout()
+            print(f"rfgraph: error: {exc}", file=sys.stderr)
+            return 1
+        except _StdoutClosed:
+            _silence_stdout()
+            return EXIT_BROKEN_PIPE
+        except KeyboardInterrupt:
+            report_interrupt()
+            return EXIT_INTERRUPTED
+        except ImportError as exc:
+            if not _interrupted_import(exc):
+                raise
+            report_interrupt()
+            return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -97,3 +97,185 @@ def test_demo_runs_the_main_job(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "e0" in out and "d0" in out and "ate_m" in out
     assert (tmp_path / "demo" / "report.json").exists()
+
+
+def _run(*args: str, **kwargs) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "rfgraph.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        **kwargs,
+    )
+
+
+def _one_line(proc: subprocess.CompletedProcess[str], says: str) -> None:
+    assert proc.returncode == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("rfgraph: error: ") and says in lines[0], lines
+
+
+@pytest.mark.parametrize(
+    "output, says",
+    [
+        (".", "is an existing directory"),
+        ("", "empty string"),
+        ("afile/x.mcap", "a parent of it is a file"),
+    ],
+)
+def test_simulate_to_a_path_that_is_no_file_is_one_line(
+    output, says, tmp_path, capsys, monkeypatch
+):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "afile").write_text("in the way\n")
+    assert main(["simulate", "-o", output, "--duration", "5"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0], err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
+
+
+def test_simulate_into_a_read_only_directory_is_one_line(tmp_path, capsys, monkeypatch):
+    import os
+
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    real_access = os.access
+    # root ignores permission bits: say "no" the way a read-only directory would
+    monkeypatch.setattr(os, "access", lambda p, m: False if Path(p) == ro else real_access(p, m))
+    assert main(["simulate", "-o", str(ro / "x.mcap"), "--duration", "5"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "permission denied" in err[0]
+    assert list(ro.iterdir()) == []
+
+
+def test_simulate_whose_write_fails_is_one_line(tmp_path, capsys, monkeypatch):
+    import rfgraph.datasets
+
+    def full_disk(scenario, path):
+        raise OSError(28, "No space left on device", str(path))
+
+    monkeypatch.setattr(rfgraph.datasets, "write_scenario_log", full_disk)
+    assert main(["simulate", "-o", str(tmp_path / "x.mcap"), "--duration", "5"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"rfgraph: error: cannot write {tmp_path / 'x.mcap'}: No space left on device"]
+
+
+@pytest.mark.parametrize(
+    "args, says",
+    [
+        (["--drones", "100000"], "preset drones must be <= 1000, got 100000"),
+        (["--drones", "200"], "would make about"),
+        (["--emitters", "100000"], "would make about"),
+        (["--duration", "1e9"], "odometry messages"),
+    ],
+)
+def test_simulate_of_an_oversized_flight_is_refused_at_once(args, says, tmp_path, capsys):
+    import time
+
+    start = time.perf_counter()
+    assert main(["simulate", "-o", str(tmp_path / "big.mcap"), *args]) == 1
+    assert time.perf_counter() - start < 10.0  # refused, not simulated
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0], err
+    assert not (tmp_path / "big.mcap").exists()
+
+
+def test_expected_messages_bounds_what_simulate_writes(short_log):
+    from rfgraph.datasets import preset
+    from rfgraph.datasets.presets import expected_messages
+    from rfgraph.io import open_log
+
+    n = len(open_log(short_log))
+    assert n <= expected_messages(preset("default", duration=40, seed=3)) <= 1.5 * n
+
+
+def test_solve_into_an_empty_output_name_is_refused(short_log, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    _one_line(_run("solve", str(short_log), "-o", ""), "empty string")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_inspect_into_a_closed_pipe_ends_quietly(short_log):
+    import os
+
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # the reader is gone before anything is written (`| head -c 10`)
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "rfgraph.cli", "inspect", "--json", str(short_log)],
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=120,
+        )
+    finally:
+        os.close(write_end)
+    assert proc.returncode == 141
+    assert proc.stderr == ""
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full")
+def test_inspect_into_a_full_device_is_one_line(short_log):
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run(
+            [sys.executable, "-m", "rfgraph.cli", "inspect", str(short_log)],
+            stdout=full,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=120,
+        )
+    _one_line(proc, "cannot write to standard output: No space left on device")
+
+
+def test_ctrl_c_inside_an_extension_import_is_interrupted(monkeypatch, capsys):
+    import rfgraph.cli
+
+    def import_interrupted(args):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:  # what pybind11 makes of Ctrl-C in a module's init
+            raise ImportError("initialization failed") from exc
+
+    monkeypatch.setattr(rfgraph.cli, "cmd_inspect", import_interrupted)
+    assert main(["inspect", "x.mcap"]) == 130
+    assert capsys.readouterr().err == "rfgraph: interrupted\n"
+
+
+def test_an_import_error_of_another_kind_keeps_its_traceback(monkeypatch):
+    import rfgraph.cli
+
+    def broken(args):
+        raise ImportError("no module named gtsam")
+
+    monkeypatch.setattr(rfgraph.cli, "cmd_inspect", broken)
+    with pytest.raises(ImportError, match="no module named gtsam"):
+        main(["inspect", "x.mcap"])
+
+
+@pytest.mark.parametrize("gap_s", [0.0, 0.05, 0.3])
+def test_a_double_ctrl_c_is_one_line_and_exit_130(short_log, tmp_path, gap_s):
+    import signal
+    import time
+
+    out = tmp_path / "o"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rfgraph.cli", "solve", str(short_log), "-o", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 60.0
+    while not list(out.glob(".partial-solve-*")):  # solving: GTSAM imported, worker waiting
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(gap_s)
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    # 130, or death by SIGINT when the second one lands after Python restored the default
+    # handler on its way out (a shell shows that as 130 too)
+    assert proc.returncode in (130, -signal.SIGINT)
+    assert err == "rfgraph: interrupted\n"
+    assert not (out / "report.json").exists()
