@@ -28,10 +28,12 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import re
 import signal
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -81,13 +83,45 @@ def render(
                 ("errors_over_time.png", lambda p: plot_errors_over_time(result, truths, p))
             )
     paths: dict[str, Path] = {}
-    warnings: list[str] = []
+    lines: list[str] = []
     for name, write in jobs:
-        try:
-            paths[name] = write_atomically(outdir / name, write)  # whole, or not there
-        except Exception as exc:  # an output that fails must not lose the others
-            warnings.append(f"could not write {name} ({_describe(exc)})")
-    return paths, warnings
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                paths[name] = write_atomically(outdir / name, write)  # whole, or not there
+            except Exception as exc:  # an output that fails must not lose the others
+                lines.append(f"could not write {name} ({_describe(exc)})")
+        lines += _warning_lines(name, caught)
+    return paths, lines
+
+
+_MISSING_GLYPH = re.compile(r"Glyph (\d+) .*missing from font")
+
+
+def _glyph_name(code: int) -> str:
+    char = chr(code) if code < 0x110000 else ""
+    return f"{char} (U+{code:04X})" if char.isprintable() else f"U+{code:04X}"
+
+
+def _warning_lines(name: str, caught: list[warnings.WarningMessage]) -> list[str]:
+    """Python warnings raised while writing output ``name`` as warning lines of the solve
+    (one per kind), instead of tracebacks on stderr: a worker has no stderr, and a drone
+    named in a script the plot font lacks is worth one line, not one per glyph and call."""
+    codes: set[int] = set()
+    lines: list[str] = []
+    for w in caught:
+        text = str(w.message).splitlines()[0] if str(w.message) else ""
+        if m := _MISSING_GLYPH.search(text):
+            codes.add(int(m.group(1)))
+            continue
+        line = f"{name}: {w.category.__name__}: {text}"
+        if line not in lines:
+            lines.append(line)
+    if codes:
+        glyphs = [_glyph_name(code) for code in sorted(codes)]
+        shown = ", ".join(glyphs[:8]) + (f" and {len(glyphs) - 8} more" if len(glyphs) > 8 else "")
+        lines.insert(0, f"{name}: the plot font has no glyph for {shown} (drawn as boxes)")
+    return lines
 
 
 def _describe(exc: BaseException) -> str:

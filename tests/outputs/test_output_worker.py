@@ -205,3 +205,55 @@ def test_solve_with_a_bad_log_leaves_no_worker_behind(tmp_path: Path) -> None:
     proc = _run_cli("solve", str(bad), "-o", str(tmp_path / "out"))
     assert proc.returncode == 1 and len(proc.stderr.strip().splitlines()) == 1
     assert time.perf_counter() - start < 30.0  # the worker did not keep the process alive
+
+
+def _renamed(result, names: dict[str, str]):
+    import dataclasses
+
+    drones = {
+        names.get(d, d): dataclasses.replace(t, drone=names.get(d, d))
+        for d, t in result.drones.items()
+    }
+    return dataclasses.replace(result, drones=drones)
+
+
+def test_missing_glyphs_are_one_warning_line_per_plot_not_python_warnings(tmp_path: Path):
+    import warnings
+
+    result, _ = make_scene()
+    odd = _renamed(result, {"d1": "无人机", "d2": "d\x7f"})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any warning that escapes fails the test
+        paths, lines = render(odd, tmp_path, None)
+    assert set(paths) == {"estimate.mcap", "top_view.png"}
+    assert lines == [
+        "top_view.png: the plot font has no glyph for U+007F, 人 (U+4EBA), 无 (U+65E0), "
+        "机 (U+673A) (drawn as boxes)"
+    ]
+
+
+def test_another_warning_while_drawing_is_one_line(tmp_path: Path, monkeypatch) -> None:
+    import warnings
+
+    import rfgraph.outputs.plots
+
+    real = rfgraph.outputs.plots.plot_top_view
+
+    def noisy(*args, **kwargs):
+        for _ in range(3):
+            warnings.warn("invalid value encountered in divide", RuntimeWarning, stacklevel=1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(rfgraph.outputs.plots, "plot_top_view", noisy)
+    result, _ = make_scene()
+    paths, lines = render(result, tmp_path, None)
+    assert "top_view.png" in paths
+    assert lines == ["top_view.png: RuntimeWarning: invalid value encountered in divide"]
+
+
+@pytest.mark.parametrize("online", [False, True])
+def test_a_solve_of_a_clean_log_prints_nothing_on_stderr(short_log, tmp_path, online) -> None:
+    args = ["solve", str(short_log), "-o", str(tmp_path / "o")] + (["--online"] if online else [])
+    proc = _run_cli(*args)
+    assert proc.returncode == 0
+    assert proc.stderr == ""
