@@ -214,6 +214,8 @@ def build_report(
     ``rejected_by_link``, ``log`` (``log_summary``), ``evaluation`` (with truth) and every
     key of ``extra`` (merged at top level, dicts one level deep).
     """
+    if not isinstance(result, Result):
+        raise TypeError(f"build_report() needs a Result, got {type(result).__name__}")
     rejected, by_link = _rejected_section(result)
     timing = dict(result.timing_s)
     wall = solve_time_s(result)
@@ -422,6 +424,8 @@ def summary_table(
     known): all three are on the same scale. Per drone: status, poses, ATE and aligned ATE
     (m, with truth). Then the solver status and the solve time (:func:`solve_time_s`).
     """
+    if not isinstance(result, Result):
+        raise TypeError(f"summary_table() needs a Result, got {type(result).__name__}")
     ev = evaluation or {}
     errors, ate, ate_aligned = (
         ev.get(k, {}) for k in ("emitter_error_m", "ate_m", "ate_aligned_m")

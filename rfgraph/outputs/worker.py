@@ -66,6 +66,7 @@ def render(
     """
     from rfgraph.outputs.files import write_atomically
 
+    _check_job("render", result, outdir, truths)
     jobs: list[tuple[str, Callable[[Path], Path]]] = []
     if only is None or MCAP in only:
         from rfgraph.outputs.foxglove import write_foxglove_mcap
@@ -122,6 +123,22 @@ def _warning_lines(name: str, caught: list[warnings.WarningMessage]) -> list[str
         shown = ", ".join(glyphs[:8]) + (f" and {len(glyphs) - 8} more" if len(glyphs) > 8 else "")
         lines.insert(0, f"{name}: the plot font has no glyph for {shown} (drawn as boxes)")
     return lines
+
+
+def _check_job(where: str, result: Any, outdir: Any, truths: Any) -> None:
+    """TypeError at the boundary for arguments that are not what a job is made of (rather
+    than an AttributeError deep in a plot, or a warning line that hides the misuse)."""
+    from rfgraph.model import Truth
+    from rfgraph.results import Result
+
+    if not isinstance(result, Result):
+        raise TypeError(f"{where}() needs a Result, got {type(result).__name__}")
+    if not isinstance(outdir, str | os.PathLike):
+        raise TypeError(f"{where}(): outdir must be a path, got {type(outdir).__name__}")
+    if truths is not None and (
+        isinstance(truths, str | bytes) or not all(isinstance(t, Truth) for t in truths)
+    ):
+        raise TypeError(f"{where}(): truths must be a list of Truth records or None")
 
 
 def _describe(exc: BaseException) -> str:
@@ -261,7 +278,18 @@ class OutputWorker:
 
         Without truth the caller has nothing left to compute while the worker draws, so the
         Foxglove MCAP is left to :meth:`collect` in this process (the two run side by side);
-        with truth this process computes the CRLB meanwhile and the worker writes all."""
+        with truth this process computes the CRLB meanwhile and the worker writes all.
+
+        Raises:
+            TypeError: ``result`` is not a Result, ``outdir`` not a path, or ``truths``
+                not Truth records.
+            RuntimeError: a job was submitted already (a worker writes one solve).
+        """
+        _check_job("submit", result, outdir, truths)
+        if self._job is not None:
+            raise RuntimeError("submit() twice: an OutputWorker writes the outputs of one solve")
+        truths = list(truths) if truths is not None else None
+        outdir = Path(outdir)
         self._here = (MCAP,) if self._conn is not None and truths is None else ()
         worker_part = None if not self._here else PLOTS
         self._job = (result, outdir, truths, worker_part)

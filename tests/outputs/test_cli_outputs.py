@@ -142,3 +142,20 @@ def test_an_emitter_only_truth_names_is_reported_missing(log20, tmp_path) -> Non
     report = json.loads((out / "report.json").read_text())
     assert "e1" not in report["emitters"]
     assert any("emitter e1 is in the log's Truth" in w for w in report["warnings"])
+
+
+def test_the_pipeline_adds_its_warnings_to_the_report_not_to_the_result(log20, tmp_path) -> None:
+    import json
+
+    from rfgraph.io import open_log, write_log
+    from rfgraph.model import Tdoa
+    from rfgraph.pipeline import solve_log
+
+    records = [
+        r for r in open_log(log20).records() if not (isinstance(r, Tdoa) and r.emitter == "e1")
+    ]
+    write_log(tmp_path / "no_e1.mcap", records)
+    out = solve_log(open_log(tmp_path / "no_e1.mcap"), tmp_path / "o")
+    note = "emitter e1 is in the log's Truth but no measurement names it: not estimated"
+    assert note not in out["result"].warnings  # the estimator's own warnings, as it made them
+    assert note in json.loads((tmp_path / "o" / "report.json").read_text())["warnings"]

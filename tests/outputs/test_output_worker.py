@@ -257,3 +257,48 @@ def test_a_solve_of_a_clean_log_prints_nothing_on_stderr(short_log, tmp_path, on
     proc = _run_cli(*args)
     assert proc.returncode == 0
     assert proc.stderr == ""
+
+
+@pytest.mark.parametrize(
+    "args, says",
+    [
+        (("not a result", ".", None), "needs a Result, got str"),
+        (("RESULT", None, None), "outdir must be a path"),
+        (("RESULT", ".", "truth"), "truths must be a list of Truth"),
+        (("RESULT", ".", [1, 2]), "truths must be a list of Truth"),
+    ],
+)
+def test_a_job_that_is_not_a_job_is_a_type_error_at_the_boundary(args, says) -> None:
+    result, _ = make_scene()
+    args = tuple(result if a == "RESULT" else a for a in args)
+    with pytest.raises(TypeError, match=says):
+        render(*args)
+    with OutputWorker.start(fork=False) as worker, pytest.raises(TypeError, match=says):
+        worker.submit(*args)
+
+
+def test_a_second_submit_is_refused(tmp_path: Path) -> None:
+    result, truths = make_scene()
+    with OutputWorker.start(fork=False) as worker:
+        worker.submit(result, tmp_path, truths)
+        with pytest.raises(RuntimeError, match="submit\\(\\) twice"):
+            worker.submit(result, tmp_path, truths)
+
+
+def test_report_functions_refuse_what_is_not_a_result() -> None:
+    from rfgraph.outputs.report import build_report, summary_table
+
+    for function in (build_report, summary_table):
+        with pytest.raises(TypeError, match="needs a Result, got NoneType"):
+            function(None)  # type: ignore[arg-type]
+
+
+def test_solve_log_refuses_what_is_not_a_flight_log(tmp_path: Path, short_log: Path) -> None:
+    from rfgraph.io import open_log
+    from rfgraph.pipeline import solve_log
+
+    with pytest.raises(TypeError, match="needs a FlightLog"):
+        solve_log(str(short_log), tmp_path / "o")
+    with pytest.raises(TypeError, match="params must be SmootherParams"):
+        solve_log(open_log(short_log), tmp_path / "o", {"robust": {}})  # type: ignore[arg-type]
+    assert not (tmp_path / "o").exists()
