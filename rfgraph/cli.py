@@ -22,9 +22,12 @@ import tomllib
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 from rfgraph.errors import ConfigError, OutputError, RfgraphError
+
+if TYPE_CHECKING:  # pragma: no cover  (the CLI imports the library lazily: a fast --help)
+    from rfgraph.config import RobustKernel, SmootherParams
 
 EXIT_INTERRUPTED = 130
 """Exit code after Ctrl-C (128 + SIGINT)."""
@@ -79,7 +82,7 @@ class _Progress:
         self("reading", done / total if total else 0.0)
 
 
-def _load_params(path: str | None, robust: str | None):
+def _load_params(path: str | None, robust: str | None) -> SmootherParams:
     from rfgraph.config import SmootherParams, params_from_dict
 
     params = SmootherParams()
@@ -99,7 +102,7 @@ def _load_params(path: str | None, robust: str | None):
         import dataclasses
 
         params = dataclasses.replace(
-            params, robust=dataclasses.replace(params.robust, kernel=robust)
+            params, robust=dataclasses.replace(params.robust, kernel=cast(RobustKernel, robust))
         )
     return params
 

@@ -19,6 +19,7 @@ from rfgraph.model import Truth
 
 if TYPE_CHECKING:  # pragma: no cover
     from rfgraph.outputs.worker import OutputWorker, Rendered
+    from rfgraph.results import Result
 
 
 def solve_log(
@@ -52,7 +53,7 @@ def solve_log(
         OutputError: ``outdir`` cannot be created or written to.
     """
     from rfgraph.io import FlightLog
-    from rfgraph.outputs.files import StagedOutput
+    from rfgraph.outputs.files import PARTIAL_PREFIX, StagedOutput
     from rfgraph.outputs.report import summary_table, write_outputs
     from rfgraph.outputs.worker import OutputWorker
 
@@ -63,18 +64,10 @@ def solve_log(
     started = datetime.datetime.now(datetime.UTC)
     with StagedOutput(outdir) as stage:  # a bad outdir fails now, before the estimate
         records = list(log.records())
-        extra: dict[str, Any] = {}
-        if online:
-            from rfgraph.estimation.online import replay
-
-            result, extra["online"] = replay(records, params, progress=progress)
-        else:
-            from rfgraph.estimation.batch import smooth
-
-            result = smooth(records, params, progress=progress)
+        result, extra = _estimate(records, params, online, progress)
         truths = [r for r in records if isinstance(r, Truth)]
         unmeasured = sorted({t.emitter for t in truths if t.emitter} - set(result.emitters))
-        notes = [
+        notes = [  # the pipeline's own warnings: the Result stays as the estimator made it
             f"emitter {e} is in the log's Truth but no measurement names it: not estimated"
             for e in unmeasured
         ]
@@ -108,7 +101,8 @@ def solve_log(
                 rendered=collect,
             )
         except OSError as exc:  # a full disk, a file made read-only meanwhile
-            where = exc.filename or outdir
+            name = Path(exc.filename).name.removeprefix(PARTIAL_PREFIX) if exc.filename else ""
+            where = Path(outdir) / name if name else outdir  # the staging dir is not the user's
             raise OutputError(f"cannot write {where}: {exc.strerror or exc}") from None
         paths = stage.commit()
     table = summary_table(result, evaluation, crlb_m)
@@ -119,6 +113,20 @@ def solve_log(
         "crlb_m": crlb_m,
         "warnings": rendered[1],
     }
+
+
+def _estimate(
+    records: list, params: SmootherParams | None, online: bool, progress: Any
+) -> tuple[Result, dict[str, Any]]:
+    """The estimate, and the report.json sections of the estimator (``online``)."""
+    if online:
+        from rfgraph.estimation.online import replay
+
+        result, stats = replay(records, params, progress=progress)
+        return result, {"online": stats}
+    from rfgraph.estimation.batch import smooth
+
+    return smooth(records, params, progress=progress), {}
 
 
 def provenance(

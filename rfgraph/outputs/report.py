@@ -145,7 +145,7 @@ def solve_time_s(result: Result) -> float | None:
     return float(sum(result.timing_s.values())) if result.timing_s else None
 
 
-def _drones_section(result: Result, evaluation: dict[str, Any] | None) -> dict[str, Any]:
+def _drones_section(result: Result, evaluation: Mapping[str, Any] | None) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for drone, traj in sorted(result.drones.items()):
         entry: dict[str, Any] = {"status": traj.status, "poses": len(traj.stamps_s)}
@@ -157,7 +157,7 @@ def _drones_section(result: Result, evaluation: dict[str, Any] | None) -> dict[s
 
 
 def _emitters_section(
-    result: Result, evaluation: dict[str, Any] | None, crlb_m: Mapping[str, float] | None
+    result: Result, evaluation: Mapping[str, Any] | None, crlb_m: Mapping[str, float] | None
 ) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name, est in sorted(result.emitters.items()):
@@ -198,7 +198,7 @@ def _merge(report: dict[str, Any], extra: Mapping[str, Any]) -> None:
 def build_report(
     result: Result,
     *,
-    evaluation: dict[str, Any] | None = None,
+    evaluation: Mapping[str, Any] | None = None,
     log_summary: Mapping[str, Any] | None = None,
     crlb_m: Mapping[str, float] | None = None,
     extra: Mapping[str, Any] | None = None,
@@ -414,7 +414,7 @@ def _cell(value: float | None, fmt: str = "{:.3f}") -> str:
 
 def summary_table(
     result: Result,
-    evaluation: dict[str, Any] | None = None,
+    evaluation: Mapping[str, Any] | None = None,
     crlb_m: Mapping[str, float] | None = None,
 ) -> str:
     """A short text table of the solve: emitters, drones, solver and time.

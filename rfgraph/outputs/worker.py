@@ -50,6 +50,9 @@ Rendered = tuple[dict[str, Path], list[str]]
 """({file name: path} of the files written, warning lines)."""
 
 
+_Job = tuple["Result", Path, "list[Truth] | None", "tuple[str, ...] | None"]
+"""(result, output directory, truths, the outputs the worker writes or None for all)."""
+
 MCAP = "estimate.mcap"
 PLOTS = ("top_view.png", "errors_over_time.png")
 
@@ -234,7 +237,7 @@ class OutputWorker:
     def __init__(self, process: Any = None, conn: Connection | None = None) -> None:
         self._process = process
         self._conn = conn
-        self._job: tuple | None = None  # (result, outdir, truths, worker's share or None)
+        self._job: _Job | None = None  # (result, outdir, truths, worker's share or None)
         self._here: tuple[str, ...] = ()  # the outputs collect() writes in this process
         self._sender: threading.Thread | None = None
         self._collected = False
@@ -316,14 +319,15 @@ class OutputWorker:
         """
         if self._job is None:
             raise RuntimeError("collect() before submit()")
+        result, outdir, truths, _ = self._job
         if self._conn is None:
-            return render(*self._job[:3])
-        here: Rendered = render(*self._job[:3], only=self._here) if self._here else ({}, [])
+            return render(result, outdir, truths)
+        here: Rendered = render(result, outdir, truths, only=self._here) if self._here else ({}, [])
         try:
             if self._conn.poll(timeout_s):
-                paths, warnings = self._conn.recv()
+                paths, lines = self._conn.recv()
                 self._collected = True
-                return {**here[0], **paths}, [*here[1], *warnings]
+                return {**here[0], **paths}, [*here[1], *lines]
             warning = f"output worker did not finish within {timeout_s:g} s"
         except (EOFError, OSError):
             self._process.join(timeout=5.0)
