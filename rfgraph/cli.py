@@ -102,7 +102,7 @@ def _load_params(path: str | None, robust: str | None) -> SmootherParams:
         import dataclasses
 
         params = dataclasses.replace(
-            params, robust=dataclasses.replace(params.robust, kernel=cast(RobustKernel, robust))
+            params, robust=dataclasses.replace(params.robust, kernel=cast("RobustKernel", robust))
         )
     return params
 
