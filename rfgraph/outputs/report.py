@@ -9,12 +9,16 @@ seconds):
 - ``trajectory_<drone>.tum``: the same per drone in TUM format (``stamp x y z qx qy qz qw``,
   space separated), for evo users; an id that is not a plain file name (``uav1/base_link``,
   300 characters, a NUL) is written as its letters, digits, ``.``, ``-``, ``_`` with the rest
-  replaced by ``_``, cut to 64 and followed by ``-`` and 8 hex digits of its hash, so two ids
-  never share a file (see :func:`file_stem`);
+  replaced by ``_``, cut to 64 and followed by ``-`` and 8 hex digits of its hash
+  (:func:`file_stem`); two ids of one solve whose names still meet (``a/b`` and
+  ``a_b-3ec69c85``, or ``D0`` and ``d0`` on a case-blind disk) never share a file: the later
+  one in :func:`file_stems` order gets ``+2`` (``trajectory_a_b-3ec69c85+2.tum``);
 - ``emitters.csv``: ``emitter,x,y,z,sigma_x,sigma_y,sigma_z,status``, one row per emitter
   (position and sigma fields empty when unobservable);
 - ``report.json``: statuses, errors, timing, solver, warnings, rejected measurements (see
-  :func:`build_report`); strict JSON (NaN and infinities are written as null);
+  :func:`build_report`), and from :func:`rfgraph.pipeline.solve_log` the ``provenance`` of
+  the solve (log path, size and SHA-256, mode, kernel, every parameter, versions, start
+  time); strict JSON (NaN and infinities are written as null);
 - ``estimate.mcap``: the estimate for Foxglove (:mod:`rfgraph.outputs.foxglove`);
 - ``top_view.png`` and, with truth, ``errors_over_time.png`` (:mod:`rfgraph.outputs.plots`).
 
