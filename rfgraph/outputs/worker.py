@@ -16,14 +16,24 @@ same outputs are written inline by :meth:`~OutputWorker.collect`, with the same 
 same warnings. A failed output never loses the others: it becomes a warning line
 (``could not write top_view.png (ValueError: ...)``) and is missing from the paths; a worker
 that dies or hangs becomes a warning too, and the worker process is always reaped.
+
+No worker outlives its parent, however the parent ends (SIGKILL included): on Linux the
+kernel kills it when the parent dies (``PR_SET_PDEATHSIG``), and everywhere a thread of the
+worker watches its parent's pid and exits once the worker has been re-parented. The worker
+also lets go of the standard streams it inherited (it reports through its pipe), so that
+``rfgraph solve ... | cat`` never waits on a pipe held by a worker.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
+import re
 import signal
 import sys
 import threading
+import time
+import warnings
 from collections.abc import Callable
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -40,6 +50,9 @@ Rendered = tuple[dict[str, Path], list[str]]
 """({file name: path} of the files written, warning lines)."""
 
 
+_Job = tuple["Result", Path, "list[Truth] | None", "tuple[str, ...] | None"]
+"""(result, output directory, truths, the outputs the worker writes or None for all)."""
+
 MCAP = "estimate.mcap"
 PLOTS = ("top_view.png", "errors_over_time.png")
 
@@ -52,10 +65,11 @@ def render(
 
     Each output is independent: one that fails is a warning line, and the others are still
     written. Each is written under a partial name and renamed when complete
-    (:func:`rfgraph.outputs.report.write_atomically`).
+    (:func:`rfgraph.outputs.files.write_atomically`).
     """
-    from rfgraph.outputs.report import write_atomically
+    from rfgraph.outputs.files import write_atomically
 
+    _check_job("render", result, outdir, truths)
     jobs: list[tuple[str, Callable[[Path], Path]]] = []
     if only is None or MCAP in only:
         from rfgraph.outputs.foxglove import write_foxglove_mcap
@@ -73,13 +87,61 @@ def render(
                 ("errors_over_time.png", lambda p: plot_errors_over_time(result, truths, p))
             )
     paths: dict[str, Path] = {}
-    warnings: list[str] = []
+    lines: list[str] = []
     for name, write in jobs:
-        try:
-            paths[name] = write_atomically(outdir / name, write)  # whole, or not there
-        except Exception as exc:  # an output that fails must not lose the others
-            warnings.append(f"could not write {name} ({_describe(exc)})")
-    return paths, warnings
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                paths[name] = write_atomically(outdir / name, write)  # whole, or not there
+            except Exception as exc:  # an output that fails must not lose the others
+                lines.append(f"could not write {name} ({_describe(exc)})")
+        lines += _warning_lines(name, caught)
+    return paths, lines
+
+
+_MISSING_GLYPH = re.compile(r"Glyph (\d+) .*missing from font")
+
+
+def _glyph_name(code: int) -> str:
+    char = chr(code) if code < 0x110000 else ""
+    return f"{char} (U+{code:04X})" if char.isprintable() else f"U+{code:04X}"
+
+
+def _warning_lines(name: str, caught: list[warnings.WarningMessage]) -> list[str]:
+    """Python warnings raised while writing output ``name`` as warning lines of the solve
+    (one per kind), instead of tracebacks on stderr: a worker has no stderr, and a drone
+    named in a script the plot font lacks is worth one line, not one per glyph and call."""
+    codes: set[int] = set()
+    lines: list[str] = []
+    for w in caught:
+        text = str(w.message).splitlines()[0] if str(w.message) else ""
+        if m := _MISSING_GLYPH.search(text):
+            codes.add(int(m.group(1)))
+            continue
+        line = f"{name}: {w.category.__name__}: {text}"
+        if line not in lines:
+            lines.append(line)
+    if codes:
+        glyphs = [_glyph_name(code) for code in sorted(codes)]
+        shown = ", ".join(glyphs[:8]) + (f" and {len(glyphs) - 8} more" if len(glyphs) > 8 else "")
+        lines.insert(0, f"{name}: the plot font has no glyph for {shown} (drawn as boxes)")
+    return lines
+
+
+def _check_job(where: str, result: Any, outdir: Any, truths: Any) -> None:
+    """TypeError at the boundary for arguments that are not what a job is made of (rather
+    than an AttributeError deep in a plot, or a warning line that hides the misuse)."""
+    from rfgraph.model import Truth
+    from rfgraph.results import Result
+
+    if not isinstance(result, Result):
+        raise TypeError(f"{where}() needs a Result, got {type(result).__name__}")
+    if not isinstance(outdir, str | os.PathLike):
+        raise TypeError(f"{where}(): outdir must be a path, got {type(outdir).__name__}")
+    if truths is not None and (
+        isinstance(truths, str | bytes) or not all(isinstance(t, Truth) for t in truths)
+    ):
+        raise TypeError(f"{where}(): truths must be a list of Truth records or None")
 
 
 def _describe(exc: BaseException) -> str:
@@ -92,14 +154,59 @@ def _warm_up() -> None:
     try:
         import rfgraph.outputs.foxglove  # noqa: F401
         import rfgraph.outputs.plots  # noqa: F401
-        import rfgraph.outputs.report  # noqa: F401  (render's write_atomically)
     except Exception:  # reported by render(), where the import is tried again
         pass
 
 
-def _serve(conn: Connection) -> None:
+PARENT_POLL_S = 0.5
+"""How often the worker checks that its parent is alive (where the kernel does not tell)."""
+
+_PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Make this process end when ``parent_pid`` does: by the kernel on Linux, and by a
+    watching thread everywhere (it also covers a kernel that refuses the request)."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):  # no libc prctl: the thread below still watches
+            pass
+    if os.getppid() != parent_pid:  # the parent died before the request was made
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="rfgraph-outputs-parent", daemon=True).start()
+
+
+def _release_standard_streams() -> None:
+    """Point stdin, stdout and stderr at the null device: the worker reports through its
+    pipe, and a copy of the caller's pipes held here would keep a reader waiting."""
+    try:
+        null = os.open(os.devnull, os.O_RDWR)
+    except OSError:
+        return
+    for fd in (0, 1, 2):
+        try:
+            os.dup2(null, fd)
+        except OSError:
+            pass
+    os.close(null)
+
+
+def _serve(conn: Connection, parent_end: Connection, parent_pid: int) -> None:
     """The worker: warm up, wait for one job, render it, send back what it wrote."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    parent_end.close()  # the fork copied it: held here, the parent's death would not be EOF
+    _die_with_parent(parent_pid)
+    _release_standard_streams()
     _warm_up()
     try:
         job = conn.recv()
@@ -130,7 +237,7 @@ class OutputWorker:
     def __init__(self, process: Any = None, conn: Connection | None = None) -> None:
         self._process = process
         self._conn = conn
-        self._job: tuple | None = None  # (result, outdir, truths, worker's share or None)
+        self._job: _Job | None = None  # (result, outdir, truths, worker's share or None)
         self._here: tuple[str, ...] = ()  # the outputs collect() writes in this process
         self._sender: threading.Thread | None = None
         self._collected = False
@@ -152,7 +259,9 @@ class OutputWorker:
             stream.flush()
         ctx = multiprocessing.get_context("fork")
         parent, child = ctx.Pipe()
-        process = ctx.Process(target=_serve, args=(child,), name="rfgraph-outputs", daemon=True)
+        process = ctx.Process(
+            target=_serve, args=(child, parent, os.getpid()), name="rfgraph-outputs", daemon=True
+        )
         try:
             process.start()
         except OSError:  # no more processes: write inline
@@ -172,14 +281,27 @@ class OutputWorker:
 
         Without truth the caller has nothing left to compute while the worker draws, so the
         Foxglove MCAP is left to :meth:`collect` in this process (the two run side by side);
-        with truth this process computes the CRLB meanwhile and the worker writes all."""
+        with truth this process computes the CRLB meanwhile and the worker writes all.
+
+        Raises:
+            TypeError: ``result`` is not a Result, ``outdir`` not a path, or ``truths``
+                not Truth records.
+            RuntimeError: a job was submitted already (a worker writes one solve).
+        """
+        _check_job("submit", result, outdir, truths)
+        if self._job is not None:
+            raise RuntimeError("submit() twice: an OutputWorker writes the outputs of one solve")
+        truths = list(truths) if truths is not None else None
+        outdir = Path(outdir)
         self._here = (MCAP,) if self._conn is not None and truths is None else ()
         worker_part = None if not self._here else PLOTS
         self._job = (result, outdir, truths, worker_part)
         if self._conn is not None:
             # From a thread: the pipe holds less than one job, and the worker may still be
             # importing matplotlib, which would block this process until it is done.
-            self._sender = threading.Thread(target=self._send, args=(self._conn, self._job))
+            self._sender = threading.Thread(  # daemon: a second Ctrl-C must not wait on it
+                target=self._send, args=(self._conn, self._job), daemon=True
+            )
             self._sender.start()
 
     @staticmethod
@@ -197,14 +319,15 @@ class OutputWorker:
         """
         if self._job is None:
             raise RuntimeError("collect() before submit()")
+        result, outdir, truths, _ = self._job
         if self._conn is None:
-            return render(*self._job[:3])
-        here: Rendered = render(*self._job[:3], only=self._here) if self._here else ({}, [])
+            return render(result, outdir, truths)
+        here: Rendered = render(result, outdir, truths, only=self._here) if self._here else ({}, [])
         try:
             if self._conn.poll(timeout_s):
-                paths, warnings = self._conn.recv()
+                paths, lines = self._conn.recv()
                 self._collected = True
-                return {**here[0], **paths}, [*here[1], *warnings]
+                return {**here[0], **paths}, [*here[1], *lines]
             warning = f"output worker did not finish within {timeout_s:g} s"
         except (EOFError, OSError):
             self._process.join(timeout=5.0)

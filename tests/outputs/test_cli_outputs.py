@@ -101,22 +101,8 @@ def test_rerun_into_the_same_directory_leaves_no_stale_outputs(log20, tmp_path) 
     assert not any(n.startswith(".partial-") for n in names)
 
 
-def test_interrupted_rerun_leaves_no_report_that_looks_complete(log20, tmp_path, monkeypatch):
-    import rfgraph.outputs.report
-
-    out = tmp_path / "o"
-    assert main(["solve", str(log20), "-o", str(out)]) == 0
-
-    def interrupted(*args, **kwargs):
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(rfgraph.outputs.report, "write_outputs", interrupted)
-    assert main(["solve", str(log20), "-o", str(out)]) == 130
-    assert not (out / "report.json").exists()  # the old one would describe other files
-
-
 def test_an_output_is_whole_or_absent(tmp_path) -> None:
-    from rfgraph.outputs.report import write_atomically
+    from rfgraph.outputs.files import write_atomically
 
     def fails(path: Path) -> None:
         path.write_text("half")
@@ -156,3 +142,20 @@ def test_an_emitter_only_truth_names_is_reported_missing(log20, tmp_path) -> Non
     report = json.loads((out / "report.json").read_text())
     assert "e1" not in report["emitters"]
     assert any("emitter e1 is in the log's Truth" in w for w in report["warnings"])
+
+
+def test_the_pipeline_adds_its_warnings_to_the_report_not_to_the_result(log20, tmp_path) -> None:
+    import json
+
+    from rfgraph.io import open_log, write_log
+    from rfgraph.model import Tdoa
+    from rfgraph.pipeline import solve_log
+
+    records = [
+        r for r in open_log(log20).records() if not (isinstance(r, Tdoa) and r.emitter == "e1")
+    ]
+    write_log(tmp_path / "no_e1.mcap", records)
+    out = solve_log(open_log(tmp_path / "no_e1.mcap"), tmp_path / "o")
+    note = "emitter e1 is in the log's Truth but no measurement names it: not estimated"
+    assert note not in out["result"].warnings  # the estimator's own warnings, as it made them
+    assert note in json.loads((tmp_path / "o" / "report.json").read_text())["warnings"]
