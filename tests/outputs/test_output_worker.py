@@ -253,10 +253,14 @@ def test_another_warning_while_drawing_is_one_line(tmp_path: Path, monkeypatch) 
 
 @pytest.mark.parametrize("online", [False, True])
 def test_a_solve_of_a_clean_log_prints_nothing_on_stderr(short_log, tmp_path, online) -> None:
+    """Nothing but the solve's own grouped warnings (here: emitters a 30 s flight cannot
+    fix yet): no Python or NumPy warning, no traceback, no stray output."""
     args = ["solve", str(short_log), "-o", str(tmp_path / "o")] + (["--online"] if online else [])
     proc = _run_cli(*args)
     assert proc.returncode == 0
-    assert proc.stderr == ""
+    stray = [line for line in proc.stderr.splitlines() if not line.startswith("rfgraph: warning: ")]
+    assert stray == []
+    assert "Warning:" not in proc.stderr and "Traceback" not in proc.stderr
 
 
 @pytest.mark.parametrize(
