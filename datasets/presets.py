@@ -13,7 +13,16 @@ name                   what it is
 ``team_ranging``       4 robots (loop, lawnmower, waypoints, loop) ranging each other
                        and 3 unknown beacons (no TDOA)
 ``static``             3 drones on masts that never move, TDOA and peer ranges
+``line_formation``     3 drones flying back and forth in line (trail) formation at one
+                       altitude: every receiver always on one line
+``one_pair``           2 drones on loops: one TDOA pair per emission
+``coplanar``           3 drones on loops at one altitude (no climb) and emitters at that
+                       same altitude
 =====================  =============================================================
+
+The last four are the degenerate geometries of the accuracy benchmark (``--degenerate``):
+TDOA from them fixes some emitters only to a curve, a circle or a mirror pair, and an
+estimator must say so rather than report a confident position.
 """
 
 from __future__ import annotations
@@ -165,12 +174,44 @@ def _static(n: int) -> Scenario:
     return Scenario(drones=drones, duration_s=60.0)
 
 
+def _line_formation(n: int) -> Scenario:
+    """Receivers on the line y = 0, z = 50 for the whole flight (pads at cruise altitude,
+    so there is no climb): TDOA is symmetric under any rotation about that line."""
+    drones = []
+    for i in range(n):
+        x0 = 40.0 * i
+        traj = TrajectorySpec(
+            shape="waypoints",
+            cruise_altitude_m=50.0,
+            waypoints_m=((x0, 0.0, 50.0), (x0 + 400.0, 0.0, 50.0)),
+        )
+        drones.append(DroneSpec(f"d{i}", (x0, 0.0, 50.0), 0.0, traj))
+    return Scenario(drones=tuple(drones), duration_s=90.0)
+
+
+def _one_pair(n: int) -> Scenario:
+    return Scenario(drones=loop_team(n), duration_s=90.0)
+
+
+def _coplanar(n: int) -> Scenario:
+    """The team and the emitters at z = 30: the mirror of an emitter in the team's plane is
+    itself, and the height enters the TDOA only quadratically."""
+    team = tuple(
+        replace(d, pad_m=(d.pad_m[0], d.pad_m[1], 30.0))
+        for d in loop_team(n, altitudes_m=(30.0, 30.0), wobble_rad=0.0)
+    )
+    return Scenario(drones=team, emitters=EmitterField(height_m=(30.0, 30.0)), duration_s=90.0)
+
+
 PRESETS: dict[str, tuple[int, Callable[[int], Scenario]]] = {
     "default": (3, _default),
     "range_only_planar": (1, _range_only_planar),
     "drone_base_station": (1, _drone_base_station),
     "team_ranging": (4, _team_ranging),
     "static": (3, _static),
+    "line_formation": (3, _line_formation),
+    "one_pair": (2, _one_pair),
+    "coplanar": (3, _coplanar),
 }
 """name -> (default number of drones, builder taking the number of drones)."""
 
