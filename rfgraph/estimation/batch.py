@@ -28,6 +28,7 @@ import numpy as np
 
 from rfgraph.config import SmootherParams
 from rfgraph.errors import EstimationError, first_line
+from rfgraph.estimation import observability
 from rfgraph.estimation.placement import place_emitter, worth_trying
 from rfgraph.estimation.posterior import Kernel, PosteriorCheck, check_emitter
 from rfgraph.estimation.solver import SolveOutcome, indeterminate_key, levenberg_marquardt
@@ -503,6 +504,20 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
                     name, "unobservable", reason="position sigma above max_emitter_sigma_m"
                 )
                 continue
+        verdict = observability.judge(
+            _kept_measurements(st, name),
+            st.pose_matrix,
+            st.asm.emitter_priors.get(name, []),
+            pos,
+            cov,
+            kernel=Kernel.of(p.robust.kernel, p.robust.kernel_k),
+            posterior=st.posterior.get(name),
+            init=p.init,
+        )
+        if not verdict.ok:  # reported, and warned of below, like a dropped emitter
+            st.dropped_emitters[name] = verdict.reason
+            emitters[name] = EmitterEstimate(name, "unobservable", reason=verdict.reason)
+            continue
         emitters[name] = EmitterEstimate(name, "ok", pos, cov)
     drones: dict[str, DroneTrajectory] = {}
     for name, tr in st.asm.tracks.items():
