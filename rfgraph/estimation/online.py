@@ -38,6 +38,7 @@ import numpy as np
 from rfgraph import factors as F
 from rfgraph.config import OnlineParams, SmootherParams
 from rfgraph.errors import ConfigError, EstimationError, first_line
+from rfgraph.estimation import observability
 from rfgraph.estimation.placement import (
     Placement,
     place_emitter,
@@ -824,6 +825,11 @@ class OnlineEstimator:
             position, cov = self._emitter_position(e), self._emitter_cov.get(e)
             if check and cov is not None:
                 cov = self._checked_covariance(e, position, cov)
+            if check:  # the final result: is the estimate fixed by its data?
+                verdict = self._judge(e, position, cov)
+                if not verdict.ok:
+                    emitters[e] = EmitterState("unobservable", reason=verdict.reason)
+                    continue
             if T is not None:
                 R = T.rotation().matrix()
                 position = np.asarray(T.transformFrom(position))
@@ -846,6 +852,27 @@ class OnlineEstimator:
         kernel = Kernel.of(rb.kernel, rb.kernel_k)
         pose_of = lambda key: self._pose_estimate(key).matrix()  # noqa: E731
         return check_emitter(meas, pose_of, priors, position, kernel=kernel).covariance(cov)
+
+    def _judge(self, e: str, position: np.ndarray, cov: np.ndarray | None):
+        """:func:`rfgraph.estimation.observability.judge` on an emitter in the solve frame,
+        from the measurements the gate kept (as :meth:`_checked_covariance`)."""
+        rejected = {(r.kind, r.stamp, tuple(sorted(r.ids.items()))) for r in self.rejected}
+        meas = [
+            m
+            for m in self._emitter_meas.get(e, [])
+            if (m.kind, m.stamp, tuple(sorted(m.ids.items()))) not in rejected
+        ]
+        priors = self.asm.emitter_priors.get(e, []) if self._base_T_internal is None else []
+        rb = self.params.robust
+        return observability.judge(
+            meas,
+            lambda key: self._pose_estimate(key).matrix(),
+            priors,
+            position,
+            cov,
+            kernel=Kernel.of(rb.kernel, rb.kernel_k),
+            init=self.params.init,
+        )
 
     def _latest_pose(self, drone: str, key: int) -> gtsam.Pose3:
         """A drone's pose at its newest Odometry message: its newest keyframe's estimate,
@@ -901,6 +928,7 @@ class OnlineEstimator:
                 emitters[e] = EmitterEstimate(e, "ok", s.position, s.covariance)
             else:
                 emitters[e] = EmitterEstimate(e, "unobservable", reason=s.reason)
+                untied.append(f"emitter {e} unobservable: {s.reason}")
         lat = self.counters.latencies_ms
         solver = SolverReport(
             "converged" if lat else "failed",
