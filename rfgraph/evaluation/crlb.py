@@ -13,6 +13,7 @@ import gtsam
 import numpy as np
 
 from rfgraph.config import RobustParams, SmootherParams
+from rfgraph.evaluation.metrics import usable_truth
 from rfgraph.graph.assembler import GraphAssembler, point_in, pose3, pose_at
 from rfgraph.model import Odometry, PosePrior, Record, Truth
 
@@ -25,7 +26,7 @@ def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[st
     """
     p = params or SmootherParams()
     p = dataclasses.replace(p, robust=RobustParams(kernel="none", gate_sigmas=0.0))
-    truths = [r for r in records if isinstance(r, Truth)]
+    truths = [r for r in records if isinstance(r, Truth) and usable_truth(r)]
     drone_truth: dict[str, tuple[list[float], list[gtsam.Pose3]]] = {}
     emitter_truth: dict[str, np.ndarray] = {}
     for t in truths:

@@ -21,6 +21,11 @@ from rfgraph.errors import RecordError
 from rfgraph.model import Truth
 from rfgraph.results import Result
 
+MAX_TRUTH_M = 1e7
+"""Truth further than this from the base origin (m; 10 000 km) cannot be a flight's: such
+records (a corrupted log) are left out of every metric, and :func:`evaluate` warns of them
+(squared, such values overflow and spoil every figure they enter)."""
+
 DroneTracks = dict[str, tuple[np.ndarray, np.ndarray]]
 """Per drone: (stamps (n,) in s, ascending; positions (n, 3) in m, base frame)."""
 
@@ -31,6 +36,8 @@ def truth_tracks(truths: Iterable[Truth]) -> tuple[DroneTracks, dict[str, np.nda
     Args:
         truths: Truth records in any order.
 
+    Records that :func:`usable_truth` refuses are left out.
+
     Returns:
         ``(drones, emitters)``: ``drones[id] = (stamps_s (n,), base_p_m (n, 3))`` sorted by
         stamp (stable, so repeated stamps keep their log order); ``emitters[id]`` is the (3,)
@@ -40,6 +47,8 @@ def truth_tracks(truths: Iterable[Truth]) -> tuple[DroneTracks, dict[str, np.nda
     drone_rows: dict[str, list[tuple[float, tuple[float, float, float]]]] = {}
     emitter_rows: dict[str, list[tuple[float, float, float]]] = {}
     for t in truths:
+        if not usable_truth(t):
+            continue
         if t.drone is not None:
             drone_rows.setdefault(t.drone, []).append((t.stamp, t.base_p_m))
         elif t.emitter is not None:
@@ -52,6 +61,17 @@ def truth_tracks(truths: Iterable[Truth]) -> tuple[DroneTracks, dict[str, np.nda
         drones[drone] = (stamps[order], positions[order])
     emitters = {e: np.mean(np.array(rows, dtype=float), axis=0) for e, rows in emitter_rows.items()}
     return drones, emitters
+
+
+def usable_truth(truth: Truth) -> bool:
+    """Whether a Truth record can enter a metric: finite stamp and position, the position
+    within MAX_TRUTH_M of the base origin."""
+    p = truth.base_p_m
+    return (
+        math.isfinite(truth.stamp)
+        and all(math.isfinite(v) for v in p)
+        and max(abs(v) for v in p) <= MAX_TRUTH_M
+    )
 
 
 def _track(name: str, stamps: np.ndarray, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -106,6 +126,13 @@ def align_rigid(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.
         raise RecordError(
             f"align_rigid needs two equal (n, 3) arrays, n > 0, got {src.shape}, {dst.shape}"
         )
+    if not (np.all(np.isfinite(src)) and np.all(np.isfinite(dst))):
+        raise RecordError("align_rigid: the points must be finite")
+    # Centred on the target's first point, the products stay far from overflow for any
+    # coordinates a flight can have; beyond that, SVD could not converge (LinAlgError).
+    scale = max(float(np.max(np.abs(src - src[0]))), float(np.max(np.abs(dst - dst[0]))), 1.0)
+    if scale > 1e150:
+        raise RecordError(f"align_rigid: the points spread over {scale:.3g} m")
     mu_src, mu_dst = src.mean(axis=0), dst.mean(axis=0)
     cov = (dst - mu_dst).T @ (src - mu_src) / src.shape[0]
     u, _, vt = np.linalg.svd(cov)
@@ -158,7 +185,8 @@ def ate_m(
     """
     s, p = _track("estimate", est_stamps, est_positions)
     truth = interpolate_positions(truth_stamps, truth_positions, s)
-    valid = np.all(np.isfinite(truth), axis=1)
+    with np.errstate(invalid="ignore"):  # NaN rows (outside the truth's span) are dropped
+        valid = np.all(np.isfinite(truth) & np.isfinite(p) & (np.abs(p) <= MAX_TRUTH_M), axis=1)
     if not np.any(valid):
         return math.nan
     p, truth = p[valid], truth[valid]
@@ -305,8 +333,10 @@ def evaluate(result: Result, truths: Iterable[Truth]) -> dict[str, Any]:
         the estimate does not overlap the truth in time), ``emitter_error_m`` {emitter: m},
         ``emitter_nees`` {emitter: NEES of its position against its 3x3 covariance},
         ``mean_nees`` (null without any NEES) and ``nees_bounds_95`` (the 95 % bounds of
-        that mean for a consistent estimator, null without any NEES).
+        that mean for a consistent estimator, null without any NEES); and ``warnings``
+        (a list of lines) only when some Truth records were left out (:func:`usable_truth`).
     """
+    truths = list(truths)
     truth_drones, truth_emitters = truth_tracks(truths)
     ate: dict[str, float | None] = {}
     ate_aligned: dict[str, float | None] = {}
@@ -331,7 +361,7 @@ def evaluate(result: Result, truths: Iterable[Truth]) -> dict[str, Any]:
             continue  # a degenerate covariance has no NEES; the error is still reported
     mean = float(np.mean(list(emitter_nees.values()))) if emitter_nees else None
     bounds = list(nees_bounds(len(emitter_nees))) if emitter_nees else None
-    return {
+    out: dict[str, Any] = {
         "ate_m": ate,
         "ate_aligned_m": ate_aligned,
         "emitter_error_m": errors,
@@ -339,13 +369,10 @@ def evaluate(result: Result, truths: Iterable[Truth]) -> dict[str, Any]:
         "mean_nees": mean,
         "nees_bounds_95": bounds,
     }
-
-
-def crlb_m(records: Iterable[Any]) -> dict[str, float]:
-    """The Cramér-Rao bound of a flight per emitter, as sqrt(trace) in metres (the bound on
-    the RMS 3-D error), from the log's own records and its Truth (see
-    :mod:`rfgraph.evaluation.crlb`,
-    which also gives the full 3x3 covariances)."""
-    from rfgraph.evaluation.crlb import crlb, crlb_sigma_m
-
-    return {e: crlb_sigma_m(c) for e, c in crlb(list(records)).items()}
+    skipped = sum(not usable_truth(t) for t in truths)
+    if skipped:
+        out["warnings"] = [
+            f"{skipped} Truth record(s) not finite or beyond {MAX_TRUTH_M:g} m of the base "
+            "left out of the evaluation"
+        ]
+    return out
