@@ -271,12 +271,7 @@ class OnlineEstimator:
                         )
                 self._since_relin = 0 if relinearise or overdue else self._since_relin + 1
             except RuntimeError as exc:  # iSAM2 cannot go on from a failed update
-                hint = ' or online.factorization = "QR"' if self.factorization != "QR" else ""
-                raise EstimationError(
-                    f"online: iSAM2 failed at stamp {self._processed:.3f} s "
-                    f"({first_line(exc)}); the batch smoother (rfgraph solve without "
-                    f"--online) is damped and may cope{hint}"
-                ) from exc
+                raise self._failure(exc) from exc
             for owner, index in zip(self._pending_owner, indices, strict=True):
                 if owner is not None:
                     self._factor_indices.setdefault(owner[0], []).append((int(index), owner[1]))
@@ -635,11 +630,25 @@ class OnlineEstimator:
         return np.asarray(self.smoother.calculateEstimatePoint3(key))
 
     def _refresh_latest(self) -> None:
-        """Keep only each drone's newest pose cached, at its updated estimate."""
-        self._latest = {
-            k: self._final[k] if k in self._final else self.smoother.calculateEstimatePose3(k)
-            for k in self._last_key.values()
-        }
+        """Keep only each drone's newest pose cached, at its updated estimate. iSAM2 solves
+        lazily: an update that took an indeterminate system (a finite but absurd value, such
+        as a range of 1e308 m) fails here, and is reported as the update's failure."""
+        try:
+            self._latest = {
+                k: self._final[k] if k in self._final else self.smoother.calculateEstimatePose3(k)
+                for k in self._last_key.values()
+            }
+        except RuntimeError as exc:
+            raise self._failure(exc) from exc
+
+    def _failure(self, exc: RuntimeError) -> EstimationError:
+        """The one-line error of an iSAM2 step that failed (iSAM2 cannot go on from it)."""
+        hint = ' or online.factorization = "QR"' if self.factorization != "QR" else ""
+        return EstimationError(
+            f"online: iSAM2 failed at stamp {self._processed:.3f} s "
+            f"({first_line(exc)}); the batch smoother (rfgraph solve without "
+            f"--online) is damped and may cope{hint}"
+        )
 
     def _placement_pose(self, key: int, *, cache=None) -> np.ndarray:
         """A pose's 4x4 base_T_body for placement, cached: per-key iSAM2 reads cost ~0.1 ms
@@ -820,7 +829,7 @@ class OnlineEstimator:
             if fresh_cov or e not in self._emitter_cov:
                 try:
                     self._emitter_cov[e] = np.asarray(self.smoother.marginalCovariance(key))
-                except RuntimeError:
+                except (RuntimeError, IndexError):  # IndexError: a key not in the Bayes tree
                     self._emitter_cov.pop(e, None)
             position, cov = self._emitter_position(e), self._emitter_cov.get(e)
             if check and cov is not None:
@@ -987,6 +996,37 @@ def frozen_heap():
         gc.unfreeze()
 
 
+MAX_ODOMETRY_PERIOD_S = 1e3
+"""Odometry messages further apart than this (median, s) are not a flight in seconds."""
+
+
+def stamp_scale_warning(records: list[Record]) -> str:
+    """A warning when the Odometry stamps are implausibly far apart (nanoseconds written as
+    seconds: every interval and the lag then mean nothing), else an empty string."""
+    stamps: dict[str, list[float]] = {}
+    for r in records:
+        if isinstance(r, Odometry):
+            stamps.setdefault(r.drone, []).append(r.stamp)
+    gaps = [float(np.median(np.diff(s))) for s in stamps.values() if len(s) > 1]
+    if not gaps or max(gaps) <= MAX_ODOMETRY_PERIOD_S:
+        return ""
+    return (
+        f"Odometry messages are a median {max(gaps):.3g} s apart: stamps in nanoseconds "
+        "written as seconds?"
+    )
+
+
+@contextlib.contextmanager
+def _hinted(hint: str):
+    """Add ``hint`` to an EstimationError raised inside (the likely cause of a failure)."""
+    try:
+        yield
+    except EstimationError as exc:
+        if not hint:
+            raise
+        raise EstimationError(f"{exc}; {hint}") from exc
+
+
 def replay(
     records: list[Record],
     params: SmootherParams | None = None,
@@ -1009,9 +1049,10 @@ def replay(
     if not any(isinstance(r, Odometry) for r in recs):
         raise EstimationError("the log has no rfgraph.Odometry messages: nothing to smooth")
     est = OnlineEstimator(params, online)
+    odd_stamps = stamp_scale_warning(recs)
     next_update = recs[0].stamp + update_period_s if recs else 0.0
     span = (recs[-1].stamp - recs[0].stamp) if recs else 0.0
-    with frozen_heap():
+    with frozen_heap(), _hinted(odd_stamps):
         t0 = time.perf_counter()
         for r in recs:
             if r.stamp > next_update:
@@ -1025,6 +1066,8 @@ def replay(
         est.update(flush=True)
         wall = time.perf_counter() - t0
     result = est.result()
+    if odd_stamps:
+        result.warnings.append(odd_stamps)
     result.timing_s["wall_s"] = wall
     lat = np.asarray(est.counters.latencies_ms)
     stats = {
