@@ -23,6 +23,14 @@ The runs are a flat list of plain dicts (scenario parameters + seed + method) ha
 process pool (``benchmarks/common.py``); the same list could go to a cluster engine. A run
 that raises is recorded with status "error" and its message; the benchmark goes on.
 
+``--degenerate`` runs instead the degenerate-geometry family (presets ``static``,
+``line_formation``, ``one_pair``, ``coplanar``: drones that never move, a formation along a
+line, one receiver pair, a coplanar team and emitters), batch and online, several seeds each.
+Its goal: no emitter reported ``ok`` with a NEES above the chi-square 99.9 % point (3 dof);
+an emitter the data do not fix must be reported unobservable. It writes
+``OUTDIR/degenerate.json``, ``degenerate_runs.json`` and ``degenerate_nees.png``, and prints
+its table.
+
 Writes ``OUTDIR/accuracy.json`` (``{"runs", "methods", "scenarios", "goals", "failures"}``;
 ``methods`` aggregates the runs without outliers), ``OUTDIR/runs.json`` (every run's own
 figures), ``error_vs_sigma.png``, ``error_cdf.png``, ``example_flight.png``, and prints a
@@ -138,6 +146,123 @@ def select(specs: list[dict[str, Any]], methods: str, config: dict[str, Any]) ->
     if unknown := wanted - set(METHODS):
         raise ValueError(f"unknown method(s) {sorted(unknown)}; known: {', '.join(METHODS)}")
     return [{**s, "config": config} for s in specs if s["method"] in wanted | {"crlb"}]
+
+
+DEGENERATE = ("static", "line_formation", "one_pair", "coplanar")
+"""The degenerate-geometry presets (``rfgraph.datasets.presets``)."""
+DEGENERATE_METHODS = ("rfgraph-batch", "rfgraph-online")
+
+
+def degenerate_plan(quick: bool = False, seeds: int | None = None) -> list[dict[str, Any]]:
+    """The runs of the degenerate family: every preset x seed x method, each preset with its
+    own team (``drones`` is the preset's default) and 3 ns TDOA; seeds 0, 1, ... (seed 0 of
+    ``static`` is the case of issue 20). 60 s flights with ``quick``, else 90 s."""
+    from rfgraph.datasets.presets import PRESETS
+
+    n_seeds = seeds if seeds is not None else (2 if quick else 4)
+    duration = 60.0 if quick else 90.0
+    specs = []
+    for name in DEGENERATE:
+        for replica in range(n_seeds):
+            for method in DEGENERATE_METHODS:
+                s = _spec(PRESETS[name][0], 3.0, 0.0, duration, replica, method)
+                s.update(preset=name, replica=replica)
+                specs.append(s)
+    return specs
+
+
+def summarise_degenerate(outcomes: Sequence[dict]) -> dict[str, Any]:
+    """Per (preset, method): emitters, how many were reported ok / unobservable, how many
+    of the ok ones are confidently wrong (NEES above the chi-square 99.9 % point, 3 dof),
+    the largest NEES of an ok emitter and the RMS error of the ok ones; and the goal."""
+    from rfgraph.evaluation.metrics import chi2_quantile
+
+    limit = chi2_quantile(0.999, 3)
+    rows = []
+    for name in DEGENERATE:
+        for method in DEGENERATE_METHODS:
+            runs = [
+                o for o in outcomes if o["spec"]["preset"] == name and o["spec"]["method"] == method
+            ]
+            if not runs:
+                continue
+            figs = [f for o in runs if "emitters" in o for f in o["emitters"].values()]
+            ok = [f for f in figs if f is not None]
+            nees_ok = [f["nees"] for f in ok if f.get("nees") is not None]
+            rows.append(
+                {
+                    "preset": name,
+                    "method": method,
+                    "runs": len(runs),
+                    "errors": sum(o["status"] == "error" for o in runs),
+                    "emitters": len(figs),
+                    "ok": len(ok),
+                    "unobservable": len(figs) - len(ok),
+                    "confident_wrong": sum(v > limit for v in nees_ok),
+                    "max_nees_ok": max(nees_ok) if nees_ok else None,
+                    "rmse_ok_m": _rms([f["error_m"] for f in ok]),
+                }
+            )
+    wrong = sum(r["confident_wrong"] for r in rows)
+    return {
+        "nees_limit": limit,
+        "rows": rows,
+        "goal": _goal(float(wrong), "<=", 0.0),
+    }
+
+
+def degenerate_table(summary: dict[str, Any]) -> str:
+    """The degenerate family as Markdown text."""
+    lines = [
+        f"Degenerate geometry (goal: no emitter ok with NEES > {summary['nees_limit']:.2f}, "
+        "the chi-square 99.9 % point, 3 dof)",
+        "",
+        "| preset | method | runs | emitters | ok | unobservable | ok with NEES > limit "
+        "| max NEES of ok | RMSE of ok m |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in summary["rows"]:
+        lines.append(
+            f"| {r['preset']} | {r['method']} | {r['runs']} | {r['emitters']} | {r['ok']} | "
+            f"{r['unobservable']} | {r['confident_wrong']} | {_f(r['max_nees_ok'])} | "
+            f"{_f(r['rmse_ok_m'])} |"
+        )
+    g = summary["goal"]
+    met = {True: "yes", False: "NO", None: "-"}[g["met"]]
+    lines += ["", f"confidently wrong emitters: {g['value']:.0f} (goal 0): met {met}"]
+    errors = sum(r["errors"] for r in summary["rows"])
+    if errors:
+        lines.append(f"{errors} run(s) raised (see degenerate_runs.json)")
+    return "\n".join(lines)
+
+
+def plot_degenerate(summary: dict[str, Any], outcomes: Sequence[dict], path: Path) -> Path:
+    """NEES of every emitter reported ok, per preset and method, against the 99.9 % limit."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    labels = []
+    for i, (name, method) in enumerate((n, m) for n in DEGENERATE for m in DEGENERATE_METHODS):
+        values = [
+            f["nees"]
+            for o in outcomes
+            if o["spec"]["preset"] == name and o["spec"]["method"] == method and "emitters" in o
+            for f in o["emitters"].values()
+            if f is not None and f.get("nees") is not None
+        ]
+        x = (
+            np.full(len(values), float(i))
+            + np.linspace(-0.2, 0.2, max(len(values), 1))[: len(values)]
+        )
+        ax.plot(x, values, _STYLE[method][0], ls="none", alpha=0.7)
+        labels.append(f"{name}\n{method.removeprefix('rfgraph-')}")
+    ax.axhline(summary["nees_limit"], color="tab:red", lw=1.5, label="chi-square 99.9 %, 3 dof")
+    ax.set_xticks(range(len(labels)), labels, fontsize="small")
+    ax.set_yscale("log")
+    ax.set_ylabel("NEES of emitters reported ok")
+    ax.set_title("Degenerate geometry: emitters reported ok")
+    ax.grid(True, which="both", axis="y", alpha=0.3)
+    ax.legend(fontsize="small")
+    return _save(fig, path)
 
 
 # --------------------------------------------------------------------------- one run
@@ -689,6 +814,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--methods", default=",".join(METHODS), help=f"comma-separated subset of {METHODS}"
     )
+    ap.add_argument(
+        "--degenerate",
+        action="store_true",
+        help="run the degenerate-geometry family instead (static, line formation, one "
+        "pair, coplanar)",
+    )
     args = ap.parse_args(argv)
     from rfgraph.config import SmootherParams, params_from_dict
     from rfgraph.errors import ConfigError
@@ -696,9 +827,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = tomllib.loads(args.config.read_text()) if args.config else {}
         params_from_dict(SmootherParams, config, str(args.config))  # fail here, not 100 times
-        specs = select(plan(args.quick, args.seeds, args.duration), args.methods, config)
+        if args.degenerate:
+            wanted = ",".join(m for m in args.methods.split(",") if m in DEGENERATE_METHODS)
+            specs = select(degenerate_plan(args.quick, args.seeds), wanted, config)
+        else:
+            specs = select(plan(args.quick, args.seeds, args.duration), args.methods, config)
     except (OSError, ValueError, ConfigError) as exc:  # TOMLDecodeError is a ValueError
         ap.error(str(exc))
+    if args.degenerate:
+        return _main_degenerate(args, specs)
     git = git_state()
     t0 = time.perf_counter()
     print(f"{len(specs)} runs on {args.workers} worker(s)", file=sys.stderr)
@@ -721,6 +858,24 @@ def main(argv: list[str] | None = None) -> int:
     modified = f", modified: {' '.join(git['modified'])}" if git["modified"] else ""
     print(f"\nwall time {wall:.0f} s on {args.workers} worker(s); outputs in {args.out}")
     print(f"code: commit {git['commit']}{modified}")
+    return 0
+
+
+def _main_degenerate(args: argparse.Namespace, specs: list[dict[str, Any]]) -> int:
+    git = git_state()
+    t0 = time.perf_counter()
+    print(f"{len(specs)} degenerate-geometry runs on {args.workers} worker(s)", file=sys.stderr)
+    outcomes = list(run_all(run, specs, workers=args.workers, progress=Progress(len(specs))))
+    outcomes.sort(key=lambda o: (o["spec"]["preset"], o["spec"]["seed"], o["spec"]["method"]))
+    summary = summarise_degenerate(outcomes)
+    summary.update(wall_s=time.perf_counter() - t0, workers=args.workers, quick=args.quick, git=git)
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_json(args.out / "degenerate.json", summary)
+    write_json(args.out / "degenerate_runs.json", outcomes)
+    plot_degenerate(summary, outcomes, args.out / "degenerate_nees.png")
+    print(degenerate_table(summary))
+    print(f"\nwall time {summary['wall_s']:.0f} s; outputs in {args.out}")
+    print(f"code: commit {git['commit']}")
     return 0
 
 

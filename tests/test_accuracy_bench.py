@@ -249,3 +249,40 @@ def test_git_state_names_the_commit() -> None:
     state = accuracy.git_state()
     assert set(state) == {"commit", "modified"}
     assert all(not m.startswith(" ") and Path(m).name for m in state["modified"])
+
+
+def test_degenerate_plan_covers_every_family_batch_and_online() -> None:
+    specs = accuracy.degenerate_plan(quick=True)
+    assert specs == json.loads(json.dumps(specs))
+    assert {s["preset"] for s in specs} == set(accuracy.DEGENERATE)
+    assert {s["method"] for s in specs} == set(accuracy.DEGENERATE_METHODS)
+    assert {s["drones"] for s in specs if s["preset"] == "one_pair"} == {2}
+    assert len(accuracy.degenerate_plan(seeds=3)) == 3 * len(specs) // 2
+
+
+def test_degenerate_summary_counts_confident_wrong_emitters() -> None:
+    def outcome(preset: str, figs: dict) -> dict:
+        spec = {**accuracy._spec(3, 3.0, 0.0, 60.0, 0, "rfgraph-batch"), "preset": preset}
+        return {"spec": spec, "status": "ok", "emitters": figs}
+
+    honest = {"e0": {"error_m": 2.0, "nees": 1.5}, "e1": None}
+    wrong = {"e0": {"error_m": 446.0, "nees": 22510.0}}
+    summary = accuracy.summarise_degenerate([outcome("static", honest)])
+    (row,) = summary["rows"]
+    assert (row["ok"], row["unobservable"], row["confident_wrong"]) == (1, 1, 0)
+    assert summary["goal"]["met"] is True
+    summary = accuracy.summarise_degenerate([outcome("static", honest), outcome("coplanar", wrong)])
+    assert summary["goal"]["met"] is False
+    assert "NO" in accuracy.degenerate_table(summary)
+
+
+def test_a_tiny_degenerate_run(tmp_path: Path) -> None:
+    """One short static flight, batch: the issue's confident e3 is unobservable now."""
+    spec = {**accuracy._spec(3, 3.0, 0.0, 60.0, 0, "rfgraph-batch"), "preset": "static"}
+    outcome = accuracy.run(spec)
+    assert outcome["status"] == "ok"
+    summary = accuracy.summarise_degenerate([outcome])
+    assert summary["goal"]["met"] is True
+    assert summary["rows"][0]["emitters"] == 4
+    path = accuracy.plot_degenerate(summary, [outcome], tmp_path / "degenerate_nees.png")
+    assert path.stat().st_size > 1000
