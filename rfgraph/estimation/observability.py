@@ -45,10 +45,12 @@ import numpy as np
 
 from rfgraph.config import InitParams
 from rfgraph.estimation.placement import (
+    COARSE_ROWS,
     _distinct_minima,
     _mirror,
     _prior_rows,
     _starts,
+    _subsample,
     antenna_rows,
 )
 from rfgraph.estimation.posterior import GAUSSIAN, Kernel, PosteriorCheck, _Model
@@ -294,15 +296,16 @@ def _modes(model: _Model, x0: np.ndarray, cov: np.ndarray | None, init: InitPara
     mirror = _mirror(rows, x0)
     if mirror is not None:
         starts.append(mirror[None])
-    e = np.vstack(starts)
-    found, cost = model.descend(e, 10)
+    # As the placement: every start on a subsample of the rows, the survivors on all of them.
+    coarse = _Model(_subsample(rows, COARSE_ROWS), model.pri, model.kernel)
+    found, cost = coarse.descend(np.vstack(starts), 10)
     keep = [i for i, _ in _distinct_minima(found, cost)[:6]]
-    found, cost = model.descend(found[keep], 30)
-    c0 = float(model.cost(x0[None])[0])
-    for x, c in zip(found, cost, strict=True):
+    found, cost = model.descend(np.vstack([x0[None], found[keep]]), 30)
+    xm, c0 = found[0], float(cost[0])  # the estimate's own conditional mode
+    for x, c in zip(found[1:], cost[1:], strict=True):
         if not np.isfinite(c) or c > c0 + AMBIGUITY_WINDOW:
             continue
-        d = x - x0
+        d = x - xm
         if float(d @ info @ d) <= MODE_SEPARATION**2:
             continue
         return _unobservable(
