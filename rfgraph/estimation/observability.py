@@ -164,7 +164,9 @@ def _unobservable(reason: str) -> Verdict:
     return Verdict("unobservable", reason)
 
 
-def _information(model: _Model, x0: np.ndarray, cov: np.ndarray | None, _init) -> Verdict:
+def _information(
+    model: _Model, x0: np.ndarray, cov: np.ndarray | None, _init: InitParams
+) -> Verdict:
     H, _ = model.normal_equations(x0[None])
     eig = np.linalg.eigvalsh(H[0])
     if not np.all(np.isfinite(eig)) or eig[0] <= 0.0:
@@ -193,7 +195,7 @@ def _information(model: _Model, x0: np.ndarray, cov: np.ndarray | None, _init) -
     return OK
 
 
-def _geometry(model: _Model, x0: np.ndarray, cov: np.ndarray | None, _init) -> Verdict:
+def _geometry(model: _Model, x0: np.ndarray, cov: np.ndarray | None, _init: InitParams) -> Verdict:
     pts = np.vstack([model.rows.a, model.rows.b])
     spread = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False) / np.sqrt(len(pts))
     if len(spread) < 2 or spread[1] < LINE_RATIO * spread[0]:
@@ -205,7 +207,7 @@ def _geometry(model: _Model, x0: np.ndarray, cov: np.ndarray | None, _init) -> V
     return OK
 
 
-def _valley(model: _Model, x0: np.ndarray, cov: np.ndarray | None, _init) -> Verdict:
+def _valley(model: _Model, x0: np.ndarray, cov: np.ndarray | None, _init: InitParams) -> Verdict:
     """Follow the cost's valley floor from the estimate both ways along its weakest
     direction (see the module docstring); fail where it is flatter than the covariance says."""
     if cov is None:

@@ -30,6 +30,7 @@ import heapq
 import itertools
 import math
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import gtsam
@@ -1017,7 +1018,7 @@ def stamp_scale_warning(records: list[Record]) -> str:
 
 
 @contextlib.contextmanager
-def _hinted(hint: str):
+def _hinted(hint: str) -> Iterator[None]:
     """Add ``hint`` to an EstimationError raised inside (the likely cause of a failure)."""
     try:
         yield
