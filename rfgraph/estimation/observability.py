@@ -29,9 +29,11 @@ emitter's priors), the covariance the estimator reports, and never ground truth:
 4. **Other modes.** The placement's multi-start search (a grid around the receivers, and the
    mirror in the receivers' plane) is run again on the final trajectories: a distinct minimum
    whose cost is within ``AMBIGUITY_WINDOW`` of the estimate's makes it ambiguous.
-5. **The posterior check agrees.** When :func:`~rfgraph.estimation.posterior.check_emitter`
-   still finds a mode that fits clearly better than the estimate, the estimate is not the
-   answer of its own data.
+5. **The posterior agrees.** When the estimate's own conditional mode lies more than
+   ``MODE_SEPARATION`` reported sigmas away and fits better by ``BETTER_GAIN`` (an online
+   estimate iSAM2 has not walked to its place), or when
+   :func:`~rfgraph.estimation.posterior.check_emitter` still finds a mode that fits clearly
+   better, the estimate is not the answer of its own data.
 
 All costs are chi-square units (twice the negative log-likelihood).
 """
@@ -304,6 +306,15 @@ def _modes(model: _Model, x0: np.ndarray, cov: np.ndarray | None, init: InitPara
     keep = [i for i, _ in _distinct_minima(found, cost)[:6]]
     found, cost = model.descend(np.vstack([x0[None], found[keep]]), 30)
     xm, c0 = found[0], float(cost[0])  # the estimate's own conditional mode
+    away = xm - x0
+    gain = float(model.cost(x0[None])[0]) - c0
+    if float(away @ info @ away) > MODE_SEPARATION**2 and gain >= BETTER_GAIN:
+        # An estimator that stopped short (iSAM2 held in a flat valley): the estimate is not
+        # where its own measurements put it.
+        return _unobservable(
+            f"not settled: its measurements put it {np.linalg.norm(away):.0f} m from the "
+            f"estimate, where they fit better by {gain:.0f} (chi-square)"
+        )
     for x, c in zip(found[1:], cost[1:], strict=True):
         if not np.isfinite(c) or c > c0 + AMBIGUITY_WINDOW:
             continue

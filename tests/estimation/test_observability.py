@@ -113,6 +113,21 @@ def test_a_covariance_far_narrower_than_the_valley_fails():
     assert "free along a curve" in verdict.reason
 
 
+def test_an_estimate_short_of_its_own_optimum_is_not_ok():
+    """Online, iSAM2 can hold an emitter in a flat valley away from where its data put it:
+    five conditional sigmas off, with the Laplace covariance, it is not settled."""
+    meas, p = _scene(_moving_team())
+    pose_of = pose_of_positions(p)
+    x = _fit(meas, pose_of, EMITTER + 5.0)
+    cov = _laplace(meas, pose_of, x)
+    w, v = np.linalg.eigh(cov)
+    off = x + 5.0 * np.sqrt(w[-1]) * v[:, -1]
+    verdict = observability.judge(meas, pose_of, [], off, cov)
+    assert verdict.status == "unobservable" and "not settled" in verdict.reason
+    near = x + 0.5 * np.sqrt(w[-1]) * v[:, -1]  # a fraction of a sigma off: fine
+    assert observability.judge(meas, pose_of, [], near, cov).ok
+
+
 def test_a_posterior_mode_that_fits_better_is_not_ok():
     meas, p = _scene(_moving_team())
     pose_of = pose_of_positions(p)
