@@ -198,6 +198,8 @@ def _information(
 
 
 def _geometry(model: _Model, x0: np.ndarray, cov: np.ndarray | None, _init: InitParams) -> Verdict:
+    if len(set(model.pri[0].tolist())) == 3:
+        return OK  # a prior on every axis fixes what the line leaves free
     pts = np.vstack([model.rows.a, model.rows.b])
     spread = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False) / np.sqrt(len(pts))
     if len(spread) < 2 or spread[1] < LINE_RATIO * spread[0]:

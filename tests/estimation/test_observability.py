@@ -17,7 +17,7 @@ from rfgraph.estimation import observability
 from rfgraph.estimation.placement import _prior_rows, antenna_rows
 from rfgraph.estimation.posterior import GAUSSIAN, PosteriorCheck, _Model
 from rfgraph.evaluation.metrics import chi2_quantile, nees, truth_tracks
-from rfgraph.model import Truth
+from rfgraph.model import EmitterPrior, Truth
 
 NEES_999 = chi2_quantile(0.999, 3)
 SIGMA_M = 0.9
@@ -99,6 +99,20 @@ def test_receivers_on_a_line_cannot_fix_the_angle_about_it():
     x = _fit(meas, pose_of, EMITTER + 5.0)
     verdict = observability.judge(meas, pose_of, [], x, _laplace(meas, pose_of, x))
     assert verdict.status == "unobservable"
+
+
+def test_a_prior_on_every_axis_fixes_what_a_line_leaves_free():
+    line = [
+        np.array([[x0, 0.0, 50.0], [x0 + 40.0, 0.0, 50.0], [x0 + 80.0, 0.0, 50.0]])
+        for x0 in np.linspace(0.0, 400.0, 60)
+    ]
+    meas, p = _scene(line)
+    pose_of = pose_of_positions(p)
+    prior = EmitterPrior(0.0, "e", tuple(EMITTER), (2.0, 2.0, 2.0))
+    model = _Model(antenna_rows(meas, pose_of), _prior_rows([prior]), GAUSSIAN)
+    x = model.descend(EMITTER[None] + 1.0, 50)[0][0]
+    verdict = observability.judge(meas, pose_of, [prior], x, model.laplace(x))
+    assert verdict.ok, verdict.reason
 
 
 def test_a_covariance_far_narrower_than_the_valley_fails():
