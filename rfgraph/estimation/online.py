@@ -811,10 +811,11 @@ class OnlineEstimator:
         return pose if T is None else T.compose(pose)
 
     # ------------------------------------------------------------------ output
-    def _estimate(self, *, check: bool = False) -> Estimate:
+    def _estimate(self, *, check: bool = False, final: bool = False) -> Estimate:
         """The current estimate; ``check``: emitter covariances checked beyond the Laplace
         approximation (:mod:`rfgraph.estimation.posterior`; ~5-40 ms per emitter, so only for the
-        final result)."""
+        final result); ``final``: each emitter judged by
+        :func:`rfgraph.estimation.observability.judge` (the final result)."""
         poses = {d: self._latest_pose(d, k) for d, k in self._last_key.items()}
         emitters: dict[str, EmitterState] = {}
         T = self._base_T_internal
@@ -835,7 +836,7 @@ class OnlineEstimator:
             position, cov = self._emitter_position(e), self._emitter_cov.get(e)
             if check and cov is not None:
                 cov = self._checked_covariance(e, position, cov)
-            if check:  # the final result: is the estimate fixed by its data?
+            if final:  # the final result: is the estimate fixed by its data?
                 verdict = self._judge(e, position, cov)
                 if not verdict.ok:
                     emitters[e] = EmitterState("unobservable", reason=verdict.reason)
@@ -914,7 +915,7 @@ class OnlineEstimator:
         """Everything so far as a :class:`Result` (same shape as the batch smoother's); the
         emitter covariances are checked beyond the Laplace approximation
         (``posterior_check``)."""
-        est = self._estimate(check=self.params.posterior_check)
+        est = self._estimate(check=self.params.posterior_check, final=True)
         drones = {}
         untied = []
         for d, tr in self.asm.tracks.items():
