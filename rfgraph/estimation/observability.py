@@ -323,8 +323,8 @@ def _modes(model: _Model, x0: np.ndarray, cov: np.ndarray | None, init: InitPara
         d = x - xm
         if float(d @ info @ d) <= MODE_SEPARATION**2:
             continue
+        how = f"better by {c0 - c:.1f}" if c < c0 else f"as well ({c - c0:+.1f})"
         return _unobservable(
-            f"ambiguous: a position {np.linalg.norm(d):.0f} m away fits as well "
-            f"({c - c0:+.1f} chi-square)"
+            f"ambiguous: a position {np.linalg.norm(d):.0f} m away fits {how} (chi-square)"
         )
     return OK

@@ -168,7 +168,10 @@ def test_the_batch_moves_an_emitter_off_its_mirror() -> None:
     fl = _mirror_flight()
     records = [r for r in fl.records if not isinstance(r, Truth)]
     stuck = smooth(records, SmootherParams(posterior_check=False))
-    assert _e0_error_m(stuck, fl) > 50.0, "the scene no longer ends on the mirror"
+    # Left on its mirror, e0 is not reported as a position (rfgraph.estimation.observability)
+    e0 = stuck.emitters["e0"]
+    assert e0.status == "unobservable", "the scene no longer ends on the mirror"
+    assert "fits better" in e0.reason
     moved = smooth(records)
     assert _e0_error_m(moved, fl) < 25.0
     assert any("e0 moved to a mode" in w for w in moved.warnings)
