@@ -28,8 +28,8 @@ that raises is recorded with status "error" and its message; the benchmark goes 
 line, one receiver pair, a coplanar team and emitters), batch and online, several seeds each.
 Its goal: no emitter reported ``ok`` with a NEES above the chi-square 99.9 % point (3 dof);
 an emitter the data do not fix must be reported unobservable. It writes
-``OUTDIR/degenerate.json``, ``degenerate_runs.json`` and ``degenerate_nees.png``, and prints
-its table.
+``OUTDIR/degenerate.json``, ``degenerate_runs.json``, ``degenerate_nees.png`` and its table
+``degenerate.md``, which it also prints.
 
 Writes ``OUTDIR/accuracy.json`` (``{"runs", "methods", "scenarios", "goals", "failures"}``;
 ``methods`` aggregates the runs without outliers), ``OUTDIR/runs.json`` (every run's own
@@ -873,7 +873,9 @@ def _main_degenerate(args: argparse.Namespace, specs: list[dict[str, Any]]) -> i
     write_json(args.out / "degenerate.json", summary)
     write_json(args.out / "degenerate_runs.json", outcomes)
     plot_degenerate(summary, outcomes, args.out / "degenerate_nees.png")
-    print(degenerate_table(summary))
+    text = degenerate_table(summary)
+    (args.out / "degenerate.md").write_text(text + "\n")
+    print(text)
     print(f"\nwall time {summary['wall_s']:.0f} s; outputs in {args.out}")
     print(f"code: commit {git['commit']}")
     return 0
