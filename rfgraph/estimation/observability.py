@@ -14,13 +14,13 @@ emitter's kept measurements with the trajectories held at their estimate (its *c
 cost, the model of :mod:`rfgraph.estimation.posterior`: the graph's sigmas, kernel and the
 emitter's priors), the covariance the estimator reports, and never ground truth:
 
-1. **Information.** The conditional information must be positive definite and its weakest
+1. **The receivers' geometry.** Antennas that all lie near one line (the second principal
+   spread of their positions below ``LINE_RATIO`` of the first) cannot tell an emitter from
+   its rotation about that line, however the estimated trajectories wiggle.
+2. **Information.** The conditional information must be positive definite and its weakest
    direction not diluted beyond ``MAX_DILUTION`` relative to the measurement noise, and the
    largest reported sigma must stay below ``MAX_SIGMA_FRACTION`` of the receivers' extent:
    beyond that a "position" says nothing the geometry of the team does not.
-2. **The receivers' geometry.** Antennas that all lie near one line (the second principal
-   spread of their positions below ``LINE_RATIO`` of the first) cannot tell an emitter from
-   its rotation about that line, however the estimated trajectories wiggle.
 3. **The valley.** From the estimate the cost is followed along its weakest direction, the
    valley floor re-found at every step (a curve bends away from any straight probe). A
    position fixed by the data with the reported covariance costs about k^2 more at k of its
@@ -59,19 +59,22 @@ from rfgraph.estimation.posterior import GAUSSIAN, Kernel, PosteriorCheck, _Mode
 from rfgraph.graph.assembler import Measurement
 from rfgraph.model import EmitterPrior
 
-MAX_DILUTION = 300.0
+MAX_DILUTION = 1000.0
 """Largest dilution of the weakest direction: its conditional sigma times sqrt(number of
 measurements) over the median measurement sigma, i.e. how many times worse that direction is
-known than a coordinate measured directly by every measurement. Measured on simulated
-flights: at most 56 over 60 emitters of the default preset (3 to 6 drones, 1 to 30 ns), at
-most 12 for the ranging presets; 183 for drones that never move, 73 to 3455 for a line
-formation."""
+known than a coordinate measured directly by every measurement. A bound on near-singular
+information, not a quality gate: a weak but honest estimate (NEES as it should be) passes.
+Measured on simulated flights: at most 56 over 60 emitters of the default preset (3 to 6
+drones, 1 to 30 ns, 120 s), up to 576 on its first 40 s (errors of 20-120 m, NEES 0.4-13),
+at most 12 for the ranging presets; 1587-3577 for the heights of a third of the coplanar
+team's emitters."""
 LINE_RATIO = 0.05
 """Receivers whose second principal spread is below this fraction of the first are on a
 line (default flights: 0.5 to 1)."""
-MAX_SIGMA_FRACTION = 0.25
+MAX_SIGMA_FRACTION = 0.5
 """The largest reported sigma may be at most this fraction of the receivers' extent (the
-diagonal of the box holding the antennas of the emitter's measurements)."""
+diagonal of the box holding the antennas of the emitter's measurements): a sanity bound, as
+MAX_DILUTION (the first 40 s of a default flight give honest sigmas of 80 m over 300 m)."""
 VALLEY_SIGMAS = (4.0, 8.0, 16.0)
 """Distances along the valley, in reported sigmas (along its weakest direction), at which its
 floor is compared with what the reported covariance predicts."""
@@ -147,7 +150,7 @@ def judge(
         return Verdict("unobservable", "no TDOA or range measurement kept")
     model = _Model(rows, pri, kernel)
     cov = None if covariance_m2 is None else np.asarray(covariance_m2, dtype=float)
-    for check in (_information, _geometry, _valley, _modes):
+    for check in (_geometry, _information, _valley, _modes):
         verdict = check(model, x0, cov, init or InitParams())
         if not verdict.ok:
             return verdict
