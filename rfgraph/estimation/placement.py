@@ -53,7 +53,7 @@ class Placement:
     """Distinct minima found within the ambiguity ratio."""
 
 
-def _starts(
+def grid_starts(
     rows: FitRows, priors: tuple[np.ndarray, np.ndarray, np.ndarray], p: InitParams
 ) -> np.ndarray:
     pts = np.vstack([rows.a, rows.b])
@@ -113,10 +113,10 @@ def place_emitter(
     if n_tdoa + n_range == 0:
         return Placement(None, np.inf, "no TDOA or range measurements")
     # Stage 1: every start on a subsample; stage 2: the distinct survivors on (more) rows.
-    e = _starts(rows, pri, p)
+    e = grid_starts(rows, pri, p)
     coarse = rows.subsample(COARSE_ROWS)
     e, cost = _descend(coarse, pri, e, 10)
-    keep = [i for i, _ in _distinct_minima(e, cost)[:6]]
+    keep = [i for i, _ in distinct_minima(e, cost)[:6]]
     return _second_stage(rows, pri, p, e[keep], force=force)
 
 
@@ -154,7 +154,7 @@ def _second_stage(
         return Placement(None, np.inf, "no finite fit (a measurement sigma too small?)")
     rows = fine
     best = int(np.nanargmin(np.where(np.isfinite(cost), cost, np.nan)))
-    minima = _distinct_minima(e, cost)
+    minima = distinct_minima(e, cost)
     rivals = [c for i, c in minima if i != best and c < p.ambiguity_ratio * cost[best] + 1.0]
     H = _information(rows, pri, e[best])
     try:
@@ -291,7 +291,7 @@ def _information(rows: FitRows, pri: tuple, e: np.ndarray) -> np.ndarray:
     return H
 
 
-def _distinct_minima(
+def distinct_minima(
     e: np.ndarray, cost: np.ndarray, sep_m: float = 10.0
 ) -> list[tuple[int, float]]:
     """Indices and costs of the distinct local minima the starts reached, best first."""

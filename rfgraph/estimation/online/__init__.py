@@ -22,7 +22,7 @@ from rfgraph.estimation.online.estimator import (
 )
 from rfgraph.estimation.online.gate import InnovationGate
 from rfgraph.estimation.online.reorder import ReorderBuffer
-from rfgraph.estimation.online.replay import frozen_heap, replay
+from rfgraph.estimation.online.replay import frozen_heap, replay, stamp_scale_warning
 from rfgraph.estimation.online.window import PendingBatch, Window
 
 __all__ = [
@@ -47,4 +47,5 @@ __all__ = [
     "Window",
     "frozen_heap",
     "replay",
+    "stamp_scale_warning",
 ]

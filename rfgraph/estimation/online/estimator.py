@@ -26,7 +26,7 @@ import numpy as np
 
 from rfgraph.config import OnlineParams, SmootherParams
 from rfgraph.errors import ConfigError, EstimationError
-from rfgraph.estimation import placement
+from rfgraph.estimation import observability, placement
 from rfgraph.estimation.clock_guard import require_shared_clock
 from rfgraph.estimation.home import HomeVector, covariance_after, home_vector
 from rfgraph.estimation.online.alignment import LateAlignment
@@ -35,6 +35,7 @@ from rfgraph.estimation.online.gate import InnovationGate
 from rfgraph.estimation.online.reorder import ReorderBuffer
 from rfgraph.estimation.online.window import PoseSnapshot, Window
 from rfgraph.estimation.placement import Placement
+from rfgraph.estimation.posterior import Kernel
 from rfgraph.estimation.shared import (
     UNTIED_DRONE,
     PositionOf,
@@ -610,10 +611,11 @@ class OnlineEstimator:
         return pose_at(tr.key_stamps, lambda i: self.window.pose(tr.keys[i]), stamp)
 
     # ------------------------------------------------------------------ output
-    def _estimate(self, *, check: bool = False) -> Estimate:
+    def _estimate(self, *, check: bool = False, final: bool = False) -> Estimate:
         """The current estimate; ``check``: emitter covariances checked beyond the Laplace
         approximation (:mod:`rfgraph.estimation.posterior`; tens of ms per emitter, so only
-        for the final result)."""
+        for the final result); ``final``: each emitter judged by
+        :func:`rfgraph.estimation.observability.judge` (the final result)."""
         poses = {d: self._latest_pose(d, k) for d, k in self.window.last_key.items()}
         emitters: dict[str, EmitterState] = {}
         T = self.alignment.base_T_internal
@@ -629,11 +631,16 @@ class OnlineEstimator:
             if fresh_cov or track.covariance_m2 is None:
                 try:
                     track.covariance_m2 = self.window.marginal_covariance(key)
-                except RuntimeError:
+                except (RuntimeError, IndexError):  # IndexError: a key not in the Bayes tree
                     track.covariance_m2 = None
             position, cov = self._emitter_position(e), track.covariance_m2
             if check and cov is not None:
                 cov = self._checked_covariance(track, position, cov)
+            if final:  # the final result: is the estimate fixed by its data?
+                verdict = self._judge(track, position, cov)
+                if not verdict.ok:
+                    emitters[e] = EmitterState("unobservable", reason=verdict.reason)
+                    continue
             if T is not None:
                 R = T.rotation().matrix()
                 position = np.asarray(T.transformFrom(position))
@@ -680,6 +687,25 @@ class OnlineEstimator:
         pose_of = lambda key: self.window.pose(key).matrix()  # noqa: E731
         return check_posterior(self.params, meas, pose_of, priors, position).covariance(cov)
 
+    def _judge(
+        self, track: EmitterTrack, position: np.ndarray, cov: np.ndarray | None
+    ) -> observability.Verdict:
+        """:func:`rfgraph.estimation.observability.judge` on an emitter in the solve frame,
+        from the measurements the gate kept (as :meth:`_checked_covariance`)."""
+        meas = self.gate.kept(track.measurements)
+        aligned = self.alignment.base_T_internal is not None
+        priors = [] if aligned else self.asm.emitter_priors.get(track.emitter, [])
+        rb = self.params.robust
+        return observability.judge(
+            meas,
+            lambda key: self.window.pose(key).matrix(),
+            priors,
+            position,
+            cov,
+            kernel=Kernel.of(rb.kernel, rb.kernel_k),
+            init=self.params.init,
+        )
+
     def _latest_pose(self, drone: str, key: int) -> gtsam.Pose3:
         """A drone's pose at its newest Odometry message: its newest keyframe's estimate,
         composed with the odometry since (sparse keyframes are up to keyframe_s behind)."""
@@ -714,7 +740,7 @@ class OnlineEstimator:
         """Everything so far as a :class:`Result` (same shape as the batch smoother's); the
         emitter covariances are checked beyond the Laplace approximation
         (``posterior_check``)."""
-        est = self._estimate(check=self.params.posterior_check)
+        est = self._estimate(check=self.params.posterior_check, final=True)
         drones: dict[str, DroneTrajectory] = {}
         untied = []
         late = self.alignment.drones()
@@ -737,6 +763,7 @@ class OnlineEstimator:
                 emitters[e] = EmitterEstimate(e, "ok", s.position, s.covariance)
             else:
                 emitters[e] = EmitterEstimate(e, "unobservable", reason=s.reason)
+                untied.append(f"emitter {e} unobservable: {s.reason}")
         lat = self.counters.latencies_ms
         solver = SolverReport(
             "converged" if lat else "failed",

@@ -32,6 +32,37 @@ def frozen_heap() -> Iterator[None]:
         gc.unfreeze()
 
 
+MAX_ODOMETRY_PERIOD_S = 1e3
+"""Odometry messages further apart than this (median, s) are not a flight in seconds."""
+
+
+def stamp_scale_warning(records: list[Record]) -> str:
+    """A warning when the Odometry stamps are implausibly far apart (nanoseconds written as
+    seconds: every interval and the lag then mean nothing), else an empty string."""
+    stamps: dict[str, list[float]] = {}
+    for r in records:
+        if isinstance(r, Odometry):
+            stamps.setdefault(r.drone, []).append(r.stamp)
+    gaps = [float(np.median(np.diff(s))) for s in stamps.values() if len(s) > 1]
+    if not gaps or max(gaps) <= MAX_ODOMETRY_PERIOD_S:
+        return ""
+    return (
+        f"Odometry messages are a median {max(gaps):.3g} s apart: stamps in nanoseconds "
+        "written as seconds?"
+    )
+
+
+@contextlib.contextmanager
+def _hinted(hint: str) -> Iterator[None]:
+    """Add ``hint`` to an EstimationError raised inside (the likely cause of a failure)."""
+    try:
+        yield
+    except EstimationError as exc:
+        if not hint:
+            raise
+        raise EstimationError(f"{exc}; {hint}") from exc
+
+
 def replay(
     records: Iterable[Record],
     params: SmootherParams | None = None,
@@ -62,9 +93,10 @@ def replay(
     if not any(isinstance(r, Odometry) for r in recs):
         raise EstimationError("the log has no rfgraph.Odometry messages: nothing to smooth")
     est = OnlineEstimator(params, online)
+    odd_stamps = stamp_scale_warning(recs)
     next_update = recs[0].stamp + update_period_s if recs else 0.0
     span = (recs[-1].stamp - recs[0].stamp) if recs else 0.0
-    with frozen_heap():
+    with frozen_heap(), _hinted(odd_stamps):
         t0 = time.perf_counter()
         for r in recs:
             if r.stamp > next_update:
@@ -82,6 +114,8 @@ def replay(
             on_update(now, est.counters.latencies_ms[-1])
         wall = time.perf_counter() - t0
     result = est.result().with_timing(wall_s=wall)
+    if odd_stamps:
+        result = result.with_warnings([odd_stamps])
     lat = np.asarray(est.counters.latencies_ms)
     stats = {
         "updates": int(lat.size),

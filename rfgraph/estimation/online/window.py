@@ -247,12 +247,7 @@ class Window:
             relinearised = relinearise or overdue
             self.since_relinearisation = 0 if relinearised else self.since_relinearisation + 1
         except RuntimeError as exc:  # iSAM2 cannot go on from a failed update
-            hint = ' or online.factorization = "QR"' if self.factorization != "QR" else ""
-            raise EstimationError(
-                f"online: iSAM2 failed at stamp {now:.3f} s "
-                f"({first_line(exc)}); the batch smoother (rfgraph solve without "
-                f"--online) is damped and may cope{hint}"
-            ) from exc
+            raise self._failure(exc, now) from exc
         owned = list(zip(pending.owners(), (int(i) for i in indices), strict=True))
         if placed_now and skip == 1:
             # a new emitter moves a lot: iterate now (with a longer skip, an update
@@ -260,7 +255,12 @@ class Window:
             for _ in range(self.online.iterations_after_placement):
                 smoother.update()
         pending.clear()
-        self._refresh_latest()
+        try:
+            self._refresh_latest()
+        except RuntimeError as exc:
+            # iSAM2 solves lazily: an update that took an indeterminate system (a finite but
+            # absurd value, such as a range of 1e308 m) fails here; it is that update's failure
+            raise self._failure(exc, now) from exc
         return owned
 
     def _relinearising_update(
@@ -321,6 +321,15 @@ class Window:
             self.final[key] = self.pose(key)
             n += 1
         return n
+
+    def _failure(self, exc: RuntimeError, now: float) -> EstimationError:
+        """The one-line error of an iSAM2 step that failed (iSAM2 cannot go on from it)."""
+        hint = ' or online.factorization = "QR"' if self.factorization != "QR" else ""
+        return EstimationError(
+            f"online: iSAM2 failed at stamp {now:.3f} s "
+            f"({first_line(exc)}); the batch smoother (rfgraph solve without "
+            f"--online) is damped and may cope{hint}"
+        )
 
     def _refresh_latest(self) -> None:
         """Keep only each drone's newest pose cached, at its updated estimate."""
