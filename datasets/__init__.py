@@ -24,6 +24,7 @@ from .scenario import (
     loop_team,
     vary,
 )
+from .schedules import TeamSchedule
 from .simulate import (
     LateArrival,
     SimulatedFlight,
@@ -43,6 +44,7 @@ __all__ = [
     "SensorRates",
     "SensorSet",
     "SimulatedFlight",
+    "TeamSchedule",
     "Trajectory",
     "TrajectorySpec",
     "default_scenario",

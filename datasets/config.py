@@ -26,6 +26,7 @@ from .scenario import (
     SensorSet,
     TrajectorySpec,
 )
+from .schedules import TeamSchedule
 
 _NESTED: dict[str, type] = {
     "emitters": EmitterField,
@@ -70,6 +71,8 @@ def _build(kind: type, data: Any, where: str) -> Any:
 def _field_value(kind: type, name: str, value: Any, where: str) -> Any:
     if name in _NESTED and kind in (Scenario, DroneSpec):
         return _build(_NESTED[name], value, where)
+    if kind is Scenario and name == "schedule":  # optional: None keeps the simulator's own
+        return None if value is None else _build(TeamSchedule, value, where)
     if kind is Scenario and name == "drones":
         if not isinstance(value, list | tuple):
             raise ConfigError(f"{where} must be a list of drone tables, got {value!r}")

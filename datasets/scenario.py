@@ -22,6 +22,8 @@ from typing import Any
 
 from rfgraph.errors import ConfigError
 
+from .schedules import TeamSchedule
+
 SHAPES = ("loop", "lawnmower", "waypoints", "static")
 """Trajectory shapes a :class:`TrajectorySpec` may name."""
 
@@ -447,6 +449,9 @@ class Scenario:
             -delay if it is b. In [0, 1]. Default 0.
         duration_s: flight length, s (odometry at 0, 1/rate, ... up to duration). Default 120.
         seed: seed of every random draw (emitter positions, phases, noise), >= 0. Default 0.
+        schedule: the team's ranging and TDOA-pair schedule (:mod:`.schedules`); None:
+            every pair ranged at ``peer_range_hz``, TDOA against the first hearing drone.
+            Default None.
     """
 
     drones: tuple[DroneSpec, ...] = loop_team(3)
@@ -457,9 +462,13 @@ class Scenario:
     outlier_fraction: float = 0.0
     duration_s: float = 120.0
     seed: int = 0
+    schedule: TeamSchedule | None = None
 
     def __post_init__(self) -> None:
         self._check_drones()
+        if self.schedule is not None and not isinstance(self.schedule, TeamSchedule):
+            got = type(self.schedule).__name__
+            raise ConfigError(f"Scenario.schedule must be a TeamSchedule or None, got {got}")
         for name, kind in (
             ("emitters", EmitterField),
             ("rates", SensorRates),

@@ -26,7 +26,7 @@ exact stamp of each measurement):
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,6 +46,7 @@ from rfgraph.model import (
 
 from ._lie import expmap_se3, expmap_so3, inverse, quat_from_matrix
 from .scenario import Scenario
+from .schedules import ranging_slots, tdoa_pairs
 from .trajectory import Trajectory
 
 LATE_ARRIVAL_M = (30.0, 300.0)
@@ -53,7 +54,7 @@ LATE_ARRIVAL_M = (30.0, 300.0)
 
 # Random stream ids: one per kind of draw (never reorder; it would change every flight).
 _EMITTERS, _POSE_PRIOR, _EMITTER_PRIOR, _ODOMETRY, _ALTITUDE = 1, 2, 3, 4, 5
-_PEER_RANGE, _EMITTER_RANGE, _TDOA = 6, 7, 8
+_PEER_RANGE, _EMITTER_RANGE, _TDOA, _RANGING_PHASE = 6, 7, 8, 9
 
 
 @dataclass(frozen=True)
@@ -235,18 +236,31 @@ def _altitude(sc: Scenario, i: int, traj: Trajectory, t_end: float, out: _Collec
         out.add(Altitude(tk, drone, zk, sigma))
 
 
+def _range_slots(
+    sc: Scenario, n: int, t_end: float
+) -> Iterator[tuple[int, int, np.random.Generator, np.ndarray]]:
+    """(i, j, the pair's random stream, its stamps): every pair at ``peer_range_hz``, or the
+    scenario's TDMA schedule."""
+    if sc.schedule is None:
+        for i in range(n):
+            for j in range(i + 1, n):
+                rng = _rng(sc, _PEER_RANGE, i, j)
+                yield i, j, rng, _stamps(rng, sc.rates.peer_range_hz, t_end)
+        return
+    phase = float(_rng(sc, _RANGING_PHASE).uniform())
+    for i, j, t in ranging_slots(sc.schedule, n, t_end, phase):
+        yield i, j, _rng(sc, _PEER_RANGE, i, j), t
+
+
 def _peer_ranges(sc: Scenario, trajs: list[Trajectory], t_end: float, out: _Collector) -> None:
     sigma = sc.noise.peer_range_sigma_m
-    for i in range(len(trajs)):
-        for j in range(i + 1, len(trajs)):
-            rng = _rng(sc, _PEER_RANGE, i, j)
-            t = _stamps(rng, sc.rates.peer_range_hz, t_end)
-            d = np.linalg.norm(trajs[i].position(t) - trajs[j].position(t), axis=1)
-            r = np.maximum(d + rng.normal(0.0, sigma, t.size), 0.0)
-            keep = d <= sc.sensors.peer_range_max_m
-            a, b = sc.drones[i].id, sc.drones[j].id
-            for tk, rk in zip(t[keep].tolist(), r[keep].tolist(), strict=True):
-                out.add(Range(tk, a, rk, sigma, peer=b))
+    for i, j, rng, t in _range_slots(sc, len(trajs), t_end):
+        d = np.linalg.norm(trajs[i].position(t) - trajs[j].position(t), axis=1)
+        r = np.maximum(d + rng.normal(0.0, sigma, t.size), 0.0)
+        keep = d <= sc.sensors.peer_range_max_m
+        a, b = sc.drones[i].id, sc.drones[j].id
+        for tk, rk in zip(t[keep].tolist(), r[keep].tolist(), strict=True):
+            out.add(Range(tk, a, rk, sigma, peer=b))
 
 
 def _emitter_ranges(
@@ -266,17 +280,18 @@ def _emitter_ranges(
 
 
 def _emission_tdoa(
-    sc: Scenario, rng: np.random.Generator, dist: np.ndarray
+    sc: Scenario, rng: np.random.Generator, dist: np.ndarray, positions: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """TDOA of n emissions heard by d drones at distances ``dist`` (n, d), m.
+    """TDOA of n emissions heard by d drones at distances ``dist`` (n, d), m (``positions``
+    (n, d, 3) of the drones, m, when the pairing needs them).
 
     Every candidate's noise and outlier variables are drawn up front with fixed shapes, so
     the hearing mask or the outlier fraction never shift the other draws.
 
     Returns:
-        ref (n,) reference drone index; valid (n, d) mask of the pairs (ref, j); tdoa (n, d)
-        in s; late (n, d) outlier mask; late_at_a (n, d) whether the late arrival is at the
-        reference; delay_m (n, d) extra path lengths, m.
+        partner (n, d) the index of receiver a of drone j's pair; valid (n, d) mask of the
+        pairs (partner, j); tdoa (n, d) in s; late (n, d) outlier mask; late_at_a (n, d)
+        whether the late arrival is at receiver a; delay_m (n, d) extra path lengths, m.
     """
     n, nd = dist.shape
     sigma = sc.noise.tdoa_sigma_s
@@ -286,13 +301,13 @@ def _emission_tdoa(
     late_at_a = rng.uniform(size=(n, nd)) < 0.5
     delay_m = rng.uniform(*LATE_ARRIVAL_M, (n, nd))
     hear = dist <= sc.emitters.hearing_range_m
-    ref = np.argmax(hear, axis=1)
-    rows = np.arange(n)
-    noise = draw if pair_model else draw[rows, ref][:, None] - draw
-    tdoa = (dist[rows, ref][:, None] - dist) / SPEED_OF_LIGHT_M_S + noise
+    pairing = "reference" if sc.schedule is None else sc.schedule.tdoa_pairing
+    partner, valid = tdoa_pairs(pairing, hear, positions)
+    rows = np.arange(n)[:, None]
+    noise = draw if pair_model else draw[rows, partner] - draw
+    tdoa = (dist[rows, partner] - dist) / SPEED_OF_LIGHT_M_S + noise
     tdoa += np.where(late, np.where(late_at_a, delay_m, -delay_m), 0.0) / SPEED_OF_LIGHT_M_S
-    valid = hear & (np.arange(nd)[None, :] != ref[:, None])
-    return ref, valid, tdoa, late, late_at_a, delay_m
+    return partner, valid, tdoa, late, late_at_a, delay_m
 
 
 def _tdoa(
@@ -304,9 +319,11 @@ def _tdoa(
         rng = _rng(sc, _TDOA, m)
         t = _stamps(rng, sc.rates.emission_hz, t_end)
         dist = np.stack([np.linalg.norm(tr.position(t) - e, axis=1) for tr in trajs], 1)
-        ref, valid, tdoa, late, late_at_a, delay_m = _emission_tdoa(sc, rng, dist)
+        nearest = sc.schedule is not None and sc.schedule.tdoa_pairing == "nearest"
+        positions = np.stack([tr.position(t) for tr in trajs], 1) if nearest else None
+        partner, valid, tdoa, late, late_at_a, delay_m = _emission_tdoa(sc, rng, dist, positions)
         for k, j in zip(*np.nonzero(valid), strict=True):
-            a, b = drones[ref[k]], drones[j]
+            a, b = drones[partner[k, j]], drones[j]
             idx = out.add(Tdoa(float(t[k]), eid, a, b, float(tdoa[k, j]), sigma))
             if late[k, j]:
                 out.late.append((idx, a if late_at_a[k, j] else b, float(delay_m[k, j])))
