@@ -86,6 +86,14 @@ _FIELDS: dict[type, tuple[tuple[str, str], ...]] = {
 
 _ID_FIELDS = frozenset({"drone", "emitter", "peer", "receiver_a", "receiver_b"})
 
+_SHARED_SIGMAS = frozenset({"sigma_position_m", "sigma_rotation_rad"})
+"""Per-axis sigmas that are the same in (nearly) every message of a log: one tuple per
+distinct value is kept, not one per message (two tuples of three floats per Odometry message
+are over a third of its memory)."""
+
+_MAX_SHARED = 4096
+"""Distinct sigma triples remembered per schema; beyond, each message keeps its own."""
+
 
 def decode(schema_name: str, obj: Any) -> Record:
     """Validate one JSON message (already parsed) and build its record.
@@ -114,6 +122,8 @@ def decoder(schema_name: str) -> Callable[[Any], Record]:
     validate = validator(schema_name)
     fields = _FIELDS[cls]
     ids = [attr for _, attr in fields if attr in _ID_FIELDS]
+    sigmas = [attr for _, attr in fields if attr in _SHARED_SIGMAS]
+    shared: dict[tuple[float, ...], tuple[float, ...]] = {}
 
     def build(obj: Any) -> Record:
         validate(obj)
@@ -121,7 +131,21 @@ def decoder(schema_name: str) -> Callable[[Any], Record]:
         for attr in ids:  # one string object per id, not one per message
             if attr in kwargs:
                 kwargs[attr] = sys.intern(kwargs[attr])
-        return cls(**kwargs)
+        if not sigmas:
+            return cls(**kwargs)
+        for attr in sigmas:
+            value = kwargs.get(attr)
+            # Only lists of floats (what the record keeps as they are): an equal tuple of a
+            # record already built holds the same floats, so the record cannot differ.
+            if type(value) is list and all(type(x) is float for x in value):
+                kwargs[attr] = shared.get(key := tuple(value), key)
+        record = cls(**kwargs)
+        if len(shared) < _MAX_SHARED:
+            for attr in sigmas:
+                kept = getattr(record, attr)
+                if kept is not None:
+                    shared.setdefault(kept, kept)
+        return record
 
     return build
 
