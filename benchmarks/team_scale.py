@@ -284,7 +284,9 @@ def run_path(log: Path, work: Path, name: str, online: bool, profile: bool) -> d
         out["online"] = report.get("online", {})
     if profile:
         prof = work / "runs" / f"{name}.prof"
-        prun = run_child([*cmd, "--cprofile", str(prof)], work / "runs" / f"{name}_profiled")
+        pcmd = [*cmd, "--cprofile", str(prof)]
+        pcmd[pcmd.index(str(outdir))] = f"{outdir}_profiled"  # keep the plain run's outputs
+        prun = run_child(pcmd, work / "runs" / f"{name}_profiled")
         out["profile"] = {
             "wall_s": prun["wall_s"],
             "uptime_after": _uptime(),
