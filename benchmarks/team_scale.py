@@ -310,7 +310,7 @@ def _table(results: list[dict[str, Any]]) -> str:
             lines.append(
                 f"{r['drones']:>6} {r['minutes']:>4g} {r['messages']:>9} {path:>7} "
                 f"{p['wall_s']:>8.1f} {p['maxrss_mib']:>9.0f} "
-                f"{p['tree_peak_rss_mib']:>9.0f} "
+                f"{p.get('tree_peak_rss_mib') or float('nan'):>9.0f} "
                 f"{lat.get('p50', float('nan')):>7.1f} {lat.get('p99', float('nan')):>7.1f} "
                 f"{rtf if rtf is not None else float('nan'):>6.1f} "
                 f"{max(errs) if errs else float('nan'):>11.2f}"
