@@ -264,7 +264,9 @@ def _emitter_errors(report: dict[str, Any]) -> dict[str, float | None]:
 def run_path(log: Path, work: Path, name: str, online: bool, profile: bool) -> dict[str, Any]:
     """One path (batch or online) of one log: the plain run, then the profiled one."""
     outdir = work / "runs" / name
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", str(log), str(outdir)]
+    # faulthandler: a crash in GTSAM (a segfault) leaves the Python stack in the .err file
+    cmd = [sys.executable, "-X", "faulthandler", str(Path(__file__).resolve()), "--child"]
+    cmd += [str(log), str(outdir)]
     if online:
         cmd.append("--online")
     load_before = _uptime()
