@@ -27,6 +27,7 @@ from .scenario import (
     SensorSet,
     TrajectorySpec,
 )
+from .schedules import TeamSchedule
 
 _NESTED: dict[str, type] = {
     "emitters": EmitterField,
@@ -74,6 +75,8 @@ def _field_value(kind: type, name: str, value: Any, where: str) -> Any:
         if value is None and name == "clock":  # no clocks of their own (JSON null)
             return None
         return _build(_NESTED[name], value, where)
+    if kind is Scenario and name == "schedule":  # optional: None keeps the simulator's own
+        return None if value is None else _build(TeamSchedule, value, where)
     if kind is Scenario and name == "drones":
         if not isinstance(value, list | tuple):
             raise ConfigError(f"{where} must be a list of drone tables, got {value!r}")

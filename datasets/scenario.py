@@ -23,6 +23,7 @@ from typing import Any
 from rfgraph.errors import ConfigError
 
 from .clocks import ClockSpec
+from .schedules import TeamSchedule
 
 SHAPES = ("loop", "lawnmower", "waypoints", "static")
 """Trajectory shapes a :class:`TrajectorySpec` may name."""
@@ -452,6 +453,9 @@ class Scenario:
         clock: the receivers' own clocks (log format v1.1; see
             :mod:`rfgraph.datasets.clocks`), or None: every receiver on the base clock, a
             v1 log. Default None.
+        schedule: the team's ranging and TDOA-pair schedule (:mod:`.schedules`); None:
+            every pair ranged at ``peer_range_hz``, TDOA against the first hearing drone.
+            Default None.
     """
 
     drones: tuple[DroneSpec, ...] = loop_team(3)
@@ -463,9 +467,13 @@ class Scenario:
     duration_s: float = 120.0
     seed: int = 0
     clock: ClockSpec | None = None
+    schedule: TeamSchedule | None = None
 
     def __post_init__(self) -> None:
         self._check_drones()
+        if self.schedule is not None and not isinstance(self.schedule, TeamSchedule):
+            got = type(self.schedule).__name__
+            raise ConfigError(f"Scenario.schedule must be a TeamSchedule or None, got {got}")
         for name, kind in (
             ("emitters", EmitterField),
             ("rates", SensorRates),
