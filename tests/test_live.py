@@ -216,7 +216,7 @@ def _free_port() -> int:
 def test_cli_streams_the_replay(short_log, tmp_path) -> None:
     port = _free_port()
     args = ["solve", str(short_log), "-o", str(tmp_path / "out"), "--online", "--live"]
-    args += ["--port", str(port), "--speed", "5"]
+    args += ["--port", str(port), "--speed", "2"]
     codes: list[int] = []
     solver = threading.Thread(target=lambda: codes.append(main(args)))
     solver.start()
