@@ -31,7 +31,7 @@ exact stamp of each measurement):
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -433,16 +433,20 @@ def _clock_syncs(
             out.add(ClockOffset(tk, d, mk, spec.sync_sigma_s, peer=peer))
 
 
-def simulate(scenario: Scenario) -> SimulatedFlight:
+def simulate(
+    scenario: Scenario, progress: Callable[[str, float], None] | None = None
+) -> SimulatedFlight:
     """Simulate a flight: every record of ``scenario`` plus the truth behind them.
 
     Args:
         scenario: what to simulate (validated when it was built).
+        progress: called with (stage, fraction of the whole simulation done) as it goes.
 
     Returns:
         The flight; ``records`` are sorted by stamp and all lie within the odometry span.
     """
     sc = scenario
+    tell = progress or (lambda stage, fraction: None)
     stamps = odometry_stamps(sc)
     t_end = float(stamps[-1])
     trajs = [Trajectory(d, t_end) for d in sc.drones]
@@ -462,13 +466,17 @@ def simulate(scenario: Scenario) -> SimulatedFlight:
         base_T_odom[drone] = _odometry(sc, i, traj, stamps, out, clocks.get(drone))
         if sc.sensors.altitude:
             _altitude(sc, i, traj, t_end, out)
+        tell("drones", 0.5 * (i + 1) / len(trajs))
     if sc.sensors.peer_ranges:
         _peer_ranges(sc, trajs, t_end, out)
+    tell("ranges", 0.6)
     if sc.sensors.emitter_ranges:
         _emitter_ranges(sc, trajs, emitters, t_end, out)
+    tell("tdoa", 0.7)
     if sc.sensors.tdoa:
         _tdoa(sc, trajs, emitters, t_end, out, clocks)
     _clock_syncs(sc, clocks, t_end, out)
+    tell("sorting", 0.85)
     records, late = out.sorted()
     return SimulatedFlight(
         scenario=sc,
@@ -495,14 +503,25 @@ def write_flight(flight: SimulatedFlight, path: str | Path) -> Path:
     return path
 
 
-def write_scenario_log(scenario: Scenario, path: str | Path) -> Path:
+def write_scenario_log(
+    scenario: Scenario,
+    path: str | Path,
+    progress: Callable[[str, float], None] | None = None,
+) -> Path:
     """Simulate ``scenario`` and write it to ``path`` as a v1 MCAP flight log.
 
     Args:
         scenario: what to simulate.
         path: output ``.mcap`` file (overwritten; parent directories are created).
+        progress: called with (stage, fraction done) while simulating and writing.
 
     Returns:
         The path written.
     """
-    return write_flight(simulate(scenario), path)
+    flight = simulate(scenario, progress)
+    if progress is not None:
+        progress("writing", 0.9)
+    written = write_flight(flight, path)
+    if progress is not None:
+        progress("written", 1.0)
+    return written

@@ -114,7 +114,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             "or a shorter --duration"
         )
     try:
-        write_scenario_log(scenario, path)
+        with Progress("simulate") as progress:  # drawn only on a terminal
+            write_scenario_log(scenario, path, progress)
     except OSError as exc:  # the disk filled, the directory went away meanwhile
         raise OutputError(f"cannot write {exc.filename or path}: {exc.strerror or exc}") from None
     _emit(f"wrote {path}")

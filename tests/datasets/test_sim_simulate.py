@@ -322,3 +322,15 @@ def test_sensor_flags_switch_record_kinds_off(short_default):
 def test_single_drone_has_no_tdoa_or_peer_ranges(short_default):
     f = simulate(vary(short_default, drones=1, duration_s=10.0))
     assert "rfgraph.Tdoa" not in f.counts() and "rfgraph.Range" not in f.counts()
+
+
+def test_progress_rises_to_one_and_changes_nothing(tmp_path):
+    from rfgraph.datasets import preset, simulate, write_scenario_log
+
+    sc = preset("default", duration_s=20.0, seed=2)
+    seen: list[tuple[str, float]] = []
+    write_scenario_log(sc, tmp_path / "f.mcap", lambda stage, f: seen.append((stage, f)))
+    fractions = [f for _, f in seen]
+    assert fractions == sorted(fractions) and fractions[-1] == 1.0
+    assert {"drones", "tdoa", "writing"} <= {s for s, _ in seen}
+    assert simulate(sc, lambda *_: None).records == simulate(sc).records
