@@ -259,12 +259,12 @@ class EmitterField:
             pos = self.positions_m
             if isinstance(pos, str) or not isinstance(pos, Sequence):
                 raise ConfigError(f"{w}.positions_m must be a list of [x, y, z], got {pos!r}")
-            pos = tuple(_vec(f"{w}.positions_m[{i}]", p, 3) for i, p in enumerate(pos))
-            if len(pos) != self.count:
+            points = tuple(_vec(f"{w}.positions_m[{i}]", p, 3) for i, p in enumerate(pos))
+            if len(points) != self.count:
                 raise ConfigError(
-                    f"{w}.count is {self.count} but positions_m gives {len(pos)} emitters"
+                    f"{w}.count is {self.count} but positions_m gives {len(points)} emitters"
                 )
-            _set(self, "positions_m", pos)
+            _set(self, "positions_m", points)
 
     @property
     def ids(self) -> tuple[str, ...]:

@@ -84,7 +84,9 @@ def altitude_factor(
     model = noise_model(sigma, robust, robust_k)  # validates sigma and kernel
     (arm,) = lever_arms(body_t_antenna, 1, where)
     if native:
-        base = gtsam.noiseModel.Diagonal.Sigmas(np.array([np.inf, np.inf, sigma]))
+        base: gtsam.noiseModel.Base = gtsam.noiseModel.Diagonal.Sigmas(
+            np.array([np.inf, np.inf, sigma])
+        )
         if robust is not None:
             base = gtsam.noiseModel.Robust.Create(robust_estimator(robust, robust_k), base)
         target = np.array([0.0, 0.0, measured])

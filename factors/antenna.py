@@ -19,8 +19,8 @@ first-order information, and no NaN ever reaches the solver.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from typing import TypeAlias
+from collections.abc import Iterable, Sequence
+from typing import TypeAlias, cast
 
 import numpy as np
 
@@ -139,7 +139,8 @@ def lever_arms(
     if type(body_t_antenna) is tuple and len(body_t_antenna) == 3:
         if all(type(x) is float for x in body_t_antenna):  # one arm of plain floats: no NumPy
             return [_lever_arm(body_t_antenna, where)] * n_receivers
-    rows = list(body_t_antenna)
+    # Anything else is taken as an iterable of rows (a non-iterable raises TypeError here).
+    rows: list[object] = list(cast(Iterable[object], body_t_antenna))
     if len(rows) == 3 and all(_is_number(x) for x in rows):
         one = body_t_antenna if type(body_t_antenna) is tuple else rows
         rows = [one] * n_receivers

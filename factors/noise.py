@@ -32,7 +32,12 @@ __all__ = ["DEFAULT_ROBUST_K", "RobustKernel", "noise_model", "robust_estimator"
 DEFAULT_ROBUST_K: dict[str, float] = {"huber": 1.345, "cauchy": 2.3849, "tukey": 4.6851}
 """Default threshold of each robust kernel, in sigmas (95 % Gaussian efficiency)."""
 
-_ESTIMATORS = {
+_ESTIMATORS: dict[
+    str,
+    type[gtsam.noiseModel.mEstimator.Huber]
+    | type[gtsam.noiseModel.mEstimator.Cauchy]
+    | type[gtsam.noiseModel.mEstimator.Tukey],
+] = {
     "huber": gtsam.noiseModel.mEstimator.Huber,
     "cauchy": gtsam.noiseModel.mEstimator.Cauchy,
     "tukey": gtsam.noiseModel.mEstimator.Tukey,
@@ -106,6 +111,7 @@ def noise_model(
         RecordError: A sigma that is not a positive finite number.
         ConfigError: Unknown kernel or bad threshold.
     """
+    base: gtsam.noiseModel.Diagonal  # Isotropic is a Diagonal
     if type(sigma) is float and math.isfinite(sigma) and sigma > 0.0:
         base = gtsam.noiseModel.Isotropic.Sigma(1, sigma)  # the common case, without NumPy
     elif (

@@ -22,6 +22,7 @@ from __future__ import annotations
 import enum
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -620,4 +621,5 @@ def tdoa_crlb(
             f"the receiver geometry leaves the emitter unobservable (Fisher eigenvalues "
             f"{ev.tolist()})"
         )
-    return np.linalg.inv(info)
+    # info is float64, so is its inverse (NumPy's stubs only say "floating").
+    return cast(FloatArray, np.linalg.inv(info))

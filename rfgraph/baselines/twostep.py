@@ -46,6 +46,7 @@ import time
 from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -191,7 +192,7 @@ def _emissions(tdoas: list[Tdoa], tracks: dict[str, _Track]) -> list[_Emission]:
     for stamp in sorted(by_stamp):
         group = by_stamp[stamp]
         ref = Counter(x for r in group for x in (r.receiver_a, r.receiver_b)).most_common(1)[0][0]
-        rows = {}
+        rows: dict[str, float] = {}
         for r in group:  # one row per other receiver, oriented (other, ref)
             if r.receiver_b == ref:
                 rows.setdefault(r.receiver_a, r.range_difference_m)
@@ -389,7 +390,8 @@ def _trilaterated_offsets(
         if len({r.emitter for r in group}) < 3:
             continue
         dr = track.at(np.array([r.stamp for r in group]))
-        anchors = np.array([emitters[r.emitter] for r in group]) - dr
+        # usable keeps only ranges whose emitter is in ``emitters``, so never None here.
+        anchors = np.array([emitters[cast(str, r.emitter)] for r in group]) - dr
         try:
             cands = _offset_fix(anchors, np.array([r.range_m for r in group]), horizontal)
         except GeometryError:
@@ -459,7 +461,11 @@ def two_step(records: Iterable[Record], params: TwoStepParams | None = None) -> 
         emitters[name] = est or EmitterEstimate(
             name, "unobservable", reason="no Tdoa between two placed drones"
         )
-    located = {e: est.base_p_emitter_m for e, est in emitters.items() if est.status == "ok"}
+    located = {
+        e: est.base_p_emitter_m
+        for e, est in emitters.items()
+        if est.status == "ok" and est.base_p_emitter_m is not None  # ok => a position
+    }
     drones = {}
     for drone, msgs in odom.items():
         track = tracks.get(drone)

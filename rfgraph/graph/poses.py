@@ -18,7 +18,8 @@ def pose3(position: Sequence[float], quat_xyzw: Sequence[float]) -> gtsam.Pose3:
 def xyzw(rot: gtsam.Rot3) -> np.ndarray:
     """The quaternion (qx, qy, qz, qw) of a rotation (the inverse of :func:`pose3`'s)."""
     q = rot.toQuaternion()
-    return np.array([q.x(), q.y(), q.z(), q.w()])
+    # gtsam's stub types toQuaternion() through Rot3.Quaternion (a method), not the class.
+    return np.array([q.x(), q.y(), q.z(), q.w()])  # type: ignore[attr-defined]
 
 
 def interpolate_pose(p0: gtsam.Pose3, p1: gtsam.Pose3, alpha: float) -> gtsam.Pose3:
