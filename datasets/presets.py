@@ -42,7 +42,7 @@ from .scenario import (
     SensorRates,
     SensorSet,
     TrajectorySpec,
-    _int,
+    checked_int,
     loop_team,
     vary,
 )
@@ -287,13 +287,13 @@ def preset(
                 raise ConfigError(f"preset: {field_name} must be a number, got {alias!r}")
             changes[field_name] = alias * scale
     n_default, build = PRESETS[name]
-    n = n_default if drones is None else _int("preset drones", drones, lo=1)
+    n = n_default if drones is None else checked_int("preset drones", drones, lo=1)
     if n > MAX_PRESET_DRONES:
         raise ConfigError(f"preset drones must be <= {MAX_PRESET_DRONES}, got {n}")
     scenario = build(n)
     if emitters is not None:
         field = scenario.emitters
-        count = _int("preset emitters", emitters, lo=0)
+        count = checked_int("preset emitters", emitters, lo=0)
         if field.positions_m is not None and count != field.count:
             field = replace(field, positions_m=None, count=count)
         scenario = replace(scenario, emitters=replace(field, count=count))

@@ -62,7 +62,8 @@ def _finite(where: str, value: Any, *, lo: float | None = None, strict: bool = T
     return v
 
 
-def _int(where: str, value: Any, *, lo: int) -> int:
+def checked_int(where: str, value: Any, *, lo: int) -> int:
+    """``value`` as an int of at least ``lo``, or a ConfigError naming ``where``."""
     if isinstance(value, bool) or not isinstance(value, int):
         raise ConfigError(f"{where} must be an integer, got {value!r}")
     if value < lo:
@@ -163,7 +164,7 @@ class TrajectorySpec:
         _set(self, "hold_s", _finite(f"{w}.hold_s", self.hold_s, lo=0.0, strict=False))
         _set(self, "centre_m", _vec(f"{w}.centre_m", self.centre_m, 2))
         _set(self, "clockwise", _flag(f"{w}.clockwise", self.clockwise))
-        _set(self, "lanes", _int(f"{w}.lanes", self.lanes, lo=1))
+        _set(self, "lanes", checked_int(f"{w}.lanes", self.lanes, lo=1))
         _set(self, "heading_rad", _finite(f"{w}.heading_rad", self.heading_rad))
         wobble = _finite(f"{w}.wobble_rad", self.wobble_rad, lo=0.0, strict=False)
         if wobble > 0.5:
@@ -241,7 +242,7 @@ class EmitterField:
 
     def __post_init__(self) -> None:
         w = "EmitterField"
-        _set(self, "count", _int(f"{w}.count", self.count, lo=0))
+        _set(self, "count", checked_int(f"{w}.count", self.count, lo=0))
         _set(self, "area_radius_m", _finite(f"{w}.area_radius_m", self.area_radius_m, lo=0.0))
         r_min = _finite(f"{w}.min_radius_m", self.min_radius_m, lo=0.0, strict=False)
         if r_min > self.area_radius_m:
@@ -413,7 +414,7 @@ def loop_team(
     Returns:
         The drone specs, in id order.
     """
-    n = _int("loop_team n", n, lo=1)
+    n = checked_int("loop_team n", n, lo=1)
     out = []
     for i in range(n):
         frac = i / (n - 1) if n > 1 else 0.0
@@ -491,7 +492,7 @@ class Scenario:
             raise ConfigError(f"Scenario.outlier_fraction must be <= 1, got {frac:g}")
         _set(self, "outlier_fraction", frac)
         _set(self, "duration_s", _finite("Scenario.duration_s", self.duration_s, lo=0.0))
-        _set(self, "seed", _int("Scenario.seed", self.seed, lo=0))
+        _set(self, "seed", checked_int("Scenario.seed", self.seed, lo=0))
         self._check_clock()
         samples = len(self.drones) * self.duration_s * self.rates.odometry_hz
         if samples > MAX_SAMPLES:
