@@ -388,6 +388,93 @@ def _factors(fa: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _fleet(fl: dict[str, Any]) -> list[str]:
+    runs = fl["runs"]
+    rows = [
+        [name, _f(r["wall_s"], 1), _f(r.get("cores_used"), 2), str(len(r.get("errors", [])))]
+        for name, r in runs.items()
+    ]
+    study = fl.get("study_hours", {})
+    lines = [
+        "## Fleets of logs (`benchmarks/fleet.py`)",
+        "",
+        f"{fl['flights']} default flights solved as one fleet; machine load before the runs "
+        f"{fl.get('load_before')}. Details, and what a cluster needs: [fleet.md](fleet.md).",
+        "",
+        *_table(["executor", "wall s", "cores used", "errors"], rows),
+        "",
+        f"2 local workers / 1: **{_f(fl['ratio_2_vs_1'])}x** (goal <= 0.6x: "
+        f"{_met(fl['goal']['met'])}). Cost per flight {_f(fl['per_flight_cpu_s'])} s of CPU; "
+        f"per-task overhead {1e3 * fl['overhead']['local']['amortised_s']:.1f} ms amortised on "
+        f"the local pool, {1e3 * fl['overhead']['dask']['amortised_s']:.1f} ms on a Dask "
+        f"cluster (which starts in {_f(fl['dask_cluster_start_s'], 1)} s).",
+        "",
+        "A 10^4-flight study: "
+        + ", ".join(
+            f"{_f(h, 2)} h on {n} worker{'s' if n != '1' else ''}" for n, h in study.items()
+        )
+        + ".",
+        "",
+        "![fleet](../benchmarks/results/fleet.png)",
+    ]
+    return lines
+
+
+def _degenerate(dg: dict[str, Any]) -> list[str]:
+    rows = [
+        [
+            r["preset"],
+            r["method"],
+            f"{r['ok']} / {r['emitters']}",
+            str(r["confident_wrong"]),
+            _f(r["max_nees_ok"]),
+            _f(r["rmse_ok_m"]),
+        ]
+        for r in dg["rows"]
+    ]
+    goal = dg.get("goal", {})
+    return [
+        "## Degenerate geometry (`benchmarks/accuracy.py --degenerate`)",
+        "",
+        "Static team, formation along a line, one receiver pair, coplanar team and emitters: "
+        f"an `ok` emitter with NEES above {_f(dg['nees_limit'])} (chi-square 99.9 %, 3 dof) "
+        "is a confident wrong answer.",
+        "",
+        *_table(
+            ["preset", "method", "ok", "confident wrong", "max NEES of ok", "RMSE of ok m"], rows
+        ),
+        "",
+        f"Goal: no confident wrong emitter: {_met(goal.get('met'))}.",
+    ]
+
+
+def _team_scale(ts: dict[str, Any]) -> list[str]:
+    rows = []
+    for r in ts["results"]:
+        for path, m in r["paths"].items():
+            rows.append(
+                [
+                    f"{r['drones']} drones, {r['minutes']:g} min",
+                    path,
+                    _f(m.get("wall_s"), 1) if "wall_s" in m else "failed",
+                    _f(m.get("maxrss_mib"), 0),
+                    str(m.get("uptime_before", m.get("note", "")))[:60],
+                ]
+            )
+    return [
+        "## Team scale (`benchmarks/team_scale.py`)",
+        "",
+        "The issue-25 flight (TDOA between consecutive drones at 1 Hz, a TDMA UWB schedule of "
+        "2 ranges per drone a second, 10 Hz odometry, 1 Hz barometer), whole `rfgraph solve` "
+        "processes. Measured on a loaded machine: a baseline to work from, not the goals.",
+        "",
+        *_table(["flight", "path", "wall s", "peak MiB", "conditions"], rows),
+        "",
+        f"Doubling the team (online): {_f(ts['doubling'].get('online'))}x time, "
+        f"{_f(ts['doubling_memory'].get('online'))}x memory.",
+    ]
+
+
 def render_benchmarks(results: Path = RESULTS) -> str:
     """docs/benchmarks.md from the summaries in ``results``."""
 
@@ -395,7 +482,7 @@ def render_benchmarks(results: Path = RESULTS) -> str:
         path = results / name
         return json.loads(path.read_text()) if path.exists() else None
 
-    lines = _header("benchmarks/results/{accuracy,speed,factors}.json")
+    lines = _header("benchmarks/results/{accuracy,speed,factors,degenerate,fleet,team_scale}.json")
     lines += [
         "# Benchmarks",
         "",
@@ -422,6 +509,9 @@ def render_benchmarks(results: Path = RESULTS) -> str:
         ("accuracy.json", _accuracy),
         ("speed.json", _speed),
         ("factors.json", _factors),
+        ("degenerate.json", _degenerate),
+        ("fleet.json", _fleet),
+        ("team_scale.json", _team_scale),
     ]
     for name, render in sections:
         data = load(name)

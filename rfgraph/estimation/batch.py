@@ -57,6 +57,7 @@ from rfgraph.graph.assembler import (
     point_in,
 )
 from rfgraph.graph.kinds import EMITTER_FIT_KINDS, GATED_KINDS, MeasurementKind
+from rfgraph.graph.measurement import Row
 from rfgraph.model import Odometry, PosePrior, Record, Truth
 from rfgraph.results import (
     DroneTrajectory,
@@ -80,7 +81,10 @@ class _State:
     params: SmootherParams
     asm: GraphAssembler
     values: gtsam.Values = field(default_factory=gtsam.Values)
-    factors: list[tuple[gtsam.NonlinearFactor, Measurement]] = field(default_factory=list)
+    factors: list[tuple[gtsam.NonlinearFactor | gtsam.NonlinearFactorGraph, Measurement]] = field(
+        default_factory=list
+    )
+    """Each factor (a graph of two for a pseudo-range TDOA) and its measurement."""
     rejected: set[int] = field(default_factory=set)
     dropped_emitters: dict[str, str] = field(default_factory=dict)
     dropped_drones: dict[str, str] = field(default_factory=dict)
@@ -95,9 +99,7 @@ class _State:
             self.values.insert(new.key, dead_reckoned(new, self.values.atPose3))
         self.add_factors(assembled.factors)
 
-    def add_factors(
-        self, factors: Sequence[tuple[gtsam.NonlinearFactor | None, Measurement]]
-    ) -> None:
+    def add_factors(self, factors: Sequence[Row]) -> None:
         """Add factors, with the offset variable of each TDOA (initialised at the estimate).
         The batch's assembler builds every factor (none is None)."""
         for _, m in factors:

@@ -34,7 +34,7 @@ def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[st
     for t in truths:
         if t.emitter is not None:
             emitter_truth[t.emitter] = np.asarray(t.base_p_m)
-        elif t.base_q_xyzw is not None:
+        elif t.drone is not None and t.base_q_xyzw is not None:  # no emitter: a drone's
             s, ps = drone_truth.setdefault(t.drone, ([], []))
             s.append(t.stamp)
             ps.append(pose3(t.base_p_m, t.base_q_xyzw))
@@ -55,15 +55,17 @@ def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[st
             stamps, truth = drone_truth[np_.drone]
             values.insert(np_.key, pose_at(stamps, truth.__getitem__, np_.stamp))
         for f, m in out.factors:
+            if f is None:  # pragma: no cover
+                raise ValueError(f"no factor for a {m.kind} measurement (pseudo-range form)")
             if m.emitter is None or m.emitter in emitter_truth:
                 graph.push_back(f)
                 if m.offset_key is not None:
-                    tdoas.append(m)
+                    tdoas.append((m.offset_key, m))
     asm.finish()
     for e, pos in emitter_truth.items():
         values.insert(asm.emitter_key_of(e), pos)
-    for m in tdoas:  # the offsets do not change the bound (they enter linearly)
-        values.insert(m.offset_key, asm.offset_initial(m, lambda k: point_in(values, k)))
+    for key, m in tdoas:  # the offsets do not change the bound (they enter linearly)
+        values.insert(key, asm.offset_initial(m, lambda k: point_in(values, k)))
     marg = gtsam.Marginals(graph, values)
     return {e: np.asarray(marg.marginalCovariance(asm.emitter_key_of(e))) for e in emitter_truth}
 

@@ -56,6 +56,7 @@ from rfgraph.graph.assembler import (
     pose_at,
 )
 from rfgraph.graph.kinds import EMITTER_FIT_KINDS, GATED_KINDS, MeasurementKind
+from rfgraph.graph.measurement import Row
 from rfgraph.model import RECORD_TYPES, Clock, ClockOffset, PosePrior, Record, Truth
 from rfgraph.results import (
     DroneTrajectory,
@@ -147,7 +148,7 @@ class OnlineEstimator:
         self.counters = Counters()
         self._tied: set[str] = set()  # drones something other than odometry has touched
         # measurements made while their emitter waited, to be gated at the next update
-        self._deferred: list[tuple[gtsam.NonlinearFactor | None, Measurement]] = []
+        self._deferred: list[Row] = []
         self._placement_poses = PoseSnapshot(self.window)  # what placements are fitted to
         self._pose_cov: dict[str, np.ndarray] = {}  # drone -> marginal of its newest pose
 
@@ -344,7 +345,9 @@ class OnlineEstimator:
         for f, m in out.factors:
             self._add_factor(f, m)
 
-    def _add_factor(self, f: gtsam.NonlinearFactor | None, m: Measurement) -> None:
+    def _add_factor(
+        self, f: gtsam.NonlinearFactor | gtsam.NonlinearFactorGraph | None, m: Measurement
+    ) -> None:
         if any(self.window.left(k) for k in m.pose_keys):
             self.asm.warn(f"dropped a {m.kind} measurement: its pose left the smoother window")
             return
@@ -354,7 +357,9 @@ class OnlineEstimator:
                 return
         self._push(f, m)
 
-    def _push(self, f: gtsam.NonlinearFactor | None, m: Measurement | None) -> None:
+    def _push(
+        self, f: gtsam.NonlinearFactor | gtsam.NonlinearFactorGraph | None, m: Measurement | None
+    ) -> None:
         """Queue a factor for the next iSAM2 update; ``f`` None: a TDOA pair, which waits
         for the other pairs of its emission (PendingBatch.group_tdoa)."""
         pending = self.window.pending

@@ -36,7 +36,7 @@ MAX_ODOMETRY_PERIOD_S = 1e3
 """Odometry messages further apart than this (median, s) are not a flight in seconds."""
 
 
-def stamp_scale_warning(records: list[Record]) -> str:
+def stamp_scale_warning(records: Sequence[Record]) -> str:
     """A warning when the Odometry stamps are implausibly far apart (nanoseconds written as
     seconds: every interval and the lag then mean nothing), else an empty string."""
     stamps: dict[str, list[float]] = {}

@@ -19,6 +19,7 @@ import heapq
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import cast
 
 import gtsam
 import numpy as np
@@ -37,7 +38,9 @@ class PendingBatch:
     """What the next iSAM2 step adds: factors (with their owners), new values with their
     stamps, and accepted TDOA pairs grouped by emission until they become one factor."""
 
-    factors: list[tuple[gtsam.NonlinearFactor, Owner]] = field(default_factory=list)
+    factors: list[tuple[gtsam.NonlinearFactor | gtsam.NonlinearFactorGraph, Owner]] = field(
+        default_factory=list
+    )
     values: gtsam.Values = field(default_factory=gtsam.Values)
     stamps: dict[int, float] = field(default_factory=dict)
     tdoa: dict[tuple[str, float], list[Measurement]] = field(default_factory=dict)
@@ -63,7 +66,8 @@ class PendingBatch:
         for (e, _), group in self.tdoa.items():
             keys = tuple(dict.fromkeys(k for m in group for k in m.pose_keys))
             f = F.tdoa_pairs_factor(
-                [m.pose_keys for m in group],
+                # a TDOA measurement has two pose keys, (a, b)
+                cast(list[tuple[int, int]], [m.pose_keys for m in group]),
                 emitter_key_of(e),
                 [m.value for m in group],
                 [m.sigma_m for m in group],

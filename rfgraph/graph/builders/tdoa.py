@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import gtsam
 
@@ -43,6 +44,8 @@ class TdoaForm:
         if not self.needs_offset:
             return None
         k = m.pose_keys
+        if m.offset_key is None:  # the assembler gives each TDOA one in this form
+            raise ValueError(f"pseudo-range TDOA at stamp {m.stamp} has no offset key")
         return F.tdoa_pseudorange_factors(
             k[0], k[1], emitter_key, m.offset_key, m.value, m.sigma_m,
             robust=robust.robust, robust_k=robust.robust_k, body_t_antenna=m.levers or None,
@@ -60,7 +63,8 @@ def emission_factor(
     :func:`rfgraph.factors.tdoa_pairs_factor`: a pose shared by its pairs is read once, one
     Python callback instead of one per pair."""
     return F.tdoa_pairs_factor(
-        [m.pose_keys for m in group],
+        # a TDOA measurement has two pose keys, (a, b)
+        cast(list[tuple[int, int]], [m.pose_keys for m in group]),
         emitter_key,
         [m.value for m in group],
         [m.sigma_m for m in group],
