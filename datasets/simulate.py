@@ -45,6 +45,7 @@ from rfgraph.model import (
     EmitterPrior,
     Odometry,
     PosePrior,
+    Quat,
     Range,
     Record,
     Tdoa,
@@ -139,14 +140,14 @@ class SimulatedFlight:
         return out
 
 
-def _stable_quats(rot: np.ndarray) -> list[list[float]]:
-    """(n, 3, 3) rotations -> unit quaternions [qx, qy, qz, qw] as lists.
+def _stable_quats(rot: np.ndarray) -> list[Quat]:
+    """(n, 3, 3) rotations -> unit quaternions (qx, qy, qz, qw) as tuples of floats.
 
     :mod:`rfgraph.model` keeps a quaternion whose norm is 1 to 1e-12 bit for bit, so these
     records survive a write/read round trip exactly.
     """
     q = quat_from_matrix(rot)
-    return (q / np.linalg.norm(q, axis=1)[:, None]).tolist()
+    return [(x, y, z, w) for x, y, z, w in (q / np.linalg.norm(q, axis=1)[:, None]).tolist()]
 
 
 def _rng(scenario: Scenario, *stream: int) -> np.random.Generator:

@@ -23,6 +23,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import cast
 
 import gtsam
 import numpy as np
@@ -241,7 +242,8 @@ def _check_odometry(st: _State) -> None:
         d = m.ids["drone"]
         if d in st.dropped_drones:
             continue
-        whitened = np.asarray(f.whitenedError(st.values))  # type: ignore[attr-defined]
+        # an odometry factor is a BetweenFactorPose3, a NoiseModelFactor
+        whitened = np.asarray(cast(gtsam.NoiseModelFactor, f).whitenedError(st.values))
         sums[d] = sums.get(d, 0.0) + whitened
         counts[d] = counts.get(d, 0) + 1
     worst = None

@@ -34,7 +34,7 @@ def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[st
     for t in truths:
         if t.emitter is not None:
             emitter_truth[t.emitter] = np.asarray(t.base_p_m)
-        elif t.drone is not None and t.base_q_xyzw is not None:  # no emitter: a drone's
+        elif t.drone is not None and t.base_q_xyzw is not None:  # no emitter: has a drone
             s, ps = drone_truth.setdefault(t.drone, ([], []))
             s.append(t.stamp)
             ps.append(pose3(t.base_p_m, t.base_q_xyzw))

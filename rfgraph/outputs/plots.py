@@ -10,7 +10,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import ParamSpec, TypeVar
+from typing import TYPE_CHECKING, ParamSpec, TypeVar, cast
 
 import matplotlib
 
@@ -24,6 +24,9 @@ from matplotlib.patches import Ellipse  # noqa: E402
 from rfgraph.evaluation.metrics import emitter_errors_m, position_errors_m, truth_tracks  # noqa: E402
 from rfgraph.model import Truth  # noqa: E402
 from rfgraph.results import Result  # noqa: E402
+
+if TYPE_CHECKING:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
 
 _DPI = 120
 
@@ -279,7 +282,8 @@ def plot_top_view(
     )
     # The layout from the legend's width alone: tight_layout measures every tick label and
     # was a third of this plot's time, waited for at the end of every solve.
-    width = legend.get_window_extent(fig.canvas.get_renderer()).width / fig.bbox.width
+    canvas = cast("FigureCanvasAgg", fig.canvas)  # the Agg backend, chosen above
+    width = legend.get_window_extent(canvas.get_renderer()).width / fig.bbox.width
     right = max(0.5, 0.98 - width - 0.01)
     ax.apply_aspect()
     x0, x1 = ax.get_xlim()
