@@ -16,14 +16,13 @@ would have in flight; Truth records are dropped on entry):
    then refits without the rows beyond 4 robust sigmas, so a late arrival does not spoil its
    window) from the dead-reckoned receiver positions: a 3-drone team gives 2 differences per
    emission for 3 unknowns, and the drones' motion between emissions supplies the missing
-   geometry. Windows of 20 emissions were measured best (RMS emitter error over six 3- and
-   4-drone 120 s flights at 3 ns: 119 m with 10, 112 m with 20, 150 m with 60); the
-   range to the emitter is what a window determines worst.
+   geometry. The window length is a trade between geometry and drift (the figures behind
+   the default: docs/decisions.md); the range to the emitter is what a window determines
+   worst.
    With 4 or more receivers the paper locates each emission alone by its closed form
    (:func:`rfgraph.baselines.geometry.locate_tdoa`, Theorem 2); ``snapshot_only=True`` does exactly
-   that, but the windows are the default because they were measured better (RMS emitter
-   error over 4 emitters, 3 ns, 120 s: 4 drones 92 -> 64 m and 157 -> 105 m on two seeds,
-   6 drones 24 -> 18 m and 106 -> 93 m).
+   that, but the windows are the default because they locate emitters better with the
+   paper's own noise (docs/decisions.md).
 3. **Averaging.** The fixes of an emitter are combined by their geometric median (robust to
    bad snapshots and late arrivals); a fix with several candidates (mirror images) takes the
    one nearest the median of the best candidates. The covariance reported is the pipeline's
@@ -62,8 +61,8 @@ class TwoStepParams:
     """Settings of the two-step baseline.
 
     Attributes:
-        window_emissions: emissions stacked per fix (default 20, about 20 s at 1 Hz; 10 and
-            30 were measured worse, see the module docstring).
+        window_emissions: emissions stacked per fix (default 20, about 20 s at 1 Hz; see the module
+            docstring).
         snapshot_only: locate each emission heard by 4 or more drones alone by the closed
             form (the paper's literal pipeline) instead of stacking windows; emissions with
             fewer receivers are still stacked (default False, see the module docstring).

@@ -11,8 +11,7 @@ A graph with no Python factor at all (range-only flights, and TDOA in its pseudo
 has no callback to copy anything into, so it is handed to GTSAM's own C++
 ``LevenbergMarquardtOptimizer`` with the same parameters (lambda * I damping, the same
 tolerances; its stopping test differs in detail, and the two stop within ~1e-7 of each other's
-error), without the per-iteration Python work: on a 120 s range-only flight the final solve
-went from 0.72 s to 0.42 s, to the same optimum.
+error), without the per-iteration Python work (what it saves: docs/decisions.md).
 """
 
 from __future__ import annotations
@@ -80,10 +79,8 @@ NESTED_DISSECTION_MIN_VARIABLES = 5000
 
 COLAMD orders a long flight as one chain, and GTSAM's elimination in that order grows
 superlinearly (``benchmarks/factors.py``: exponent 1.5 on a pose chain ranged to 4 landmarks,
-1.07 in nested dissection). Measured on the ``default`` preset (``rfgraph.smooth``): a
-2000 s flight's final solve 13.5 -> 10.3 s, same iterations and optimum; 500 s (5.5k
-variables) 2.4 -> 2.0 s; a 125 s flight (1.4k) 0.37 -> 0.41 s, where building the order from
-Python costs more than it saves."""
+1.07 in nested dissection). Below this size building the order from Python costs more than
+it saves (the measurements behind the threshold: docs/decisions.md)."""
 
 
 def elimination_ordering(

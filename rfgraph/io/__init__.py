@@ -38,7 +38,7 @@ __all__ = [
 
 
 def __getattr__(name: str) -> Any:
-    # The writer on first use: mcap's writer imports importlib.metadata (~15 ms), which
+    # The writer on first use: mcap's writer imports importlib.metadata (slow to import), which
     # reading a log (``rfgraph solve``) never needs before its outputs.
     if name in _WRITER:
         from rfgraph.io import writer

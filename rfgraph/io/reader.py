@@ -219,7 +219,7 @@ def _gc_paused() -> Iterator[None]:
     """Pause the cyclic garbage collector while loading.
 
     Loading allocates several objects per message and frees none of them, so the collector
-    would rescan an ever larger heap for nothing (10-15% of the load time when measured).
+    would rescan an ever larger heap for nothing.
     """
     enabled = gc.isenabled()
     gc.disable()

@@ -309,8 +309,8 @@ def _save(fig: plt.Figure, path: str | Path, *, layout: bool = True) -> Path:
     path = Path(path)
     if layout:
         fig.tight_layout()
-    # zlib level 1: a fifth of the write time less for a PNG ~1.3x larger (plots are mostly
-    # flat colour, which compresses well at any level)
+    # zlib level 1: faster writes for slightly larger files (plots are mostly flat colour,
+    # which compresses well at any level; the figures: docs/decisions.md)
     fig.savefig(path, dpi=_DPI, pil_kwargs={"compress_level": 1})
     plt.close(fig)
     return path

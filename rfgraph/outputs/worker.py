@@ -9,7 +9,7 @@ and the MCAP writer while the parent reads and solves; once the estimate is know
 while the parent computes the CRLB and writes the CSV files and ``report.json``;
 :meth:`~OutputWorker.collect` then waits for it. A log without Truth leaves the parent
 nothing to compute meanwhile, so it writes ``estimate.mcap`` itself in :meth:`collect` while
-the worker draws (the range-only benchmark: ~40 ms less of waiting).
+the worker draws.
 
 Where fork is unavailable (Windows, macOS defaults aside), or GTSAM is already imported, the
 same outputs are written inline by :meth:`~OutputWorker.collect`, with the same files and the
