@@ -443,7 +443,8 @@ def child_online(log: str, update_period_s: float = 1.0) -> dict[str, Any]:
 def child_replay(log: str, live: bool) -> dict[str, Any]:
     """In a child: ``rfgraph.estimation.online.replay`` of the log at full speed, or
     ``rfgraph.live.replay_live`` at ``--speed 0`` with a Foxglove client subscribed to every
-    topic (in a thread of this process, as a viewer on the same machine would be)."""
+    topic (in a process of its own, as Foxglove on the same machine would be: a thread of
+    this one would take the estimator's GIL, which no real viewer does)."""
     from rfgraph.estimation.online import replay
     from rfgraph.io import open_log
 
@@ -451,31 +452,30 @@ def child_replay(log: str, live: bool) -> dict[str, Any]:
     if not live:
         _, stats = replay(records)
         return {"realtime_factor": stats["realtime_factor"], "updates": stats["updates"]}
-    import threading
+    import multiprocessing
 
     from rfgraph.live import LiveStream, replay_live
     from rfgraph.model import Odometry
 
     drones = sorted({r.drone for r in records if isinstance(r, Odometry)})
+    ctx = multiprocessing.get_context("spawn")
     with LiveStream(port=0, drones=drones) as stream:
-        received = [0]
-        ready, stop = threading.Event(), threading.Event()
-        viewer = threading.Thread(
-            target=_viewer, args=(stream.port, received, ready, stop), daemon=True
-        )
+        received = ctx.Value("l", 0)
+        ready, stop = ctx.Event(), ctx.Event()
+        viewer = ctx.Process(target=_viewer, args=(stream.port, received, ready, stop), daemon=True)
         viewer.start()
-        ready.wait(10.0)
+        ready.wait(30.0)
         _, stats = replay_live(records, stream, speed=0.0)
         stop.set()
-        viewer.join(5.0)
+        viewer.join(10.0)
     return {
         "realtime_factor": stats["realtime_factor"],
         "updates": stats["updates"],
-        "messages_received": received[0],
+        "messages_received": int(received.value),
     }
 
 
-def _viewer(port: int, received: list[int], ready, stop) -> None:
+def _viewer(port: int, received: Any, ready: Any, stop: Any) -> None:
     """A Foxglove WebSocket client that subscribes to every channel and counts messages."""
     from websockets.sync.client import connect
 
@@ -499,7 +499,8 @@ def _viewer(port: int, received: list[int], ready, stop) -> None:
                     subscribed.update(c["id"] for c in op["channels"])
                     ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
             elif raw[0] == 0x01:
-                received[0] += 1
+                with received.get_lock():
+                    received.value += 1
 
 
 def live_streaming(cfg: SpeedConfig, work: Path, pairs: int = 5) -> dict[str, Any]:

@@ -67,6 +67,11 @@ UPDATE_SCHEMA: dict[str, Any] = {
     "properties": {
         "stamp_s": {"type": "number", "description": "newest stamp processed, s"},
         "latency_ms": {"type": ["number", "null"], "description": "this update's latency, ms"},
+        "latencies_ms": {
+            "type": "array",
+            "items": {"type": ["number", "null"]},
+            "description": "the latency of every update since the previous message, ms",
+        },
         "updates": {"type": "integer", "description": "updates published so far"},
         "realtime_factor": {
             "type": ["number", "null"],
@@ -100,6 +105,10 @@ class LiveStream:
         port: TCP port; 0 picks a free one (see :attr:`port`).
         drones: the drones to be published, if known (see :meth:`advertise_drones`).
         max_path_poses: poses kept per drone path.
+        scene_interval_s: estimates are published at most this often (wall time; the update
+            record lists the latencies of the updates in between): a viewer
+            draws at screen rate, and a replay at ``--speed 0`` updates hundreds of times a
+            second, where re-encoding every path each time would slow the estimator itself.
 
     Raises:
         LiveError: the server cannot be started (the port in use, a host it cannot bind).
@@ -112,8 +121,10 @@ class LiveStream:
         *,
         drones: Iterable[str] = (),
         max_path_poses: int = 2000,
+        scene_interval_s: float = 0.1,
     ) -> None:
         self.max_path_poses = max(2, max_path_poses)
+        self.scene_interval_s = scene_interval_s
         self._context = foxglove.Context()
         self._out = Channels(self._context)
         self._update = self._out.json_channel("/estimate/update", UPDATE_SCHEMA)
@@ -138,6 +149,8 @@ class LiveStream:
         self._paths: dict[str, list[fm.Pose]] = {}
         self._shown: set[str] = set()  # emitters on the scene now
         self._published = 0
+        self._scene_at: float | None = None  # wall time of the last scene published
+        self._latencies_ms: list[float | None] = []  # of the updates not yet published
         self._wall0: float | None = None
         self._stamp0 = 0.0
 
@@ -159,46 +172,63 @@ class LiveStream:
         """The port the server listens on."""
         return int(self._server.port)
 
-    def publish(self, estimate: Estimate, *, latency_ms: float | None = None) -> None:
-        """Publish one estimate on every topic (log_time = its stamp)."""
+    def publish(
+        self, estimate: Estimate, *, latency_ms: float | None = None, final: bool = False
+    ) -> None:
+        """Publish one estimate (log_time = its stamp) when ``scene_interval_s`` has passed
+        since the last one went out, or ``final``: poses, paths, emitters, home arrows and the
+        update record, which carries the latency of every update since the last (none lost).
+        Every pose goes into the paths either way."""
         stamp = estimate.stamp
         if not math.isfinite(stamp):  # nothing processed yet
             return
         now = time.perf_counter()
         if self._wall0 is None:
             self._wall0, self._stamp0 = now, stamp
+        scene = final or self._scene_at is None or now - self._scene_at >= self.scene_interval_s
+        if scene:
+            self._scene_at = now
         ts = timestamp(stamp)
         for drone, p in sorted(estimate.poses.items()):
             msg = pose(p.translation(), xyzw(p.rotation()))
-            prefix = f"{ESTIMATE_STYLE.path_prefix}/{drone}"
-            self._out.log(
-                f"{prefix}/pose", fm.PoseInFrame(timestamp=ts, frame_id=FRAME_ID, pose=msg), stamp
-            )
             path = self._paths.setdefault(drone, [])
-            path.append(msg)
+            path.append(msg)  # every pose goes into the path, whether published now or not
             if len(path) > self.max_path_poses:  # halve it, keeping the newest pose
                 del path[-2::-2]
-            self._out.log(
-                f"{prefix}/path",
-                fm.PosesInFrame(timestamp=ts, frame_id=FRAME_ID, poses=path),
-                stamp,
-            )
-        self._out.log("/estimate/emitters", self._emitter_scene(estimate), stamp)
-        homes = [
-            home_entity(d, np.asarray(estimate.poses[d].translation()), h, stamp)
-            for d, h in sorted(estimate.home.items())
-        ]
-        self._out.log("/estimate/home", fm.SceneUpdate(entities=homes), stamp)
-        self._status.log(_status(estimate), log_time=stamp_ns(stamp))
+            if scene:
+                prefix = f"{ESTIMATE_STYLE.path_prefix}/{drone}"
+                self._out.log(
+                    f"{prefix}/pose",
+                    fm.PoseInFrame(timestamp=ts, frame_id=FRAME_ID, pose=msg),
+                    stamp,
+                )
+                self._out.log(
+                    f"{prefix}/path",
+                    fm.PosesInFrame(timestamp=ts, frame_id=FRAME_ID, poses=path),
+                    stamp,
+                )
+        if scene:
+            self._out.log("/estimate/emitters", self._emitter_scene(estimate), stamp)
+            homes = [
+                home_entity(d, np.asarray(estimate.poses[d].translation()), h, stamp)
+                for d, h in sorted(estimate.home.items())
+            ]
+            self._out.log("/estimate/home", fm.SceneUpdate(entities=homes), stamp)
+            self._status.log(_status(estimate), log_time=stamp_ns(stamp))
         self._published += 1
+        self._latencies_ms.append(latency_ms)
+        if not scene:
+            return
         elapsed = now - self._wall0
         rtf = (stamp - self._stamp0) / elapsed if elapsed > 0 else None
         update = {
             "stamp_s": stamp,
             "latency_ms": latency_ms,
+            "latencies_ms": list(self._latencies_ms),
             "updates": self._published,
             "realtime_factor": rtf,
         }
+        self._latencies_ms.clear()
         self._update.log(update, log_time=stamp_ns(stamp))
         self._server.broadcast_time(stamp_ns(stamp))
 
@@ -295,13 +325,15 @@ def replay_live(
         As ``replay``: the final Result and the ``online`` report section.
     """
     from rfgraph.estimation.online import replay
-    from rfgraph.model import Odometry
+    from rfgraph.model import Odometry, Truth
 
     pacer = Pacer(speed)
     stream.advertise_drones(sorted({r.drone for r in records if isinstance(r, Odometry)}))
+    # the stamp of the finish() estimate: the newest record the estimator takes
+    end = max((r.stamp for r in records if not isinstance(r, Truth)), default=math.inf)
 
     def on_update(estimate: Estimate, latency_ms: float) -> None:
         pacer.wait(estimate.stamp)
-        stream.publish(estimate, latency_ms=latency_ms)
+        stream.publish(estimate, latency_ms=latency_ms, final=estimate.stamp >= end)
 
     return replay(records, params, progress=progress, on_update=on_update)

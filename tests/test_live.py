@@ -97,7 +97,7 @@ class Client:
 
 def test_a_client_receives_and_decodes_every_topic() -> None:
     async def run() -> dict[str, tuple[int, object]]:
-        with LiveStream(port=0) as live:
+        with LiveStream(port=0, scene_interval_s=0.0) as live:  # every publish goes out
             async with websockets.connect(
                 f"ws://127.0.0.1:{live.port}", subprotocols=SUBPROTOCOLS
             ) as ws:
@@ -153,6 +153,7 @@ def test_a_client_receives_and_decodes_every_topic() -> None:
     ].head_length == pytest.approx(d)
     update = decoded["/estimate/update"]
     assert update["stamp_s"] == 11.0 and update["latency_ms"] == 3.0 and update["updates"] == 2
+    assert update["latencies_ms"] == [3.0]
     status = decoded["/estimate/status"]
     assert status["emitters"]["e2"] == {
         "status": "unobservable",
@@ -326,3 +327,36 @@ def test_cli_negative_speed_is_one_line(short_log, tmp_path, capsys) -> None:
     assert main([*args, "--speed", "-1"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["rfgraph: error: --speed must be a finite number >= 0, not -1.0"]
+
+
+def test_scenes_are_throttled_but_the_final_one_is_published(monkeypatch) -> None:
+    """At --speed 0 the paths and ellipsoids go out at most every scene_interval_s; every
+    pose goes out, and the final estimate's scene always does."""
+    from rfgraph.datasets import preset, simulate
+    from rfgraph.live import LiveStream, replay_live
+
+    logged: list[str] = []
+    records = simulate(preset("default", duration_s=30.0, seed=2)).records
+    with LiveStream(port=0, scene_interval_s=3600.0) as stream:
+        real = stream._out.log
+        monkeypatch.setattr(
+            stream._out, "log", lambda topic, *a, **k: (logged.append(topic), real(topic, *a, **k))
+        )
+        records_sent: list[dict] = []
+        channel = stream._update
+
+        class Recorder:  # a foxglove Channel's log is read-only: wrap the channel
+            def log(self, msg: dict, **k) -> None:
+                records_sent.append(msg)
+                channel.log(msg, **k)
+
+        monkeypatch.setattr(stream, "_update", Recorder())
+        _, stats = replay_live(records, stream, speed=0.0)
+    poses = [t for t in logged if t.endswith("/pose")]
+    paths = [t for t in logged if t.endswith("/path")]
+    emitters = [t for t in logged if t == "/estimate/emitters"]
+    assert len(poses) == 2 * 3  # with the scene: the first update and the final one
+    assert len(emitters) == 2  # the first update and the final one
+    assert len(paths) == 2 * 3
+    assert len(records_sent) == 2  # the update records, with every update's latency in them
+    assert sum(len(m["latencies_ms"]) for m in records_sent) == stats["updates"]
