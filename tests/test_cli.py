@@ -152,7 +152,7 @@ def test_simulate_into_a_read_only_directory_is_one_line(tmp_path, capsys, monke
 def test_simulate_whose_write_fails_is_one_line(tmp_path, capsys, monkeypatch):
     import rfgraph.datasets
 
-    def full_disk(scenario, path):
+    def full_disk(scenario, path, progress=None):
         raise OSError(28, "No space left on device", str(path))
 
     monkeypatch.setattr(rfgraph.datasets, "write_scenario_log", full_disk)
