@@ -12,7 +12,6 @@ import socket
 import struct
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import gtsam
@@ -217,10 +216,10 @@ def _free_port() -> int:
 def test_cli_streams_the_replay(short_log, tmp_path) -> None:
     port = _free_port()
     args = ["solve", str(short_log), "-o", str(tmp_path / "out"), "--online", "--live"]
-    args += ["--port", str(port), "--speed", "2"]
-    codes: list[int] = []
-    solver = threading.Thread(target=lambda: codes.append(main(args)))
-    solver.start()
+    args += ["--port", str(port), "--speed", "5"]
+    # the solve in a process of its own, as for a real viewer: in a thread of this one it
+    # would hold the GIL that this client's event loop needs to read the stream
+    solver = subprocess.Popen([sys.executable, "-m", "rfgraph.cli", *args], stderr=subprocess.DEVNULL)
 
     async def watch() -> list[dict]:
         for _ in range(100):  # until the server is up
@@ -243,8 +242,7 @@ def test_cli_streams_the_replay(short_log, tmp_path) -> None:
             return updates
 
     updates = asyncio.run(watch())
-    solver.join(timeout=60)
-    assert codes == [0]
+    assert solver.wait(timeout=60) == 0
     assert len(updates) >= 3
     stamps = [u["stamp_s"] for u in updates]
     assert stamps == sorted(stamps) and all(u["latency_ms"] > 0 for u in updates)
