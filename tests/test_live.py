@@ -219,7 +219,9 @@ def test_cli_streams_the_replay(short_log, tmp_path) -> None:
     args += ["--port", str(port), "--speed", "5"]
     # the solve in a process of its own, as for a real viewer: in a thread of this one it
     # would hold the GIL that this client's event loop needs to read the stream
-    solver = subprocess.Popen([sys.executable, "-m", "rfgraph.cli", *args], stderr=subprocess.DEVNULL)
+    solver = subprocess.Popen(
+        [sys.executable, "-m", "rfgraph.cli", *args], stderr=subprocess.DEVNULL
+    )
 
     async def watch() -> list[dict]:
         for _ in range(100):  # until the server is up
@@ -293,15 +295,18 @@ def test_ctrl_c_stops_the_live_replay_cleanly(short_log, tmp_path) -> None:
 
 def test_speed_benchmark_measures_the_replay_with_a_viewer(short_log) -> None:
     bench = Path(__file__).resolve().parents[1] / "benchmarks"
-    sys.path.insert(0, str(bench))
+    sys.path.insert(0, str(bench))  # kept while the viewer process starts: spawn passes it on
     try:
         import speed
+
+        live = speed.child_replay(str(short_log), live=True)
+        plain = speed.child_replay(str(short_log), live=False)
     finally:
         sys.path.remove(str(bench))
-    live = speed.child_replay(str(short_log), live=True)
-    plain = speed.child_replay(str(short_log), live=False)
     assert live["updates"] == plain["updates"] > 0
-    assert live["messages_received"] > live["updates"]  # several topics per update
+    # at --speed 0 estimates go out at display rate: at least the first and the final, each
+    # on every topic (poses, paths, emitters, home, status, update)
+    assert live["messages_received"] >= 2 * 6
     assert live["realtime_factor"] > 0 and plain["realtime_factor"] > 0
 
 
