@@ -176,14 +176,28 @@ def emitter_entity(
         label = name
         if covariance_m2 is not None:
             label = f"{name} (sigma3d {sigma3d_m(covariance_m2):.2g} m)"
+    return _entity(
+        "emitter",
+        name,
+        stamp_s,
+        "emitter",
+        spheres=[sphere],
+        texts=[_text(position + [0.0, 0.0, 0.5 * size + 0.5], label, style.text_rgba)],
+    )
+
+
+def _entity(
+    kind: str, name: str, stamp_s: float, meta_key: str, **primitives: Any
+) -> fm.SceneEntity:
+    """A base-frame scene entity ``<kind>/<name>`` (metadata ``meta_key`` = ``name``) that
+    lasts until replaced."""
     return fm.SceneEntity(
         timestamp=timestamp(stamp_s),
         frame_id=FRAME_ID,
-        id=f"emitter/{name}",
+        id=f"{kind}/{name}",
         lifetime=fm.Duration(sec=0, nsec=0),
-        metadata=[fm.KeyValuePair(key="emitter", value=name)],
-        spheres=[sphere],
-        texts=[_text(position + [0.0, 0.0, 0.5 * size + 0.5], label, style.text_rgba)],
+        metadata=[fm.KeyValuePair(key=meta_key, value=name)],
+        **primitives,
     )
 
 
@@ -219,12 +233,11 @@ def home_entity(
     sphere, _ = _ellipsoid(tip, home.covariance_m2, _NO_COVARIANCE_DIAMETER_M, HOME_ELLIPSOID_RGBA)
     sigma = f" ± {home.sigma_distance_m:.2g}" if math.isfinite(home.sigma_distance_m) else ""
     label = f"{drone} home {d:.0f}{sigma} m, bearing {home.bearing_deg:.0f} deg"
-    return fm.SceneEntity(
-        timestamp=timestamp(stamp_s),
-        frame_id=FRAME_ID,
-        id=f"home/{drone}",
-        lifetime=fm.Duration(sec=0, nsec=0),
-        metadata=[fm.KeyValuePair(key="drone", value=drone)],
+    return _entity(
+        "home",
+        drone,
+        stamp_s,
+        "drone",
         arrows=[arrow],
         spheres=[sphere],
         texts=[_text(start + 0.5 * home.base_v_home_m + [0.0, 0.0, 1.0], label, HOME_RGBA)],
