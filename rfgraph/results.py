@@ -71,6 +71,49 @@ class EmitterEstimate:
 
 
 @dataclass(frozen=True)
+class ClockTrack:
+    """A drone's estimated receiver clock (log format v1.1): one row per keyframe of the
+    drone from its Clock message's stamp on (all stamps on the base clock).
+
+    Only differences of offsets enter a TDOA: when no receiver keeps the base clock and no
+    finite prior or base sync ties the common offset, the absolute offsets are fixed by a
+    gauge (the reference's take-off state pinned) and only the relative ones are meaningful.
+
+    Attributes:
+        drone: drone id.
+        status: "ok", or "unobservable" (then ``reason`` says why; the arrays still hold the
+            estimate, whose sigmas are then at or near their priors).
+        stamps_s: (n,) keyframe stamps, seconds.
+        offset_s: (n,) offset ``δ`` from the base clock at each stamp, seconds.
+        drift: (n,) rate error ``β``, s/s (1e-6 is 1 ppm).
+        sigma_offset_s: (n,) marginal standard deviation of ``offset_s``, seconds, or None when
+            covariances were not computed.
+        sigma_drift: (n,) of ``drift``, s/s, or None.
+        reference: the drone the relative offsets are taken against (the same for every
+            drone of a result), or None when no two drones have clocks.
+        relative_offset_s: (n,) ``δ_drone − δ_reference`` at each stamp, seconds (zeros for
+            the reference itself), or None without a reference.
+        sigma_relative_offset_s: (n,) its standard deviation, seconds, or None.
+        absolute: whether the absolute offsets are tied to the base clock (a finite prior
+            or a sync against the base); False: only ``relative_offset_s`` is observed.
+        reason: why the clock is unobservable (one line), empty when ok.
+    """
+
+    drone: str
+    status: DroneStatus
+    stamps_s: np.ndarray
+    offset_s: np.ndarray
+    drift: np.ndarray
+    sigma_offset_s: np.ndarray | None = None
+    sigma_drift: np.ndarray | None = None
+    reference: str | None = None
+    relative_offset_s: np.ndarray | None = None
+    sigma_relative_offset_s: np.ndarray | None = None
+    absolute: bool = True
+    reason: str = ""
+
+
+@dataclass(frozen=True)
 class SolverReport:
     """How the optimisation went (a status, never an exception)."""
 
@@ -106,6 +149,9 @@ class Result:
     warnings: list[str] = field(default_factory=list)
     rejected: list[RejectedMeasurement] = field(default_factory=list)
     timing_s: dict[str, float] = field(default_factory=dict)
+    clocks: dict[str, ClockTrack] = field(default_factory=dict)
+    """Each free-running receiver's clock (log format v1.1); empty when every receiver keeps
+    the base clock."""
 
     def with_warnings(self, extra: Iterable[str]) -> Result:
         """The same result with ``extra`` warnings after its own (a new record: a Result is
