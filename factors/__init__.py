@@ -37,9 +37,12 @@ poses as 4x4 matrices) so that other code, e.g. an emitter initialiser, reuses t
 from rfgraph.factors.altitude import altitude_factor, altitude_residual_and_jacobian
 from rfgraph.factors.antenna import MIN_DISTANCE_M
 from rfgraph.factors.clock import (
+    clock_mean_factor,
     clock_offset_factor,
     clock_prior_factor,
+    clock_reading_prior_factor,
     clock_transition_factor,
+    clock_wander_start_factor,
     tdoa_clock_factor,
     tdoa_clock_residual_and_jacobians,
 )
@@ -61,9 +64,12 @@ __all__ = [
     "RobustKernel",
     "altitude_factor",
     "altitude_residual_and_jacobian",
+    "clock_mean_factor",
     "clock_offset_factor",
     "clock_prior_factor",
+    "clock_reading_prior_factor",
     "clock_transition_factor",
+    "clock_wander_start_factor",
     "noise_model",
     "peer_range_factor",
     "peer_range_residual_and_jacobians",

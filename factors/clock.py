@@ -1,13 +1,18 @@
 """Receiver clocks (log format v1.1): the clock state, its motion, its priors, its measurements.
 
-State. A free-running receiver's clock is a ``Vector2`` ``x = [c·δ, c·β]`` per keyframe: its
-offset from the base clock in metres of light travel and its rate error in m/s (``c`` =
-:data:`rfgraph.model.SPEED_OF_LIGHT_M_S`). Metres, not seconds, because the TDOA residuals
-are in metres: in seconds the clock columns of the Jacobian would be 3e8 times larger than
-the pose columns, and stiff chains then defeat the solver (``notes/clocks.md``).
+State. A free-running receiver's clock is a ``Vector2`` ``x = [c·δ, c·β] / U`` per keyframe:
+its offset from the base clock and its rate error in units of ``U`` = :data:`STATE_UNIT_M`
+metres (and m/s) of light travel, ``c`` = :data:`rfgraph.model.SPEED_OF_LIGHT_M_S`. Light
+travel, not seconds, because the TDOA residuals are in metres: in seconds the clock columns of
+the Jacobian would be 3e8 times larger than the pose columns, and stiff chains then defeat the
+solver (``notes/clocks.md``). Metres because they balance the poses' information: in
+kilometres the clocks' relative rates, known to a mm/s, had an information 1e6 times the
+poses' and GTSAM's elimination found the systems indeterminate (it compares the last pivots of a
+clique, not an absolute threshold). Every function here takes and gives metres; the unit
+matters only for the state values themselves.
 
 Reading a clock. ``δ`` at a measurement's stamp ``t`` comes from a keyframe state at ``t_k``
-through the rate: ``c·δ(t) = x[0] + x[1]·(t − t_k)``. Every factor here takes a receiver's
+through the rate: ``c·δ(t) = U·(x[0] + x[1]·(t − t_k))``. Every factor here takes a receiver's
 clock as a sequence of :data:`ClockRead` ``(key, dt_s)`` whose readings are summed: one read
 ``(x_k, t − t_k)`` for the plain state chain, two for the anchored form the notes recommend
 for stiff clocks (take-off state ``x0`` read at ``t − t0`` plus accumulated noise ``w_k`` read
@@ -50,6 +55,10 @@ ClockRead: TypeAlias = tuple[int, float]
 ClockReads: TypeAlias = Sequence[ClockRead]
 """A receiver's clock at one stamp: the sum of these reads (empty: the base clock)."""
 
+STATE_UNIT_M = 1.0
+"""The unit of a clock state's components: metres (and m/s) of light travel (see the module
+docstring for why not kilometres)."""
+
 KNOWN_SIGMA_M = 1e-3
 """Sigma (m) given to a prior the log says is known exactly (a sigma of 0): a millimetre of
 light travel is 3 ps, a thousandth of a TDOA's noise, yet keeps the information finite."""
@@ -58,9 +67,19 @@ light travel is 3 ps, a thousandth of a TDOA's noise, yet keeps the information 
 # ----------------------------------------------------------------------------- the model
 
 
-def clock_offset_m(x_m: Sequence[float], dt_s: float) -> float:
-    """``c·δ`` (m) ``dt_s`` after the stamp of the state ``x_m = [c·δ, c·β]``."""
-    return float(x_m[0]) + float(x_m[1]) * dt_s
+def clock_offset_m(x: Sequence[float], dt_s: float) -> float:
+    """``c·δ`` (m) ``dt_s`` after the stamp of the state ``x`` (in :data:`STATE_UNIT_M`)."""
+    return STATE_UNIT_M * (float(x[0]) + float(x[1]) * dt_s)
+
+
+def state_of_m(x_m: Sequence[float]) -> np.ndarray:
+    """The state value of ``[c·δ, c·β]`` given in metres and m/s."""
+    return np.asarray(x_m, dtype=float) / STATE_UNIT_M
+
+
+def state_m(x: Sequence[float]) -> np.ndarray:
+    """``[c·δ, c·β]`` (m, m/s) of a state value."""
+    return np.asarray(x, dtype=float) * STATE_UNIT_M
 
 
 def transition_matrix(dt_s: float) -> np.ndarray:
@@ -154,12 +173,14 @@ def _zero_point(keys: Sequence[int]) -> gtsam.Values:
 def _linear_factor(
     blocks: Sequence[tuple[int, np.ndarray]], b: np.ndarray
 ) -> gtsam.NonlinearFactor:
-    """The exact factor ``Σ A_j x_j − b`` (already whitened) on Vector2 states.
+    """The exact factor ``Σ A_j x_j − b`` (already whitened) on Vector2 states, with ``A_j``
+    given per metre of state (scaled here to the state's unit).
 
     GTSAM's Python constructors of a ``JacobianFactor`` take at most three keys; a ClockOffset
     between two receivers read in the anchored form has four, and becomes a Python factor
     with the same constant Jacobians (rare: one per sync).
     """
+    blocks = [(k, a * STATE_UNIT_M) for k, a in blocks]
     keys = [k for k, _ in blocks]
     unit = gtsam.noiseModel.Unit.Create(b.size)
     if len(blocks) <= 3:
@@ -204,6 +225,107 @@ def clock_transition_factor(
     return _linear_factor(blocks, np.zeros(2))  # type: ignore[return-value]  # 2 keys: C++
 
 
+def clock_wander_start_factor(
+    key: int,
+    dt_s: float,
+    offset_density_m_per_sqrt_s: float,
+    drift_density_m_per_s_per_sqrt_s: float,
+) -> gtsam.LinearContainerFactor:
+    """The first state of a clock's accumulated noise ``w`` in the anchored form: ``w`` is
+    exactly zero at the take-off state's stamp, so ``dt_s`` later it is ``N(0, Q(dt_s))``.
+
+    The transition from a known zero state: ``W·w = 0`` with ``W`` the whitener of ``Q``.
+
+    Raises:
+        RecordError: see :func:`transition_whitener`.
+    """
+    w = transition_whitener(dt_s, offset_density_m_per_sqrt_s, drift_density_m_per_s_per_sqrt_s)
+    return _linear_factor([(key, w)], np.zeros(2))  # type: ignore[return-value]  # 1 key: C++
+
+
+def clock_reading_prior_factor(
+    reads: ClockReads, mean_m: Sequence[float], sigma_m: Sequence[float | None]
+) -> gtsam.NonlinearFactor | None:
+    """A prior on a clock at a stamp read through ``reads``: ``c·δ(t)`` and ``c·β(t)``.
+
+    The offset row is ``Σ (x_j[0] + x_j[1]·dt_j)``, the rate row ``Σ x_j[1]`` (a second Clock
+    message of a drone, whose state at its stamp is the anchor read through the rate plus the
+    accumulated noise). A ``None`` sigma drops that row; a sigma of 0 becomes
+    :data:`KNOWN_SIGMA_M`.
+
+    Args:
+        reads: the clock at the prior's stamp (at least one read).
+        mean_m: ``[c·offset, c·drift]``, m and m/s.
+        sigma_m: their sigmas (m, m/s) or ``None``; the caller adds the random walk since the
+            reads' stamps to them.
+
+    Returns:
+        The factor (linear, exact), or None when both sigmas are None.
+
+    Raises:
+        RecordError: no read, a repeated key, a negative or non-finite number.
+    """
+    where = "clock reading prior"
+    if not reads:
+        raise RecordError(f"{where}: no clock state to put the prior on")
+    distinct_keys([k for k, _ in reads], where)
+    mean = [finite(f"mean_m[{i}]", m, where) for i, m in enumerate(mean_m)]
+    rows: list[tuple[int, float, float]] = []  # (component, mean, sigma)
+    for i, s in enumerate(sigma_m):
+        if s is None:
+            continue
+        v = finite(f"sigma_m[{i}]", s, where)
+        if v < 0.0:
+            raise RecordError(f"{where}: sigma_m[{i}] must not be negative, got {v:g}")
+        rows.append((i, mean[i], max(v, KNOWN_SIGMA_M)))
+    if not rows:
+        return None
+    blocks = []
+    for key, dt in reads:
+        dt = finite("dt_s", dt, where)
+        a = np.array([[1.0, dt] if i == 0 else [0.0, 1.0] for i, _, _ in rows])
+        blocks.append((int(key), a / np.array([[sig] for _, _, sig in rows])))
+    b = np.array([m / sig for _, m, sig in rows])
+    return _linear_factor(blocks, b)
+
+
+def clock_mean_factor(
+    keys: Sequence[int], mean_m: Sequence[float], pinned: Sequence[bool]
+) -> gtsam.NonlinearFactor:
+    """The gauge of clocks whose common mode nothing measures: their mean offset and/or rate
+    held at ``mean_m`` (m, m/s) with :data:`KNOWN_SIGMA_M`.
+
+    For clocks with identical priors the mean and the differences are independent a priori,
+    so holding the mean leaves the differences (all that TDOA and peer syncs see) exactly as
+    they were, and keeps the elimination determinate: with the mean free, its information
+    (from priors alone) was 1e8 times below the differences' and GTSAM's Cholesky took the
+    system for indeterminate.
+
+    Args:
+        keys: the take-off states of the clocks (at least one).
+        mean_m: ``[c·offset, c·drift]`` the mean is held at.
+        pinned: which of the two components is held (at least one).
+
+    Raises:
+        RecordError: no key or nothing pinned, a repeated key, a non-finite mean.
+    """
+    where = "clock mean"
+    if not keys or not any(pinned):
+        raise RecordError(f"{where}: needs at least one clock and one component")
+    distinct_keys(list(keys), where)
+    rows = [i for i in (0, 1) if pinned[i]]
+    mean = [finite(f"mean_m[{i}]", mean_m[i], where) for i in rows]
+    n = len(keys)
+    blocks = [
+        (
+            int(k),
+            np.array([[1.0, 0.0] if i == 0 else [0.0, 1.0] for i in rows]) / (n * KNOWN_SIGMA_M),
+        )
+        for k in keys
+    ]
+    return _linear_factor(blocks, np.array(mean) / KNOWN_SIGMA_M)
+
+
 def clock_prior_factor(
     key: int, mean_m: Sequence[float], sigma_m: Sequence[float | None]
 ) -> gtsam.PriorFactorVector | None:
@@ -239,7 +361,10 @@ def clock_prior_factor(
         if v < 0.0:
             raise RecordError(f"{where}: sigma_m[{i}] must not be negative, got {v:g}")
         sig.append(max(v, KNOWN_SIGMA_M))
-    return gtsam.PriorFactorVector(key, mean, gtsam.noiseModel.Diagonal.Sigmas(np.array(sig)))
+    sigmas = np.array(sig) / STATE_UNIT_M
+    return gtsam.PriorFactorVector(
+        key, mean / STATE_UNIT_M, gtsam.noiseModel.Diagonal.Sigmas(sigmas)
+    )
 
 
 def _read_blocks(reads: ClockReads, sign: float, where: str) -> list[tuple[int, np.ndarray]]:
@@ -299,13 +424,13 @@ def tdoa_clock_residual_and_jacobians(
         base_T_a, base_T_b: 4x4 poses of receivers a and b.
         base_p_emitter: (3,) emitter position, metres, base frame.
         tdoa_m: ``c · tdoa_s``, metres.
-        clock_a, clock_b: each receiver's reads as ``(state [c·δ, c·β], dt_s)`` pairs;
-            empty for a receiver on the base clock.
+        clock_a, clock_b: each receiver's reads as ``(state value, dt_s)`` pairs (the
+            state in :data:`STATE_UNIT_M`); empty for a receiver on the base clock.
         body_t_antenna: ``None``, (3,) for both, or (2, 3) for (a, b); metres, body frame.
 
     Returns:
         ``(r, dr_dpose_a (6,), dr_dpose_b (6,), dr_demitter (3,), dr_dclock_a, dr_dclock_b)``;
-        the clock Jacobians are one (2,) row per read: ``±[1, dt_s]``.
+        the clock Jacobians are one (2,) row per read: ``±U·[1, dt_s]``.
     """
     where = "tdoa clock"
     la, lb = lever_arms(body_t_antenna, 2, where)
@@ -316,8 +441,8 @@ def tdoa_clock_residual_and_jacobians(
     bias -= sum(clock_offset_m(x, dt) for x, dt in clock_b)
     r = ra - rb + bias - float(tdoa_m)
     j_e = np.array([ua[0] - ub[0], ua[1] - ub[1], ua[2] - ub[2]])
-    j_ca = [np.array([1.0, float(dt)]) for _, dt in clock_a]
-    j_cb = [np.array([-1.0, -float(dt)]) for _, dt in clock_b]
+    j_ca = [STATE_UNIT_M * np.array([1.0, float(dt)]) for _, dt in clock_a]
+    j_cb = [-STATE_UNIT_M * np.array([1.0, float(dt)]) for _, dt in clock_b]
     return r, np.array(ja), -np.array(jb), j_e, j_ca, j_cb
 
 
@@ -359,7 +484,7 @@ def tdoa_clock_factor(
     distinct_keys(keys, where)
     m = finite("tdoa_m", tdoa_m, where)
     la, lb = lever_arms(body_t_antenna, 2, where)
-    clock_rows = [np.array([[sign, sign * dt]]) for _, dt, sign in reads]
+    clock_rows = [STATE_UNIT_M * np.array([[sign, sign * dt]]) for _, dt, sign in reads]
 
     def error(_this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> np.ndarray:
         e = values.atPoint3(key_emitter).tolist()
@@ -368,7 +493,7 @@ def tdoa_clock_factor(
         bias = 0.0
         for k, dt, sign in reads:
             x = values.atVector(k)
-            bias += sign * (x[0] + x[1] * dt)
+            bias += sign * STATE_UNIT_M * (x[0] + x[1] * dt)
         if jac is not None:
             jac[0] = np.array([ja])
             jac[1] = -np.array([jb])

@@ -31,6 +31,7 @@ import numpy as np
 from rfgraph.config import SmootherParams
 from rfgraph.errors import EstimationError, first_line
 from rfgraph.estimation import observability
+from rfgraph.estimation.clock_tracks import clock_tracks
 from rfgraph.estimation.home import covariance_after
 from rfgraph.estimation.placement import place_emitter, worth_trying
 from rfgraph.estimation.posterior import Kernel, PosteriorCheck
@@ -38,8 +39,10 @@ from rfgraph.estimation.shared import (
     antenna,
     check_posterior,
     checked_records,
+    clock_bias_m,
     counted_warnings,
     dead_reckoned,
+    debiased,
     predicted,
     trajectory_arrays,
     trajectory_poses,
@@ -57,6 +60,7 @@ from rfgraph.graph.assembler import (
     is_pose_key,
     point_in,
 )
+from rfgraph.graph.keys import is_clock_key
 from rfgraph.graph.kinds import EMITTER_FIT_KINDS, GATED_KINDS, MeasurementKind
 from rfgraph.graph.measurement import Row
 from rfgraph.model import Odometry, PosePrior, Record, Truth
@@ -93,12 +97,20 @@ class _State:
     last_outcome: SolveOutcome | None = None
     posterior: dict[str, PosteriorCheck] = field(default_factory=dict)
     """Each emitter's posterior check at the final values (rfgraph.estimation.posterior)."""
+    unobservable_clocks: dict[str, str] = field(default_factory=dict)
+    """Clocks the final graph could not fix (pinned where they were), with the reason."""
 
     def take(self, assembled: Assembled) -> None:
-        """Add new poses (dead-reckoned from the current estimate) and factors."""
+        """Add new poses (dead-reckoned from the current estimate), clock states and factors."""
         for new in assembled.poses:
             self.values.insert(new.key, dead_reckoned(new, self.values.atPose3))
+        for key, value in assembled.values:
+            self.values.insert(key, value)
         self.add_factors(assembled.factors)
+
+    def debiased(self, measurements: Sequence[Measurement]) -> list[Measurement]:
+        """The measurements without their receiver clocks' bias at the current values."""
+        return debiased(measurements, self.values.atVector)
 
     def add_factors(self, factors: Sequence[Row]) -> None:
         """Add factors, with the offset variable of each TDOA (initialised at the estimate).
@@ -143,8 +155,8 @@ class _State:
 def _records(log) -> list[Record]:
     """A FlightLog's records (already in stamp order), or any iterable of records, sorted."""
     if hasattr(log, "records"):
-        return checked_records(log.records(), "smooth()")
-    return sorted(checked_records(log, "smooth()"), key=lambda r: r.stamp)
+        return checked_records(log.records(), "smooth()", clocks=True)
+    return sorted(checked_records(log, "smooth()", clocks=True), key=lambda r: r.stamp)
 
 
 def smooth(
@@ -177,6 +189,7 @@ def smooth(
         [r for r in records if isinstance(r, PosePrior)],
         [r for r in records if isinstance(r, Odometry)],
     )
+    asm.expect_clocks(records)
     st = _State(p, asm)
     t0, t_end = min(odometry_stamps), max(r.stamp for r in records)
     horizon = t0 + p.init.first_horizon_s
@@ -275,7 +288,7 @@ def _solve_window(st: _State, *, force: bool) -> None:
         if emitter in st.dropped_emitters:
             continue
         pl = place_emitter(
-            st.asm.held_measurements(emitter),
+            st.debiased(st.asm.held_measurements(emitter)),
             st.pose_matrix,
             st.asm.emitter_priors.get(emitter, []),
             st.params.init,
@@ -327,6 +340,8 @@ def _whitened_residuals(st: _State) -> tuple[list[int], np.ndarray]:
             continue
         e = None if m.emitter is None else at(st.asm.emitter_key_of(m.emitter))
         pred, _ = predicted(m, at, e)
+        if m.clock_reads:
+            pred += clock_bias_m(m, st.values.atVector)
         idx.append(i)
         res.append(abs(pred - m.value) / m.sigma_m)
     return idx, np.asarray(res)
@@ -372,12 +387,15 @@ def _replace_misplaced(st: _State) -> bool:
 
 
 def _kept_measurements(st: _State, emitter: str) -> list[Measurement]:
-    """The emitter's TDOA and range measurements the gate kept."""
-    return [
-        m
-        for i, (_, m) in enumerate(st.factors)
-        if m.emitter == emitter and m.kind in EMITTER_FIT_KINDS and i not in st.rejected
-    ]
+    """The emitter's TDOA and range measurements the gate kept, without their receiver
+    clocks' bias at the current values (the fits that judge an emitter see positions only)."""
+    return st.debiased(
+        [
+            m
+            for i, (_, m) in enumerate(st.factors)
+            if m.emitter == emitter and m.kind in EMITTER_FIT_KINDS and i not in st.rejected
+        ]
+    )
 
 
 def _move_to_better_modes(st: _State) -> bool:
@@ -458,6 +476,10 @@ def _observable_marginals(st: _State) -> gtsam.Marginals | None:
             if key is None:
                 st.warnings.append(f"covariances unavailable: {first_line(exc)}")
                 return None
+            if is_clock_key(key):
+                _pin_clock(st, key)
+                _optimise(st)
+                continue
             if is_offset_key(key):  # a TDOA's offset: its emitter is what is not fixed
                 key = next(
                     st.asm.emitter_key_of(m.emitter)  # type: ignore[arg-type]
@@ -473,6 +495,21 @@ def _observable_marginals(st: _State) -> gtsam.Marginals | None:
             _optimise(st)
             st.posterior = {}  # checked at values that changed
     return None
+
+
+def _pin_clock(st: _State, key: int) -> None:
+    """A clock the graph cannot fix (a free common mode the gauge did not see, or a clock
+    nothing reads): its take-off state held where it is, reported unobservable."""
+    name, c = next(
+        (n, c)
+        for n, c in st.asm.clocks.clocks.items()
+        if key == c.anchor_key or any(key == k for k, _ in c.wander.values())
+    )
+    st.unobservable_clocks[name] = "unobservable: the measurements do not fix it"
+    x = np.asarray(st.values.atVector(c.anchor_key))
+    meta = Measurement(MeasurementKind.CLOCK_PRIOR, c.t0, {"drone": name}, (), None, 0.0, 0.0)
+    pin = gtsam.PriorFactorVector(c.anchor_key, x, gtsam.noiseModel.Isotropic.Sigma(2, 1e-3))
+    st.factors.append((pin, meta))
 
 
 def _emitter_name(st: _State, key: int) -> str:
@@ -582,12 +619,45 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
         )
         for i in sorted(st.rejected)
     ]
+    clocks = _clocks(st, marginals)
     warnings = counted_warnings(st.asm.warnings) + st.warnings
     for name, reason in st.dropped_emitters.items():
         warnings.append(f"emitter {name} unobservable: {reason}")
     for name, reason in st.dropped_drones.items():
         warnings.append(unobservable_drone_warning(name, reason))
-    return Result(drones, emitters, solver, warnings, rejected, {})
+    for name, track in clocks.items():
+        if track.status != "ok":
+            warnings.append(f"clock of drone {name} {track.reason}")
+    return Result(drones, emitters, solver, warnings, rejected, {}, clocks)
+
+
+def _clocks(st: _State, marginals: gtsam.Marginals | None) -> dict:
+    """The receiver clocks' estimates (:mod:`rfgraph.estimation.clock_tracks`)."""
+    if not st.asm.clocks.clocks:
+        return {}
+    joint = None
+    if marginals is not None and st.params.covariances:
+
+        def joint(keys: Sequence[int]) -> np.ndarray | None:
+            kv = gtsam.KeyVector()
+            for k in keys:
+                kv.append(k)
+            try:
+                return np.asarray(marginals.jointMarginalCovariance(kv).fullMatrix())
+            except (RuntimeError, IndexError):
+                return None
+
+    tracks = clock_tracks(
+        st.asm.clocks,
+        st.values.atVector,
+        joint,
+        dropped=st.dropped_drones,
+        exists=st.values.exists,
+    )
+    for name, reason in st.unobservable_clocks.items():
+        if name in tracks:
+            tracks[name] = dataclasses.replace(tracks[name], status="unobservable", reason=reason)
+    return tracks
 
 
 def _covariance(st: _State, marginals: gtsam.Marginals, key: int) -> np.ndarray | None:

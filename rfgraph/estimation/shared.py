@@ -9,6 +9,7 @@ trajectory of a drone between keyframes, and the records and warnings of the res
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -19,6 +20,7 @@ import numpy as np
 from rfgraph.config import SmootherParams
 from rfgraph.estimation.clock_guard import require_shared_clock
 from rfgraph.estimation.posterior import Kernel, PosteriorCheck, check_emitter
+from rfgraph.factors.clock import clock_offset_m
 from rfgraph.graph.assembler import Measurement, NewPose, antenna_position, xyzw
 from rfgraph.graph.kinds import MeasurementKind
 from rfgraph.model import RECORD_TYPES, EmitterPrior, Record
@@ -29,13 +31,15 @@ PositionOf = Callable[..., np.ndarray]
 a lever arm (body frame, m) on it."""
 
 
-def checked_records(records: object, caller: str) -> list[Record]:
+def checked_records(records: object, caller: str, *, clocks: bool = False) -> list[Record]:
     """``records`` as a list, refused with a TypeError naming the first thing that is not a
     record (a path, None, a dict) before it fails deep in the graph.
 
     Args:
         records: an iterable of :mod:`rfgraph.model` records.
         caller: who asks, for the message (``"smooth()"``).
+        clocks: whether the caller estimates receiver clocks (log format v1.1); if not, a
+            log with Clock messages is refused (:mod:`rfgraph.estimation.clock_guard`).
     """
     if records is None or isinstance(records, str | bytes | os.PathLike):
         raise TypeError(
@@ -51,6 +55,8 @@ def checked_records(records: object, caller: str) -> list[Record]:
     for r in out:
         if not isinstance(r, RECORD_TYPES):
             raise TypeError(f"{caller}: {type(r).__name__} {r!r:.60} is not an rfgraph record")
+    if clocks:
+        return out
     # Receivers on their own clocks (v1.1) solved as one shared clock would be kilometres off.
     return require_shared_clock(out)
 
@@ -94,6 +100,31 @@ def predicted(
     db = base_p_emitter_m - antenna_position(position_of, m, 1)
     nb = np.linalg.norm(db)
     return float(na - nb), gradient - db / max(nb, 1e-9)
+
+
+def clock_bias_m(m: Measurement, clock_state_of: Callable[[int], np.ndarray]) -> float:
+    """``c·(δ_a − δ_b)`` (m) that a TDOA's receiver clocks add at the given clock states
+    (``clock_state_of(key)``: a state value, :mod:`rfgraph.factors.clock`); 0 without reads.
+    For a measurement with one receiver (a ClockOffset's drone) the first receiver's ``c·δ``."""
+    bias = 0.0
+    for sign, reads in zip((1.0, -1.0), m.clock_reads, strict=False):
+        for key, dt in reads:
+            bias += sign * clock_offset_m(clock_state_of(key), dt)
+    return bias
+
+
+def debiased(
+    measurements: Sequence[Measurement], clock_state_of: Callable[[int], np.ndarray]
+) -> list[Measurement]:
+    """The measurements with their receiver clocks' bias at the given states taken out of
+    their values: what the emitter fits (placement, posterior, observability), which see
+    positions only, are then given."""
+    out = []
+    for m in measurements:
+        if m.clock_reads:
+            m = dataclasses.replace(m, value=m.value - clock_bias_m(m, clock_state_of))
+        out.append(m)
+    return out
 
 
 def check_posterior(

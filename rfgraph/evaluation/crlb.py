@@ -43,6 +43,7 @@ def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[st
         [r for r in records if isinstance(r, PosePrior)],
         [r for r in records if isinstance(r, Odometry)],
     )
+    asm.expect_clocks(records)
     for e in emitter_truth:
         asm.emitter_key_of(e)
         asm.place_emitter(e)
@@ -54,6 +55,8 @@ def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[st
         for np_ in out.poses:
             stamps, truth = drone_truth[np_.drone]
             values.insert(np_.key, pose_at(stamps, truth.__getitem__, np_.stamp))
+        for key, value in out.values:  # clock states: they enter linearly, any value will do
+            values.insert(key, value)
         for f, m in out.factors:
             if f is None:  # pragma: no cover
                 raise ValueError(f"no factor for a {m.kind} measurement (pseudo-range form)")

@@ -37,6 +37,7 @@ from rfgraph.graph.builders.odometry import OdometryNoise
 from rfgraph.graph.builders.priors import emitter_prior as _emitter_prior_factor
 from rfgraph.graph.builders.priors import pose_prior
 from rfgraph.graph.builders.tdoa import CALLER_BUILT, PSEUDORANGE, TdoaForm
+from rfgraph.graph.clocks import ClockGauge, ReceiverClocks
 from rfgraph.graph.frames import GAUGE_SIGMA, WEAK_ANCHOR_SIGMAS, BaseFrame
 from rfgraph.graph.keyframes import Attach, KeyframeStrategy, keyframes
 from rfgraph.graph.keys import (
@@ -65,6 +66,8 @@ from rfgraph.graph.poses import interpolate_pose, pose3, pose_at, xyzw
 from rfgraph.graph.track import DroneTrack
 from rfgraph.model import (
     Altitude,
+    Clock,
+    ClockOffset,
     EmitterPrior,
     Odometry,
     PosePrior,
@@ -180,6 +183,8 @@ class GraphAssembler:
         self._offset_indices = itertools.count()
         self._waiting: dict[str, list[Record]] = {}  # drone -> records waiting on its odometry
         self._seen: set[Record] = set()  # measurements and priors consumed (duplicates)
+        self.clocks = ReceiverClocks(self.warn, tol)
+        """The receivers' own clocks (log format v1.1; :mod:`rfgraph.graph.clocks`)."""
 
     # ----------------------------------------------------------------- named constructors
     @classmethod
@@ -244,6 +249,12 @@ class GraphAssembler:
         own stamp (a GPS fix in mid-flight), its odometry pose there interpolated."""
         self.frames.expect_priors(priors, odometry)
 
+    def expect_clocks(self, records: list[Record]) -> ClockGauge:
+        """Tell the assembler the log's records ahead of time (batch: the whole log's), so
+        the receiver clocks' gauge is decided before their first states
+        (:meth:`rfgraph.graph.clocks.ReceiverClocks.expect`)."""
+        return self.clocks.expect(records)
+
     def track(self, drone: str) -> DroneTrack:
         """The drone's track (made at its first mention)."""
         t = self.tracks.get(drone)
@@ -297,7 +308,10 @@ class GraphAssembler:
         if isinstance(record, Truth):
             return out
         if isinstance(record, Odometry):
-            out.extend(self._odometry(record))
+            made = self._odometry(record)
+            for new in list(made.poses):
+                self.clocks.keyframe(new, made)
+            out.extend(made)
             out.extend(self._retry_waiting(record.drone))
             return out
         if record in self._seen:
@@ -308,6 +322,8 @@ class GraphAssembler:
         self._seen.add(record)
         if isinstance(record, PosePrior):
             self.priors.setdefault(record.drone, record)
+        if isinstance(record, Clock) and self.clocks.clock(record, self.track(record.drone).index):
+            return out  # a drone's first Clock is its clock's model; a later one, a prior
         if isinstance(record, EmitterPrior):
             key = self.emitter_key_of(record.emitter)
             self.emitter_priors.setdefault(record.emitter, []).append(record)
@@ -337,6 +353,7 @@ class GraphAssembler:
         self._waiting.clear()
         for d in [d for d, t in self.tracks.items() if not t.started]:
             del self.tracks[d]
+        self.clocks.unused(self.tracks)
 
     # ----------------------------------------------------------------- odometry
     def _odometry(self, msg: Odometry) -> Assembled:
@@ -413,6 +430,9 @@ class GraphAssembler:
             key, offset = self.keyframes.prior_key(self.tracks[r.drone], r.stamp)
             out.factors.append(pose_prior(r, key, offset))
             return out
+        if isinstance(r, Clock | ClockOffset):
+            self._clock_measurement(r, out)
+            return out
         kind = _kind_of(r)
         if kind is None:  # pragma: no cover - every v1 kind is handled
             return out
@@ -428,8 +448,10 @@ class GraphAssembler:
         tracks = [self.tracks[d] for d in drones_of(r)]
         keys, levers, sigma = self.keyframes.attach(tracks, r.stamp, sigma)
         m = MEASUREMENTS[kind](r, keys, levers, sigma)
-        if kind is MeasurementKind.TDOA and self.tdoa.needs_offset:
-            m = self._new_offset(m)
+        if kind is MeasurementKind.TDOA:
+            m = self._with_clocks(m, tracks, out)
+            if self.tdoa.needs_offset and not m.clock_reads:
+                m = self._new_offset(m)
         if m.emitter is not None:
             self.emitter_key_of(m.emitter)
             if m.emitter not in self.placed:
@@ -449,6 +471,49 @@ class GraphAssembler:
         if build is None:  # pragma: no cover
             raise ValueError(f"no factor is built from a {m.kind!r} measurement")
         return build(m, ek, self.robust)
+
+    # ----------------------------------------------------------------- clocks
+    def _clock_reads(
+        self, tracks: list[DroneTrack], keys: tuple[int, ...], stamp: float, out: Assembled
+    ) -> tuple[tuple[tuple[tuple[int, float], ...], ...], float]:
+        """Each receiver's clock reads at ``stamp`` on its keyframe, and the summed variance
+        (m²) of the random walk they leave out."""
+        reads, var = [], 0.0
+        for tr, key in zip(tracks, keys, strict=True):
+            kf = tr.key_stamps[gtsam.Symbol(key).index() & 0xFFFFFFFF]
+            r, v = self.clocks.reads(tr.drone, key, kf, stamp, out)
+            reads.append(r)
+            var += v
+        return tuple(reads), var
+
+    def _with_clocks(self, m: Measurement, tracks: list[DroneTrack], out: Assembled) -> Measurement:
+        """A TDOA with its receivers' clock reads, its sigma grown by their random walk."""
+        if not self.clocks.clocks:
+            return m
+        reads, var = self._clock_reads(tracks, m.pose_keys, m.stamp, out)
+        if not any(reads):
+            return m
+        sigma = float(np.sqrt(m.sigma_m**2 + var))
+        return dataclasses.replace(m, clock_reads=reads, sigma_m=sigma)
+
+    def _clock_measurement(self, r: Clock | ClockOffset, out: Assembled) -> None:
+        """A drone's later Clock message (a prior at its stamp) or a ClockOffset."""
+        tracks = [self.tracks[d] for d in drones_of(r)]
+        keys, _, _ = self.keyframes.attach(tracks, r.stamp, 0.0)
+        reads, var = self._clock_reads(tracks, keys, r.stamp, out)
+        if isinstance(r, Clock):
+            row = self.clocks.reading_prior(r, reads[0], var) if reads[0] else None
+            if row is not None:
+                out.factors.append(row)
+            return
+        if not any(reads):
+            self.warn(
+                "dropped rfgraph.ClockOffset: neither receiver runs on its own clock at its "
+                "stamp (it measures 0 - 0)"
+            )
+            return
+        peer = reads[1] if r.peer is not None else ()
+        out.factors.append(self.clocks.offset_factor(r, (reads[0], peer), var))
 
     # ----------------------------------------------------------------- emitters
     def place_emitter(self, emitter: str) -> list[Row]:

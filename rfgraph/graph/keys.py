@@ -6,6 +6,10 @@
   new index (an iSAM2 key is never reused).
 - ``b``: the offset (float, metres) of one TDOA pair in its pseudo-range form
   (:func:`rfgraph.factors.tdoa_pseudorange_factors`): a nuisance the solve minimises out.
+- ``a``: a free-running receiver's take-off clock state (``Vector2`` ``[c·δ, c·β]``, m and
+  m/s) at its Clock message's stamp; index the drone's number (:mod:`rfgraph.graph.clocks`).
+- ``c``: the clock's accumulated noise at a keyframe (``Vector2``, m and m/s); index that of
+  the keyframe's pose key, so a clock state names its pose.
 """
 
 from __future__ import annotations
@@ -16,6 +20,8 @@ import numpy as np
 POSE_CHAR = "x"
 EMITTER_CHAR = "l"
 OFFSET_CHAR = "b"
+CLOCK_ANCHOR_CHAR = "a"
+CLOCK_CHAR = "c"
 
 
 def pose_key(drone_index: int, keyframe_index: int) -> int:
@@ -31,6 +37,21 @@ def emitter_key(emitter_index: int) -> int:
 def offset_key(tdoa_index: int) -> int:
     """Key of the offset of TDOA measurement number ``tdoa_index``."""
     return gtsam.symbol(OFFSET_CHAR, tdoa_index)
+
+
+def clock_anchor_key(drone_index: int) -> int:
+    """Key of the take-off clock state of drone number ``drone_index``."""
+    return gtsam.symbol(CLOCK_ANCHOR_CHAR, drone_index)
+
+
+def clock_key(pose: int) -> int:
+    """Key of the clock state (accumulated noise) at the keyframe whose pose key is ``pose``."""
+    return gtsam.symbol(CLOCK_CHAR, gtsam.Symbol(pose).index())
+
+
+def is_clock_key(key: int) -> bool:
+    """Whether ``key`` is a clock state (take-off or per keyframe)."""
+    return chr(gtsam.Symbol(key).chr()) in (CLOCK_ANCHOR_CHAR, CLOCK_CHAR)
 
 
 def is_emitter_key(key: int) -> bool:

@@ -19,6 +19,12 @@ class MeasurementKind(enum.StrEnum):
     ALTITUDE = "altitude"
     POSE_PRIOR = "pose_prior"
     EMITTER_PRIOR = "emitter_prior"
+    CLOCK_PRIOR = "clock_prior"
+    """A Clock message's prior on a receiver clock, or the gauge's pin (log format v1.1)."""
+    CLOCK_TRANSITION = "clock_transition"
+    """The random walk of a receiver clock between two keyframes."""
+    CLOCK_OFFSET = "clock_offset"
+    """A measured offset between two receiver clocks, or against the base (ClockOffset)."""
 
 
 EMITTER_FIT_KINDS = frozenset({MeasurementKind.TDOA, MeasurementKind.RANGE})

@@ -10,6 +10,9 @@ import numpy as np
 
 from rfgraph.graph.kinds import MeasurementKind
 
+ClockReadsPerPose = tuple[tuple[tuple[int, float], ...], ...]
+"""Per pose key of a measurement, the ``(clock key, dt_s)`` reads of its receiver's clock."""
+
 Levers = tuple[tuple[float, float, float] | None, ...]
 """Per pose key of a measurement, the antenna's lever arm in that keyframe's body frame (m),
 or None at its origin; empty when none has one."""
@@ -34,6 +37,15 @@ class Measurement:
     levers: Levers = ()
     """Per pose key, the antenna's position in that keyframe's body frame (m), or None at its
     origin; empty when none has one (sparse keyframes, :mod:`rfgraph.graph.keyframes`)."""
+    clock_reads: ClockReadsPerPose = ()
+    """Per pose key, that receiver's clock at the stamp as ``(clock key, dt_s)`` reads
+    (:mod:`rfgraph.graph.clocks`; empty for a receiver on the base clock); empty when no
+    receiver of the measurement has a clock. A TDOA with reads has no offset key."""
+
+    @property
+    def clock_keys(self) -> tuple[int, ...]:
+        """The clock states the measurement reads."""
+        return tuple(k for reads in self.clock_reads for k, _ in reads)
 
 
 @dataclass(frozen=True)
@@ -64,10 +76,14 @@ class Assembled:
     poses: list[NewPose] = field(default_factory=list)
     factors: list[Row] = field(default_factory=list)
     """Each measurement's factor (``None`` for a TDOA when the assembler builds none)."""
+    values: list[tuple[int, np.ndarray]] = field(default_factory=list)
+    """New variables other than poses, with their initial values: receiver clock states
+    (``Vector2``, :mod:`rfgraph.graph.clocks`); insert them before the factors that use them."""
 
     def extend(self, other: Assembled) -> None:
         self.poses.extend(other.poses)
         self.factors.extend(other.factors)
+        self.values.extend(other.values)
 
 
 def antenna_position(position_of: Callable[..., np.ndarray], m: Measurement, i: int) -> np.ndarray:

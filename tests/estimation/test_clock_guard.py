@@ -67,12 +67,13 @@ def test_a_null_prior_is_refused_as_unbounded():
         require_shared_clock([*base_log(), tcxo("d1", offset_sigma_s=None)])
 
 
-def test_simulate_with_clocks_then_solve_is_one_clear_error(tmp_path, capsys):
+def test_simulate_with_clocks_then_solve_online_is_one_clear_error(tmp_path, capsys):
+    # the batch estimates the clocks (tests/estimation/test_batch_clocks.py); online not yet
     log = tmp_path / "clocks.mcap"
     assert main(["simulate", "-o", str(log), "--duration", "20", "--clock", "tcxo"]) == 0
     assert main(["inspect", str(log)]) == 0
     assert "rfgraph.Clock" in capsys.readouterr().out
-    for online in ([], ["--online"]):
+    for online in (["--online"],):
         assert main(["solve", str(log), "-o", str(tmp_path / "out"), *online]) == 1
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1
@@ -80,16 +81,13 @@ def test_simulate_with_clocks_then_solve_is_one_clear_error(tmp_path, capsys):
         assert "(3 Clock messages for d0, d1, d2)" in err[0]
 
 
-@pytest.mark.parametrize("path", ["smooth", "replay", "add"])
-def test_the_library_refuses_a_clocked_log_as_the_cli_does(path):
-    from rfgraph.estimation.batch import smooth
+@pytest.mark.parametrize("path", ["replay", "add"])
+def test_the_online_library_refuses_a_clocked_log_as_the_cli_does(path):
     from rfgraph.estimation.online import OnlineEstimator, replay
 
     records = [tcxo("d0"), *base_log()]
     with pytest.raises(EstimationError, match="own clocks"):
-        if path == "smooth":
-            smooth(records)
-        elif path == "replay":
+        if path == "replay":
             replay(records)
         else:
             est = OnlineEstimator()

@@ -14,13 +14,18 @@ from rfgraph.errors import RecordError
 from rfgraph.factors import (
     clock_offset_factor,
     clock_prior_factor,
+    clock_reading_prior_factor,
     clock_transition_factor,
+    clock_wander_start_factor,
     tdoa_clock_factor,
     tdoa_clock_residual_and_jacobians,
     tdoa_factor,
 )
 from rfgraph.factors.clock import (
     KNOWN_SIGMA_M,
+    STATE_UNIT_M,
+    state_m,
+    state_of_m,
     clock_densities_m,
     clock_state_prior_m,
     process_noise_m2,
@@ -89,7 +94,7 @@ def scene(rng: np.random.Generator, config: str) -> gtsam.Values:
     values.insert(X(1), b)
     values.insert(L(0), emitter_at(rng, a.translation(), lo, hi))
     for k in range(4):  # clock states: km-scale offsets and m/s-scale rates, as a TCXO drifts
-        values.insert(C(k), np.array([rng.uniform(-3000, 3000), rng.uniform(-15, 15)]))
+        values.insert(C(k), state_of_m([rng.uniform(-3000, 3000), rng.uniform(-15, 15)]))
     return values
 
 
@@ -124,7 +129,7 @@ def test_tdoa_clock_is_the_shared_clock_residual_plus_the_clock_difference():
     shared = tdoa_factor(X(0), X(1), L(0), 12.5, 1.0).unwhitenedError(values)[0]
     reads_a, reads_b = [(C(0), 0.4)], [(C(1), 0.1)]
     clocked = tdoa_clock_factor(X(0), X(1), L(0), 12.5, 1.0, clock_a=reads_a, clock_b=reads_b)
-    xa, xb = values.atVector(C(0)), values.atVector(C(1))
+    xa, xb = state_m(values.atVector(C(0))), state_m(values.atVector(C(1)))
     bias = (xa[0] + 0.4 * xa[1]) - (xb[0] + 0.1 * xb[1])
     assert clocked.unwhitenedError(values)[0] == pytest.approx(shared + bias, abs=1e-9)
     base_clock = tdoa_clock_factor(X(0), X(1), L(0), 12.5, 1.0)
@@ -187,13 +192,14 @@ def test_the_transition_factor_is_exactly_the_linear_model(dt_s):
         values = gtsam.Values()
         x0 = np.array([rng.uniform(-3e3, 3e3), rng.uniform(-15, 15)])
         x1 = transition_matrix(dt_s) @ x0 + rng.normal(0, 1, 2) * np.sqrt(np.diag(q))
-        values.insert(C(0), x0)
-        values.insert(C(1), x1)
+        values.insert(C(0), state_of_m(x0))
+        values.insert(C(1), state_of_m(x1))
         r = x1 - transition_matrix(dt_s) @ x0
         assert factor.error(values) == pytest.approx(0.5 * r @ np.linalg.solve(q, r), rel=1e-9)
         a, b = factor.linearize(values).jacobian()
         w = transition_whitener(dt_s, *TCXO_M)
-        np.testing.assert_allclose(a, np.hstack([-w @ transition_matrix(dt_s), w]), atol=1e-12)
+        expected = np.hstack([-w @ transition_matrix(dt_s), w]) * STATE_UNIT_M
+        np.testing.assert_allclose(a, expected, rtol=1e-12)
         np.testing.assert_allclose(-b, w @ r, rtol=1e-9, atol=1e-9)
 
 
@@ -248,7 +254,7 @@ def test_a_clock_record_in_the_states_units():
 
 def test_the_prior_is_exact_and_a_null_sigma_leaves_its_component_free():
     values = gtsam.Values()
-    values.insert(C(0), np.array([40.0, 3.0]))
+    values.insert(C(0), state_of_m(np.array([40.0, 3.0])))
     full = clock_prior_factor(C(0), [30.0, 1.0], [6.0, 15.0])
     assert full.error(values) == pytest.approx(0.5 * ((10 / 6) ** 2 + (2 / 15) ** 2))
     rate_only = clock_prior_factor(C(0), [30.0, 1.0], [None, 15.0])
@@ -260,7 +266,7 @@ def test_the_prior_is_exact_and_a_null_sigma_leaves_its_component_free():
 
 def test_a_prior_known_exactly_gets_a_tiny_finite_sigma():
     values = gtsam.Values()
-    values.insert(C(0), np.array([KNOWN_SIGMA_M, 0.0]))
+    values.insert(C(0), state_of_m(np.array([KNOWN_SIGMA_M, 0.0])))
     exact = clock_prior_factor(C(0), [0.0, 0.0], [0.0, 1.0])
     assert exact.error(values) == pytest.approx(0.5)
     with pytest.raises(RecordError, match="must not be negative"):
@@ -269,13 +275,14 @@ def test_a_prior_known_exactly_gets_a_tiny_finite_sigma():
 
 def test_the_offset_factor_between_two_drones_and_against_the_base():
     values = gtsam.Values()
-    values.insert(C(0), np.array([100.0, 2.0]))
-    values.insert(C(1), np.array([-50.0, -1.0]))
+    values.insert(C(0), state_of_m(np.array([100.0, 2.0])))
+    values.insert(C(1), state_of_m(np.array([-50.0, -1.0])))
     between = clock_offset_factor([(C(0), 0.5)], [(C(1), 0.25)], 150.0, 0.6)
     r = (100.0 + 2.0 * 0.5) - (-50.0 - 0.25) - 150.0
     assert between.error(values) == pytest.approx(0.5 * (r / 0.6) ** 2)
     a, _ = between.linearize(values).jacobian()
-    np.testing.assert_allclose(a, [[1 / 0.6, 0.5 / 0.6, -1 / 0.6, -0.25 / 0.6]])
+    expected = np.array([[1 / 0.6, 0.5 / 0.6, -1 / 0.6, -0.25 / 0.6]]) * STATE_UNIT_M
+    np.testing.assert_allclose(a, expected)
     sync = clock_offset_factor([(C(0), 0.0)], [], 100.0, 0.6)
     assert sync.error(values) == pytest.approx(0.0)
     with pytest.raises(RecordError, match="nothing is measured"):
@@ -285,7 +292,7 @@ def test_the_offset_factor_between_two_drones_and_against_the_base():
 def test_the_offset_factor_between_two_anchored_clocks_has_four_keys():
     values = gtsam.Values()
     for k, x in enumerate([[100.0, 2.0], [1.0, 0.1], [-50.0, -1.0], [-2.0, 0.3]]):
-        values.insert(C(k), np.array(x))
+        values.insert(C(k), state_of_m(np.array(x)))
     factor = clock_offset_factor(
         [(C(0), 30.0), (C(1), 0.5)], [(C(2), 30.0), (C(3), 0.25)], 9.0, 2.0
     )
@@ -316,3 +323,40 @@ def test_a_clock_chain_with_priors_and_syncs_solves_in_gtsams_optimisers():
     est = isam.calculateEstimate()
     for k in range(n):
         np.testing.assert_allclose(est.atVector(C(k)), result.atVector(C(k)), atol=1e-6)
+
+
+# -- the anchored form: the wander's start and a prior read through the states -------------
+
+
+@pytest.mark.parametrize("dt_s", [0.05, 1.0, 60.0])
+def test_the_wander_starts_as_the_process_noise_from_zero(dt_s):
+    factor = clock_wander_start_factor(C(1), dt_s, *TCXO_M)
+    q = process_noise_m2(dt_s, *TCXO_M)
+    values = gtsam.Values()
+    w = np.array([0.3, -0.02])
+    values.insert(C(1), state_of_m(w))
+    assert factor.error(values) == pytest.approx(0.5 * w @ np.linalg.solve(q, w), rel=1e-9)
+    with pytest.raises(RecordError, match="dt_s must be positive"):
+        clock_wander_start_factor(C(1), 0.0, *TCXO_M)
+
+
+def test_a_prior_read_through_anchor_and_wander_is_exact():
+    values = gtsam.Values()
+    values.insert(C(0), state_of_m(np.array([100.0, 2.0])))  # take-off state
+    values.insert(C(1), state_of_m(np.array([1.0, 0.1])))  # wander at a keyframe
+    reads = [(C(0), 30.0), (C(1), 0.5)]
+    factor = clock_reading_prior_factor(reads, [150.0, 2.5], [3.0, 0.2])
+    offset = 100.0 + 2.0 * 30.0 + 1.0 + 0.1 * 0.5
+    rate = 2.0 + 0.1
+    expected = 0.5 * (((offset - 150.0) / 3.0) ** 2 + ((rate - 2.5) / 0.2) ** 2)
+    assert factor.error(values) == pytest.approx(expected)
+    a, _ = factor.linearize(values).jacobian()  # linear: the Jacobian is the model's rows
+    expected = np.array([[1 / 3, 30 / 3, 1 / 3, 0.5 / 3], [0, 1 / 0.2, 0, 1 / 0.2]])
+    np.testing.assert_allclose(a, expected * STATE_UNIT_M)
+    rate_only = clock_reading_prior_factor(reads, [0.0, 2.5], [None, 0.2])
+    assert rate_only.error(values) == pytest.approx(0.5 * ((rate - 2.5) / 0.2) ** 2)
+    assert clock_reading_prior_factor(reads, [0.0, 0.0], [None, None]) is None
+    with pytest.raises(RecordError, match="no clock state"):
+        clock_reading_prior_factor([], [0.0, 0.0], [1.0, 1.0])
+    with pytest.raises(RecordError, match="must not be negative"):
+        clock_reading_prior_factor(reads, [0.0, 0.0], [-1.0, 1.0])

@@ -5,6 +5,9 @@
   them also inserts the offset (:meth:`GraphAssembler.offset_initial`) and removes it with them.
 - :data:`CALLER_BUILT` (the online estimator): no factor per measurement; the caller groups
   the pairs of one emission and builds them as one factor with :func:`emission_factor`.
+
+A TDOA that reads receiver clocks (``Measurement.clock_reads``, log format v1.1) is one
+:func:`clock_factor` in either form.
 """
 
 from __future__ import annotations
@@ -41,6 +44,8 @@ class TdoaForm:
     def factor(
         self, m: Measurement, emitter_key: int, robust: Robust
     ) -> gtsam.NonlinearFactorGraph | None:
+        if m.clock_reads:
+            return clock_factor(m, emitter_key, robust)
         if not self.needs_offset:
             return None
         k = m.pose_keys
@@ -50,6 +55,18 @@ class TdoaForm:
             k[0], k[1], emitter_key, m.offset_key, m.value, m.sigma_m,
             robust=robust.robust, robust_k=robust.robust_k, body_t_antenna=m.levers or None,
         )  # fmt: skip
+
+
+def clock_factor(m: Measurement, emitter_key: int, robust: Robust) -> gtsam.CustomFactor:
+    """A TDOA between receivers on their own clocks: :func:`rfgraph.factors.tdoa_clock_factor`
+    on the measurement's clock reads (a Python factor in either form: no GTSAM C++ factor has
+    this model, and the pseudo-range form's offset cannot carry a sum of clock states)."""
+    k = m.pose_keys
+    return F.tdoa_clock_factor(
+        k[0], k[1], emitter_key, m.value, m.sigma_m,
+        clock_a=m.clock_reads[0], clock_b=m.clock_reads[1],
+        robust=robust.robust, robust_k=robust.robust_k, body_t_antenna=m.levers or None,
+    )  # fmt: skip
 
 
 PSEUDORANGE = TdoaForm("pseudorange", needs_offset=True)

@@ -1,0 +1,146 @@
+"""The batch smoother with receivers on their own clocks (log format v1.1, issue 21)."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import numpy as np
+import pytest
+
+from rfgraph.datasets import NoiseSpec, SensorSet, default_scenario, simulate
+from rfgraph.datasets.clocks import clock_class
+from rfgraph.estimation.batch import smooth
+from rfgraph.model import Clock, ClockOffset, Tdoa, drones_of
+
+
+def _noise_free(sc):
+    sigmas = {f: 1e-9 for f in NoiseSpec.__dataclass_fields__ if f != "tdoa_noise_model"}
+    sigmas["tdoa_sigma_s"] = 1e-18
+    return dataclasses.replace(
+        sc, noise=NoiseSpec(**sigmas), sensors=SensorSet(emitter_ranges=True)
+    )
+
+
+@functools.cache
+def flight(noise_free: bool = True, duration_s: float = 40.0, priors: bool = False, **clock):
+    """The default flight, shortened, on TCXO clocks (``clock``: ClockSpec changes); noisy
+    flights with ``priors`` have emitter priors (placement is not what they test)."""
+    sc = dataclasses.replace(default_scenario(), duration_s=duration_s)
+    if priors:
+        sc = dataclasses.replace(sc, sensors=SensorSet(emitter_priors="xyz"))
+    if noise_free:  # and the oscillators too: their walk between keyframes is noise
+        sc = _noise_free(sc)
+        clock = {"offset_density_s_per_sqrt_s": 1e-14, "drift_density_per_sqrt_s": 1e-14} | clock
+    return simulate(dataclasses.replace(sc, clock=clock_class("tcxo", **clock)))
+
+
+def true_offsets(flight, drone: str, stamps: np.ndarray) -> np.ndarray:
+    if drone not in flight.clocks:
+        return np.zeros_like(stamps)
+    return flight.clocks[drone].offset_at(stamps)
+
+
+def emitter_errors(result, flight) -> dict[str, float]:
+    return {
+        e: float(np.linalg.norm(est.base_p_emitter_m - flight.base_p_emitter_m[e]))
+        for e, est in result.emitters.items()
+        if est.status == "ok"
+    }
+
+
+def test_a_noise_free_flight_with_clocks_recovers_offsets_and_emitters():
+    # d0 keeps the base clock, so TDOA with it tie the others' absolute offsets
+    f = flight(reference_drone="d0")
+    result = smooth(f.records)
+    errors = emitter_errors(result, f)
+    assert len(errors) == len(f.base_p_emitter_m)
+    assert max(errors.values()) < 0.05
+    assert set(result.clocks) == {"d1", "d2"}
+    for d, track in result.clocks.items():
+        assert track.status == "ok", track.reason
+        assert track.absolute
+        truth = true_offsets(f, d, track.stamps_s)
+        assert np.max(np.abs(track.offset_s - truth)) < 0.2e-9  # 6 cm of light travel
+
+
+def test_a_noisy_flight_with_clocks_gives_offsets_within_their_sigmas():
+    f = flight(noise_free=False, duration_s=60.0, priors=True, reference_drone="d0")
+    result = smooth(f.records)
+    assert not any("covariances unavailable" in w for w in result.warnings)
+    for d, track in result.clocks.items():
+        assert track.status == "ok", track.reason
+        z = (track.offset_s - true_offsets(f, d, track.stamps_s)) / track.sigma_offset_s
+        assert np.all(track.sigma_offset_s < 10e-9)
+        assert np.sqrt(np.mean(z**2)) < 3.0  # honest sigmas: errors of their size
+
+
+def test_free_clocks_are_not_singular_and_are_reported_relative_to_a_reference():
+    # every receiver on its own clock, nothing known of the offsets or rates, no sync: only
+    # their differences are observable
+    f = flight()
+    records = [
+        dataclasses.replace(r, offset_sigma_s=None, drift_sigma=None) if isinstance(r, Clock) else r
+        for r in f.records
+    ]
+    result = smooth(records)
+    assert max(emitter_errors(result, f).values()) < 0.05
+    assert any("offsets are reported relative to d0" in w for w in result.warnings)
+    ref = true_offsets(f, "d0", result.clocks["d1"].stamps_s)
+    for d in ("d1", "d2"):
+        track = result.clocks[d]
+        assert track.reference == "d0" and not track.absolute
+        truth = true_offsets(f, d, track.stamps_s) - ref
+        assert np.max(np.abs(track.relative_offset_s - truth)) < 0.2e-9
+        assert np.all(np.isinf(track.sigma_offset_s))  # the absolute offset: unknown
+        assert np.all(track.sigma_relative_offset_s < 2e-9)
+
+
+def test_one_emitter_without_a_sync_is_reported_and_the_clocks_stay_honest():
+    # one emitter barely separates the pairs' clock biases from its own position
+    f = flight(noise_free=False, duration_s=60.0, reference_drone="d0")
+    records = [r for r in f.records if getattr(r, "emitter", "e0") == "e0"]
+    result = smooth(records)
+    assert result.solver.status != "failed"
+    assert result.emitters["e0"].status == "unobservable" and result.emitters["e0"].reason
+    for d, track in result.clocks.items():
+        err = track.offset_s[-1] - true_offsets(f, d, track.stamps_s[-1:])[0]
+        assert abs(err) < 4 * track.sigma_offset_s[-1]
+
+
+def test_a_clock_that_nothing_reads_is_unobservable_and_spoils_nothing():
+    f = flight(noise_free=False, duration_s=60.0, priors=True, reference_drone="d0")
+    records = [r for r in f.records if not (isinstance(r, Tdoa) and "d2" in drones_of(r))]
+    result = smooth(records)
+    assert result.clocks["d2"].status == "unobservable"
+    assert "no TDOA or ClockOffset ties it" in result.clocks["d2"].reason
+    assert result.clocks["d1"].status == "ok"
+    assert any("clock of drone d2 unobservable" in w for w in result.warnings)
+
+
+def test_clock_records_that_name_no_flying_drone_are_one_warning_each():
+    f = flight(reference_drone="d0")
+    stray = Clock(0.0, "zz", 20e-9, 50e-9, 6e-10, 1.2e-9)
+    unknown_peer = ClockOffset(10.0, "d1", 0.0, 1e-9, peer="nobody")
+    result = smooth([*f.records, stray, unknown_peer])
+    assert "zz" not in result.clocks
+    text = "\n".join(result.warnings)
+    assert "ignored rfgraph.Clock: drone zz has no Odometry" in text
+    assert "dropped rfgraph.ClockOffset: drone nobody has no Odometry" in text
+
+
+@pytest.mark.parametrize("sync", ["peers", "base"])
+def test_syncs_tie_the_clocks(sync):
+    f = flight(sync=sync, sync_sigma_s=1e-12)
+    result = smooth(f.records)
+    assert max(emitter_errors(result, f).values()) < 0.05
+    for d, track in result.clocks.items():
+        assert track.status == "ok"
+        assert track.absolute is (sync == "base")
+        truth = true_offsets(f, d, track.stamps_s)
+        err = (
+            track.offset_s - truth
+            if track.absolute
+            else track.relative_offset_s - (truth - true_offsets(f, "d0", track.stamps_s))
+        )
+        assert np.max(np.abs(err)) < 0.2e-9
