@@ -24,11 +24,11 @@ from rfgraph.factors import (
 from rfgraph.factors.clock import (
     KNOWN_SIGMA_M,
     STATE_UNIT_M,
-    state_m,
-    state_of_m,
     clock_densities_m,
     clock_state_prior_m,
     process_noise_m2,
+    state_m,
+    state_of_m,
     transition_matrix,
     transition_whitener,
 )
