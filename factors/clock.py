@@ -59,6 +59,12 @@ STATE_UNIT_M = 1.0
 """The unit of a clock state's components: metres (and m/s) of light travel (see the module
 docstring for why not kilometres)."""
 
+MEAN_HOLD_SIGMA_M = 1.0
+"""Sigma (m, m/s) of the gauge's hold on the mean of free clocks
+(:func:`clock_mean_factor`): held no tighter than the data hold the differences (a metre of
+light travel is 3 ns), since GTSAM's elimination compares the last pivots of a clique and a
+hold a million times stiffer than the weakest difference made it report indeterminacy."""
+
 KNOWN_SIGMA_M = 1e-3
 """Sigma (m) given to a prior the log says is known exactly (a sigma of 0): a millimetre of
 light travel is 3 ps, a thousandth of a TDOA's noise, yet keeps the information finite."""
@@ -293,7 +299,7 @@ def clock_mean_factor(
     keys: Sequence[int], mean_m: Sequence[float], pinned: Sequence[bool]
 ) -> gtsam.NonlinearFactor:
     """The gauge of clocks whose common mode nothing measures: their mean offset and/or rate
-    held at ``mean_m`` (m, m/s) with :data:`KNOWN_SIGMA_M`.
+    held at ``mean_m`` (m, m/s) with :data:`MEAN_HOLD_SIGMA_M`.
 
     For clocks with identical priors the mean and the differences are independent a priori,
     so holding the mean leaves the differences (all that TDOA and peer syncs see) exactly as
@@ -319,11 +325,12 @@ def clock_mean_factor(
     blocks = [
         (
             int(k),
-            np.array([[1.0, 0.0] if i == 0 else [0.0, 1.0] for i in rows]) / (n * KNOWN_SIGMA_M),
+            np.array([[1.0, 0.0] if i == 0 else [0.0, 1.0] for i in rows])
+            / (n * MEAN_HOLD_SIGMA_M),
         )
         for k in keys
     ]
-    return _linear_factor(blocks, np.array(mean) / KNOWN_SIGMA_M)
+    return _linear_factor(blocks, np.array(mean) / MEAN_HOLD_SIGMA_M)
 
 
 def clock_prior_factor(

@@ -647,12 +647,19 @@ def _clocks(st: _State, marginals: gtsam.Marginals | None) -> dict:
             except (RuntimeError, IndexError):
                 return None
 
+    read = {
+        k
+        for i, (_, m) in enumerate(st.factors)
+        if i not in st.rejected and m.kind in (MeasurementKind.TDOA, MeasurementKind.CLOCK_OFFSET)
+        for k in m.clock_keys
+    }
     tracks = clock_tracks(
         st.asm.clocks,
         st.values.atVector,
         joint,
         dropped=st.dropped_drones,
         exists=st.values.exists,
+        read=read,
     )
     for name, reason in st.unobservable_clocks.items():
         if name in tracks:

@@ -47,6 +47,7 @@ def clock_tracks(
     *,
     dropped: dict[str, str] | None = None,
     exists: Callable[[int], bool] = lambda _k: True,
+    read: set[int] | None = None,
 ) -> dict[str, ClockTrack]:
     """One :class:`ClockTrack` per clocked drone with states.
 
@@ -56,6 +57,8 @@ def clock_tracks(
         joint: joint marginal covariances, or None (no sigmas, status from the values only).
         dropped: drones removed from the solve (their clock is reported unobservable).
         exists: whether a clock key is still in the solve's values.
+        read: the clock keys that the solve's kept TDOA and ClockOffset factors read (None:
+            not checked); a clock none of whose states is read is unobservable.
     """
     dropped = dropped or {}
     ref_name = clocks.gauge.reference
@@ -98,6 +101,12 @@ def clock_tracks(
         status, reason = "ok", ""
         if name in dropped:
             status, reason = "unobservable", f"its drone was dropped ({dropped[name]})"
+        elif read is not None and c.anchor_key not in read:
+            status = "unobservable"
+            reason = (
+                "unobservable: no TDOA or ClockOffset the solve kept reads it (its emitters "
+                "not placed, or its measurements rejected)"
+            )
         elif not absolute and (ref is None or ref.record.drone not in group or len(group) == 1):
             status = "unobservable"
             reason = (

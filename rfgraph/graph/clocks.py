@@ -259,7 +259,10 @@ class ReceiverClocks:
         value = SPEED_OF_LIGHT_M_S * r.offset_s
         f = F.clock_offset_factor(reads[0], reads[1], value, sigma)
         ids = {"drone": r.drone} | ({} if r.peer is None else {"peer": r.peer})
-        m = Measurement(MeasurementKind.CLOCK_OFFSET, r.stamp, ids, (), None, value, sigma)
+        m = Measurement(
+            MeasurementKind.CLOCK_OFFSET, r.stamp, ids, (), None, value, sigma,
+            clock_reads=(tuple(reads[0]), tuple(reads[1])),
+        )  # fmt: skip
         return f, m
 
     def unused(self, drones_with_odometry: Iterable[str]) -> list[str]:
