@@ -60,10 +60,12 @@ STATE_UNIT_M = 1.0
 docstring for why not kilometres)."""
 
 MEAN_HOLD_SIGMA_M = 1.0
-"""Sigma (m, m/s) of the gauge's hold on the mean of free clocks
-(:func:`clock_mean_factor`): held no tighter than the data hold the differences (a metre of
-light travel is 3 ns), since GTSAM's elimination compares the last pivots of a clique and a
-hold a million times stiffer than the weakest difference made it report indeterminacy."""
+"""Default sigma (m, m/s) of the gauge's hold on the mean of free clocks
+(:func:`clock_mean_factor`). The hold should be about as tight as the data hold the
+differences: GTSAM's elimination compares the last pivots of a clique, and a hold a million
+times stiffer (1 mm against 1-ppm clocks known from priors) or looser (1 m against noise-free
+syncs) than the differences made it report the system indeterminate. The assembler uses the
+log's median TDOA sigma (:mod:`rfgraph.graph.clocks`)."""
 
 KNOWN_SIGMA_M = 1e-3
 """Sigma (m) given to a prior the log says is known exactly (a sigma of 0): a millimetre of
@@ -296,10 +298,14 @@ def clock_reading_prior_factor(
 
 
 def clock_mean_factor(
-    keys: Sequence[int], mean_m: Sequence[float], pinned: Sequence[bool]
+    keys: Sequence[int],
+    mean_m: Sequence[float],
+    pinned: Sequence[bool],
+    sigma_m: float = MEAN_HOLD_SIGMA_M,
 ) -> gtsam.NonlinearFactor:
     """The gauge of clocks whose common mode nothing measures: their mean offset and/or rate
-    held at ``mean_m`` (m, m/s) with :data:`MEAN_HOLD_SIGMA_M`.
+    held at ``mean_m`` (m, m/s) with ``sigma_m`` (m, m/s; as tight as the data hold their
+    differences, see :data:`MEAN_HOLD_SIGMA_M`).
 
     For clocks with identical priors the mean and the differences are independent a priori,
     so holding the mean leaves the differences (all that TDOA and peer syncs see) exactly as
@@ -311,6 +317,7 @@ def clock_mean_factor(
         keys: the take-off states of the clocks (at least one).
         mean_m: ``[c·offset, c·drift]`` the mean is held at.
         pinned: which of the two components is held (at least one).
+        sigma_m: the hold's sigma, > 0.
 
     Raises:
         RecordError: no key or nothing pinned, a repeated key, a non-finite mean.
@@ -320,17 +327,19 @@ def clock_mean_factor(
         raise RecordError(f"{where}: needs at least one clock and one component")
     distinct_keys(list(keys), where)
     rows = [i for i in (0, 1) if pinned[i]]
+    hold = finite("sigma_m", sigma_m, where)
+    if hold <= 0.0:
+        raise RecordError(f"{where}: sigma_m must be positive, got {hold:g}")
     mean = [finite(f"mean_m[{i}]", mean_m[i], where) for i in rows]
     n = len(keys)
     blocks = [
         (
             int(k),
-            np.array([[1.0, 0.0] if i == 0 else [0.0, 1.0] for i in rows])
-            / (n * MEAN_HOLD_SIGMA_M),
+            np.array([[1.0, 0.0] if i == 0 else [0.0, 1.0] for i in rows]) / (n * hold),
         )
         for k in keys
     ]
-    return _linear_factor(blocks, np.array(mean) / MEAN_HOLD_SIGMA_M)
+    return _linear_factor(blocks, np.array(mean) / hold)
 
 
 def clock_prior_factor(

@@ -130,8 +130,8 @@ def _judge_reference(out: dict[str, ClockTrack], ref: DroneClock | None) -> None
     other clock is (its own relative offset is zero by definition)."""
     if ref is None or ref.record.drone not in out or len(out) < 2:
         return
-    if out[ref.record.drone].absolute:
-        return  # measured against the base clock itself
+    if out[ref.record.drone].absolute or out[ref.record.drone].status != "ok":
+        return  # measured against the base clock itself, or already judged
     others = [t for d, t in out.items() if d != ref.record.drone]
     if all(t.status != "ok" for t in others):
         name = ref.record.drone

@@ -42,6 +42,7 @@ import numpy as np
 
 from rfgraph import factors as F
 from rfgraph.factors.clock import (
+    MEAN_HOLD_SIGMA_M,
     ClockReads,
     clock_densities_m,
     clock_state_prior_m,
@@ -56,6 +57,9 @@ MIN_DENSITY = 1e-15
 """A density below this (s/√s or 1/√s; zero: a perfect oscillator) is taken as this: far
 below any real oscillator's, it keeps the transition's information finite, and in the anchored
 form such a wander is merely held near zero."""
+
+HOLD_RANGE_M = (1e-6, 10.0)
+"""Bounds (m) of the gauge's hold sigma."""
 
 Warn = Callable[[str], None]
 
@@ -106,6 +110,9 @@ class ClockGauge:
     whether the mean offset, rate of their take-off states is held (the gauge)."""
     groups: dict[str, tuple[str, ...]] = field(default_factory=dict)
     """Per clocked drone, the clocks tied to it by TDOA or ClockOffset (itself included)."""
+    hold_sigma_m: float = MEAN_HOLD_SIGMA_M
+    """Sigma (m, m/s) of the hold on a free set's mean: the log's median TDOA sigma, within
+    :data:`HOLD_RANGE_M` (:func:`rfgraph.factors.clock_mean_factor`)."""
 
 
 class ReceiverClocks:
@@ -129,6 +136,7 @@ class ReceiverClocks:
         tied: dict[str, set[float]] = {}  # drone -> stamps where something ties it to base
         tied_rate: set[str] = set()
         clocked_pairs: list[tuple[str, str | None, float]] = []
+        tdoa_sigmas: list[float] = []
         for r in records:
             if isinstance(r, Clock):
                 first.setdefault(r.drone, r)
@@ -137,6 +145,7 @@ class ReceiverClocks:
                 k[1] |= r.drift_sigma is not None
             elif isinstance(r, Tdoa):
                 clocked_pairs.append((r.receiver_a, r.receiver_b, r.stamp))
+                tdoa_sigmas.append(r.sigma_m)
             elif isinstance(r, ClockOffset):
                 clocked_pairs.append((r.drone, r.peer, r.stamp))
         for a, b, stamp in clocked_pairs:
@@ -169,7 +178,9 @@ class ReceiverClocks:
                 "base clock (no sync with the base, no TDOA with a receiver on it): their mean "
                 f"is held at their Clock priors' and offsets are reported relative to {group[0]}"
             )
-        self.gauge = ClockGauge(min(first) if first else None, absolute, pins, groups)
+        hold = float(np.median(tdoa_sigmas)) if tdoa_sigmas else MEAN_HOLD_SIGMA_M
+        hold = min(max(hold, HOLD_RANGE_M[0]), HOLD_RANGE_M[1])
+        self.gauge = ClockGauge(min(first) if first else None, absolute, pins, groups, hold)
         for d, c in self.clocks.items():
             c.pin = pins.get(d, (False, False))
         self._expected = True
@@ -297,7 +308,8 @@ class ReceiverClocks:
             return
         clocks = [m for m in members if m is not None]
         mean = np.mean([clock_state_prior_m(m.record)[0] for m in clocks], axis=0)
-        f = F.clock_mean_factor([m.anchor_key for m in clocks], mean, pin)
+        keys = [m.anchor_key for m in clocks]
+        f = F.clock_mean_factor(keys, mean, pin, self.gauge.hold_sigma_m)
         out.factors.append((f, self._meta(MeasurementKind.CLOCK_PRIOR, clocks[0].t0, group[0])))
 
     @staticmethod

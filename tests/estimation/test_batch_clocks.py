@@ -113,7 +113,7 @@ def test_a_clock_that_nothing_reads_is_unobservable_and_spoils_nothing():
     records = [r for r in f.records if not (isinstance(r, Tdoa) and "d2" in drones_of(r))]
     result = smooth(records)
     assert result.clocks["d2"].status == "unobservable"
-    assert "no TDOA or ClockOffset ties it" in result.clocks["d2"].reason
+    assert "no TDOA or ClockOffset the solve kept reads it" in result.clocks["d2"].reason
     assert result.clocks["d1"].status == "ok"
     assert any("clock of drone d2 unobservable" in w for w in result.warnings)
 
