@@ -52,6 +52,9 @@ from rfgraph.model import SPEED_OF_LIGHT_M_S, Clock
 ClockRead: TypeAlias = tuple[int, float]
 """``(key of a clock state, dt_s)``: that state read ``dt_s`` seconds after its own stamp."""
 
+StateLike: TypeAlias = Sequence[float] | np.ndarray
+"""Two numbers: a state value, or ``[c·δ, c·β]`` in metres."""
+
 ClockReads: TypeAlias = Sequence[ClockRead]
 """A receiver's clock at one stamp: the sum of these reads (empty: the base clock)."""
 
@@ -75,17 +78,17 @@ light travel is 3 ps, a thousandth of a TDOA's noise, yet keeps the information 
 # ----------------------------------------------------------------------------- the model
 
 
-def clock_offset_m(x: Sequence[float], dt_s: float) -> float:
+def clock_offset_m(x: StateLike, dt_s: float) -> float:
     """``c·δ`` (m) ``dt_s`` after the stamp of the state ``x`` (in :data:`STATE_UNIT_M`)."""
     return STATE_UNIT_M * (float(x[0]) + float(x[1]) * dt_s)
 
 
-def state_of_m(x_m: Sequence[float]) -> np.ndarray:
+def state_of_m(x_m: StateLike) -> np.ndarray:
     """The state value of ``[c·δ, c·β]`` given in metres and m/s."""
     return np.asarray(x_m, dtype=float) / STATE_UNIT_M
 
 
-def state_m(x: Sequence[float]) -> np.ndarray:
+def state_m(x: StateLike) -> np.ndarray:
     """``[c·δ, c·β]`` (m, m/s) of a state value."""
     return np.asarray(x, dtype=float) * STATE_UNIT_M
 
@@ -252,7 +255,7 @@ def clock_wander_start_factor(
 
 
 def clock_reading_prior_factor(
-    reads: ClockReads, mean_m: Sequence[float], sigma_m: Sequence[float | None]
+    reads: ClockReads, mean_m: StateLike, sigma_m: Sequence[float | None]
 ) -> gtsam.NonlinearFactor | None:
     """A prior on a clock at a stamp read through ``reads``: ``c·δ(t)`` and ``c·β(t)``.
 
@@ -299,7 +302,7 @@ def clock_reading_prior_factor(
 
 def clock_mean_factor(
     keys: Sequence[int],
-    mean_m: Sequence[float],
+    mean_m: StateLike,
     pinned: Sequence[bool],
     sigma_m: float = MEAN_HOLD_SIGMA_M,
 ) -> gtsam.NonlinearFactor:
@@ -343,7 +346,7 @@ def clock_mean_factor(
 
 
 def clock_prior_factor(
-    key: int, mean_m: Sequence[float], sigma_m: Sequence[float | None]
+    key: int, mean_m: StateLike, sigma_m: Sequence[float | None]
 ) -> gtsam.PriorFactorVector | None:
     """GTSAM's prior on a clock state; a ``None`` sigma leaves that component free.
 

@@ -259,7 +259,7 @@ def _prior_rate_sigma_m(c: DroneClock, t: np.ndarray) -> np.ndarray:
     return np.sqrt(s1 * s1 + c.drift_density_m**2 * dt)
 
 
-def prior_sigma_m(c: DroneClock, t):  # type: ignore[no-untyped-def]
+def prior_sigma_m(c: DroneClock, t: float | np.ndarray) -> float | np.ndarray:
     """The offset sigma (m) that a clock's Clock prior and random walk alone give at ``t`` (a
     stamp or an array of them); inf with a null prior sigma."""
     r = c.record

@@ -20,7 +20,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import cast
 
 import gtsam
@@ -249,7 +249,7 @@ class GraphAssembler:
         own stamp (a GPS fix in mid-flight), its odometry pose there interpolated."""
         self.frames.expect_priors(priors, odometry)
 
-    def expect_clocks(self, records: list[Record]) -> ClockGauge:
+    def expect_clocks(self, records: Iterable[Record]) -> ClockGauge:
         """Tell the assembler the log's records ahead of time (batch: the whole log's), so
         the receiver clocks' gauge is decided before their first states
         (:meth:`rfgraph.graph.clocks.ReceiverClocks.expect`)."""
@@ -478,11 +478,12 @@ class GraphAssembler:
     ) -> tuple[tuple[tuple[tuple[int, float], ...], ...], float]:
         """Each receiver's clock reads at ``stamp`` on its keyframe, and the summed variance
         (m²) of the random walk they leave out."""
-        reads, var = [], 0.0
+        reads: list[tuple[tuple[int, float], ...]] = []
+        var = 0.0
         for tr, key in zip(tracks, keys, strict=True):
             kf = tr.key_stamps[gtsam.Symbol(key).index() & 0xFFFFFFFF]
             r, v = self.clocks.reads(tr.drone, key, kf, stamp, out)
-            reads.append(r)
+            reads.append(tuple(r))
             var += v
         return tuple(reads), var
 

@@ -43,7 +43,7 @@ class TdoaForm:
 
     def factor(
         self, m: Measurement, emitter_key: int, robust: Robust
-    ) -> gtsam.NonlinearFactorGraph | None:
+    ) -> gtsam.NonlinearFactorGraph | gtsam.CustomFactor | None:
         if m.clock_reads:
             return clock_factor(m, emitter_key, robust)
         if not self.needs_offset:
