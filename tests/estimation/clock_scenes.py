@@ -1,0 +1,74 @@
+"""Synthetic clocked flights as the clock-aware placement takes them: each emitter's TDOA as
+Measurements on receivers at their TRUE positions (tests only), optionally perturbed by a
+dead-reckoning-like drift, and the Clock priors and syncs of the log."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from rfgraph.datasets import SimulatedFlight, preset, simulate
+from rfgraph.datasets.clocks import clock_class
+from rfgraph.graph.kinds import MeasurementKind
+from rfgraph.graph.measurement import Measurement
+from rfgraph.model import Clock, ClockOffset, Tdoa
+
+
+@functools.cache
+def clocked_flight(seed: int, clock: str = "tcxo", duration_s: float = 120.0, **changes):
+    """The default 3-drone, 4-emitter flight with receivers on their own clocks."""
+    spec = clock_class(clock, **changes) if clock != "none" else None
+    return simulate(preset("default", clock=spec, seed=seed, duration_s=duration_s))
+
+
+def held_tdoa(
+    flight: SimulatedFlight,
+    t_end_s: float | None = None,
+    emitters: tuple[str, ...] | None = None,
+    drift_m_per_s: float = 0.0,
+    seed: int = 0,
+):
+    """({emitter: TDOA Measurements up to t_end_s}, pose_of): one pose key per receiver per
+    measurement, at the true position plus a random-walk drift of ``drift_m_per_s`` per
+    √s per axis (a stand-in for dead reckoning)."""
+    rng = np.random.default_rng(seed)
+    drift = {}
+    t_grid = np.arange(0.0, flight.scenario.duration_s + 1.0, 1.0)
+    for d in flight.drone_ids:
+        steps = rng.normal(0.0, drift_m_per_s, (t_grid.size, 3))
+        steps[0] = 0.0
+        drift[d] = np.cumsum(steps, axis=0)
+    poses: list[np.ndarray] = []
+    held: dict[str, list[Measurement]] = {}
+    for r in flight.records:
+        if not isinstance(r, Tdoa) or (t_end_s is not None and r.stamp > t_end_s):
+            continue
+        if emitters is not None and r.emitter not in emitters:
+            continue
+        keys = []
+        for d in (r.receiver_a, r.receiver_b):
+            T = np.eye(4)
+            k = int(np.searchsorted(t_grid, r.stamp))
+            T[:3, 3] = flight.position(d, np.array([r.stamp]))[0] + drift[d][min(k, t_grid.size - 1)]
+            keys.append(len(poses))
+            poses.append(T)
+        ids = {"emitter": r.emitter, "receiver_a": r.receiver_a, "receiver_b": r.receiver_b}
+        held.setdefault(r.emitter, []).append(
+            Measurement(
+                MeasurementKind.TDOA, r.stamp, ids, tuple(keys), r.emitter,
+                r.range_difference_m, r.sigma_m,
+            )
+        )
+    table = np.array(poses)
+    return held, lambda key: table[key]
+
+
+def clock_records(flight: SimulatedFlight, t_end_s: float | None = None):
+    """(Clock messages, ClockOffset syncs up to t_end_s) of a flight."""
+    clocks = [r for r in flight.records if isinstance(r, Clock)]
+    syncs = [
+        r for r in flight.records
+        if isinstance(r, ClockOffset) and (t_end_s is None or r.stamp <= t_end_s)
+    ]
+    return clocks, syncs
