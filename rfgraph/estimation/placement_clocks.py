@@ -51,6 +51,7 @@ from rfgraph.estimation.placement import (
     grid_starts,
     place_emitter,
 )
+from rfgraph.errors import EstimationError
 from rfgraph.graph.kinds import MeasurementKind
 from rfgraph.graph.measurement import Measurement
 from rfgraph.model import ClockOffset, EmitterPrior
@@ -156,6 +157,10 @@ def place_emitters_with_clocks(
     placed = dict(placed or {})
     priors = dict(priors or {})
     out: dict[str, Placement] = {}
+    if not clocked:  # a log without clocks: the shared-clock placement, unchanged
+        return ClockedPlacements(
+            {e: place_emitter(ms, pose_of, priors.get(e, []), p, force=force) for e, ms in held.items()}
+        )
     todo: list[str] = []
     for e, ms in held.items():
         n_tdoa = sum(m.kind == MeasurementKind.TDOA for m in ms)
@@ -167,7 +172,7 @@ def place_emitters_with_clocks(
         else:
             todo.append(e)
     fit = _Fit.build(held, todo, placed, pose_of, clocked, clock_of, syncs, priors)
-    if fit is None:  # no clock in any row: the shared-clock placement, unchanged
+    if fit is None:  # no clocked receiver in any row: the shared-clock placement
         for e in todo:
             out[e] = place_emitter(held[e], pose_of, priors.get(e, []), p, force=force)
         return ClockedPlacements(out)
@@ -471,10 +476,14 @@ class _Fit:
                 )
                 out[e] = Placement(None, sigma, why)
             elif not self._range_resolved(pos, e):
-                out[e] = Placement(
-                    None, sigma, "range not resolved (receivers too close together for its "
-                    "distance, with the clocks estimated)"
+                why = (
+                    "cannot be told apart from the receiver clock biases (its range is "
+                    "resolved were the clocks known, not with them estimated): one emitter "
+                    "without syncs, or too short a window"
+                    if self._range_resolved(pos, e, clocks_free=False)
+                    else "range not resolved (receivers too close together for its distance)"
                 )
+                out[e] = Placement(None, sigma, why)
             elif close and not force:
                 out[e] = Placement(None, sigma, "ambiguous: mirror solutions fit equally well "
                                    "(with the clocks estimated)", hypotheses=1 + len(close))
@@ -500,19 +509,29 @@ class _Fit:
         H, _ = _prior_normal(self.priors[e], pos[e][None], (J[0].T @ J[0])[None], np.zeros((1, 3)))
         return H[0] + 1e-12 * np.eye(3)
 
-    def _range_resolved(self, pos, e: str) -> bool:
+    def _range_resolved(self, pos, e: str, *, clocks_free: bool = True) -> bool:
+        """Whether moving ``e`` along its line of sight (placement.py's ray check) raises
+        the cost by RAY_MIN_COST_RISE at every probe: with the clocks re-fitted at each
+        probe, or held at their fit (``clocks_free=False``: as if they were known)."""
         sel = self.owner == self.names.index(e)
         rows_e = _rows_of(self.rows, sel)
         centre = np.vstack([rows_e.a, rows_e.b]).mean(axis=0)
         ray = pos[e] - centre
         if np.linalg.norm(ray) < 1e-6:
             return True
-        best, _, _ = self._joint_terms(pos, False)
+        theta = self._theta(self._y(pos))
+
+        def cost(at: Mapping[str, np.ndarray]) -> float:
+            if clocks_free:
+                return self.cost(at)
+            r = self._y(at) + self.aw @ theta
+            return float(r @ r)
+
+        best = cost(pos)
         for s in RAY_SCALES:
             probe = dict(pos)
             probe[e] = centre + s * ray
-            c, _, _ = self._joint_terms(probe, False)
-            if c - best <= RAY_MIN_COST_RISE:
+            if cost(probe) - best <= RAY_MIN_COST_RISE:
                 return False
         return True
 
@@ -549,6 +568,11 @@ def _usable(ms: Sequence[Measurement]) -> list[Measurement]:
 
 def _receivers(m: Measurement) -> tuple[str, str | None]:
     if m.kind == MeasurementKind.TDOA:
+        if "receiver_a" not in m.ids or "receiver_b" not in m.ids:
+            raise EstimationError(
+                f"TDOA of emitter {m.emitter} at {m.stamp:g} s names no receivers (ids "
+                f"{sorted(m.ids)}): a clocked placement needs receiver_a and receiver_b"
+            )
         return m.ids["receiver_a"], m.ids["receiver_b"]
     return m.ids.get("drone", ""), None
 
