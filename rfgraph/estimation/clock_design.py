@@ -149,7 +149,9 @@ def _process_rows(drones, knots, states, col, n) -> tuple[np.ndarray, np.ndarray
         q1, q2 = s.offset_density_m_per_sqrt_s**2, s.rate_density_m_s_per_sqrt_s**2
         for k in range(knots.size - 1):
             dt = float(knots[k + 1] - knots[k])
-            q = np.array([[q1 * dt + q2 * dt**3 / 3.0, q2 * dt**2 / 2.0], [q2 * dt**2 / 2.0, q2 * dt]])
+            q = np.array(
+                [[q1 * dt + q2 * dt**3 / 3.0, q2 * dt**2 / 2.0], [q2 * dt**2 / 2.0, q2 * dt]]
+            )
             w = _whitener(q)
             phi = np.array([[1.0, dt], [0.0, 1.0]])
             r = np.zeros((2, n))

@@ -31,6 +31,7 @@ from typing import NamedTuple
 import numpy as np
 
 from rfgraph.config import InitParams
+from rfgraph.errors import EstimationError
 from rfgraph.estimation.clock_design import ClockDesign, clock_design
 from rfgraph.estimation.clock_prior import ClockStateOf
 from rfgraph.estimation.fit_rows import (
@@ -51,7 +52,6 @@ from rfgraph.estimation.placement import (
     grid_starts,
     place_emitter,
 )
-from rfgraph.errors import EstimationError
 from rfgraph.graph.kinds import MeasurementKind
 from rfgraph.graph.measurement import Measurement
 from rfgraph.model import ClockOffset, EmitterPrior
@@ -159,7 +159,10 @@ def place_emitters_with_clocks(
     out: dict[str, Placement] = {}
     if not clocked:  # a log without clocks: the shared-clock placement, unchanged
         return ClockedPlacements(
-            {e: place_emitter(ms, pose_of, priors.get(e, []), p, force=force) for e, ms in held.items()}
+            {
+                e: place_emitter(ms, pose_of, priors.get(e, []), p, force=force)
+                for e, ms in held.items()
+            }
         )
     todo: list[str] = []
     for e, ms in held.items():
@@ -271,9 +274,7 @@ class _Fit:
         if not ms:
             return None
         receivers = [_receivers(m) for m in ms]
-        design = clock_design(
-            np.array([m.stamp for m in ms]), receivers, clocked, clock_of, syncs
-        )
+        design = clock_design(np.array([m.stamp for m in ms]), receivers, clocked, clock_of, syncs)
         if design is None:
             return None
         rows = antenna_rows(ms, pose_of)
@@ -305,7 +306,14 @@ class _Fit:
         owner = np.array([remap[o] for o in self.owner[mask]], dtype=int)
         aw, linv = _factor(rows, design)
         return _Fit(
-            rows, owner, tuple(keep), self.fixed_h[mask], design, aw, linv, self.priors,
+            rows,
+            owner,
+            tuple(keep),
+            self.fixed_h[mask],
+            design,
+            aw,
+            linv,
+            self.priors,
             self.reference,
         )
 
@@ -463,8 +471,9 @@ class _Fit:
             own = self._own_cost(pos, e)
             close = [c for c in rivals.get(e, []) if c < (p.ambiguity_ratio - 1.0) * own + 1.0]
             if not np.isfinite(sigma):
-                out[e] = Placement(None, np.inf, "geometry and the receiver clocks leave the "
-                                   "emitter unconstrained")
+                out[e] = Placement(
+                    None, np.inf, "geometry and the receiver clocks leave the emitter unconstrained"
+                )
             elif sigma > p.max_sigma_m:
                 known = _max_sigma(np.linalg.inv(self._known_clock_info(pos, e)))
                 why = (
@@ -485,8 +494,12 @@ class _Fit:
                 )
                 out[e] = Placement(None, sigma, why)
             elif close and not force:
-                out[e] = Placement(None, sigma, "ambiguous: mirror solutions fit equally well "
-                                   "(with the clocks estimated)", hypotheses=1 + len(close))
+                out[e] = Placement(
+                    None,
+                    sigma,
+                    "ambiguous: mirror solutions fit equally well (with the clocks estimated)",
+                    hypotheses=1 + len(close),
+                )
             else:
                 out[e] = Placement(pos[e].copy(), sigma, "", hypotheses=1 + len(close))
         return out

@@ -26,19 +26,15 @@ def held_tdoa(
     flight: SimulatedFlight,
     t_end_s: float | None = None,
     emitters: tuple[str, ...] | None = None,
-    drift_m_per_s: float = 0.0,
+    drift_m_s: float = 0.0,
     seed: int = 0,
 ):
     """({emitter: TDOA Measurements up to t_end_s}, pose_of): one pose key per receiver per
-    measurement, at the true position plus a random-walk drift of ``drift_m_per_s`` per
-    √s per axis (a stand-in for dead reckoning)."""
+    measurement, at the true position plus ``v·t`` with ``v`` a velocity bias drawn per drone
+    (``drift_m_s`` per axis: a stand-in for dead reckoning; 0.15 m/s gives ~16 m at 60 s
+    and ~31 m at 120 s, what notes/initialisation.md measured)."""
     rng = np.random.default_rng(seed)
-    drift = {}
-    t_grid = np.arange(0.0, flight.scenario.duration_s + 1.0, 1.0)
-    for d in flight.drone_ids:
-        steps = rng.normal(0.0, drift_m_per_s, (t_grid.size, 3))
-        steps[0] = 0.0
-        drift[d] = np.cumsum(steps, axis=0)
+    bias = {d: rng.normal(0.0, drift_m_s, 3) for d in flight.drone_ids}
     poses: list[np.ndarray] = []
     held: dict[str, list[Measurement]] = {}
     for r in flight.records:
@@ -49,15 +45,19 @@ def held_tdoa(
         keys = []
         for d in (r.receiver_a, r.receiver_b):
             T = np.eye(4)
-            k = int(np.searchsorted(t_grid, r.stamp))
-            T[:3, 3] = flight.position(d, np.array([r.stamp]))[0] + drift[d][min(k, t_grid.size - 1)]
+            T[:3, 3] = flight.position(d, np.array([r.stamp]))[0] + bias[d] * r.stamp
             keys.append(len(poses))
             poses.append(T)
         ids = {"emitter": r.emitter, "receiver_a": r.receiver_a, "receiver_b": r.receiver_b}
         held.setdefault(r.emitter, []).append(
             Measurement(
-                MeasurementKind.TDOA, r.stamp, ids, tuple(keys), r.emitter,
-                r.range_difference_m, r.sigma_m,
+                MeasurementKind.TDOA,
+                r.stamp,
+                ids,
+                tuple(keys),
+                r.emitter,
+                r.range_difference_m,
+                r.sigma_m,
             )
         )
     table = np.array(poses)
@@ -68,7 +68,8 @@ def clock_records(flight: SimulatedFlight, t_end_s: float | None = None):
     """(Clock messages, ClockOffset syncs up to t_end_s) of a flight."""
     clocks = [r for r in flight.records if isinstance(r, Clock)]
     syncs = [
-        r for r in flight.records
+        r
+        for r in flight.records
         if isinstance(r, ClockOffset) and (t_end_s is None or r.stamp <= t_end_s)
     ]
     return clocks, syncs

@@ -94,9 +94,7 @@ def test_placed_emitters_inform_the_clocks() -> None:
     held, pose_of = held_tdoa(flight)
     clocks, _ = clock_records(flight)
     clocked, clock_of = clock_states_from_records(clocks)
-    placed = {
-        e: PlacedEmitter(flight.base_p_emitter_m[e], held[e]) for e in ("e1", "e2", "e3")
-    }
+    placed = {e: PlacedEmitter(flight.base_p_emitter_m[e], held[e]) for e in ("e1", "e2", "e3")}
     res = place_emitters_with_clocks({"e0": held["e0"]}, pose_of, clocked, clock_of, placed=placed)
     pl = res.placements["e0"]
     assert pl.position_m is not None, pl.reason
