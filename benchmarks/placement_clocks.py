@@ -6,7 +6,8 @@ Usage::
 
 The default flight (3 drones, 4 ground emitters, TDOA at 1 Hz, 3 ns) with every receiver on
 its own clock: TCXO (offset prior 20 ns, rate prior 50 ppb) and the same with a 1 ppm rate
-prior, without and with peer syncs (every 10 s, 2 ns). Each emitter's TDOA up to a horizon
+prior, without and with peer syncs (every 10 s, 2 ns), and TCXO with 5 % late arrivals
+(multipath outliers). Each emitter's TDOA up to a horizon
 (30, 60, 120 s) are placed by :func:`rfgraph.estimation.placement_clocks.place_emitters_with_clocks`
 (from the Clock priors alone: no solve before) and, as the baseline, by the shared-clock
 :func:`rfgraph.estimation.placement.place_emitter` (forced). Receivers are at their true
@@ -53,6 +54,7 @@ CONFIGS = (
     ("tcxo+peers", "tcxo", {"sync": "peers"}, None, 0.0),
     ("1ppm", "tcxo", {"drift_sigma": 1e-6}, None, 0.0),
     ("1ppm+peers", "tcxo", {"drift_sigma": 1e-6, "sync": "peers"}, None, 0.0),
+    ("tcxo 5% outliers", "tcxo", {"outlier_fraction": 0.05}, None, 0.0),
     ("tcxo dr", "tcxo", {}, None, 0.15),
     ("tcxo+peers dr", "tcxo", {"sync": "peers"}, None, 0.15),
     ("tcxo one emitter", "tcxo", {}, ("e0",), 0.0),
@@ -63,8 +65,11 @@ CONFIGS = (
 
 def run_one(name, clock, changes, emitters, drift, seed, horizon_s):
     f = clocked_flight(seed, clock, **changes)
+    outliers = changes.get("outlier_fraction", 0.0)
     held, pose_of = held_tdoa(f, horizon_s, emitters, drift_m_s=drift, seed=seed)
-    plain = clocked_flight(seed, "none")  # the same flight, every receiver on the base clock
+    plain = clocked_flight(
+        seed, "none", outlier_fraction=outliers
+    )  # the same flight, every receiver on the base clock
     held0, pose0 = held_tdoa(plain, horizon_s, emitters, drift_m_s=drift, seed=seed)
     clocks, syncs = clock_records(f, horizon_s)
     clocked, clock_of = clock_states_from_records(clocks)

@@ -25,7 +25,7 @@ them to ``place_emitter`` unchanged.
 from __future__ import annotations
 
 from collections.abc import Callable, Collection, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -45,6 +45,7 @@ from rfgraph.estimation.fit_rows import (
     residuals_xyz,
 )
 from rfgraph.estimation.placement import (
+    CAUCHY_C,
     RAY_MIN_COST_RISE,
     RAY_SCALES,
     Placement,
@@ -59,6 +60,9 @@ from rfgraph.model import ClockOffset, EmitterPrior
 ROUNDS = 2
 """Rounds of step 3 (re-placing each emitter with the others held): the second one catches
 an emitter whose first re-placement was made against a still-wrong neighbour."""
+
+IRLS_ROUNDS = 3
+"""Robust reweighting rounds after each joint fit."""
 
 COARSE_ROWS = 60
 """Rows per emitter of the grid's first iterations (every start): geometry, not volume."""
@@ -187,8 +191,7 @@ def place_emitters_with_clocks(
             out[e] = Placement(None, np.inf, "no finite fit (a measurement sigma too small?)")
     if not active:
         return ClockedPlacements(out, {}, fit.reference)
-    sub = fit.restricted(active)
-    pos, rivals = _search(sub, fit.restricted(active, COARSE_ROWS), est, p)
+    sub, pos, rivals = _search(fit.restricted(active), est, p)
     while True:  # judge; refit without what fails, so that it spoils no other emitter
         verdicts = sub.judge(pos, rivals, p, force=force)
         failed = [e for e in active if verdicts[e].position_m is None]
@@ -196,7 +199,7 @@ def place_emitters_with_clocks(
         active = [e for e in active if e not in failed]
         if not failed or not active:
             break
-        sub = fit.restricted(active)
+        sub = sub.restricted(active)
         pos = sub.joint({e: pos[e] for e in active}, JOINT_ITERATIONS)
     out.update({e: verdicts[e] for e in active})
     if not active:
@@ -206,29 +209,44 @@ def place_emitters_with_clocks(
 
 
 def _search(
-    sub: _Fit, coarse: _Fit, est: Mapping[str, np.ndarray | None], p: InitParams
-) -> tuple[dict[str, np.ndarray], dict[str, list[float]]]:
-    """Steps 2-3: the joint fit from the lone estimates, each emitter re-placed with the
-    others held, jointly again; then the hypothesis of every emitter mirrored in the
-    receivers' plane at once (a collective mirror no single re-placement leaves)."""
+    sub: _Fit, est: Mapping[str, np.ndarray | None], p: InitParams
+) -> tuple[_Fit, dict[str, np.ndarray], dict[str, list[float]]]:
+    """Steps 2-3: the joint fit from the lone estimates (robust weights), each emitter
+    re-placed with the others held, jointly again; then the hypothesis of every emitter
+    mirrored in the receivers' plane at once (a collective mirror no single re-placement
+    leaves). Returns the weighted fit with the positions and each emitter's rivals."""
     pos = sub.joint({e: est[e] for e in sub.names}, JOINT_ITERATIONS)  # type: ignore[misc]
+    sub, pos = _irls(sub, pos)
     rivals: dict[str, list[float]] = {}
     for _ in range(ROUNDS):
         for e in sub.names:
-            pos[e], rivals[e] = sub.grid(e, pos, p, extra=[pos[e]], coarse=coarse)
-        pos = sub.joint(pos, JOINT_ITERATIONS)
+            mine = sub.unweighted(e)
+            coarse = mine.restricted(mine.names, COARSE_ROWS)
+            pos[e], rivals[e] = mine.grid(e, pos, p, extra=[pos[e]], coarse=coarse)
+        sub, pos = _irls(sub, pos)
     flipped = {e: sub.mirrored(e, pos[e]) for e in sub.names}
     if all(v is not None for v in flipped.values()) and len(flipped) > 1:
-        alt = sub.joint(flipped, JOINT_ITERATIONS)  # type: ignore[arg-type]
-        if sub.cost(alt) < sub.cost(pos):
-            pos = alt
-    return pos, rivals
+        alt_sub, alt = _irls(sub, sub.joint(flipped, JOINT_ITERATIONS))  # type: ignore[arg-type]
+        if alt_sub.cost(alt) < sub.cost(pos):
+            sub, pos = alt_sub, alt
+    return sub, pos, rivals
+
+
+def _irls(sub: _Fit, pos: dict[str, np.ndarray]) -> tuple[_Fit, dict[str, np.ndarray]]:
+    """IRLS_ROUNDS of (Cauchy weights at pos, joint fit with them)."""
+    for _ in range(IRLS_ROUNDS):
+        sub = sub.reweighted(pos)
+        pos = sub.joint(pos, JOINT_ITERATIONS)
+    return sub, pos
 
 
 def _alone(fit: _Fit, coarse: _Fit, e: str, p: InitParams) -> np.ndarray | None:
     """Step 1: emitter ``e`` with only the placed emitters and the syncs beside it."""
-    pos, _ = fit.restricted([e]).grid(e, {}, p, coarse=coarse.restricted([e]))
-    return pos if np.all(np.isfinite(pos)) else None
+    mine = fit.restricted([e])
+    pos, _ = mine.grid(e, {}, p, coarse=coarse.restricted([e]))
+    if not np.all(np.isfinite(pos)):
+        return None
+    return _irls(mine, {e: pos})[1][e]
 
 
 @dataclass(frozen=True)
@@ -255,6 +273,9 @@ class _Fit:
     ``awᵀaw + priorᵀprior`` (inverted once: every evaluation applies it)."""
     priors: Mapping[str, PriorRows]
     reference: str | None
+    sigma0: np.ndarray
+    """(m,) each row's sigma before robust weights (measurement and interpolation), m;
+    ``rows.sigma`` is it divided by the square root of the row's Cauchy weight."""
 
     @staticmethod
     def build(held, todo, placed, pose_of, clocked, clock_of, syncs, priors) -> _Fit | None:
@@ -288,7 +309,9 @@ class _Fit:
         reference = on_base[0] if on_base else design.drones[0]
         pri = {e: prior_rows(priors.get(e, [])) for e in todo}
         aw, linv = _factor(rows, design)
-        return _Fit(rows, np.asarray(owner), tuple(todo), fixed_h, design, aw, linv, pri, reference)
+        return _Fit(
+            rows, np.asarray(owner), tuple(todo), fixed_h, design, aw, linv, pri, reference, sigma
+        )
 
     def restricted(self, keep: Sequence[str], rows_per_emitter: int | None = None) -> _Fit:
         """The fit of the placed emitters and ``keep`` alone (a new projection), with at
@@ -315,7 +338,30 @@ class _Fit:
             linv,
             self.priors,
             self.reference,
+            self.sigma0[mask],
         )
+
+    def reweighted(self, pos: Mapping[str, np.ndarray]) -> _Fit:
+        """The fit with Cauchy weights from its residuals at ``pos`` (clocks re-fitted), as
+        placement.py's IRLS: a late multipath arrival then barely pulls the emitters or the
+        clocks. Rows of emitters missing from ``pos`` get weight 1."""
+        y = self._y(pos)
+        r = (y + self.aw @ self._theta(y)) * self.rows.sigma / self.sigma0
+        w = 1.0 / (1.0 + (r / CAUCHY_C) ** 2)
+        free = ~np.isin(self.owner, [i for i, e in enumerate(self.names) if e in pos])
+        w[free & (self.owner != -1)] = 1.0
+        return self._with_sigma(self.sigma0 / np.sqrt(w))
+
+    def unweighted(self, e: str) -> _Fit:
+        """The fit with emitter ``e``'s rows at weight 1 (the others' weights kept): a grid
+        search of ``e`` must not inherit weights from where ``e`` was."""
+        sigma = np.where(self.owner == self.names.index(e), self.sigma0, self.rows.sigma)
+        return self._with_sigma(sigma)
+
+    def _with_sigma(self, sigma: np.ndarray) -> _Fit:
+        rows = FitRows(self.rows.kind, self.rows.a, self.rows.b, self.rows.value, sigma)
+        aw, linv = _factor(rows, self.design)
+        return replace(self, rows=rows, aw=aw, linv=linv)
 
     # -- residuals -------------------------------------------------------------------------
 
@@ -467,8 +513,11 @@ class _Fit:
         out: dict[str, Placement] = {}
         for i, e in enumerate(self.names):
             block = cov[3 * i : 3 * i + 3, 3 * i : 3 * i + 3]
-            sigma = _max_sigma(block)
             own = self._own_cost(pos, e)
+            # A fit worse than its sigmas say (receivers off by their drift, a multipath
+            # arrival) is as uncertain as its scatter: sigma scaled by sqrt(cost / dof).
+            dof = max(int(np.sum(self.owner == i)) - 3, 1)
+            sigma = _max_sigma(block) * float(np.sqrt(max(own / dof, 1.0)))
             close = [c for c in rivals.get(e, []) if c < (p.ambiguity_ratio - 1.0) * own + 1.0]
             if not np.isfinite(sigma):
                 out[e] = Placement(

@@ -16,10 +16,20 @@ from rfgraph.model import Clock, ClockOffset, Tdoa
 
 
 @functools.cache
-def clocked_flight(seed: int, clock: str = "tcxo", duration_s: float = 120.0, **changes):
-    """The default 3-drone, 4-emitter flight with receivers on their own clocks."""
+def clocked_flight(
+    seed: int,
+    clock: str = "tcxo",
+    duration_s: float = 120.0,
+    outlier_fraction: float = 0.0,
+    **changes,
+):
+    """The default 3-drone, 4-emitter flight with receivers on their own clocks (``clock``
+    a class of :mod:`rfgraph.datasets.clocks`, varied by ``changes``; "none": shared)."""
     spec = clock_class(clock, **changes) if clock != "none" else None
-    return simulate(preset("default", clock=spec, seed=seed, duration_s=duration_s))
+    sc = preset(
+        "default", clock=spec, seed=seed, duration_s=duration_s, outlier_fraction=outlier_fraction
+    )
+    return simulate(sc)
 
 
 def held_tdoa(

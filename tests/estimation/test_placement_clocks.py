@@ -7,6 +7,8 @@ that unknown, drifting clock offsets do not fool the placement.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 from clock_scenes import clock_records, clocked_flight, held_tdoa
@@ -23,6 +25,18 @@ from rfgraph.model import SPEED_OF_LIGHT_M_S
 BASIN_M = 30.0
 """Close enough for the joint solve to converge from (its basin)."""
 
+SPAN_S = 90.0
+"""Flight length of these tests (the benchmark has 60 and 120 s)."""
+
+
+def _flight(seed: int):
+    return clocked_flight(seed, duration_s=SPAN_S)
+
+
+@functools.cache
+def _placed_all(seed: int):
+    return _place(_flight(seed))
+
 
 def _place(flight, t_end_s=None, emitters=None, **kw):
     held, pose_of = held_tdoa(flight, t_end_s, emitters)
@@ -34,8 +48,8 @@ def _place(flight, t_end_s=None, emitters=None, **kw):
 
 @pytest.mark.parametrize("seed", [0, 3])
 def test_four_emitters_land_in_the_basin_where_a_shared_clock_placement_does_not(seed) -> None:
-    flight = clocked_flight(seed)
-    res, held, pose_of = _place(flight)
+    flight = _flight(seed)
+    res, held, pose_of = _placed_all(seed)
     shared_ok = 0
     for e, pl in res.placements.items():
         truth = flight.base_p_emitter_m[e]
@@ -49,8 +63,8 @@ def test_four_emitters_land_in_the_basin_where_a_shared_clock_placement_does_not
 
 
 def test_the_clocks_come_back_relative_to_the_reference() -> None:
-    flight = clocked_flight(0)
-    res, _, _ = _place(flight)
+    flight = _flight(0)
+    res, _, _ = _placed_all(0)
     ref = res.reference
     assert ref in res.clocks and set(res.clocks) == set(flight.clocks)
     c = SPEED_OF_LIGHT_M_S
@@ -63,7 +77,7 @@ def test_the_clocks_come_back_relative_to_the_reference() -> None:
 
 
 def test_one_emitter_without_syncs_is_unplaced_with_the_reason() -> None:
-    flight = clocked_flight(0)
+    flight = _flight(0)
     res, _, _ = _place(flight, emitters=("e0",))
     pl = res.placements["e0"]
     assert pl.position_m is None
@@ -72,9 +86,9 @@ def test_one_emitter_without_syncs_is_unplaced_with_the_reason() -> None:
 
 
 def test_an_unresolvable_emitter_does_not_spoil_the_others() -> None:
-    """e0 with 13 measurements of its first seconds beside three emitters heard for 120 s:
+    """e0 with 13 measurements of its first seconds beside three emitters heard for 90 s:
     it cannot be placed, the three are placed as well as without it."""
-    flight = clocked_flight(3)
+    flight = _flight(3)
     held, pose_of = held_tdoa(flight)
     held["e0"] = held["e0"][:13]
     clocks, _ = clock_records(flight)
@@ -90,7 +104,7 @@ def test_an_unresolvable_emitter_does_not_spoil_the_others() -> None:
 def test_placed_emitters_inform_the_clocks() -> None:
     """One new emitter beside three placed ones (their measurements pin the clocks): placed,
     where alone it is not."""
-    flight = clocked_flight(3)
+    flight = _flight(3)
     held, pose_of = held_tdoa(flight)
     clocks, _ = clock_records(flight)
     clocked, clock_of = clock_states_from_records(clocks)
@@ -119,7 +133,7 @@ def test_without_clocks_every_emitter_is_placed_as_by_place_emitter() -> None:
 def test_the_clock_design_interpolates_through_the_rate() -> None:
     """A TDOA row sees +δ_a − δ_b at its stamp: offset plus rate times the time since the
     knot before it; a drone on the base clock has no column."""
-    flight = clocked_flight(0)
+    flight = _flight(0)
     clocks, _ = clock_records(flight)
     clocked, clock_of = clock_states_from_records(clocks)
     stamps = np.array([0.0, 3.0, 10.0])
