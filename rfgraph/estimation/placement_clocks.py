@@ -61,6 +61,9 @@ ROUNDS = 2
 """Rounds of step 3 (re-placing each emitter with the others held): the second one catches
 an emitter whose first re-placement was made against a still-wrong neighbour."""
 
+SWAP_RIVALS = 3
+"""Rival minima per emitter tried as a joint start (:func:`_swaps`)."""
+
 IRLS_ROUNDS = 3
 """Robust reweighting rounds after each joint fit."""
 
@@ -216,20 +219,57 @@ def _search(
     mirrored in the receivers' plane at once (a collective mirror no single re-placement
     leaves). Returns the weighted fit with the positions and each emitter's rivals."""
     pos = sub.joint({e: est[e] for e in sub.names}, JOINT_ITERATIONS)  # type: ignore[misc]
-    sub, pos = _irls(sub, pos)
     rivals: dict[str, list[float]] = {}
+    coarse = sub.restricted(sub.names, COARSE_ROWS)
+    # Least squares first: robust weights taken from a wrong collective minimum make it
+    # look right (measured: seed 7 of the benchmark, all four emitters 10-99 m off).
+    others: dict[str, list[np.ndarray]] = {}
     for _ in range(ROUNDS):
         for e in sub.names:
-            mine = sub.unweighted(e)
-            coarse = mine.restricted(mine.names, COARSE_ROWS)
-            pos[e], rivals[e] = mine.grid(e, pos, p, extra=[pos[e]], coarse=coarse)
-        sub, pos = _irls(sub, pos)
+            pos[e], rivals[e], others[e] = sub.grid(e, pos, p, extra=[pos[e]], coarse=coarse)
+        pos = sub.joint(pos, JOINT_ITERATIONS)
+    pos = _swaps(sub, pos, others)
     flipped = {e: sub.mirrored(e, pos[e]) for e in sub.names}
     if all(v is not None for v in flipped.values()) and len(flipped) > 1:
+        alt = sub.joint(flipped, JOINT_ITERATIONS)  # type: ignore[arg-type]
+        if sub.cost(alt) < sub.cost(pos):
+            pos = alt
+    ls_pos = dict(pos)
+    sub, pos = _irls(sub, pos)
+    # Then once more each emitter with the others held, on the weighted fit (its own rows
+    # at weight 1): what outliers pulled in the least-squares rounds.
+    for e in sub.names:
+        mine = sub.unweighted(e)
+        coarse = mine.restricted(mine.names, COARSE_ROWS)
+        pos[e], rivals[e], _ = mine.grid(e, pos, p, extra=[pos[e], ls_pos[e]], coarse=coarse)
+    sub, pos = _irls(sub, pos)
+    flipped = {e: sub.mirrored(e, pos[e]) for e in sub.names}
+    if all(v is not None for v in flipped.values()) and len(flipped) > 1:
+        # The collective mirror again, judged by the robust cost: outliers can hide it from
+        # the least-squares check above (measured: 5 % late arrivals, seeds 0 and 2).
         alt_sub, alt = _irls(sub, sub.joint(flipped, JOINT_ITERATIONS))  # type: ignore[arg-type]
-        if alt_sub.cost(alt) < sub.cost(pos):
+        if alt_sub.robust_cost(alt) < sub.robust_cost(pos):
             sub, pos = alt_sub, alt
     return sub, pos, rivals
+
+
+def _swaps(
+    sub: _Fit, pos: dict[str, np.ndarray], others: Mapping[str, list[np.ndarray]]
+) -> dict[str, np.ndarray]:
+    """Each emitter moved to each of its SWAP_RIVALS best rival minima with every emitter
+    then free (a joint fit): kept if the cost drops. A collective wrong minimum (several
+    emitters off together, the clocks absorbing it) survives re-placing one emitter with the
+    others held, not this (measured: seed 7 of the benchmark at 120 s)."""
+    best = sub.cost(pos)
+    for e in sub.names:
+        for x in others.get(e, [])[:SWAP_RIVALS]:
+            cand = dict(pos)
+            cand[e] = x
+            cand = sub.joint(cand, JOINT_ITERATIONS)
+            c = sub.cost(cand)
+            if c < best - 1.0:
+                pos, best = cand, c
+    return pos
 
 
 def _irls(sub: _Fit, pos: dict[str, np.ndarray]) -> tuple[_Fit, dict[str, np.ndarray]]:
@@ -243,7 +283,7 @@ def _irls(sub: _Fit, pos: dict[str, np.ndarray]) -> tuple[_Fit, dict[str, np.nda
 def _alone(fit: _Fit, coarse: _Fit, e: str, p: InitParams) -> np.ndarray | None:
     """Step 1: emitter ``e`` with only the placed emitters and the syncs beside it."""
     mine = fit.restricted([e])
-    pos, _ = mine.grid(e, {}, p, coarse=coarse.restricted([e]))
+    pos, _, _ = mine.grid(e, {}, p, coarse=coarse.restricted([e]))
     if not np.all(np.isfinite(pos)):
         return None
     return _irls(mine, {e: pos})[1][e]
@@ -352,6 +392,13 @@ class _Fit:
         w[free & (self.owner != -1)] = 1.0
         return self._with_sigma(self.sigma0 / np.sqrt(w))
 
+    def robust_cost(self, pos: Mapping[str, np.ndarray]) -> float:
+        """The Cauchy cost of the rows (in their unweighted sigmas) at ``pos``, the clocks
+        fitted with this fit's weights: to compare two IRLS outcomes."""
+        y = self._y(pos)
+        r = (y + self.aw @ self._theta(y)) * self.rows.sigma / self.sigma0
+        return float(np.sum(CAUCHY_C**2 * np.log1p((r / CAUCHY_C) ** 2)))
+
     def unweighted(self, e: str) -> _Fit:
         """The fit with emitter ``e``'s rows at weight 1 (the others' weights kept): a grid
         search of ``e`` must not inherit weights from where ``e`` was."""
@@ -397,9 +444,9 @@ class _Fit:
         p: InitParams,
         extra: Sequence[np.ndarray] = (),
         coarse: _Fit | None = None,
-    ) -> tuple[np.ndarray, list[float]]:
+    ) -> tuple[np.ndarray, list[float], list[np.ndarray]]:
         """Emitter ``e`` from a grid of starts (and ``extra``), the others held at ``pos``:
-        the best minimum and the costs of its distinct rivals (their cost above it). The
+        the best minimum, the costs of its distinct rivals (above it) and their positions. The
         grid's first iterations run on ``coarse`` (the same fit on fewer rows) if given."""
         c = coarse or self
         starts = c._starts(e, p, extra)
@@ -408,9 +455,10 @@ class _Fit:
         x, cost = _lm(self._grid_terms(e, pos), x[keep], FINE_ITERATIONS)
         minima = distinct_minima(x, cost)
         if not minima:
-            return np.full(3, np.nan), []
+            return np.full(3, np.nan), [], []
         best_i, best_c = minima[0]
-        return x[best_i].copy(), [c - best_c for _, c in minima[1:]]
+        rest = minima[1:]
+        return x[best_i].copy(), [c - best_c for _, c in rest], [x[i].copy() for i, _ in rest]
 
     def _starts(self, e: str, p: InitParams, extra: Sequence[np.ndarray]) -> np.ndarray:
         rows_e = _rows_of(self.rows, self.owner == self.names.index(e))
