@@ -31,9 +31,12 @@ import numpy as np
 from rfgraph.config import SmootherParams
 from rfgraph.errors import EstimationError, first_line
 from rfgraph.estimation import observability
-from rfgraph.estimation.clock_tracks import clock_tracks
+from rfgraph.estimation.clock_prior import ClockState, clock_state
+from rfgraph.estimation.clock_tracks import clock_tracks, read_clock
+from rfgraph.estimation.fit_rows import antenna_rows, mirror
 from rfgraph.estimation.home import covariance_after
-from rfgraph.estimation.placement import place_emitter, worth_trying
+from rfgraph.estimation.placement import Placement, place_emitter, worth_trying
+from rfgraph.estimation.placement_clocks import ClockFit, PlacedEmitter, place_emitters_with_clocks
 from rfgraph.estimation.posterior import Kernel, PosteriorCheck
 from rfgraph.estimation.shared import (
     antenna,
@@ -50,6 +53,7 @@ from rfgraph.estimation.shared import (
     unobservable_trajectory,
 )
 from rfgraph.estimation.solver import SolveOutcome, indeterminate_key, levenberg_marquardt
+from rfgraph.factors.clock import state_of_m
 from rfgraph.graph.assembler import (
     Assembled,
     GraphAssembler,
@@ -63,7 +67,7 @@ from rfgraph.graph.assembler import (
 from rfgraph.graph.keys import is_clock_key
 from rfgraph.graph.kinds import EMITTER_FIT_KINDS, GATED_KINDS, MeasurementKind
 from rfgraph.graph.measurement import Row
-from rfgraph.model import Odometry, PosePrior, Record, Truth
+from rfgraph.model import ClockOffset, Odometry, PosePrior, Record, Truth
 from rfgraph.results import (
     DroneTrajectory,
     EmitterEstimate,
@@ -99,6 +103,8 @@ class _State:
     """Each emitter's posterior check at the final values (rfgraph.estimation.posterior)."""
     unobservable_clocks: dict[str, str] = field(default_factory=dict)
     """Clocks the final graph could not fix (pinned where they were), with the reason."""
+    syncs: list[ClockOffset] = field(default_factory=list)
+    """The ClockOffsets consumed so far (the clock-aware placement reads them)."""
 
     def take(self, assembled: Assembled) -> None:
         """Add new poses (dead-reckoned from the current estimate), clock states and factors."""
@@ -205,6 +211,8 @@ def smooth(
             horizon = t0 + 2.0 * (horizon - t0)
             if progress:  # the windows and the assembly: the first 60 % of the bar
                 progress("solving", 0.6 * (r.stamp - t0) / max(t_end - t0, 1e-9))
+        if isinstance(r, ClockOffset):
+            st.syncs.append(r)
         st.take(asm.add(r))
     asm.finish()
     timing["windows_s"] = time.perf_counter() - t_build
@@ -217,6 +225,8 @@ def smooth(
         _solve_window(st, force=True)
         _gate(st)
     if p.posterior_check and _move_to_better_modes(st):
+        _gate(st)
+    if p.posterior_check and _collective_mirror(st):
         _gate(st)
     _check_odometry(st)
     timing["final_solve_s"] = time.perf_counter() - t_final
@@ -284,16 +294,10 @@ def _placement_due(st: _State) -> bool:
 
 def _solve_window(st: _State, *, force: bool) -> None:
     """Place what can be placed, then solve the whole graph so far."""
-    for emitter in st.asm.unplaced():
-        if emitter in st.dropped_emitters:
-            continue
-        pl = place_emitter(
-            st.debiased(st.asm.held_measurements(emitter)),
-            st.pose_matrix,
-            st.asm.emitter_priors.get(emitter, []),
-            st.params.init,
-            force=force,
-        )
+    todo = [e for e in st.asm.unplaced() if e not in st.dropped_emitters]
+    placements = _placements(st, todo, force=force)
+    for emitter in todo:
+        pl = placements[emitter]
         if pl.position_m is None:
             if force:
                 st.dropped_emitters[emitter] = pl.reason
@@ -303,6 +307,92 @@ def _solve_window(st: _State, *, force: bool) -> None:
     if st.values.size() == 0:
         return
     _optimise(st, final=force)
+
+
+def _placements(st: _State, todo: list[str], *, force: bool) -> dict[str, Placement]:
+    """Placements of the unplaced emitters: one by one on the base clock; with receiver
+    clocks, jointly with them (:mod:`rfgraph.estimation.placement_clocks`), and the clock
+    states initialised from that fit when no emitter informed them yet."""
+    clocks = st.asm.clocks
+    if not clocks.clocks:
+        return {
+            e: place_emitter(
+                st.asm.held_measurements(e),
+                st.pose_matrix,
+                st.asm.emitter_priors.get(e, []),
+                st.params.init,
+                force=force,
+            )
+            for e in todo
+        }
+    placed = {
+        e: PlacedEmitter(
+            np.asarray(st.values.atPoint3(st.asm.emitter_key_of(e))),
+            [m for _, m in st.factors if m.emitter == e],
+        )
+        for e in st.asm.placed
+        if e not in st.dropped_emitters and st.values.exists(st.asm.emitter_key_of(e))
+    }
+    try:
+        res = place_emitters_with_clocks(
+            {e: st.asm.held_measurements(e) for e in todo},
+            st.pose_matrix,
+            frozenset(clocks.clocks),
+            functools.partial(_clock_state, st),
+            placed=placed,
+            priors={e: st.asm.emitter_priors.get(e, []) for e in todo},
+            syncs=st.syncs,
+            params=st.params.init,
+            force=force,
+        )
+    except np.linalg.LinAlgError:
+        # the clock fit's information was numerically singular (e.g. null priors with
+        # near-perfect oscillators): each emitter placed from its TDOA without the clock
+        # bias of the current estimate, as a solve with clocks known would
+        st.asm.warn("clock-aware placement failed numerically: emitters placed one by one")
+        return {
+            e: place_emitter(
+                st.debiased(st.asm.held_measurements(e)),
+                st.pose_matrix,
+                st.asm.emitter_priors.get(e, []),
+                st.params.init,
+                force=force,
+            )
+            for e in todo
+        }
+    if not placed and res.clocks:
+        _initial_clocks(st, res.clocks)
+    return res.placements
+
+
+def _clock_state(st: _State, drone: str, t_s: float) -> ClockState:
+    """What the solve knows of a drone's clock at ``t_s``, as the placement takes it: the
+    current estimate (the priors' means before any solve), with the priors' covariance
+    carried to ``t_s`` (no marginals are computed between windows: a looser prior than the
+    estimate deserves, never a tighter one)."""
+    c = st.asm.clocks.clocks[drone]
+    prior = clock_state(c.record).propagated(t_s)
+    if not (c.anchored and st.values.exists(c.anchor_key)):
+        return prior
+    offset, rate = read_clock(c, st.values.atVector, t_s)
+    return dataclasses.replace(prior, offset_m=offset, rate_m_s=rate)
+
+
+def _initial_clocks(st: _State, fits: dict[str, ClockFit]) -> None:
+    """Clock states from the placement's fit (the first emitters placed): the take-off
+    state on the fit's line at take-off, each keyframe's noise the fit's departure from it."""
+    for drone, fit in fits.items():
+        c = st.asm.clocks.clocks.get(drone)
+        if c is None or not (c.anchored and st.values.exists(c.anchor_key)):
+            continue
+        x0 = np.array([fit.offset_at(c.t0), float(fit.rate_m_s[0])])
+        st.values.update(c.anchor_key, state_of_m(x0))
+        for key, stamp in c.wander.values():
+            if st.values.exists(key):
+                line = x0[0] + x0[1] * (stamp - c.t0)
+                k = int(np.clip(np.searchsorted(fit.knots_s, stamp, side="right") - 1, 0, None))
+                w = np.array([fit.offset_at(stamp) - line, float(fit.rate_m_s[k]) - x0[1]])
+                st.values.update(key, state_of_m(w))
 
 
 def _optimise(st: _State, *, final: bool = True) -> SolveOutcome:
@@ -430,6 +520,68 @@ def _move_to_better_modes(st: _State) -> bool:
             f"{chk.gain:.0f} (chi-square; its mirror in the team's plane?)"
         )
     return True
+
+
+MIRROR_AMBIGUOUS_CHI2 = 9.0
+"""With receiver clocks, the collective mirror of the emitters that fits within this much
+chi-square of the optimum makes them ambiguous (reported unobservable, with the reason)."""
+
+
+def _collective_mirror(st: _State) -> bool:
+    """With receiver clocks, every emitter mirrored at once in the team's plane, and solved
+    again: kept if the graph fits better. A team flying near one plane hears an emitter and
+    its mirror alike, and with clocks free the pairs' clock biases can absorb what tells them
+    apart for one emitter at a time, so the per-emitter mode search cannot leave a collective
+    wrong minimum (all emitters ~110 m high on the default flight, measured). A mirror that
+    fits nearly as well makes the emitters ambiguous. True if the solution changed."""
+    if not st.asm.clocks.clocks or st.last_outcome is None:
+        return False
+    moved = {}
+    for emitter in sorted(st.asm.placed):
+        key = st.asm.emitter_key_of(emitter)
+        if emitter in st.dropped_emitters or not st.values.exists(key):
+            continue
+        rows = antenna_rows(_kept_measurements(st, emitter), st.pose_matrix)
+        x = mirror(rows, np.asarray(st.values.atPoint3(key)))
+        if x is not None:
+            moved[emitter] = x
+    if not moved:
+        return False
+    before, outcome_before = gtsam.Values(st.values), st.last_outcome
+    for emitter, x in moved.items():
+        st.values.update(st.asm.emitter_key_of(emitter), x)  # type: ignore[arg-type]
+    outcome = _optimise(st)
+    # A second mode only if the solve stayed near the mirror (it may slide back to the first).
+    apart = min(
+        float(
+            np.linalg.norm(
+                st.values.atPoint3(st.asm.emitter_key_of(e))
+                - before.atPoint3(st.asm.emitter_key_of(e))
+            )
+        )
+        / max(float(np.linalg.norm(x - before.atPoint3(st.asm.emitter_key_of(e)))), 1e-9)
+        for e, x in moved.items()
+    )
+    if apart < 0.5:
+        st.values, st.last_outcome = before, outcome_before
+        return False
+    gain = 2.0 * (outcome_before.final_error - outcome.final_error)  # chi-square
+    if gain > 0.0:
+        st.posterior = {}
+        st.warnings.append(
+            f"emitters {', '.join(moved)} moved to their collective mirror in the team's "
+            f"plane, which fits better by {gain:.0f} (chi-square)"
+        )
+    else:
+        st.values, st.last_outcome = before, outcome_before
+    if abs(gain) < MIRROR_AMBIGUOUS_CHI2:
+        for emitter in moved:
+            st.dropped_emitters.setdefault(
+                emitter,
+                f"ambiguous: with the receiver clocks free, the emitters mirrored in the team's "
+                f"plane fit as well (chi-square {abs(gain):.1f} apart)",
+            )
+    return gain > 0.0
 
 
 def _check_posterior(st: _State, emitter: str, position_m: np.ndarray) -> PosteriorCheck:

@@ -181,6 +181,11 @@ def _reads_at(c: DroneClock, t: float) -> ClockReads:
     return (anchor, (best[0], t - best[1]))
 
 
+def read_clock(c: DroneClock, state_of: ClockStateOf, t_s: float) -> tuple[float, float]:
+    """A clock's ``(c·δ, c·β)`` (m, m/s) at ``t_s`` through its nearest state."""
+    return _read(_reads_at(c, t_s), state_of)
+
+
 def _read(reads: ClockReads, state_of: ClockStateOf) -> tuple[float, float]:
     """``(c·δ, c·β)`` (m, m/s) read through ``reads``."""
     off = rate = 0.0
