@@ -146,3 +146,13 @@ def test_the_clock_design_interpolates_through_the_rate() -> None:
     assert row[d.column("d0", k)] == -1.0
     assert not d.design[2].any()  # a range carries no clock
     assert clock_design(stamps, [("d2", "d3")] * 3, {"d0"}, clock_of) is None
+
+
+def test_too_short_a_window_leaves_every_emitter_unplaced_with_a_reason() -> None:
+    """30 s after take-off the clocks can still hide every emitter: none is placed (and so
+    none is placed wrong), each says why."""
+    flight = _flight(0)
+    res, _, _ = _place(flight, t_end_s=30.0)
+    assert len(res.placements) == 4
+    for pl in res.placements.values():
+        assert pl.position_m is None and pl.reason
