@@ -241,8 +241,11 @@ def _search(
     for e in sub.names:
         mine = sub.unweighted(e)
         coarse = mine.restricted(mine.names, COARSE_ROWS)
-        pos[e], rivals[e], _ = mine.grid(e, pos, p, extra=[pos[e], ls_pos[e]], coarse=coarse)
+        pos[e], rivals[e], others[e] = mine.grid(
+            e, pos, p, extra=[pos[e], ls_pos[e]], coarse=coarse
+        )
     sub, pos = _irls(sub, pos)
+    sub, pos = _irls(sub, _swaps(sub, pos, others))  # outliers can hide a swap from LS
     flipped = {e: sub.mirrored(e, pos[e]) for e in sub.names}
     if all(v is not None for v in flipped.values()) and len(flipped) > 1:
         # The collective mirror again, judged by the robust cost: outliers can hide it from
