@@ -11,6 +11,7 @@ records plus the truth behind them, or write it straight to MCAP::
 """
 
 from .config import scenario_from_dict, scenario_to_dict
+from .misstate import misstated
 from .presets import PRESETS, preset, preset_names
 from .scenario import (
     DroneSpec,
@@ -49,6 +50,7 @@ __all__ = [
     "TrajectorySpec",
     "default_scenario",
     "loop_team",
+    "misstated",
     "preset",
     "preset_names",
     "scenario_from_dict",

@@ -217,12 +217,57 @@ def cmd_solve(args: argparse.Namespace) -> int:
         raise ConfigError("--live streams the online estimator: add --online")
     if not (args.speed >= 0.0 and math.isfinite(args.speed)):
         raise ConfigError(f"--speed must be a finite number >= 0, not {args.speed}")
-    params = _load_params(args.config, args.robust)
+    params = _calibrating(_load_params(args.config, args.robust), args)
+    noise_path = _noise_path(args)
     live = (args.host, args.port, args.speed) if args.live else None
     out = _solve_to(Path(args.log), Path(args.output), params, args.online, live)
     names = ", ".join(sorted(p.name for p in out["paths"].values()))
     _emit(f"{out['table']}\noutputs in {args.output}/: {names}")
+    calibration = out.get("calibration")
+    if calibration is not None:
+        from rfgraph.outputs.report import calibration_lines
+
+        _emit("\n".join(calibration_lines(calibration)))
+        if noise_path is not None:
+            _write_noise(noise_path, calibration)
     return 0
+
+
+def _calibrating(params: SmootherParams, args: argparse.Namespace) -> SmootherParams:
+    """``--calibrate`` switches ``[calibrate] enabled`` on (batch only)."""
+    if not getattr(args, "calibrate", False):
+        if getattr(args, "write_noise", None):
+            raise ConfigError("--write-noise writes the scales --calibrate estimates: add it")
+        return params
+    if args.online:
+        raise ConfigError(
+            "--calibrate runs in the batch smoother: solve without --online, write the scales "
+            "with --write-noise noise.toml, then --online --config noise.toml"
+        )
+    import dataclasses
+
+    return dataclasses.replace(
+        params, calibrate=dataclasses.replace(params.calibrate, enabled=True)
+    )
+
+
+def _noise_path(args: argparse.Namespace) -> Path | None:
+    """The ``--write-noise`` file, checked before the solve (a bad path fails now)."""
+    if not getattr(args, "write_noise", None):
+        return None
+    from rfgraph.outputs.files import prepare_output_file
+
+    return prepare_output_file(args.write_noise)
+
+
+def _write_noise(path: Path, calibration: dict[str, Any]) -> None:
+    from rfgraph.estimation.calibration.solve import noise_toml
+
+    try:
+        path.write_text(noise_toml(calibration.get("scales", {})))
+    except OSError as exc:
+        raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
+    _emit(f"noise scales written to {path} (use: --config {path})")
 
 
 def cmd_solve_logs(args: argparse.Namespace) -> int:
@@ -262,7 +307,9 @@ def cmd_solve_fleet(args: argparse.Namespace) -> int:
     from rfgraph.fleet.runner import solve_fleet
     from rfgraph.fleet.table import fleet_table
 
-    params = _load_params(args.config, args.robust)
+    if getattr(args, "write_noise", None):
+        raise ConfigError("--write-noise writes one log's scales: give a single log file")
+    params = _calibrating(_load_params(args.config, args.robust), args)
     scheduler = args.scheduler or scheduler_from_env()
     t0 = time.perf_counter()
     run = solve_fleet(
@@ -363,6 +410,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="robust kernel on TDOA and ranges (overrides the config; default huber)",
     )
     s.add_argument("--online", action="store_true", help="replay through the iSAM2 estimator")
+    s.add_argument(
+        "--calibrate",
+        action="store_true",
+        help="estimate a sigma scale per measurement group from the log (batch; [calibrate])",
+    )
+    s.add_argument(
+        "--write-noise",
+        metavar="TOML",
+        help="with --calibrate: write the scales to this file, read back with --config",
+    )
     s.add_argument(
         "--workers", type=int, help="fleet: local worker processes (default: one per core)"
     )

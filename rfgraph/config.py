@@ -266,6 +266,92 @@ class RosParams:
                 )
 
 
+CALIBRATION_FAMILIES = ("odometry", "tdoa", "range", "peer_range", "altitude")
+"""Measurement families the noise calibration can scale (``[calibrate] groups``)."""
+
+
+@dataclass(frozen=True)
+class CalibrateParams:
+    """Noise self-calibration of the batch smoother (``[calibrate]``;
+    :mod:`rfgraph.estimation.calibration`): one sigma scale per measurement group."""
+
+    enabled: bool = False
+    """Estimate the scales (``rfgraph solve --calibrate``). Off by default: the benchmark
+    (benchmarks/calibration.py) has not shown that it never hurts."""
+    groups: tuple[str, ...] = CALIBRATION_FAMILIES
+    """Families whose groups get a scale: odometry (translation and rotation per drone),
+    tdoa (per receiver pair), range (per drone-emitter link), peer_range (per drone pair),
+    altitude (per drone); the others keep their stated sigmas."""
+    prior_dof: float = 10.0
+    """Strength of the prior on each variance scale (scaled inverse chi-square centred on the
+    stated sigma), in pseudo-degrees of freedom: a group needs a redundancy well above this
+    before its data move it far from the stated sigma."""
+    min_redundancy: float = 1.0
+    """A group whose redundancy (sum of 1 - hat diagonal over its rows) is below this is
+    frozen at its stated sigma: its residuals say nothing about its noise."""
+    rounds: int = 2
+    """Re-solves of the batch with scaled sigmas at most (each one a full smooth); a round
+    whose scales move by less than ``tolerance`` ends the calibration."""
+    iterations: int = 12
+    """Variance-component iterations per round at most (each one a dense factorisation)."""
+    tolerance: float = 0.01
+    """Convergence: no variance scale moves by more than this (relative)."""
+    max_variables: int = 6000
+    """Larger graphs are not calibrated (with the reason): the exact redundancy is computed
+    from a dense normal matrix, whose cost grows with the cube of this."""
+    scales: dict[str, float] = field(default_factory=dict)
+    """Sigma factors applied to the stated sigmas of every solve (batch and online): group
+    name (``"tdoa/d0-d1"``) or family prefix (``"tdoa"``, ``"odometry_translation"``) ->
+    factor. ``rfgraph solve --calibrate --write-noise noise.toml`` writes them."""
+
+    def __post_init__(self) -> None:
+        groups = self.groups
+        if isinstance(groups, str) or not all(isinstance(g, str) for g in groups):
+            raise ConfigError(f"calibrate groups must be a list of names, got {groups!r}")
+        unknown = sorted(set(groups) - set(CALIBRATION_FAMILIES))
+        if unknown:
+            raise ConfigError(
+                f"calibrate groups: unknown {', '.join(unknown)} "
+                f"(known: {', '.join(CALIBRATION_FAMILIES)})"
+            )
+        object.__setattr__(self, "groups", tuple(groups))
+        if not self.prior_dof >= 0.0:
+            raise ConfigError(f"calibrate prior_dof must be >= 0, got {self.prior_dof}")
+        if not self.min_redundancy >= 0.0:
+            raise ConfigError(f"calibrate min_redundancy must be >= 0, got {self.min_redundancy}")
+        for name in ("rounds", "iterations", "max_variables"):
+            if int(getattr(self, name)) < 1:
+                raise ConfigError(f"calibrate {name} must be >= 1, got {getattr(self, name)}")
+        if not self.tolerance > 0.0:
+            raise ConfigError(f"calibrate tolerance must be positive, got {self.tolerance}")
+        if not isinstance(self.scales, dict):
+            raise ConfigError(f"calibrate scales must be a table, got {self.scales!r}")
+        for key, value in self.scales.items():
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int | float)
+                or not (math.isfinite(value) and value > 0.0)
+            ):
+                raise ConfigError(
+                    f"calibrate scales: {key} must be a positive number, got {value!r}"
+                )
+            if not isinstance(key, str) or key.split("/", 1)[0] not in _SCALE_PREFIXES:
+                raise ConfigError(
+                    f"calibrate scales: {key!r} names no group "
+                    f"(a prefix of {', '.join(_SCALE_PREFIXES)}, e.g. tdoa/d0-d1)"
+                )
+
+
+_SCALE_PREFIXES = (
+    "odometry_translation",
+    "odometry_rotation",
+    "tdoa",
+    "range",
+    "peer_range",
+    "altitude",
+)
+
+
 @dataclass(frozen=True)
 class SmootherParams:
     """Everything the batch smoother and the online estimator are configured with."""
@@ -287,6 +373,8 @@ class SmootherParams:
     """An emitter whose marginal sigma exceeds this (m) is reported unobservable."""
     online: OnlineParams = field(default_factory=OnlineParams)
     """Settings only the online estimator uses (``[online]`` in a TOML file)."""
+    calibrate: CalibrateParams = field(default_factory=CalibrateParams)
+    """Noise self-calibration of the batch smoother (``[calibrate]``)."""
     ros: RosParams = field(default_factory=RosParams)
     """How ROS 2 odometry is read (``[ros]``): only the reader uses it (``open_log(path,
     ros=params.ros)``)."""

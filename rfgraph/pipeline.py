@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from rfgraph.config import SmootherParams
-from rfgraph.errors import OutputError
+from rfgraph.errors import ConfigError, OutputError
 from rfgraph.model import Truth
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -49,8 +49,9 @@ def solve_log(
 
     Returns:
         ``{"result": Result, "paths": {name: Path}, "table": str, "crlb_m": {...},
-        "evaluation": {...} or None (without truth), "warnings": [...]}``; ``warnings`` are
-        the outputs that could not be written (also in report.json).
+        "evaluation": {...} or None (without truth), "warnings": [...], "calibration": the
+        report's section or None}``; ``warnings`` are the outputs that could not be written
+        (also in report.json).
 
     Raises:
         TypeError: ``log`` is not a :class:`~rfgraph.io.FlightLog`.
@@ -120,6 +121,7 @@ def solve_log(
         "crlb_m": crlb_m,
         "evaluation": evaluation,
         "warnings": rendered[1],
+        "calibration": extra.get("calibration"),
     }
 
 
@@ -131,7 +133,23 @@ def _estimate(
     live: Any = None,
     speed: float = 1.0,
 ) -> tuple[Result, dict[str, Any]]:
-    """The estimate, and the report.json sections of the estimator (``online``)."""
+    """The estimate, and the report.json sections of the estimator (``online``,
+    ``calibration``). ``[calibrate] scales`` apply to the stated sigmas either way."""
+    p = params or SmootherParams()
+    if p.calibrate.enabled and not online:
+        from rfgraph.estimation.calibration.solve import calibrated_smooth
+
+        result, calibration = calibrated_smooth(records, p, progress=progress)
+        return result, {"calibration": calibration}
+    if p.calibrate.enabled:
+        raise ConfigError(
+            "the noise calibration runs in the batch smoother: solve with --calibrate "
+            "--write-noise noise.toml, then --online --config noise.toml"
+        )
+    if p.calibrate.scales:
+        from rfgraph.estimation.calibration.groups import scale_records
+
+        records = scale_records(records, p.calibrate.scales, p.odometry)
     if online and live is not None:
         from rfgraph.live import replay_live
 

@@ -152,6 +152,7 @@ def smooth(
     params: SmootherParams | None = None,
     *,
     progress: Progress | None = None,
+    final_graph: Callable[[_State], None] | None = None,
 ) -> Result:
     """Smooth a whole flight: trajectories and emitters in the base frame, with covariances.
 
@@ -159,6 +160,9 @@ def smooth(
         log: a :class:`rfgraph.io.FlightLog`, or an iterable of records.
         params: configuration (defaults documented in :mod:`rfgraph.config`).
         progress: optional callback ``progress(stage, fraction)``.
+        final_graph: optional callback given the final graph state (factors, rejections,
+            values) before the result is built; the noise calibration reads it
+            (:mod:`rfgraph.estimation.calibration.rows`) and must not change it.
 
     Returns:
         The :class:`~rfgraph.results.Result`. Convergence and observability are statuses.
@@ -211,6 +215,8 @@ def smooth(
     if progress:
         progress("covariance", 0.85)
     marginals = _observable_marginals(st)
+    if final_graph is not None:
+        final_graph(st)
     timing["covariance_s"] = time.perf_counter() - t_cov
     if progress:
         progress("done", 1.0)

@@ -492,3 +492,40 @@ def summary_table(
     if result.rejected:
         lines.append(f"rejected measurements: {len(result.rejected)}")
     return "\n".join(lines)
+
+
+def calibration_lines(calibration: Mapping[str, Any], limit: int = 12) -> list[str]:
+    """The noise calibration for the terminal: its verdict, then the groups whose scale
+    differs most from 1 (scale ± sigma, redundancy, the stated chi-square over redundancy);
+    the full table is report.json's ``calibration``."""
+    status = calibration.get("status", "?")
+    verdict = {
+        "applied": "calibrated sigmas applied",
+        "stated": "stated sigmas kept",
+        "skipped": "not calibrated",
+    }.get(status, status)
+    reason = calibration.get("reason")
+    lines = [f"noise calibration: {verdict}" + (f" ({reason})" if reason else "")]
+    gain = calibration.get("evidence_gain_nats")
+    if gain is not None:
+        lines.append(f"  evidence gain over the stated sigmas: {gain:.1f} nats")
+    groups = calibration.get("groups") or {}
+    if not groups:
+        return lines
+    lines.append(f"  {'group':<28} {'scale':>7} {'± sigma':>8} {'redund.':>8} {'stated χ²/r':>11}")
+
+    def off(item: tuple[str, Mapping[str, Any]]) -> float:
+        scale = item[1].get("scale") or 1.0
+        return -abs(math.log(scale)) if scale > 0 else 0.0
+
+    shown = sorted(groups.items(), key=off)[:limit]
+    for name, g in shown:
+        frozen = " frozen" if g.get("frozen") else ""
+        lines.append(
+            f"  {name:<28} {_cell(g.get('scale')):>7} {_cell(g.get('scale_sigma')):>8} "
+            f"{_cell(g.get('redundancy'), '{:.1f}'):>8} "
+            f"{_cell(g.get('stated_chi2_over_redundancy'), '{:.2f}'):>11}{frozen}"
+        )
+    if len(groups) > limit:
+        lines.append(f"  ... {len(groups) - limit} more groups in report.json (calibration)")
+    return lines

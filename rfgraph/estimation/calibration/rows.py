@@ -1,0 +1,170 @@
+"""The final graph of a batch solve as whitened linear rows, each with its noise group.
+
+The rows are linearised at the solve's values with the stated sigmas and without the robust
+kernel (the calibration needs the Gaussian residuals; its own gate stands in for the
+kernel). A pseudo-range TDOA's two rows share an offset variable that nothing else touches:
+it is eliminated here (the rows projected on the complement of its column), which leaves one
+row, exactly the pair residual over its sigma, and keeps the dense normal matrix of
+:mod:`.vce` free of one column per TDOA. Rows the batch's gate rejected are kept, marked:
+the calibration gates again in the calibrated units.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gtsam
+import numpy as np
+from scipy import sparse
+
+from rfgraph.estimation.calibration.groups import measurement_groups
+from rfgraph.graph.assembler import FACTORS, is_offset_key
+from rfgraph.graph.builders import Robust
+from rfgraph.graph.builders.tdoa import PSEUDORANGE
+from rfgraph.graph.kinds import GATED_KINDS, MeasurementKind
+
+_REBUILT = frozenset(
+    {
+        MeasurementKind.TDOA,
+        MeasurementKind.RANGE,
+        MeasurementKind.PEER_RANGE,
+        MeasurementKind.ALTITUDE,
+    }
+)
+"""Kinds whose factor may carry a robust kernel: rebuilt without it for the linearisation."""
+_PLAIN = Robust(None, None)
+
+
+@dataclass(frozen=True)
+class Rows:
+    """Whitened rows ``e(dx) = A dx - b`` (stated sigmas) of a graph at its values."""
+
+    A: sparse.csr_matrix
+    """(m, n) whitened Jacobian; columns are the non-offset variables' tangent coordinates."""
+    b: np.ndarray
+    """(m,) so that the whitened residual at the linearisation point is ``-b``."""
+    group: np.ndarray
+    """(m,) int: index into :attr:`groups`, or -1 for a row kept at its stated sigma."""
+    groups: tuple[str, ...]
+    gated: np.ndarray
+    """(m,) bool: the row is of a kind the outlier gate judges (TDOA, ranges)."""
+    rejected: np.ndarray
+    """(m,) bool: the batch's gate had rejected the row's measurement."""
+
+
+def whitened_rows(state: Any) -> Rows:
+    """The rows of a batch's final graph state (what ``smooth(final_graph=...)`` hands over:
+    ``factors``, ``rejected``, ``values``, ``asm``)."""
+    values: gtsam.Values = state.values
+    dims = values.dims()
+    columns: dict[int, int] = {}
+    n = 0
+    for key in sorted(dims):
+        if not is_offset_key(key):
+            columns[key] = n
+            n += dims[key]
+    data: list[np.ndarray] = []
+    cols: list[np.ndarray] = []
+    rows_of: list[np.ndarray] = []
+    bs: list[np.ndarray] = []
+    group_names: dict[str, int] = {}
+    group: list[int] = []
+    gated: list[bool] = []
+    rejected: list[bool] = []
+    m_rows = 0
+    for i, (factor, m) in enumerate(state.factors):
+        keys, A, b = _linearised(_plain_factor(factor, m, state.asm), values, dims)
+        informative = np.any(A != 0.0, axis=1) | (b != 0.0)
+        if not informative.all():  # an infinite sigma whitens to a zero row (altitude: x, y)
+            A, b = A[informative], b[informative]
+        if A.shape[0] == 0:
+            continue
+        names = measurement_groups(m)
+        if len(names) != A.shape[0]:
+            names = (None,) * A.shape[0]
+        local = np.concatenate([np.arange(columns[k], columns[k] + dims[k]) for k in keys])
+        r, c = np.nonzero(A)
+        data.append(A[r, c])
+        cols.append(local[c])
+        rows_of.append(r + m_rows)
+        bs.append(b)
+        m_rows += A.shape[0]
+        for name in names:
+            group.append(-1 if name is None else group_names.setdefault(name, len(group_names)))
+        gated.extend([m.kind in GATED_KINDS] * A.shape[0])
+        rejected.extend([i in state.rejected] * A.shape[0])
+    matrix = sparse.csr_matrix(
+        (
+            np.concatenate(data) if data else np.zeros(0),
+            (
+                np.concatenate(rows_of) if rows_of else np.zeros(0, int),
+                np.concatenate(cols) if cols else np.zeros(0, int),
+            ),
+        ),
+        shape=(m_rows, n),
+    )
+    return Rows(
+        matrix,
+        np.concatenate(bs) if bs else np.zeros(0),
+        np.asarray(group, dtype=int),
+        tuple(group_names),
+        np.asarray(gated, dtype=bool),
+        np.asarray(rejected, dtype=bool),
+    )
+
+
+def _plain_factor(factor: Any, m: Any, asm: Any) -> Any:
+    if m.kind not in _REBUILT:
+        return factor
+    ek = None if m.emitter is None else asm.emitter_key_of(m.emitter)
+    if m.kind == MeasurementKind.TDOA:
+        return PSEUDORANGE.factor(m, ek, _PLAIN)
+    return FACTORS[m.kind](m, ek, _PLAIN)
+
+
+def _linearised(
+    factor: Any, values: gtsam.Values, dims: dict[int, int]
+) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """A factor (or a graph of two) linearised: its non-offset keys, whitened A over them,
+    and b, with any offset variable eliminated."""
+    parts = (
+        [factor.at(j) for j in range(factor.size())]
+        if isinstance(factor, gtsam.NonlinearFactorGraph)
+        else [factor]
+    )
+    blocks: list[tuple[list[int], np.ndarray, np.ndarray]] = []
+    keys: list[int] = []
+    for part in parts:
+        jf = part.linearize(values)
+        A, b = jf.jacobian()
+        k = list(jf.keys())
+        blocks.append((k, np.asarray(A), np.asarray(b)))
+        keys.extend(x for x in k if x not in keys)
+    offset = [k for k in keys if is_offset_key(k)]
+    kept = [k for k in keys if not is_offset_key(k)]
+    start, pos = {}, 0
+    for k in keys:
+        start[k] = pos
+        pos += dims[k]
+    rows = sum(A.shape[0] for _, A, _ in blocks)
+    full = np.zeros((rows, pos))
+    b_all = np.zeros(rows)
+    r0 = 0
+    for k, A, b in blocks:
+        c0 = 0
+        for key in k:
+            full[r0 : r0 + A.shape[0], start[key] : start[key] + dims[key]] = A[
+                :, c0 : c0 + dims[key]
+            ]
+            c0 += dims[key]
+        b_all[r0 : r0 + A.shape[0]] = b
+        r0 += A.shape[0]
+    keep_cols = np.concatenate([np.arange(start[k], start[k] + dims[k]) for k in kept])
+    A_kept = full[:, keep_cols]
+    if offset:  # project out the offset column(s): one row less per offset
+        off_cols = np.concatenate([np.arange(start[k], start[k] + dims[k]) for k in offset])
+        u, _, _ = np.linalg.svd(full[:, off_cols], full_matrices=True)
+        complement = u[:, len(off_cols) :].T
+        A_kept, b_all = complement @ A_kept, complement @ b_all
+    return kept, A_kept, b_all
