@@ -282,10 +282,11 @@ class CalibrateParams:
     """Families whose groups get a scale: odometry (translation and rotation per drone),
     tdoa (per receiver pair), range (per drone-emitter link), peer_range (per drone pair),
     altitude (per drone); the others keep their stated sigmas."""
-    prior_dof: float = 10.0
+    prior_dof: float = 2.0
     """Strength of the prior on each variance scale (scaled inverse chi-square centred on the
-    stated sigma), in pseudo-degrees of freedom: a group needs a redundancy well above this
-    before its data move it far from the stated sigma."""
+    stated sigma), in pseudo-degrees of freedom (as many squared residuals of exactly the
+    stated sigma): a group needs a redundancy well above this before its data move it far
+    from the stated sigma. 10 held odometry stated 5x too loose at 0.6 of it (docs/decisions.md)."""
     min_redundancy: float = 1.0
     """A group whose redundancy (sum of 1 - hat diagonal over its rows) is below this is
     frozen at its stated sigma: its residuals say nothing about its noise."""

@@ -33,8 +33,8 @@ Progress = Callable[[str, float], None]
 _ACCEPTED_STATUS = ("converged", "max_iterations")
 RESOLVE_SIGMA_CHANGE = 0.05
 """After the first round, the batch is solved again only if some sigma scale moved by more
-than this (relative): a smaller change moves the estimates by far less than their sigmas,
-and each re-solve costs a whole smooth."""
+than this (relative) and by more than twice its own uncertainty: a smaller change moves the
+estimates by far less than their sigmas, and each re-solve costs a whole smooth."""
 
 
 def _records(log: Any) -> list[Record]:
@@ -142,11 +142,21 @@ def _calibrate(
                 t_stated,
             )
         factors = {g: math.sqrt(v) for g, v in zip(rows.groups, out.variance, strict=True)}
-        moved = max((abs(math.log(k)) for k in factors.values()), default=0.0)
+        # a change within twice a scale's own uncertainty is noise, not a reason to re-solve
+        dof = cp.prior_dof + np.maximum(out.redundancy, 0.0)
+        noise = 2.0 * np.sqrt(1.0 / (2.0 * np.maximum(dof, 1e-9)))
+        moved = max(
+            (abs(math.log(k)) / max(RESOLVE_SIGMA_CHANGE, float(z))
+             for k, z in zip(factors.values(), noise, strict=True)),
+            default=0.0,
+        )  # fmt: skip
         new_scales = {g: scales.get(g, _given(given, g)) * k for g, k in factors.items()}
         per_group = _groups(rows, out, scales, cp, new_scales)
-        if round_no > 1 and moved < RESOLVE_SIGMA_CHANGE:
-            report["reason"] = f"converged: round {round_no} moved no scale by 5 %"
+        if round_no > 1 and moved < 1.0:
+            report["reason"] = (
+                f"converged: round {round_no} moved no scale by more than 5 % or twice its "
+                "uncertainty"
+            )
             per_group = _groups(rows, out, scales, cp, scales)
             break
         new_result = solve(new_scales)

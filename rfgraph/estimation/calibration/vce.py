@@ -41,7 +41,7 @@ MAX_SCALE_VARIANCE = 1e6
 
 @dataclass(frozen=True)
 class VceSettings:
-    prior_dof: float = 10.0
+    prior_dof: float = 2.0
     min_redundancy: float = 1.0
     gate_sigmas: float = 5.0
     iterations: int = 12

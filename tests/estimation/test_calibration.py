@@ -1,0 +1,179 @@
+"""Noise self-calibration (rfgraph.estimation.calibration): batch only, by design."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import tomllib
+
+import numpy as np
+import pytest
+from scipy import sparse
+
+from rfgraph.config import CalibrateParams, SmootherParams, params_from_dict
+from rfgraph.datasets import misstated, preset, simulate
+from rfgraph.errors import ConfigError
+from rfgraph.estimation.calibration.groups import scale_records
+from rfgraph.estimation.calibration.rows import Rows
+from rfgraph.estimation.calibration.solve import calibrated_smooth, noise_toml
+from rfgraph.estimation.calibration.vce import VceSettings, estimate
+from rfgraph.model import Odometry, Range, Tdoa, Truth
+
+CALIBRATING = dataclasses.replace(SmootherParams(), calibrate=CalibrateParams(enabled=True))
+
+
+@functools.cache
+def _flight(duration: float = 60.0, seed: int = 3):
+    return simulate(preset("default", duration=duration, seed=seed))
+
+
+def _records(flight) -> list:
+    return [r for r in flight.records if not isinstance(r, Truth)]
+
+
+@functools.cache
+def _calibrated(misstate: tuple[tuple[str, float], ...]):
+    flight = misstated(_flight(), dict(misstate))
+    return calibrated_smooth(_records(flight), CALIBRATING)
+
+
+def test_misstated_flight_states_other_sigmas_and_keeps_the_values():
+    flight = _flight(20.0)
+    bad = misstated(flight, {"tdoa/d0-d1": 0.25, "odometry_translation": 5.0})
+    pairs = list(zip(flight.records, bad.records, strict=True))
+    tdoa = [(a, b) for a, b in pairs if isinstance(a, Tdoa)]
+    assert tdoa and all(a.tdoa_s == b.tdoa_s for a, b in tdoa)
+    for a, b in tdoa:
+        factor = 0.25 if {a.receiver_a, a.receiver_b} == {"d0", "d1"} else 1.0
+        assert b.sigma_s == pytest.approx(a.sigma_s * factor)
+    odo = [(a, b) for a, b in pairs if isinstance(a, Odometry) and a.sigma_position_m]
+    assert odo and all(
+        np.allclose(b.sigma_position_m, 5.0 * np.asarray(a.sigma_position_m))
+        and b.sigma_rotation_rad == a.sigma_rotation_rad
+        for a, b in odo
+    )
+    ranges = [(a, b) for a, b in pairs if isinstance(a, Range)]
+    assert all(a is b for a, b in ranges)
+
+
+def test_default_odometry_sigmas_are_scaled_too():
+    msgs = [Odometry(t, "d0", (t, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)) for t in (0.0, 0.25, 1.25)]
+    out = scale_records(msgs, {"odometry_translation/d0": 2.0})
+    assert out[0].sigma_position_m is None  # no increment ends at the first message
+    density = SmootherParams().odometry.position_density_m_per_sqrt_s
+    assert out[2].sigma_position_m == pytest.approx((2.0 * density * 1.0,) * 3)
+    assert out[2].sigma_rotation_rad is None
+
+
+def test_a_group_stated_four_times_too_small_is_recovered_within_15_percent():
+    result, cal = _calibrated((("tdoa/d0-d1", 0.25),))
+    assert cal["status"] == "applied", cal["reason"]
+    g = cal["groups"]["tdoa/d0-d1"]
+    assert g["scale"] == pytest.approx(4.0, rel=0.15)
+    assert cal["scales"]["tdoa/d0-d1"] == pytest.approx(g["scale"])
+    assert 0 < g["scale_sigma"] < 0.1 * g["scale"]
+    assert g["stated_chi2_over_redundancy"] > 3.0  # what gave it away
+    other = cal["groups"]["tdoa/d0-d2"]  # stated right: stays near 1
+    assert other["scale"] == pytest.approx(1.0, abs=3 * other["scale_sigma"] + 0.05)
+    assert cal["evidence_gain_nats"] > 10
+    assert result.solver.status == "converged"
+
+
+def test_right_sigmas_are_kept_and_the_result_is_the_stated_solve():
+    from rfgraph.estimation.batch import smooth
+
+    result, cal = _calibrated(())
+    assert cal["status"] == "stated" and cal["reason"]
+    assert cal["scales"] == {}
+    stated = smooth(_records(_flight()))
+    for name, est in stated.emitters.items():
+        np.testing.assert_allclose(result.emitters[name].base_p_emitter_m, est.base_p_emitter_m)
+
+
+def test_the_report_scales_round_trip_through_the_noise_toml(tmp_path):
+    _, cal = _calibrated((("tdoa/d0-d1", 0.25),))
+    path = tmp_path / "noise.toml"
+    path.write_text(noise_toml(cal["scales"]))
+    params = params_from_dict(SmootherParams, tomllib.loads(path.read_text()), str(path))
+    assert params.calibrate.scales == cal["scales"]
+    assert not params.calibrate.enabled  # reading scales does not calibrate again
+
+
+def test_scales_from_the_toml_give_the_calibrated_sigmas():
+    """A solve with the written scales states what the calibration used (batch and online
+    read them the same way, through the pipeline)."""
+    flight = misstated(_flight(20.0), {"tdoa/d0-d1": 0.25})
+    back = scale_records(_records(flight), {"tdoa/d0-d1": 4.0})
+    for a, b in zip(_records(_flight(20.0)), back, strict=True):
+        if isinstance(a, Tdoa):
+            assert b.sigma_s == pytest.approx(a.sigma_s)
+
+
+def _rows(A: np.ndarray, b: np.ndarray, group: list[int], names: tuple[str, ...]) -> Rows:
+    m = A.shape[0]
+    return Rows(
+        sparse.csr_matrix(A), b, np.asarray(group), names, np.zeros(m, bool), np.zeros(m, bool)
+    )
+
+
+def test_a_group_without_redundancy_stays_at_its_prior():
+    """x0, x1 measured 200 times by group a (stated 3x too small); x2 only once, by group b,
+    whose residual is then zero whatever its sigma: b has no redundancy, and a scale of 1."""
+    rng = np.random.default_rng(0)
+    A = np.zeros((201, 3))
+    A[:200, :2] = rng.normal(size=(200, 2))
+    A[200, 2] = 1.0
+    b = A @ np.array([1.0, -2.0, 7.0]) + np.r_[rng.normal(size=200) * 3.0, 40.0]
+    rows = _rows(A, b, [0] * 200 + [1], ("a", "b"))
+    out = estimate(rows, VceSettings(gate_sigmas=math.inf))
+    assert out.status == "converged"
+    assert out.frozen.tolist() == [False, True]
+    assert out.variance[1] == 1.0 and out.redundancy[1] == pytest.approx(0.0, abs=1e-9)
+    assert math.sqrt(out.variance[0]) == pytest.approx(3.0, rel=0.15)
+    assert out.redundancy.sum() == pytest.approx(201 - 3)  # m - n: the exact hat diagonal
+
+
+def test_little_redundancy_stays_near_the_stated_sigma():
+    rng = np.random.default_rng(1)
+    A = np.vstack([rng.normal(size=(100, 1)), [[1.0], [1.0], [1.0]]])
+    b = np.r_[A[:100, 0] + rng.normal(size=100), 5.0, -5.0, 5.0]
+    rows = _rows(A, b, [0] * 100 + [1] * 3, ("many", "few"))
+    out = estimate(rows, VceSettings(prior_dof=10.0, gate_sigmas=math.inf))
+    chi2_ratio = out.chi2[1] / out.redundancy[1]  # ~ 37: the textbook update would take it
+    assert chi2_ratio > 20
+    assert 1.0 < out.variance[1] < chi2_ratio / 2  # the prior holds it back
+
+
+@pytest.mark.parametrize("drones", [1])
+def test_a_degenerate_log_never_raises(drones):
+    """One drone, no ranges: only odometry and altitude groups (little redundancy)."""
+    records = [
+        r
+        for r in _records(simulate(preset("default", drones=drones, duration=20.0, seed=5)))
+        if not isinstance(r, Range)
+    ]
+    result, cal = calibrated_smooth(records, CALIBRATING)
+    assert cal["status"] in ("stated", "applied", "skipped") and "reason" in cal
+    assert result.drones["d0"].status == "ok"
+    only_odometry = [r for r in records if isinstance(r, Odometry)]
+    result, cal = calibrated_smooth(only_odometry, CALIBRATING)
+    assert cal["status"] in ("stated", "skipped")
+
+
+def test_calibrate_config_is_checked():
+    for bad in ({"groups": ["tdoa", "nope"]}, {"prior_dof": -1.0}, {"rounds": 0},
+                {"scales": {"tdoa/d0-d1": -2.0}}, {"scales": {"wheel/d0": 2.0}}):  # fmt: skip
+        with pytest.raises(ConfigError):
+            params_from_dict(SmootherParams, {"calibrate": bad})
+    p = params_from_dict(SmootherParams, {"calibrate": {"groups": ["tdoa"]}})
+    assert p.calibrate.groups == ("tdoa",)
+
+
+def test_only_the_configured_families_get_scales():
+    params = dataclasses.replace(
+        SmootherParams(), calibrate=CalibrateParams(enabled=True, groups=("tdoa",))
+    )
+    flight = misstated(_flight(), {"tdoa/d0-d1": 0.25})
+    _, cal = calibrated_smooth(_records(flight), params)
+    assert cal["groups"] and all(g.startswith("tdoa/") for g in cal["groups"])
