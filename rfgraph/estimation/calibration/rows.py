@@ -19,7 +19,7 @@ import numpy as np
 from scipy import sparse
 
 from rfgraph.estimation.calibration.groups import measurement_groups
-from rfgraph.graph.assembler import FACTORS, is_offset_key
+from rfgraph.graph.assembler import FACTORS, is_emitter_key, is_offset_key
 from rfgraph.graph.builders import Robust
 from rfgraph.graph.builders.tdoa import PSEUDORANGE
 from rfgraph.graph.kinds import GATED_KINDS, MeasurementKind
@@ -51,6 +51,9 @@ class Rows:
     """(m,) bool: the row is of a kind the outlier gate judges (TDOA, ranges)."""
     rejected: np.ndarray
     """(m,) bool: the batch's gate had rejected the row's measurement."""
+    dense_columns: np.ndarray | None = None
+    """(n,) bool: the columns of variables many rows touch (emitters), kept out of the band
+    of :mod:`.normal`; None: none."""
 
 
 def whitened_rows(state: Any) -> Rows:
@@ -59,11 +62,13 @@ def whitened_rows(state: Any) -> Rows:
     values: gtsam.Values = state.values
     dims = values.dims()
     columns: dict[int, int] = {}
+    dense: list[bool] = []
     n = 0
     for key in sorted(dims):
         if not is_offset_key(key):
             columns[key] = n
             n += dims[key]
+            dense.extend([is_emitter_key(key)] * dims[key])
     data: list[np.ndarray] = []
     cols: list[np.ndarray] = []
     rows_of: list[np.ndarray] = []
@@ -111,6 +116,7 @@ def whitened_rows(state: Any) -> Rows:
         tuple(group_names),
         np.asarray(gated, dtype=bool),
         np.asarray(rejected, dtype=bool),
+        np.asarray(dense, dtype=bool),
     )
 
 

@@ -110,10 +110,12 @@ def _calibrate(
         return result, _finish(report, "skipped", "nothing was solved", given, {}, t0, t_stated)
     state = stated_state
     settings = _settings(p)
+    rows_at: tuple[Any, Rows | None] = (None, None)
     for round_no in range(1, cp.rounds + 1):
         if progress:
             progress("calibrating", round_no / (cp.rounds + 1))
         rows = _restricted(whitened_rows(state), cp.groups)
+        rows_at = (state, rows)  # the final check reuses them when no re-solve follows
         centre = np.array([1.0 / scales.get(g, _given(given, g)) ** 2 for g in rows.groups])
         if round_no == 1:
             centre = np.array([1.0 / _given(given, g) ** 2 for g in rows.groups])
@@ -170,9 +172,10 @@ def _calibrate(
     if scales == given:
         return result, _finish(report, "stated", report["reason"] or "no scale applied",
                                given, per_group, t0, t_stated)  # fmt: skip
-    gain = evidence_gain(
-        _restricted(whitened_rows(state), cp.groups), scales, given, settings.gate_sigmas
-    )
+    final_rows = rows_at[1] if rows_at[0] is state else None
+    if final_rows is None:
+        final_rows = _restricted(whitened_rows(state), cp.groups)
+    gain = evidence_gain(final_rows, scales, given, settings.gate_sigmas)
     report["evidence_gain_nats"] = gain
     free = sum(not g.get("frozen", False) for g in per_group.values())
     if gain is None or not gain > free:

@@ -19,8 +19,9 @@ The evidence is the Laplace marginal likelihood of the linearised model,
 ``-1/2 (sum w e^2 + sum log s + log det A'WA)`` up to a constant, over the rows kept under
 both the stated and the calibrated model, so that the two are compared on the same data.
 
-The normal matrix is dense (the exact hat diagonal needs its inverse on the rows' pattern);
-graphs beyond ``max_variables`` are refused with a reason rather than approximated.
+The exact hat diagonal needs the inverse normal matrix on the rows' pattern: banded where
+the poses allow (:mod:`.normal`), dense otherwise; graphs beyond ``max_variables`` are
+refused with a reason rather than approximated.
 """
 
 from __future__ import annotations
@@ -30,9 +31,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg as sl
-from scipy import sparse
 
+from rfgraph.estimation.calibration.normal import solve_normal
 from rfgraph.estimation.calibration.rows import Rows
 
 MAX_SCALE_VARIANCE = 1e6
@@ -78,47 +78,14 @@ class _Fit:
 
 def _fit(rows: Rows, w: np.ndarray, active: np.ndarray, with_hat: bool) -> _Fit | None:
     A = rows.A[active]
-    wa = w[active]
-    N = (A.T @ sparse.diags(wa) @ A).toarray()
-    try:
-        c, low = sl.cho_factor(N, lower=True, check_finite=False)
-    except (np.linalg.LinAlgError, ValueError):
+    sol = solve_normal(A, w[active], rows.b[active], rows.dense_columns, with_hat=with_hat)
+    if sol is None:
         return None
-    rhs = A.T @ (wa * rows.b[active])
-    dx = sl.cho_solve((c, low), rhs, check_finite=False)
-    residual = rows.A @ dx - rows.b
-    logdet = 2.0 * float(np.sum(np.log(np.diag(c))))
+    residual = rows.A @ sol.dx - rows.b
     hat = np.zeros(rows.A.shape[0])
-    if with_hat:
-        inv, info = sl.lapack.dpotri(c, lower=1)
-        if info != 0:
-            return None
-        hat[active] = wa * _quadratic_forms(A, inv)  # potri fills the lower triangle only
-    return _Fit(active, residual, hat, logdet)
-
-
-def _quadratic_forms(A: sparse.csr_matrix, sigma: np.ndarray) -> np.ndarray:
-    """``a_i' sigma a_i`` for every row ``a_i`` of the sparse ``A`` (the hat diagonal before
-    its weight), gathering the symmetric sigma, of which only the lower triangle is read,
-    on each row's few columns."""
-    A = sparse.csr_matrix(A)
-    counts = np.diff(A.indptr)
-    width = int(counts.max()) if counts.size else 0
-    out = np.zeros(A.shape[0])
-    if width == 0:
-        return out
-    idx = np.zeros((A.shape[0], width), dtype=int)
-    val = np.zeros((A.shape[0], width))
-    row = np.repeat(np.arange(A.shape[0]), counts)
-    slot = np.arange(A.nnz) - np.repeat(A.indptr[:-1], counts)
-    idx[row, slot] = A.indices
-    val[row, slot] = A.data
-    for start in range(0, A.shape[0], 2048):  # bounded memory: chunk x width x width
-        i, v = idx[start : start + 2048], val[start : start + 2048]
-        ii, jj = i[:, :, None], i[:, None, :]
-        block = sigma[np.maximum(ii, jj), np.minimum(ii, jj)]
-        out[start : start + 2048] = np.einsum("ri,rij,rj->r", v, block, v)
-    return out
+    if sol.hat is not None:
+        hat[active] = sol.hat
+    return _Fit(active, residual, hat, sol.logdet)
 
 
 def _weights(rows: Rows, variance: np.ndarray) -> np.ndarray:
