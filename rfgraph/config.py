@@ -298,8 +298,10 @@ class CalibrateParams:
     tolerance: float = 0.01
     """Convergence: no variance scale moves by more than this (relative)."""
     max_variables: int = 6000
-    """Larger graphs are not calibrated (with the reason): the exact redundancy is computed
-    from a dense normal matrix, whose cost grows with the cube of this."""
+    """The exact redundancy needs the inverse normal matrix on the rows' pattern: banded
+    (poses in reverse Cuthill-McKee order) when the graph allows, else dense, whose cost
+    grows with the cube of the variables; a graph that needs the dense one and has more
+    variables than this is not calibrated (with the reason)."""
     scales: dict[str, float] = field(default_factory=dict)
     """Sigma factors applied to the stated sigmas of every solve (batch and online): group
     name (``"tdoa/d0-d1"``) or family prefix (``"tdoa"``, ``"odometry_translation"``) ->

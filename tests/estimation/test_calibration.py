@@ -177,3 +177,40 @@ def test_only_the_configured_families_get_scales():
     flight = misstated(_flight(), {"tdoa/d0-d1": 0.25})
     _, cal = calibrated_smooth(_records(flight), params)
     assert cal["groups"] and all(g.startswith("tdoa/") for g in cal["groups"])
+
+
+def test_the_banded_hat_diagonal_equals_the_dense_one():
+    """A chain of poses (shuffled columns: the band comes from the ordering) and two
+    emitters that every pose sees: the banded path must give the dense path's numbers."""
+    from rfgraph.estimation.calibration.normal import _dense, _padded, solve_normal
+
+    rng = np.random.default_rng(2)
+    poses, n_pose = 80, 80 * 6
+    n = n_pose + 6
+    rows = []
+    for k in range(poses - 1):  # odometry-like: consecutive poses
+        for _ in range(6):
+            a = np.zeros(n)
+            a[6 * k : 6 * k + 12] = rng.normal(size=12)
+            rows.append(a)
+    for k in range(poses):  # emitter-like: one pose and one emitter
+        for e in range(2):
+            a = np.zeros(n)
+            a[6 * k : 6 * k + 6] = rng.normal(size=6)
+            a[n_pose + 3 * e : n_pose + 3 * e + 3] = rng.normal(size=3)
+            rows.append(a)
+    rows.extend(np.eye(6, n))  # a prior on the first pose
+    perm = np.r_[rng.permutation(n_pose), np.arange(n_pose, n)]
+    A = sparse.csr_matrix(np.array(rows)[:, perm])
+    dense_columns = (np.arange(n) >= n_pose)[perm]
+    w = rng.uniform(0.5, 2.0, A.shape[0])
+    b = rng.normal(size=A.shape[0])
+    banded = solve_normal(A, w, b, dense_columns, with_hat=True)
+    N = (A.T @ sparse.diags(w) @ A).tocsc()
+    dense = _dense(A, w, N, A.T @ (w * b), True)
+    assert banded is not None and dense is not None and banded.hat is not None
+    np.testing.assert_allclose(banded.dx, dense.dx, atol=1e-9)
+    np.testing.assert_allclose(banded.hat, dense.hat, atol=1e-9)
+    assert banded.logdet == pytest.approx(dense.logdet)
+    assert banded.hat.sum() == pytest.approx(n)  # the trace of the hat matrix
+    assert _padded(A)[0].shape[1] == 12  # the widest row: two poses

@@ -145,8 +145,10 @@ def scale_records(
             out.append(r)
         elif isinstance(r, Tdoa):
             out.append(dataclasses.replace(r, sigma_s=r.sigma_s * k))
-        else:  # a Range or an Altitude, sigma in metres
-            out.append(dataclasses.replace(r, sigma_m=r.sigma_m * k))  # type: ignore[call-arg]
+        elif isinstance(r, Range | Altitude):  # sigma in metres
+            out.append(dataclasses.replace(r, sigma_m=r.sigma_m * k))
+        else:  # pragma: no cover - every grouped record is handled above
+            out.append(r)
     return out
 
 

@@ -27,6 +27,10 @@ DENSE_FRACTION = 1.0 / 3.0
 """A band wider than this fraction of the pose columns is solved densely."""
 
 
+class TooLargeForDense(Exception):
+    """The band is too wide and the graph too large for the dense inverse."""
+
+
 @dataclass(frozen=True)
 class NormalSolution:
     dx: np.ndarray
@@ -44,6 +48,7 @@ def solve_normal(
     dense_columns: np.ndarray | None,
     *,
     with_hat: bool,
+    max_dense: int = 6000,
 ) -> NormalSolution | None:
     """Solve ``min sum w (A dx - b)^2``; None when the normal matrix is not positive definite.
 
@@ -51,6 +56,10 @@ def solve_normal(
         A: (m, n) rows; w: (m,) weights; b: (m,).
         dense_columns: (n,) bool, the columns that touch many rows (emitters), or None.
         with_hat: also compute the hat diagonal.
+        max_dense: the most columns solved densely.
+
+    Raises:
+        TooLargeForDense: no band, and more than ``max_dense`` columns.
     """
     A = sparse.csr_matrix(A)
     n = A.shape[1]
@@ -59,6 +68,8 @@ def solve_normal(
     dense = np.zeros(n, bool) if dense_columns is None else np.asarray(dense_columns, bool)
     band = _banded(N, dense)
     if band is None:
+        if n > max_dense:
+            raise TooLargeForDense(f"{n} variables without a narrow band")
         return _dense(A, w, N, rhs, with_hat)
     try:
         return band.solve(A, w, rhs, with_hat)

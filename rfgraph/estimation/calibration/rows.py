@@ -12,7 +12,7 @@ the calibration gates again in the calibrated units.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import gtsam
 import numpy as np
@@ -124,8 +124,8 @@ def _plain_factor(factor: Any, m: Any, asm: Any) -> Any:
     if m.kind not in _REBUILT:
         return factor
     ek = None if m.emitter is None else asm.emitter_key_of(m.emitter)
-    if m.kind == MeasurementKind.TDOA:
-        return PSEUDORANGE.factor(m, ek, _PLAIN)
+    if m.kind == MeasurementKind.TDOA:  # a TDOA has an emitter
+        return PSEUDORANGE.factor(m, cast(int, ek), _PLAIN)
     return FACTORS[m.kind](m, ek, _PLAIN)
 
 
@@ -144,32 +144,33 @@ def _linearised(
     for part in parts:
         jf = part.linearize(values)
         A, b = jf.jacobian()
-        k = list(jf.keys())
-        blocks.append((k, np.asarray(A), np.asarray(b)))
-        keys.extend(x for x in k if x not in keys)
+        part_keys = [int(x) for x in jf.keys()]
+        blocks.append((part_keys, np.asarray(A), np.asarray(b)))
+        keys.extend(x for x in part_keys if x not in keys)
     offset = [k for k in keys if is_offset_key(k)]
     kept = [k for k in keys if not is_offset_key(k)]
-    start, pos = {}, 0
-    for k in keys:
-        start[k] = pos
-        pos += dims[k]
+    start: dict[int, int] = {}
+    pos = 0
+    for key in keys:
+        start[key] = pos
+        pos += dims[key]
     rows = sum(A.shape[0] for _, A, _ in blocks)
     full = np.zeros((rows, pos))
     b_all = np.zeros(rows)
     r0 = 0
-    for k, A, b in blocks:
+    for block_keys, A, b in blocks:
         c0 = 0
-        for key in k:
+        for key in block_keys:
             full[r0 : r0 + A.shape[0], start[key] : start[key] + dims[key]] = A[
                 :, c0 : c0 + dims[key]
             ]
             c0 += dims[key]
         b_all[r0 : r0 + A.shape[0]] = b
         r0 += A.shape[0]
-    keep_cols = np.concatenate([np.arange(start[k], start[k] + dims[k]) for k in kept])
+    keep_cols = np.concatenate([np.arange(start[key], start[key] + dims[key]) for key in kept])
     A_kept = full[:, keep_cols]
     if offset:  # project out the offset column(s): one row less per offset
-        off_cols = np.concatenate([np.arange(start[k], start[k] + dims[k]) for k in offset])
+        off_cols = np.concatenate([np.arange(start[o], start[o] + dims[o]) for o in offset])
         u, _, _ = np.linalg.svd(full[:, off_cols], full_matrices=True)
         complement = u[:, len(off_cols) :].T
         A_kept, b_all = complement @ A_kept, complement @ b_all

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rfgraph.estimation.calibration.normal import solve_normal
+from rfgraph.estimation.calibration.normal import TooLargeForDense, solve_normal
 from rfgraph.estimation.calibration.rows import Rows
 
 MAX_SCALE_VARIANCE = 1e6
@@ -76,9 +76,13 @@ class _Fit:
     logdet: float
 
 
-def _fit(rows: Rows, w: np.ndarray, active: np.ndarray, with_hat: bool) -> _Fit | None:
+def _fit(
+    rows: Rows, w: np.ndarray, active: np.ndarray, with_hat: bool, max_dense: int = 6000
+) -> _Fit | None:
     A = rows.A[active]
-    sol = solve_normal(A, w[active], rows.b[active], rows.dense_columns, with_hat=with_hat)
+    sol = solve_normal(
+        A, w[active], rows.b[active], rows.dense_columns, with_hat=with_hat, max_dense=max_dense
+    )
     if sol is None:
         return None
     residual = rows.A @ sol.dx - rows.b
@@ -122,31 +126,36 @@ def estimate(
         prior_centre: per group, the variance scale the prior is centred on (default 1:
             the rows' sigmas; a later round centres it on the stated sigmas).
     """
-    G = len(rows.groups)
-    m, n = rows.A.shape
-    if G == 0:
+    if not rows.groups:
         return VceOutcome("skipped", "no measurement group to calibrate")
-    if n > settings.max_variables:
+    try:
+        return _estimate(rows, settings, prior_centre)
+    except TooLargeForDense as exc:
         return VceOutcome(
             "skipped",
-            f"{n} variables, more than calibrate.max_variables = {settings.max_variables} "
-            "(the exact redundancy needs a dense normal matrix)",
+            f"{exc}: more than calibrate.max_variables = {settings.max_variables} for the "
+            "dense inverse the exact redundancy then needs",
         )
+
+
+def _estimate(rows: Rows, settings: VceSettings, prior_centre: np.ndarray | None) -> VceOutcome:
+    G = len(rows.groups)
     centre = np.ones(G) if prior_centre is None else np.asarray(prior_centre, dtype=float)
     counts = np.bincount(rows.group[rows.group >= 0], minlength=G)
     variance = np.ones(G)
     w = _weights(rows, variance)
     active = _gate(rows, -rows.b, w, settings.gate_sigmas)
     converged = False
-    previous = (np.zeros(G), np.zeros(G))
+    previous: tuple[np.ndarray, np.ndarray] = (np.zeros(G), np.zeros(G))
     stated_cache: dict[bytes, float | None] = {}
     best: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None
     status, it = "max_iterations", 0
-    chi2 = red = np.zeros(G)
+    chi2: np.ndarray = np.zeros(G)
+    red: np.ndarray = np.zeros(G)
     stated_ratio = np.full(G, math.nan)
     nu0 = settings.prior_dof
     for it in range(1, settings.iterations + 1):  # noqa: B007 - reported
-        fit = _fit(rows, w, active, with_hat=not converged)
+        fit = _fit(rows, w, active, not converged, settings.max_variables)
         if fit is None:
             why = "the normal matrix is not positive definite"
             return VceOutcome("skipped", why, iterations=it)
