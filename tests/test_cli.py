@@ -279,3 +279,27 @@ def test_a_double_ctrl_c_is_one_line_and_exit_130(short_log, tmp_path, gap_s):
     assert proc.returncode in (130, -signal.SIGINT)
     assert err == "rfgraph: interrupted\n"
     assert not (out / "report.json").exists()
+
+
+def test_solve_calibrate_writes_the_section_and_the_noise_file(short_log, tmp_path, capsys):
+    out, noise = tmp_path / "o", tmp_path / "noise.toml"
+    args = ["solve", str(short_log), "-o", str(out), "--calibrate", "--write-noise", str(noise)]
+    assert main(args) == 0
+    calibration = json.loads((out / "report.json").read_text())["calibration"]
+    assert calibration["status"] in ("applied", "stated", "skipped") and "reason" in calibration
+    assert "noise calibration:" in capsys.readouterr().out
+    back = main(["solve", str(short_log), "-o", str(tmp_path / "o2"), "--config", str(noise)])
+    assert back == 0
+
+
+@pytest.mark.parametrize(
+    "extra, says",
+    [
+        (["--write-noise", "n.toml"], "add it"),
+        (["--calibrate", "--online"], "batch smoother"),
+    ],
+)
+def test_calibrate_flags_that_cannot_work_are_one_line(short_log, tmp_path, capsys, extra, says):
+    assert main(["solve", str(short_log), "-o", str(tmp_path / "o"), *extra]) == 1
+    err = capsys.readouterr().err
+    assert says in err and "Traceback" not in err
