@@ -174,7 +174,7 @@ def test_only_the_configured_families_get_scales():
     params = dataclasses.replace(
         SmootherParams(), calibrate=CalibrateParams(enabled=True, groups=("tdoa",))
     )
-    flight = misstated(_flight(), {"tdoa/d0-d1": 0.25})
+    flight = misstated(_flight(30.0), {"tdoa/d0-d1": 0.25})
     _, cal = calibrated_smooth(_records(flight), params)
     assert cal["groups"] and all(g.startswith("tdoa/") for g in cal["groups"])
 
