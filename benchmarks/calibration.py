@@ -71,7 +71,8 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
     truths = [r for r in flight.records if isinstance(r, Truth)]
     bound = {e: crlb_sigma_m(c) for e, c in crlb(list(flight.records)).items()}  # true noise
     records = [r for r in misstated(flight, spec["misstate"]).records if not isinstance(r, Truth)]
-    params = dataclasses.replace(SmootherParams(), calibrate=CalibrateParams(enabled=True))
+    calibrate = CalibrateParams(enabled=True, **spec.get("calibrate", {}))
+    params = dataclasses.replace(SmootherParams(), calibrate=calibrate)
     t0 = time.perf_counter()
     stated = smooth(records)
     t_stated = time.perf_counter() - t0
@@ -193,11 +194,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=None, help="flights per case (default 3)")
     ap.add_argument("--duration", type=float, default=None, help="flight length, s")
     ap.add_argument("--no-range-aided", action="store_true", help="skip the CORA-like cases")
+    ap.add_argument("--rounds", type=int, default=None, help="[calibrate] rounds (default: its)")
     ap.add_argument("--workers", type=int, default=1, help="processes (default 1: timings)")
     ap.add_argument("-o", "--output", default=str(Path(__file__).parent / "results"))
     args = ap.parse_args(argv)
     seeds = args.seeds or (1 if args.quick else 3)
     duration = args.duration or (60.0 if args.quick else 120.0)
+    overrides = {} if args.rounds is None else {"rounds": args.rounds}
     specs = [
         {
             "case": name,
@@ -205,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
             "duration_s": duration,
             "seed": 100 + s,
             "misstate": mis,
+            "calibrate": overrides,
         }  # fmt: skip
         for name, mis in CASES.items()
         for s in range(seeds)
@@ -217,6 +221,7 @@ def main(argv: list[str] | None = None) -> int:
                 "duration_s": duration,
                 "seed": 200 + s,
                 "misstate": mis,
+                "calibrate": overrides,
             }  # fmt: skip
             for name, (pre, mis) in RANGE_AIDED.items()
             for s in range(seeds)
@@ -230,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
         for name in [*CASES, *RANGE_AIDED]
     }
     summary = {
-        "flights": {"duration_s": duration, "seeds": seeds},
+        "flights": {"duration_s": duration, "seeds": seeds, "calibrate": overrides},
         "cases": cases,
         "goals": _goals(cases),
         "failed": [{"spec": o["spec"], "message": o.get("message")} for o in failed],

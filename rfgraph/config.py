@@ -290,9 +290,10 @@ class CalibrateParams:
     min_redundancy: float = 1.0
     """A group whose redundancy (sum of 1 - hat diagonal over its rows) is below this is
     frozen at its stated sigma: its residuals say nothing about its noise."""
-    rounds: int = 2
-    """Re-solves of the batch with scaled sigmas at most (each one a full smooth); a round
-    whose scales move by less than ``tolerance`` ends the calibration."""
+    rounds: int = 1
+    """Re-solves of the batch with scaled sigmas at most (each one a full smooth); a later
+    round re-solves only when a scale moved by more than 5 % and twice its uncertainty. One
+    round met the benchmark's accuracy goals at a lower cost than two (docs/decisions.md)."""
     iterations: int = 12
     """Variance-component iterations per round at most (each one a dense factorisation)."""
     tolerance: float = 0.01
