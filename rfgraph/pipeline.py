@@ -55,10 +55,7 @@ def solve_log(
     Raises:
         TypeError: ``log`` is not a :class:`~rfgraph.io.FlightLog`.
         OutputError: ``outdir`` cannot be created or written to.
-        EstimationError: online, the log's receivers run on their own clocks (v1.1 Clock
-            messages), which the online estimator does not estimate yet.
     """
-    from rfgraph.estimation.clock_guard import require_shared_clock
     from rfgraph.io import FlightLog
     from rfgraph.outputs.files import PARTIAL_PREFIX, StagedOutput
     from rfgraph.outputs.report import summary_table, write_outputs
@@ -71,8 +68,6 @@ def solve_log(
     started = datetime.datetime.now(datetime.UTC)
     with StagedOutput(outdir) as stage:  # a bad outdir fails now, before the estimate
         records = list(log.records())
-        if online:  # v1.1 receiver clocks: the batch estimates them; online not yet
-            records = require_shared_clock(records)
         result, extra = _estimate(records, params, online, progress, live, speed)
         truths = [r for r in records if isinstance(r, Truth)]
         unmeasured = sorted({t.emitter for t in truths if t.emitter} - set(result.emitters))

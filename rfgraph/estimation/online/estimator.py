@@ -15,10 +15,11 @@ that iSAM2 holds far from where the data put it is moved (``_recheck_placements`
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import math
 import time
 import warnings
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import gtsam
@@ -27,9 +28,11 @@ import numpy as np
 from rfgraph.config import OnlineParams, SmootherParams
 from rfgraph.errors import ConfigError, EstimationError
 from rfgraph.estimation import observability, placement
-from rfgraph.estimation.clock_guard import require_shared_clock
 from rfgraph.estimation.home import HomeVector, covariance_after, home_vector
 from rfgraph.estimation.online.alignment import LateAlignment
+from rfgraph.estimation.online.clock_gauge import OnlineClockGauge
+from rfgraph.estimation.online.clock_rows import ClockRows
+from rfgraph.estimation.online.clock_sigmas import ClockSigmas
 from rfgraph.estimation.online.emitters import EmitterTrack, EmitterTracks
 from rfgraph.estimation.online.gate import InnovationGate
 from rfgraph.estimation.online.reorder import ReorderBuffer
@@ -41,13 +44,16 @@ from rfgraph.estimation.shared import (
     PositionOf,
     antenna,
     check_posterior,
+    clock_bias_m,
     counted_warnings,
     dead_reckoned,
+    debiased,
     trajectory_arrays,
     trajectory_poses,
     unobservable_drone_warning,
     unobservable_trajectory,
 )
+from rfgraph.factors.clock import STATE_UNIT_M
 from rfgraph.graph.assembler import (
     WEAK_ANCHOR_SIGMAS,
     Assembled,
@@ -55,10 +61,12 @@ from rfgraph.graph.assembler import (
     Measurement,
     pose_at,
 )
+from rfgraph.graph.keys import clock_key, is_clock_key
 from rfgraph.graph.kinds import EMITTER_FIT_KINDS, GATED_KINDS, MeasurementKind
 from rfgraph.graph.measurement import Row
-from rfgraph.model import RECORD_TYPES, Clock, ClockOffset, PosePrior, Record, Truth
+from rfgraph.model import RECORD_TYPES, SPEED_OF_LIGHT_M_S, PosePrior, Record, Truth
 from rfgraph.results import (
+    ClockTrack,
     DroneTrajectory,
     EmitterEstimate,
     RejectedMeasurement,
@@ -75,6 +83,14 @@ this much (a likelihood ratio of e): two hypotheses that tie do not trade places
 
 STALL_SIGMA = 1.0
 """Sigma (m and rad) of the prior that re-anchors a drone whose odometry stalled past the lag."""
+
+PROVISIONAL_CLOCK_SIGMAS_M = np.array([SPEED_OF_LIGHT_M_S * 1e-6, SPEED_OF_LIGHT_M_S * 1e-6])
+"""Sigmas (m, m/s) of the weak prior on a take-off clock state whose Clock message states
+nothing (a null sigma): 1 µs of offset and 1 ppm of rate, 300 m and 300 m/s of light travel,
+far beyond a synced oscillator's, small enough for iSAM2's elimination."""
+
+UNUSED_CLOCK_SIGMA_M = 1e12
+"""Sigma (m) of that prior's other component, which the Clock prior holds."""
 
 RETIRED_SIGMA_M = 1e4
 """Prior that keeps a retired emitter variable determinate once its factors are removed."""
@@ -151,6 +167,12 @@ class OnlineEstimator:
         self._deferred: list[Row] = []
         self._placement_poses = PoseSnapshot(self.window)  # what placements are fitted to
         self._pose_cov: dict[str, np.ndarray] = {}  # drone -> marginal of its newest pose
+        # receiver clocks (log format v1.1): the gauge decided as it flies, and the rows of
+        # the keyframe clock states that left the window
+        tol = self.params.attach.snap_tolerance_s
+        self.clock_gauge = OnlineClockGauge(self.asm.clocks, self.asm.warn, tol)
+        self.clock_rows = ClockRows()
+        self.clock_sigmas = ClockSigmas(self.asm.clocks, self.window.joint_clock_covariance)
 
     @property
     def rejected(self) -> list[RejectedMeasurement]:
@@ -174,9 +196,7 @@ class OnlineEstimator:
             raise TypeError(
                 f"OnlineEstimator.add() takes an rfgraph record, not {type(record).__name__}"
             )
-        if isinstance(record, Truth | Clock | ClockOffset):
-            if isinstance(record, Clock):  # its own clock (v1.1): refused, as in the batch
-                require_shared_clock([record])
+        if isinstance(record, Truth):
             return
         if isinstance(record, PosePrior):
             self.asm.priors.setdefault(record.drone, record)
@@ -206,6 +226,7 @@ class OnlineEstimator:
 
     def _step(self, *, final: bool) -> Estimate:
         t0 = time.perf_counter()
+        self.clock_sigmas.clear()
         self._drain(final)
         self._gate_deferred()
         if final:
@@ -282,6 +303,7 @@ class OnlineEstimator:
         """Group the TDOA pairs, then one iSAM2 step with the pending batch (if any)."""
         pending = self.window.pending
         pending.group_tdoa(self.asm.emitter_key_of, self.params.robust)
+        remove, hold_at = self._clock_hold(remove)
         if pending.empty() and not remove:
             return
         owned = self.window.step(
@@ -292,10 +314,38 @@ class OnlineEstimator:
             remove=remove,
             last_from=deferred_from,
             keys_since=self._keys_since,
+            on_leaving=self._clocks_leaving if self.asm.clocks.clocks else None,
+            clocked=bool(self.asm.clocks.clocks),
         )
+        if hold_at is not None:
+            self.clock_gauge.index = owned[hold_at][1]
         for owner, index in owned:
             if owner is not None:
                 self.emitters[owner[0]].factor_indices.append((index, owner[1]))
+
+    def _clock_hold(self, remove: list[int]) -> tuple[list[int], int | None]:
+        """Put the clocks' gauge hold where it is wanted now (:mod:`.clock_gauge`): the
+        indices of the factors to remove (with the old hold's), and the new hold's position
+        in the pending batch (None: no new hold)."""
+        gauge = self.clock_gauge
+        wanted = gauge.wanted()
+        if wanted == gauge.held:
+            return remove, None
+        if gauge.index is not None:
+            remove = [*remove, gauge.index]
+            gauge.index = None
+        gauge.held = wanted
+        if not wanted:
+            return remove, None
+        pending = self.window.pending
+        pending.factors.append((gauge.hold_factor(wanted), None))
+        return remove, len(pending.factors) - 1
+
+    def _clocks_leaving(self, keys: list[int]) -> None:
+        """Save the rows of the keyframe clock states about to leave the window."""
+        joint = self.window.joint_clock_covariance if self.params.covariances else None
+        gauge = self.clock_gauge.reporting()
+        self.clock_rows.leaving(self.asm.clocks, gauge, keys, self.window.clock, joint)
 
     def _keys_since(self, stamp: float) -> Iterable[int]:
         """Every drone's keyframes from ``stamp`` on (and the one before, with sparse
@@ -330,6 +380,7 @@ class OnlineEstimator:
 
     # ------------------------------------------------------------------ poses and factors
     def _take(self, out: Assembled) -> None:
+        pose_stamps = {clock_key(p.key): p.stamp for p in out.poses}
         for p in out.poses:
             init = dead_reckoned(p, self.window.pose)
             self.window.add_pose(p.key, p.drone, p.stamp, init)
@@ -342,14 +393,35 @@ class OnlineEstimator:
                     f"drone {p.drone}: odometry resumed after the smoother lag; re-anchored "
                     f"with a {STALL_SIGMA:g} m / rad prior"
                 )
+        for key, value in out.values:  # receiver clock states, before the factors on them
+            # a keyframe's clock state leaves the window with its pose; a take-off state stays
+            self.window.add_clock(key, value, pose_stamps.get(key))
+            if key not in pose_stamps:
+                self._provisional_clock_prior(key, value)
         for f, m in out.factors:
             self._add_factor(f, m)
+
+    def _provisional_clock_prior(self, anchor_key: int, value: np.ndarray) -> None:
+        """A take-off state whose Clock prior is null in a component (nothing known) gets a
+        weak prior there (:data:`PROVISIONAL_CLOCK_SIGMAS_M`): iSAM2 cannot hold a variable
+        nothing determines, and until TDOA enter the graph (with their emitter's placement)
+        nothing does; the batch solves once with all of them."""
+        c = next(c for c in self.asm.clocks.clocks.values() if c.anchor_key == anchor_key)
+        null = (c.record.offset_sigma_s is None, c.record.drift_sigma is None)
+        if not any(null):
+            return
+        sigmas = np.where(null, PROVISIONAL_CLOCK_SIGMAS_M, UNUSED_CLOCK_SIGMA_M)
+        noise = gtsam.noiseModel.Diagonal.Sigmas(sigmas / STATE_UNIT_M)
+        self._push(gtsam.PriorFactorVector(anchor_key, np.asarray(value), noise), None)
 
     def _add_factor(
         self, f: gtsam.NonlinearFactor | gtsam.NonlinearFactorGraph | None, m: Measurement
     ) -> None:
         if any(self.window.left(k) for k in m.pose_keys):
             self.asm.warn(f"dropped a {m.kind} measurement: its pose left the smoother window")
+            return
+        if not m.pose_keys and f is not None and _reads_left_clock(f, self.window.left):
+            self.asm.warn(f"dropped a {m.kind}: its clock state left the smoother window")
             return
         if m.emitter is not None and m.kind in EMITTER_FIT_KINDS:
             self.emitters[m.emitter].measurements.append(m)
@@ -373,6 +445,8 @@ class OnlineEstimator:
         if f is not None:
             owner = None if m is None or m.emitter is None else (m.emitter, m.pose_keys)
             pending.factors.append((f, owner))
+            if m is not None:
+                self.clock_gauge.see(m)
 
     def _gate(
         self,
@@ -389,12 +463,40 @@ class OnlineEstimator:
             e = self._emitter_position(track.emitter)
         if position_of is None:
             position_of = lambda k, lever=None: antenna(self.window.pose(k), lever)  # noqa: E731
-        rejected = self.gate.rejects(m, e, track.covariance_m2, position_of)
+        bias = sigma = 0.0
+        if m.clock_reads:  # the receivers' clock bias, and how well it is known now
+            bias = clock_bias_m(m, self.window.clock)
+            sigma = self.clock_sigmas.bias_sigma_m(m)
+        rejected = self.gate.rejects(
+            m, e, track.covariance_m2, position_of, bias_m=bias, bias_sigma_m=sigma
+        )
         track.decisions.append(rejected)
         return rejected
 
     def _emitter_position(self, emitter: str) -> np.ndarray:
         return self.window.point(self.asm.emitter_key_of(emitter))
+
+    def _debiased(
+        self, measurements: list[Measurement], *, widened: bool = False
+    ) -> list[Measurement]:
+        """The measurements without their receiver clocks' bias at the current estimate:
+        what the emitter fits (placement, re-check, posterior, observability) are given.
+
+        ``widened``: a TDOA's sigma also holds its bias's (:mod:`.clock_sigmas`). Placements
+        are fitted while the clocks are known only to their priors (hundreds of metres of
+        bias after a minute on a TCXO): unwidened, a placement then followed the biases, and
+        the wide gate of clocked TDOA let its TDOA teach the clocks the wrong emitter, against
+        the ranges. The final checks take the TDOA as the smoother does."""
+        if not self.asm.clocks.clocks:
+            return measurements
+        out = debiased(measurements, self.window.clock)
+        if not widened:
+            return out
+        sig = self.clock_sigmas.bias_sigma_m
+        return [
+            dataclasses.replace(m, sigma_m=math.hypot(m.sigma_m, sig(m))) if m.clock_reads else m
+            for m in out
+        ]
 
     # ------------------------------------------------------------------ emitters
     def _confirmed(self, track: EmitterTrack, position: np.ndarray, sigma: float) -> bool:
@@ -434,7 +536,7 @@ class OnlineEstimator:
             track.tried_at = now
             emitter = track.emitter
             pl = placement.place_emitter(
-                self.asm.held_measurements(emitter),
+                self._debiased(self.asm.held_measurements(emitter), widened=True),
                 self._placement_poses.pose,
                 self.asm.emitter_priors.get(emitter, []),
                 ip,
@@ -570,7 +672,7 @@ class OnlineEstimator:
         track = min(due, key=last_checked)
         track.rechecked_at = now
         e = track.emitter
-        meas = track.measurements
+        meas = self._debiased(track.measurements, widened=True)
         priors = self.asm.emitter_priors.get(e, [])
 
         poses = PoseSnapshot(self.window)  # this re-check's current poses (fit and cost)
@@ -685,7 +787,7 @@ class OnlineEstimator:
     ) -> np.ndarray:
         """An emitter's covariance widened where its posterior is not Gaussian (solve frame;
         the measurements the gate kept, at the current trajectories)."""
-        meas = self.gate.kept(track.measurements)
+        meas = self._debiased(self.gate.kept(track.measurements))
         # EmitterPriors are base-frame: they hold in the solve frame only without alignment
         aligned = self.alignment.base_T_internal is not None
         priors = [] if aligned else self.asm.emitter_priors.get(track.emitter, [])
@@ -697,7 +799,7 @@ class OnlineEstimator:
     ) -> observability.Verdict:
         """:func:`rfgraph.estimation.observability.judge` on an emitter in the solve frame,
         from the measurements the gate kept (as :meth:`_checked_covariance`)."""
-        meas = self.gate.kept(track.measurements)
+        meas = self._debiased(self.gate.kept(track.measurements))
         aligned = self.alignment.base_T_internal is not None
         priors = [] if aligned else self.asm.emitter_priors.get(track.emitter, [])
         rb = self.params.robust
@@ -777,5 +879,33 @@ class OnlineEstimator:
             math.nan,
             "iSAM2 fixed-lag smoother",
         )
+        clocks = self._clock_tracks(
+            {d: UNTIED_DRONE for d, t in drones.items() if t.status != "ok"}
+        )
+        for name, ct in clocks.items():
+            if ct.status != "ok":
+                untied.append(f"clock of drone {name} {ct.reason}")
         warnings = counted_warnings(self.asm.warnings) + untied
-        return Result(drones, emitters, solver, warnings, list(self.rejected), {})
+        return Result(drones, emitters, solver, warnings, list(self.rejected), {}, clocks)
+
+    def _clock_tracks(self, dropped: dict[str, str]) -> dict[str, ClockTrack]:
+        """The receiver clocks' estimates: the rows saved as their states left the window,
+        and those still in it (:mod:`.clock_rows`)."""
+        if not self.asm.clocks.clocks or self.window.isam is None:
+            return {}
+        joint = self.window.joint_clock_covariance if self.params.covariances else None
+        return self.clock_rows.tracks(
+            self.asm.clocks,
+            self.clock_gauge.reporting(),
+            lambda k: not self.window.left(k),
+            self.window.clock,
+            joint,
+            dropped,
+        )
+
+
+def _reads_left_clock(f: object, left: Callable[[int], bool]) -> bool:
+    """Whether a clock factor (a Clock prior or a ClockOffset, on no pose) reads a clock
+    state that left the window."""
+    keys = getattr(f, "keys", None)
+    return keys is not None and any(is_clock_key(k) and left(k) for k in keys())

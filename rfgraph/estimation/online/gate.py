@@ -1,7 +1,8 @@
 """The innovation gate: a measurement is rejected when it disagrees with the estimate.
 
 The innovation is the measurement minus what the current trajectories and emitter position
-predict (:func:`rfgraph.estimation.shared.predicted`); its sigma combines the measurement's
+predict (:func:`rfgraph.estimation.shared.predicted`, plus the receiver clocks' bias of a
+clocked TDOA); its sigma combines the measurement's
 with the emitter's position covariance along the gradient. Trajectory uncertainty is left
 out: it is small against the emitters' while these are unsettled, when the gate matters.
 """
@@ -28,11 +29,18 @@ class InnovationGate:
         base_p_emitter_m: np.ndarray,
         covariance_m2: np.ndarray,
         position_of: PositionOf,
+        *,
+        bias_m: float = 0.0,
+        bias_sigma_m: float = 0.0,
     ) -> bool:
         """True (and recorded) when TDOA or range ``m`` is beyond ``gate_sigmas`` of what
-        its emitter at ``base_p_emitter_m`` (covariance ``covariance_m2``) predicts."""
+        its emitter at ``base_p_emitter_m`` (covariance ``covariance_m2``) predicts, plus
+        ``bias_m`` (m): the receiver clocks' bias of a TDOA at the current estimate
+        (:func:`rfgraph.estimation.shared.clock_bias_m`), whose sigma ``bias_sigma_m`` (m)
+        widens the gate (:mod:`rfgraph.estimation.online.clock_sigmas`)."""
         pred, g = predicted(m, position_of, base_p_emitter_m)
-        innovation_sigma = np.sqrt(m.sigma_m**2 + g @ covariance_m2 @ g)
+        pred += bias_m
+        innovation_sigma = np.sqrt(m.sigma_m**2 + g @ covariance_m2 @ g + bias_sigma_m**2)
         r = abs(pred - m.value) / innovation_sigma
         rejected = bool(r > self.gate_sigmas)
         if rejected:

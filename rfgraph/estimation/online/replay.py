@@ -87,7 +87,7 @@ def replay(
         TypeError: ``records`` are not rfgraph records.
     """
     recs = sorted(
-        (r for r in checked_records(records, "replay()") if not isinstance(r, Truth)),
+        (r for r in checked_records(records, "replay()", clocks=True) if not isinstance(r, Truth)),
         key=lambda r: r.stamp,
     )
     if not any(isinstance(r, Odometry) for r in recs):

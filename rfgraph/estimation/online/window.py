@@ -28,6 +28,10 @@ from rfgraph import factors as F
 from rfgraph.config import OnlineParams, RobustParams
 from rfgraph.errors import EstimationError, first_line
 from rfgraph.graph.assembler import Measurement
+from rfgraph.graph.keys import CLOCK_ANCHOR_CHAR, CLOCK_CHAR, is_clock_key
+
+CLOCK_RELINEARIZE_THRESHOLD = 1e30
+"""Clock states (linear in every factor) are never relinearised."""
 
 Owner = tuple[str, tuple[int, ...]] | None
 """The emitter and pose keys of a factor, None for a factor of no emitter."""
@@ -95,6 +99,10 @@ def _thresholds(p: OnlineParams) -> gtsam.ISAM2ThresholdMap:
     rot, trans = p.pose_relinearize_threshold
     m.insert(("x", np.array([rot, rot, rot, trans, trans, trans])))
     m.insert(("l", np.full(3, p.emitter_relinearize_threshold_m)))
+    # Clock states enter every factor linearly (their Jacobians are constant): relinearising
+    # them changes nothing, so never (iSAM2 needs a threshold for every key letter it sees).
+    for letter in (CLOCK_ANCHOR_CHAR, CLOCK_CHAR):
+        m.insert((letter, np.full(2, CLOCK_RELINEARIZE_THRESHOLD)))
     return m
 
 
@@ -125,6 +133,8 @@ class Window:
         self.pending = PendingBatch()
         self.in_window: list[tuple[float, int]] = []  # heap of (chunk stamp, key)
         self.final: dict[int, gtsam.Pose3] = {}  # estimates of poses that left the window
+        self.final_clock: dict[int, np.ndarray] = {}  # clock states that left with their poses
+        self.anchors: list[int] = []  # clock take-off states: they stay, as emitters do
         self.latest: dict[int, gtsam.Pose3] = {}  # each drone's newest pose, cached
         self.last_key: dict[str, int] = {}  # drone -> its newest pose key
         self.lag_s = online.lag_s
@@ -140,8 +150,9 @@ class Window:
         return self.isam.smoother if self.isam else None
 
     def left(self, key: int) -> bool:
-        """Whether a pose left the window (marginalised: its factors cannot change)."""
-        return key in self.final
+        """Whether a pose or clock state left the window (marginalised: its factors cannot
+        change)."""
+        return key in self.final or key in self.final_clock
 
     def pose(self, key: int) -> gtsam.Pose3:
         """A pose's current estimate (solve frame)."""
@@ -160,6 +171,28 @@ class Window:
         if self.pending.values.exists(key):
             return np.asarray(self.pending.values.atPoint3(key))
         return np.asarray(self._smoother().calculateEstimatePoint3(key))
+
+    def clock(self, key: int) -> np.ndarray:
+        """A clock state's current estimate (:mod:`rfgraph.factors.clock` units); a state that
+        left the window keeps the estimate it had then."""
+        if self.pending.values.exists(key):
+            return np.asarray(self.pending.values.atVector(key))
+        x = self.final_clock.get(key)
+        if x is not None:
+            return x
+        return np.asarray(self._smoother().calculateEstimateVector(key))
+
+    def joint_clock_covariance(self, keys: Iterable[int]) -> np.ndarray | None:
+        """The joint marginal covariance of clock states in the window (2 per key, in the
+        order given), or None when iSAM2 cannot give it."""
+        kv = gtsam.KeyVector()
+        for k in keys:
+            kv.append(k)
+        try:
+            isam = self._smoother().getISAM2()
+            return np.asarray(isam.jointMarginalCovariance(kv).fullMatrix())
+        except (RuntimeError, IndexError, EstimationError):
+            return None
 
     def marginal_covariance(self, key: int) -> np.ndarray:
         return np.asarray(self._smoother().marginalCovariance(key))
@@ -181,6 +214,18 @@ class Window:
         self.latest[key] = initial
         self.last_key[drone] = key
 
+    def add_clock(self, key: int, value: np.ndarray, stamp: float | None) -> None:
+        """A new clock state: a keyframe's (``stamp``: its pose's, with which it is
+        marginalised) or a take-off state (``stamp`` None: it stays in the window)."""
+        self.pending.values.insert(key, np.asarray(value, dtype=float))
+        if stamp is None:
+            self.anchors.append(key)
+            return
+        step = self.online.marginalise_every_s
+        chunk = math.floor(stamp / step) * step if step > 0 else stamp
+        self.pending.stamps[key] = chunk
+        heapq.heappush(self.in_window, (chunk, key))
+
     def relinearises_next(self) -> bool:
         """Whether the next step is due to relinearise (every ``relinearize_skip`` iSAM2
         steps, or at an insertion; one that marginalises waits, see _relinearising_update,
@@ -200,6 +245,8 @@ class Window:
         remove: list[int],
         last_from: float,
         keys_since: Callable[[float], Iterable[int]],
+        on_leaving: Callable[[list[int]], None] | None = None,
+        clocked: bool = False,
     ) -> list[tuple[Owner, int]]:
         """Run one iSAM2 step with the pending batch; returns each pending factor's owner
         with its index in iSAM2.
@@ -213,19 +260,26 @@ class Window:
             last_from: the oldest stamp of measurements deferred to the next step by an
                 insertion in this one (inf: none).
             keys_since: the pose keys of every drone from a stamp on.
+            clocked: some receiver runs on its own clock (picks QR at "AUTO").
+            on_leaving: called with the clock states this step marginalises, before it does
+                (while iSAM2 still has them).
         """
         if self.isam is None:
-            self.isam = self._build(weakly_anchored)
+            self.isam = self._build(weakly_anchored or clocked)
         smoother = self.isam.smoother
         # A held lag is released by one marginalisation chunk per update, not at once
         # (a hundred seconds of window marginalised in one step: one of the slowest).
         release = max(self.online.marginalise_every_s, 1e-9)
         self.lag_s = max(lag_s, self.lag_s - release)
         smoother.setSmootherLag(self.lag_s)
-        leaving = self._save_leaving_poses(now)
+        leaving, clocks_leaving = self._save_leaving(now)
+        if clocks_leaving and on_leaving is not None:
+            on_leaving(clocks_leaving)
+        for key in clocks_leaving:
+            self.final_clock[key] = self.clock(key)
         pending = self.pending
         stamps = dict(pending.stamps)
-        for key in emitter_keys:
+        for key in (*emitter_keys, *self.anchors):
             stamps[key] = now
         placed_now = any(key in pending.stamps for key in emitter_keys)
         # Relinearise when due, or with an insertion (a batch step that linearises every
@@ -303,28 +357,35 @@ class Window:
         smoother.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), stamps)  # type: ignore[arg-type]
         return result.getNewFactorsIndices()
 
-    def _build(self, weakly_anchored: bool) -> Isam2:
+    def _build(self, ill_conditioned: bool) -> Isam2:
         """Create the iSAM2 smoother. "AUTO" factorisation is Cholesky (faster) unless a
         drone so far has only the weak start prior (no PosePrior): a pose known to 1 km next
         to odometry known to 1 cm is, to GTSAM's Cholesky, an indeterminate system (a 2-pose
         chain fails at anchors above 30-100 m), and QR solves it. A drone without PosePrior
-        that appears after the first update leaves Cholesky in place."""
+        that appears after the first update leaves Cholesky in place. Receiver clocks take
+        QR too: the gauge's hold (a clock mean known to 1 mm) next to rate priors of 15 m/s
+        (50 ppb) before any TDOA is, to Cholesky, indeterminate (measured on two clocks alone;
+        QR solves it)."""
         factorization = self.online.factorization
         if factorization == "AUTO":
-            factorization = "QR" if weakly_anchored else "CHOLESKY"
+            factorization = "QR" if ill_conditioned else "CHOLESKY"
         return Isam2(self.online, factorization)
 
-    def _save_leaving_poses(self, now: float) -> int:
+    def _save_leaving(self, now: float) -> tuple[int, list[int]]:
         """Keep the estimates of the poses this step marginalises (older than the lag):
         they are the online answer for that part of the trajectory from then on. Returns how
-        many leave."""
+        many leave, and the clock states that leave with them (the caller saves those)."""
         cut = now - self.lag_s
         n = 0
+        clocks: list[int] = []
         while self.in_window and self.in_window[0][0] < cut:
             _, key = heapq.heappop(self.in_window)
-            self.final[key] = self.pose(key)
+            if is_clock_key(key):
+                clocks.append(key)
+            else:
+                self.final[key] = self.pose(key)
             n += 1
-        return n
+        return n, clocks
 
     def _failure(self, exc: RuntimeError, now: float) -> EstimationError:
         """The one-line error of an iSAM2 step that failed (iSAM2 cannot go on from it)."""
