@@ -30,8 +30,9 @@ from rfgraph.errors import EstimationError, first_line
 from rfgraph.graph.assembler import Measurement
 from rfgraph.graph.keys import CLOCK_ANCHOR_CHAR, CLOCK_CHAR, is_clock_key
 
-CLOCK_RELINEARIZE_THRESHOLD = 1e30
-"""Clock states (linear in every factor) are never relinearised."""
+CLOCK_RELINEARIZE_THRESHOLD = (0.5, 5e-3)
+"""A clock state is relinearised when its update exceeds (offset m, rate m/s): half a metre of
+range difference, or as much after 100 s of the rate, is a tenth of a TDOA's sigma."""
 
 Owner = tuple[str, tuple[int, ...]] | None
 """The emitter and pose keys of a factor, None for a factor of no emitter."""
@@ -99,10 +100,12 @@ def _thresholds(p: OnlineParams) -> gtsam.ISAM2ThresholdMap:
     rot, trans = p.pose_relinearize_threshold
     m.insert(("x", np.array([rot, rot, rot, trans, trans, trans])))
     m.insert(("l", np.full(3, p.emitter_relinearize_threshold_m)))
-    # Clock states enter every factor linearly (their Jacobians are constant): relinearising
-    # them changes nothing, so never (iSAM2 needs a threshold for every key letter it sees).
+    # Clock states enter every factor linearly, but a robust kernel weighs a TDOA by its
+    # residual at the linearisation point, which holds the clock bias there: a clock left at
+    # its prior (hundreds of metres off) had Huber down-weight its TDOA tenfold (iSAM2 needs
+    # a threshold for every key letter it sees).
     for letter in (CLOCK_ANCHOR_CHAR, CLOCK_CHAR):
-        m.insert((letter, np.full(2, CLOCK_RELINEARIZE_THRESHOLD)))
+        m.insert((letter, np.asarray(CLOCK_RELINEARIZE_THRESHOLD)))
     return m
 
 
