@@ -1,4 +1,5 @@
-"""A log whose receivers run on their own clocks is refused, with the size of the error."""
+"""A shared-clock estimator refuses a log whose receivers run on their own clocks, with the size
+of the error; both estimators take such logs."""
 
 from __future__ import annotations
 
@@ -67,29 +68,27 @@ def test_a_null_prior_is_refused_as_unbounded():
         require_shared_clock([*base_log(), tcxo("d1", offset_sigma_s=None)])
 
 
-def test_simulate_with_clocks_then_solve_online_is_one_clear_error(tmp_path, capsys):
-    # the batch estimates the clocks (tests/estimation/test_batch_clocks.py); online not yet
+def test_simulate_with_clocks_then_solve_online_estimates_them(tmp_path, capsys):
+    # the online estimator estimates receiver clocks too (tests/estimation/test_online_clocks.py)
     log = tmp_path / "clocks.mcap"
     assert main(["simulate", "-o", str(log), "--duration", "20", "--clock", "tcxo"]) == 0
     assert main(["inspect", str(log)]) == 0
     assert "rfgraph.Clock" in capsys.readouterr().out
-    for online in (["--online"],):
-        assert main(["solve", str(log), "-o", str(tmp_path / "out"), *online]) == 1
-        err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1
-        assert err[0].startswith("rfgraph: error: this log's receivers run on their own clocks")
-        assert "(3 Clock messages for d0, d1, d2)" in err[0]
+    assert main(["solve", str(log), "-o", str(tmp_path / "out"), "--online"]) == 0
+    assert (tmp_path / "out" / "report.json").exists()
 
 
 @pytest.mark.parametrize("path", ["replay", "add"])
-def test_the_online_library_refuses_a_clocked_log_as_the_cli_does(path):
+def test_the_online_library_takes_a_clocked_log(path):
     from rfgraph.estimation.online import OnlineEstimator, replay
 
     records = [tcxo("d0"), *base_log()]
-    with pytest.raises(EstimationError, match="own clocks"):
-        if path == "replay":
-            replay(records)
-        else:
-            est = OnlineEstimator()
-            for r in records:
-                est.add(r)
+    if path == "replay":
+        result, _ = replay(records)
+    else:
+        est = OnlineEstimator()
+        for r in records:
+            est.add(r)
+        est.finish()
+        result = est.result()
+    assert "d0" in result.clocks

@@ -58,25 +58,26 @@ class OnlineClockGauge:
     def see(self, m: Measurement) -> None:
         """Note what a factor entering the graph ties: a TDOA or a ClockOffset (the ties
         held back with an unplaced emitter, or rejected by the gate, tie nothing yet)."""
+        a: str | None
+        b: str | None
         if m.kind == MeasurementKind.TDOA and m.clock_reads:
-            a, b = m.ids["receiver_a"], m.ids["receiver_b"]
             ra, rb = m.clock_reads
-            pair = (a if ra else None, b if rb else None)
+            a = m.ids["receiver_a"] if ra else None
+            b = m.ids["receiver_b"] if rb else None
         elif m.kind == MeasurementKind.CLOCK_OFFSET:
-            pair = (self._clocked_at(m.ids["drone"], m.stamp), None)
-            if "peer" in m.ids:
-                pair = (pair[0], self._clocked_at(m.ids["peer"], m.stamp))
+            a = self._clocked_at(m.ids["drone"], m.stamp)
+            b = self._clocked_at(m.ids["peer"], m.stamp) if "peer" in m.ids else None
         else:
             return
-        a, b = pair
         for d in (a, b):
             if d is not None:
                 self._parent.setdefault(d, d)
         if a is not None and b is not None:
             self._union(a, b)
         elif a is not None or b is not None:
-            d = a if a is not None else b
-            stamps = self._tie_stamps.setdefault(d, set())  # type: ignore[arg-type]
+            tied = a if a is not None else b
+            assert tied is not None  # one of the two, by the branch
+            stamps = self._tie_stamps.setdefault(tied, set())
             if len(stamps) < RATE_TIE_STAMPS:
                 stamps.add(round(m.stamp, 3))
 

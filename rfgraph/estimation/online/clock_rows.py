@@ -13,6 +13,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 from collections.abc import Callable, Iterable
+from typing import Any
 
 import numpy as np
 
@@ -43,12 +44,14 @@ def _view(clocks: ReceiverClocks, gauge: ClockGauge, keep: Callable[[int], bool]
 
 
 class ClockRows:
-    """The rows of keyframe clock states that left the window, per drone."""
+    """The rows of keyframe clock states that left the window (or are about to), per drone."""
 
     def __init__(self) -> None:
-        self._saved: dict[str, dict[str, list[np.ndarray | None]]] = {}
+        self._saved: dict[str, list[dict[str, float]]] = {}
+        self.keys: set[int] = set()
+        """The keyframe clock states whose rows are saved."""
 
-    def leaving(
+    def save(
         self,
         clocks: ReceiverClocks,
         gauge: ClockGauge,
@@ -57,13 +60,18 @@ class ClockRows:
         joint: JointCovariance | None,
     ) -> None:
         """Save the rows of the keyframe states ``keys`` (about to be marginalised)."""
-        leaving = set(keys)
-        tracks = clock_tracks(_view(clocks, gauge, leaving.__contains__), state_of, joint)
+        chosen = set(keys) - self.keys
+        if not chosen:
+            return
+        self.keys |= chosen
+        tracks = clock_tracks(_view(clocks, gauge, chosen.__contains__), state_of, joint)
         for name, track in tracks.items():
-            saved = self._saved.setdefault(name, {f: [] for f in _ROW_FIELDS})
-            for f in _ROW_FIELDS:
-                v = getattr(track, f)
-                saved[f].append(None if v is None else np.asarray(v)[1:])  # [0]: take-off
+            rows = self._saved.setdefault(name, [])
+            for i in range(1, len(track.stamps_s)):  # [0]: the take-off row, never saved
+                rows.append(
+                    {f: np.nan if getattr(track, f) is None else getattr(track, f)[i]
+                     for f in _ROW_FIELDS}
+                )  # fmt: skip
 
     def tracks(
         self,
@@ -75,26 +83,26 @@ class ClockRows:
         dropped: dict[str, str],
     ) -> dict[str, ClockTrack]:
         """Every clocked drone's track: its take-off row, the saved rows, then the rows of
-        the states still in the window (status and reason from these)."""
-        now = clock_tracks(_view(clocks, gauge, in_window), state_of, joint, dropped=dropped)
+        the states not saved (status and reason from these)."""
+        live = lambda k: in_window(k) and k not in self.keys  # noqa: E731
+        now = clock_tracks(_view(clocks, gauge, live), state_of, joint, dropped=dropped)
         out = {}
         for name, track in now.items():
             saved = self._saved.get(name)
-            if saved is None:
+            if not saved:
                 out[name] = track
                 continue
-            joined = {}
+            current = [
+                {f: np.nan if getattr(track, f) is None else getattr(track, f)[i]
+                 for f in _ROW_FIELDS}
+                for i in range(len(track.stamps_s))
+            ]  # fmt: skip
+            rows = current[:1] + sorted(saved + current[1:], key=lambda r: r["stamps_s"])
+            joined: dict[str, Any] = {}
             for f in _ROW_FIELDS:
-                current = getattr(track, f)
-                if current is None and all(v is None for v in saved[f]):
+                if getattr(track, f) is None and all(np.isnan(r[f]) for r in saved):
                     joined[f] = None
-                    continue
-                n = len(track.stamps_s)
-                cur = np.full(n, np.nan) if current is None else np.asarray(current)
-                parts = [
-                    np.full(len(s), np.nan) if v is None else v
-                    for v, s in zip(saved[f], saved["stamps_s"], strict=True)
-                ]
-                joined[f] = np.concatenate([cur[:1], *parts, cur[1:]])  # type: ignore[arg-type]
+                else:
+                    joined[f] = np.array([r[f] for r in rows])
             out[name] = dataclasses.replace(track, **joined)
         return out

@@ -172,7 +172,9 @@ class OnlineEstimator:
         tol = self.params.attach.snap_tolerance_s
         self.clock_gauge = OnlineClockGauge(self.asm.clocks, self.asm.warn, tol)
         self.clock_rows = ClockRows()
-        self.clock_sigmas = ClockSigmas(self.asm.clocks, self.window.joint_clock_covariance)
+        self.clock_sigmas = ClockSigmas(
+            self.asm.clocks, self.window.joint_clock_covariance, self.window.in_isam
+        )
 
     @property
     def rejected(self) -> list[RejectedMeasurement]:
@@ -342,10 +344,11 @@ class OnlineEstimator:
         return remove, len(pending.factors) - 1
 
     def _clocks_leaving(self, keys: list[int]) -> None:
-        """Save the rows of the keyframe clock states about to leave the window."""
+        """Save the rows of the keyframe clock states about to leave the window: one joint
+        query of iSAM2 per chunk that leaves (see docs/decisions.md for its cost)."""
         joint = self.window.joint_clock_covariance if self.params.covariances else None
         gauge = self.clock_gauge.reporting()
-        self.clock_rows.leaving(self.asm.clocks, gauge, keys, self.window.clock, joint)
+        self.clock_rows.save(self.asm.clocks, gauge, keys, self.window.clock, joint)
 
     def _keys_since(self, stamp: float) -> Iterable[int]:
         """Every drone's keyframes from ``stamp`` on (and the one before, with sparse

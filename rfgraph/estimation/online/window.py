@@ -175,6 +175,12 @@ class Window:
             return np.asarray(self.pending.values.atPoint3(key))
         return np.asarray(self._smoother().calculateEstimatePoint3(key))
 
+    def in_isam(self, key: int) -> bool:
+        """Whether a variable is in iSAM2 now (not pending, not marginalised)."""
+        if self.isam is None or self.left(key) or self.pending.values.exists(key):
+            return False
+        return bool(self.isam.linearization_point.exists(key))
+
     def clock(self, key: int) -> np.ndarray:
         """A clock state's current estimate (:mod:`rfgraph.factors.clock` units); a state that
         left the window keeps the estimate it had then."""
