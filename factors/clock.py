@@ -52,12 +52,23 @@ from rfgraph.model import SPEED_OF_LIGHT_M_S, Clock
 ClockRead: TypeAlias = tuple[int, float]
 """``(key of a clock state, dt_s)``: that state read ``dt_s`` seconds after its own stamp."""
 
+StateLike: TypeAlias = Sequence[float] | np.ndarray
+"""Two numbers: a state value, or ``[c·δ, c·β]`` in metres."""
+
 ClockReads: TypeAlias = Sequence[ClockRead]
 """A receiver's clock at one stamp: the sum of these reads (empty: the base clock)."""
 
 STATE_UNIT_M = 1.0
 """The unit of a clock state's components: metres (and m/s) of light travel (see the module
 docstring for why not kilometres)."""
+
+MEAN_HOLD_SIGMA_M = 1.0
+"""Default sigma (m, m/s) of the gauge's hold on the mean of free clocks
+(:func:`clock_mean_factor`). The hold should be about as tight as the data hold the
+differences: GTSAM's elimination compares the last pivots of a clique, and a hold a million
+times stiffer (1 mm against 1-ppm clocks known from priors) or looser (1 m against noise-free
+syncs) than the differences made it report the system indeterminate. The assembler uses the
+log's median TDOA sigma (:mod:`rfgraph.graph.clocks`)."""
 
 KNOWN_SIGMA_M = 1e-3
 """Sigma (m) given to a prior the log says is known exactly (a sigma of 0): a millimetre of
@@ -67,17 +78,17 @@ light travel is 3 ps, a thousandth of a TDOA's noise, yet keeps the information 
 # ----------------------------------------------------------------------------- the model
 
 
-def clock_offset_m(x: Sequence[float], dt_s: float) -> float:
+def clock_offset_m(x: StateLike, dt_s: float) -> float:
     """``c·δ`` (m) ``dt_s`` after the stamp of the state ``x`` (in :data:`STATE_UNIT_M`)."""
     return STATE_UNIT_M * (float(x[0]) + float(x[1]) * dt_s)
 
 
-def state_of_m(x_m: Sequence[float]) -> np.ndarray:
+def state_of_m(x_m: StateLike) -> np.ndarray:
     """The state value of ``[c·δ, c·β]`` given in metres and m/s."""
     return np.asarray(x_m, dtype=float) / STATE_UNIT_M
 
 
-def state_m(x: Sequence[float]) -> np.ndarray:
+def state_m(x: StateLike) -> np.ndarray:
     """``[c·δ, c·β]`` (m, m/s) of a state value."""
     return np.asarray(x, dtype=float) * STATE_UNIT_M
 
@@ -244,7 +255,7 @@ def clock_wander_start_factor(
 
 
 def clock_reading_prior_factor(
-    reads: ClockReads, mean_m: Sequence[float], sigma_m: Sequence[float | None]
+    reads: ClockReads, mean_m: StateLike, sigma_m: Sequence[float | None]
 ) -> gtsam.NonlinearFactor | None:
     """A prior on a clock at a stamp read through ``reads``: ``c·δ(t)`` and ``c·β(t)``.
 
@@ -290,10 +301,14 @@ def clock_reading_prior_factor(
 
 
 def clock_mean_factor(
-    keys: Sequence[int], mean_m: Sequence[float], pinned: Sequence[bool]
+    keys: Sequence[int],
+    mean_m: StateLike,
+    pinned: Sequence[bool],
+    sigma_m: float = MEAN_HOLD_SIGMA_M,
 ) -> gtsam.NonlinearFactor:
     """The gauge of clocks whose common mode nothing measures: their mean offset and/or rate
-    held at ``mean_m`` (m, m/s) with :data:`KNOWN_SIGMA_M`.
+    held at ``mean_m`` (m, m/s) with ``sigma_m`` (m, m/s; as tight as the data hold their
+    differences, see :data:`MEAN_HOLD_SIGMA_M`).
 
     For clocks with identical priors the mean and the differences are independent a priori,
     so holding the mean leaves the differences (all that TDOA and peer syncs see) exactly as
@@ -305,6 +320,7 @@ def clock_mean_factor(
         keys: the take-off states of the clocks (at least one).
         mean_m: ``[c·offset, c·drift]`` the mean is held at.
         pinned: which of the two components is held (at least one).
+        sigma_m: the hold's sigma, > 0.
 
     Raises:
         RecordError: no key or nothing pinned, a repeated key, a non-finite mean.
@@ -314,20 +330,23 @@ def clock_mean_factor(
         raise RecordError(f"{where}: needs at least one clock and one component")
     distinct_keys(list(keys), where)
     rows = [i for i in (0, 1) if pinned[i]]
+    hold = finite("sigma_m", sigma_m, where)
+    if hold <= 0.0:
+        raise RecordError(f"{where}: sigma_m must be positive, got {hold:g}")
     mean = [finite(f"mean_m[{i}]", mean_m[i], where) for i in rows]
     n = len(keys)
     blocks = [
         (
             int(k),
-            np.array([[1.0, 0.0] if i == 0 else [0.0, 1.0] for i in rows]) / (n * KNOWN_SIGMA_M),
+            np.array([[1.0, 0.0] if i == 0 else [0.0, 1.0] for i in rows]) / (n * hold),
         )
         for k in keys
     ]
-    return _linear_factor(blocks, np.array(mean) / KNOWN_SIGMA_M)
+    return _linear_factor(blocks, np.array(mean) / hold)
 
 
 def clock_prior_factor(
-    key: int, mean_m: Sequence[float], sigma_m: Sequence[float | None]
+    key: int, mean_m: StateLike, sigma_m: Sequence[float | None]
 ) -> gtsam.PriorFactorVector | None:
     """GTSAM's prior on a clock state; a ``None`` sigma leaves that component free.
 

@@ -47,6 +47,7 @@ def clock_tracks(
     *,
     dropped: dict[str, str] | None = None,
     exists: Callable[[int], bool] = lambda _k: True,
+    read: set[int] | None = None,
 ) -> dict[str, ClockTrack]:
     """One :class:`ClockTrack` per clocked drone with states.
 
@@ -56,6 +57,8 @@ def clock_tracks(
         joint: joint marginal covariances, or None (no sigmas, status from the values only).
         dropped: drones removed from the solve (their clock is reported unobservable).
         exists: whether a clock key is still in the solve's values.
+        read: the clock keys that the solve's kept TDOA and ClockOffset factors read (None:
+            not checked); a clock none of whose states is read is unobservable.
     """
     dropped = dropped or {}
     ref_name = clocks.gauge.reference
@@ -98,6 +101,12 @@ def clock_tracks(
         status, reason = "ok", ""
         if name in dropped:
             status, reason = "unobservable", f"its drone was dropped ({dropped[name]})"
+        elif read is not None and c.anchor_key not in read:
+            status = "unobservable"
+            reason = (
+                "unobservable: no TDOA or ClockOffset the solve kept reads it (its emitters "
+                "not placed, or its measurements rejected)"
+            )
         elif not absolute and (ref is None or ref.record.drone not in group or len(group) == 1):
             status = "unobservable"
             reason = (
@@ -121,8 +130,8 @@ def _judge_reference(out: dict[str, ClockTrack], ref: DroneClock | None) -> None
     other clock is (its own relative offset is zero by definition)."""
     if ref is None or ref.record.drone not in out or len(out) < 2:
         return
-    if out[ref.record.drone].absolute:
-        return  # measured against the base clock itself
+    if out[ref.record.drone].absolute or out[ref.record.drone].status != "ok":
+        return  # measured against the base clock itself, or already judged
     others = [t for d, t in out.items() if d != ref.record.drone]
     if all(t.status != "ok" for t in others):
         name = ref.record.drone
@@ -250,7 +259,7 @@ def _prior_rate_sigma_m(c: DroneClock, t: np.ndarray) -> np.ndarray:
     return np.sqrt(s1 * s1 + c.drift_density_m**2 * dt)
 
 
-def prior_sigma_m(c: DroneClock, t):  # type: ignore[no-untyped-def]
+def prior_sigma_m(c: DroneClock, t: float | np.ndarray) -> float | np.ndarray:
     """The offset sigma (m) that a clock's Clock prior and random walk alone give at ``t`` (a
     stamp or an array of them); inf with a null prior sigma."""
     r = c.record
