@@ -9,7 +9,8 @@ messages, and no tie yet. Its rule:
 
 - while nothing has tied a clock to the base clock, the mean take-off state (offset and rate)
   of every clock with states is held (:func:`rfgraph.factors.clock_mean_factor`), as if all
-  were to be tied to each other (the usual team, whose pairs all measure TDOA);
+  were to be tied to each other (the usual team, whose pairs all measure TDOA), as tight as
+  the median sigma of the TDOA seen so far (the batch: of the log's; none yet: 1 m);
 - a base tie is what the batch counts as one: a TDOA between a clocked receiver and one on the
   base clock, or a ClockOffset against the base (at two distinct stamps for the rate). Once a
   set of clocks tied to each other (by TDOA or ClockOffset) has both, the hold is taken off
@@ -28,12 +29,16 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 
 import gtsam
+import numpy as np
 
 from rfgraph import factors as F
-from rfgraph.factors.clock import clock_state_prior_m
+from rfgraph.factors.clock import MEAN_HOLD_SIGMA_M, clock_state_prior_m
 from rfgraph.graph.clocks import ClockGauge, ReceiverClocks
 from rfgraph.graph.kinds import MeasurementKind
 from rfgraph.graph.measurement import Measurement
+
+SIGMAS_KEPT = 1000
+"""TDOA sigmas the hold's median is taken over (the first ones of the stream)."""
 
 RATE_TIE_STAMPS = 2
 """Distinct stamps of base ties that tie a clock's rate too (as the batch's gauge)."""
@@ -53,6 +58,12 @@ class OnlineClockGauge:
         self.index: int | None = None
         """The hold's factor index in iSAM2 (None: none there yet)."""
         self._warned: set[frozenset[str]] = set()
+        self._tdoa_sigmas_m: list[float] = []  # the first TDOA's sigmas, for the hold's
+
+    def tdoa_sigma(self, sigma_m: float) -> None:
+        """Note a TDOA's sigma (m) from the stream: the hold is as tight as their median."""
+        if len(self._tdoa_sigmas_m) < SIGMAS_KEPT:
+            self._tdoa_sigmas_m.append(sigma_m)
 
     # ------------------------------------------------------------------ the stream
     def see(self, m: Measurement) -> None:
@@ -138,7 +149,9 @@ class OnlineClockGauge:
                 f"so far: their mean is held at their Clock priors' and offsets are reported "
                 f"relative to {names[0]}"
             )
-        return F.clock_mean_factor([c.anchor_key for c in clocks], mean, (True, True))
+        sigmas = self._tdoa_sigmas_m
+        hold = float(np.median(sigmas)) if sigmas else MEAN_HOLD_SIGMA_M
+        return F.clock_mean_factor([c.anchor_key for c in clocks], mean, (True, True), hold)
 
     # ------------------------------------------------------------------ the report
     def reporting(self) -> ClockGauge:

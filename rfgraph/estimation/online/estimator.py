@@ -64,7 +64,7 @@ from rfgraph.graph.assembler import (
 from rfgraph.graph.keys import clock_key, is_clock_key
 from rfgraph.graph.kinds import EMITTER_FIT_KINDS, GATED_KINDS, MeasurementKind
 from rfgraph.graph.measurement import Row
-from rfgraph.model import RECORD_TYPES, SPEED_OF_LIGHT_M_S, PosePrior, Record, Truth
+from rfgraph.model import RECORD_TYPES, SPEED_OF_LIGHT_M_S, PosePrior, Record, Tdoa, Truth
 from rfgraph.results import (
     ClockTrack,
     DroneTrajectory,
@@ -249,6 +249,9 @@ class OnlineEstimator:
             if isinstance(record, PosePrior) and self.asm.gauge_drone is not None:
                 self._late_prior(record)
                 continue
+            if isinstance(record, Tdoa):
+                floor = self.params.attach.min_measurement_sigma_m  # as the assembler
+                self.clock_gauge.tdoa_sigma(max(record.sigma_m, floor))
             self._take(self.asm.add(record))
 
     def _gate_deferred(self) -> None:
@@ -538,13 +541,7 @@ class OnlineEstimator:
         for track in due:
             track.tried_at = now
             emitter = track.emitter
-            pl = placement.place_emitter(
-                self._debiased(self.asm.held_measurements(emitter), widened=True),
-                self._placement_poses.pose,
-                self.asm.emitter_priors.get(emitter, []),
-                ip,
-                force=force,
-            )
+            pl = self._place(emitter, force=force)
             if pl.position_m is None:
                 track.reason = pl.reason
                 continue
@@ -557,6 +554,17 @@ class OnlineEstimator:
                 reason = "placed, entering the graph at the next relinearisation"
                 self.emitters.confirm(emitter, pl, now, reason)
         return True
+
+    def _place(self, emitter: str, *, force: bool) -> Placement:
+        """A placement attempt from the held measurements: the shared-clock fit on TDOA
+        without their clock bias, their sigma widened by it (see :meth:`_debiased`)."""
+        return placement.place_emitter(
+            self._debiased(self.asm.held_measurements(emitter), widened=True),
+            self._placement_poses.pose,
+            self.asm.emitter_priors.get(emitter, []),
+            self.params.init,
+            force=force,
+        )
 
     def _insert_placement(
         self,
