@@ -4,6 +4,9 @@
 - :mod:`.reorder`: the reorder buffer; :mod:`.window`: the iSAM2 window and its pending batch;
 - :mod:`.emitters`: one :class:`EmitterTrack` per emitter, with its status;
 - :mod:`.gate`: the innovation gate; :mod:`.alignment`: late PosePriors;
+- receiver clocks (log format v1.1): :mod:`.clock_gauge` (the gauge's hold, decided as it
+  flies), :mod:`.clock_sigmas` (how well each clock is known, for the gate and placement),
+  :mod:`.clock_rows` (the clock tracks, rows kept as their states leave the window);
 - :mod:`.replay`: a whole log through the estimator.
 """
 
