@@ -53,6 +53,17 @@ when squared, and the solve fails with it."""
 _UNBOUNDED = sys.float_info.max
 """The bound of a value that only has to be finite (inf and NaN fail ``-b <= x <= b``)."""
 
+MAX_SPEED_M_S = 1e4
+"""Largest |component| of a velocity (m/s), v1.2: faster than anything in orbit (7.8 km/s);
+beyond it a velocity is garbage (or mm/s written as m/s)."""
+
+MAX_CARRIER_HZ = 1e12
+"""Largest carrier frequency (Hz), v1.2: 1 THz, above every radio band."""
+
+MAX_SIGMA_HZ = 1e6
+"""Largest FDOA sigma (Hz), v1.2: a megahertz of frequency noise carries no Doppler (a
+drone at 100 m/s shifts a 1 GHz carrier by 333 Hz)."""
+
 MIN_QUAT_NORM, MAX_QUAT_NORM = 0.9, 1.1
 """A quaternion's norm must lie strictly between these; it is then normalised."""
 
@@ -156,7 +167,9 @@ class Odometry:
 
     Only increments between consecutive messages of one drone are used. The sigmas are the
     standard deviations of the increment from the previous message, in the previous body
-    frame; ``None`` means "use the configured default".
+    frame; ``None`` means "use the configured default". v1.2: ``body_v_m_s`` is the drone's
+    velocity at ``stamp`` in its body frame (m/s), ``sigma_velocity_m_s`` its per-body-axis
+    sigma; velocity errors are independent between messages.
     """
 
     SCHEMA: ClassVar[str] = "rfgraph.Odometry"
@@ -166,6 +179,8 @@ class Odometry:
     odom_q_body_xyzw: Quat
     sigma_position_m: Vec3 | None = None
     sigma_rotation_rad: Vec3 | None = None
+    body_v_m_s: Vec3 | None = None
+    sigma_velocity_m_s: Vec3 | None = None
 
     def __post_init__(self) -> None:
         s = object.__setattr__
@@ -177,6 +192,13 @@ class Odometry:
             s(self, "sigma_position_m", _sigma3("sigma_position", self.sigma_position_m))
         if self.sigma_rotation_rad is not None:
             s(self, "sigma_rotation_rad", _sigma3("sigma_rotation", self.sigma_rotation_rad))
+        if self.body_v_m_s is not None:
+            v = _vec("velocity", self.body_v_m_s, 3, _UNBOUNDED)
+            for i, x in enumerate(v):
+                _finite(f"velocity[{i}]", x, MAX_SPEED_M_S, " m/s")
+            s(self, "body_v_m_s", v)
+        if self.sigma_velocity_m_s is not None:
+            s(self, "sigma_velocity_m_s", _sigma3("sigma_velocity", self.sigma_velocity_m_s))
 
 
 _TDOA_UNIT = f" s (c·tdoa {MAX_RANGE_M:g} m)"
@@ -216,6 +238,44 @@ class Tdoa:
     def sigma_m(self) -> float:
         """The TDOA standard deviation as a range-difference standard deviation, metres."""
         return SPEED_OF_LIGHT_M_S * self.sigma_s
+
+
+@dataclass(frozen=True, slots=True)
+class Fdoa:
+    """v1.2: one emission's frequency as measured at a minus as measured at b, Hz.
+
+    ``fdoa_hz = −(carrier / c)·(ṙ_a − ṙ_b) − carrier·(β_a − β_b)`` with ``ṙ_i`` the range rate
+    of receiver i to the emitter (m/s) and ``β_i`` its clock's rate error (0 on the base
+    clock); ``carrier_hz`` is the emission's nominal carrier frequency.
+    """
+
+    SCHEMA: ClassVar[str] = "rfgraph.Fdoa"
+    stamp: float
+    emitter: str
+    receiver_a: str
+    receiver_b: str
+    fdoa_hz: float
+    sigma_hz: float
+    carrier_hz: float
+
+    def __post_init__(self) -> None:
+        s = object.__setattr__
+        s(self, "stamp", _stamp(self.stamp))
+        s(self, "emitter", _id("emitter", self.emitter))
+        s(self, "receiver_a", _id("receiver_a", self.receiver_a))
+        s(self, "receiver_b", _id("receiver_b", self.receiver_b))
+        if self.receiver_a == self.receiver_b:
+            raise RecordError(f"receiver_a and receiver_b are the same drone ({self.receiver_a})")
+        carrier = _positive("carrier", self.carrier_hz, MAX_CARRIER_HZ, " Hz")
+        s(self, "carrier_hz", carrier)
+        # A difference as large as the carrier is no Doppler shift (ṙ would be c).
+        s(self, "fdoa_hz", _finite("fdoa", self.fdoa_hz, carrier, " Hz (the carrier)"))
+        s(self, "sigma_hz", _positive("sigma", self.sigma_hz, MAX_SIGMA_HZ, " Hz"))
+
+    @property
+    def hz_per_m_s(self) -> float:
+        """``carrier / c``: the frequency shift of one m/s of range rate, Hz per m/s."""
+        return self.carrier_hz / SPEED_OF_LIGHT_M_S
 
 
 @dataclass(frozen=True, slots=True)
@@ -438,20 +498,30 @@ class ClockOffset:
 
 
 Record: TypeAlias = (
-    Odometry | Tdoa | Range | Altitude | PosePrior | EmitterPrior | Truth | Clock | ClockOffset
+    Odometry
+    | Tdoa
+    | Range
+    | Altitude
+    | PosePrior
+    | EmitterPrior
+    | Truth
+    | Clock
+    | ClockOffset
+    | Fdoa
 )
-"""Any record of log format v1 (v1.1: Clock, ClockOffset)."""
+"""Any record of log format v1 (v1.1: Clock, ClockOffset; v1.2: Fdoa)."""
 
 RECORD_TYPES: tuple[type, ...] = (
     *(Odometry, Tdoa, Range, Altitude, PosePrior, EmitterPrior, Truth),
     *(Clock, ClockOffset),
+    Fdoa,
 )
 SCHEMA_NAMES: dict[str, type] = {t.SCHEMA: t for t in RECORD_TYPES}  # type: ignore[attr-defined]
 
 
 def drones_of(record: Record) -> tuple[str, ...]:
     """The drone ids a record involves (both receivers of a Tdoa, both ends of a peer Range)."""
-    if isinstance(record, Tdoa):
+    if isinstance(record, Tdoa | Fdoa):
         return (record.receiver_a, record.receiver_b)
     if isinstance(record, Range | ClockOffset) and record.peer is not None:
         return (record.drone, record.peer)

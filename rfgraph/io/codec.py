@@ -8,6 +8,7 @@ One table maps one to the other in both directions, so ``decode(encode(r)) == r`
 from __future__ import annotations
 
 import json
+import math
 import sys
 from collections.abc import Callable
 from functools import cache
@@ -21,6 +22,7 @@ from rfgraph.model import (
     Clock,
     ClockOffset,
     EmitterPrior,
+    Fdoa,
     Odometry,
     PosePrior,
     Range,
@@ -39,6 +41,8 @@ _FIELDS: dict[type, tuple[tuple[str, str], ...]] = {
         ("orientation", "odom_q_body_xyzw"),
         ("sigma_position", "sigma_position_m"),
         ("sigma_rotation", "sigma_rotation_rad"),
+        ("velocity", "body_v_m_s"),
+        ("sigma_velocity", "sigma_velocity_m_s"),
     ),
     Tdoa: (
         ("stamp", "stamp"),
@@ -47,6 +51,15 @@ _FIELDS: dict[type, tuple[tuple[str, str], ...]] = {
         ("receiver_b", "receiver_b"),
         ("tdoa", "tdoa_s"),
         ("sigma", "sigma_s"),
+    ),
+    Fdoa: (
+        ("stamp", "stamp"),
+        ("emitter", "emitter"),
+        ("receiver_a", "receiver_a"),
+        ("receiver_b", "receiver_b"),
+        ("fdoa", "fdoa_hz"),
+        ("sigma", "sigma_hz"),
+        ("carrier", "carrier_hz"),
     ),
     Range: (
         ("stamp", "stamp"),
@@ -109,7 +122,7 @@ _NULLABLE: dict[type, frozenset[str]] = {Clock: frozenset({"offset_sigma_s", "dr
 
 _ID_FIELDS = frozenset({"drone", "emitter", "peer", "receiver_a", "receiver_b"})
 
-_SHARED_SIGMAS = frozenset({"sigma_position_m", "sigma_rotation_rad"})
+_SHARED_SIGMAS = frozenset({"sigma_position_m", "sigma_rotation_rad", "sigma_velocity_m_s"})
 """Per-axis sigmas that are the same in (nearly) every message of a log: one tuple per
 distinct value is kept, not one per message (two tuples of three floats per Odometry message
 are over a third of its memory)."""
@@ -194,16 +207,21 @@ def dumps(record: Record) -> bytes:
     return json.dumps(encode(record), separators=(",", ":"), allow_nan=False).encode()
 
 
+def ros_mapped_drone(topic: str, topic_drone: dict[str, str]) -> str | None:
+    """The drone id the configured mapping gives a ROS 2 odometry topic (written with or
+    without its leading slash), or None."""
+    name = "/" + topic.strip("/")
+    mapped = topic_drone.get(topic, topic_drone.get(name))
+    return topic_drone.get(name[1:]) if mapped is None else mapped
+
+
 def ros_drone_of_topic(topic: str, topic_drone: dict[str, str]) -> str | None:
     """The drone id a ROS 2 odometry topic names by itself: the configured mapping first, then
     the topic's namespace (``/d0/odom`` -> ``d0``); None when it names none (``/odom``)."""
-    name = "/" + topic.strip("/")
-    mapped = topic_drone.get(topic, topic_drone.get(name))
-    if mapped is None:
-        mapped = topic_drone.get(name[1:])  # a mapping written without the leading slash
+    mapped = ros_mapped_drone(topic, topic_drone)
     if mapped is not None:
         return mapped
-    segments = name[1:].split("/")
+    segments = topic.strip("/").split("/")
     return segments[0] if len(segments) > 1 and segments[0] else None
 
 
@@ -217,13 +235,63 @@ def ros_drone_of_frame(child_frame_id: str, topic: str) -> str:
     return frame or topic.strip("/")
 
 
+def ros_drone_of_spec(child_frame_id: str, topic: str) -> str:
+    """The drone id the log format's rule gives a ROS 2 odometry message: ``child_frame_id``
+    as it is, or the topic's first path segment when it is empty (``/d0/odom`` -> ``d0``)."""
+    return child_frame_id or topic.strip("/").split("/", 1)[0]
+
+
+def ros_drone_ids(msg: Any, topic: str, topic_drone: dict[str, str]) -> tuple[str, str]:
+    """``(spec id, fallback id)`` of a decoded ROS 2 odometry message.
+
+    A mapped topic gives its mapping for both. Otherwise the spec id is
+    :func:`ros_drone_of_spec`'s, the fallback the namespace, then the frame rules
+    (:func:`ros_drone_of_topic`, :func:`ros_drone_of_frame`), which tell drones apart in logs
+    whose messages all say ``base_link``; the reader keeps the ids the measurements name.
+
+    Raises:
+        RecordError: the schema has no ``child_frame_id``, or it is not a string.
+    """
+    mapped = ros_mapped_drone(topic, topic_drone)
+    if mapped is not None:
+        return mapped, mapped
+    by_topic = ros_drone_of_topic(topic, topic_drone)
+    child = getattr(msg, "child_frame_id", None)
+    if child is None and by_topic is None:
+        raise RecordError("the schema lacks field child_frame_id")
+    child = "" if child is None else child
+    if not isinstance(child, str):
+        raise RecordError(f"child_frame_id is not a string ({child!r})")
+    fallback = by_topic if by_topic is not None else ros_drone_of_frame(child, topic)
+    return ros_drone_of_spec(child, topic), fallback
+
+
+def _ros_velocity(msg: Any) -> tuple[tuple[float, float, float] | None, list[float] | None]:
+    """``twist.twist.linear`` (child = body frame, m/s) and its sigmas from the twist
+    covariance's diagonal (None unless all three are positive and finite: ROS writes zeros
+    for "unknown"). A schema without a twist gives no velocity."""
+    try:
+        v = msg.twist.twist.linear
+        velocity = (v.x, v.y, v.z)
+    except AttributeError:
+        return None, None
+    try:
+        cov = [float(msg.twist.covariance[i]) for i in (0, 7, 14)]
+    except (AttributeError, IndexError, TypeError, ValueError):
+        return velocity, None
+    if all(math.isfinite(c) and c > 0.0 for c in cov):
+        return velocity, [math.sqrt(c) for c in cov]
+    return velocity, None
+
+
 def odometry_from_ros(msg: Any, topic: str, drone: str | None) -> Odometry:
     """A decoded ``nav_msgs/msg/Odometry`` (ROS 2) as an Odometry record.
 
-    Drone id = ``drone`` (what the topic says, :func:`ros_drone_of_topic`), else what the
-    child frame says (:func:`ros_drone_of_frame`); stamp = header stamp; pose = ``pose.pose``.
-    The sigmas are left ``None``: the covariance describes the absolute pose, not the
-    increment, so the configured defaults apply.
+    Drone id = ``drone`` (see :func:`ros_drone_ids`), else what the child frame says
+    (:func:`ros_drone_of_frame`); stamp = header stamp; pose = ``pose.pose``; velocity
+    (v1.2) = ``twist.twist.linear``, in the child (body) frame. The increment sigmas are left
+    ``None``: the pose covariance describes the absolute pose, not the increment, so the
+    configured defaults apply. The velocity sigma is the twist covariance's, when it gives one.
 
     Raises:
         RecordError: the message lacks a field read (a partial schema), no drone id can be
@@ -246,9 +314,12 @@ def odometry_from_ros(msg: Any, topic: str, drone: str | None) -> Odometry:
     for name, value in (("header.stamp.sec", sec), ("header.stamp.nanosec", nanosec)):
         if isinstance(value, bool) or not isinstance(value, int):
             raise RecordError(f"{name} is not an integer ({value!r})")
+    velocity, sigma_velocity = _ros_velocity(msg)
     return Odometry(
         stamp=sec + nanosec * 1e-9,
         drone=drone,
         odom_p_body_m=position,
         odom_q_body_xyzw=orientation,
+        body_v_m_s=velocity,
+        sigma_velocity_m_s=sigma_velocity,  # type: ignore[arg-type]  # a list: made a Vec3
     )

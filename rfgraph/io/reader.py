@@ -46,7 +46,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_strea
 from rfgraph.config import RosParams
 from rfgraph.errors import LogError, RecordError
 from rfgraph.io.clock_checks import check_clock_records
-from rfgraph.io.codec import decoder, odometry_from_ros, ros_drone_of_topic
+from rfgraph.io.codec import decoder, odometry_from_ros, ros_drone_ids
 from rfgraph.io.schema import schema as schema_of
 from rfgraph.model import (
     MAX_ABS_STAMP_S,
@@ -196,6 +196,8 @@ def open_log(
         if progress is not None:
             progress(scan.read, scan.total)
         _check_stamps(scan, path)
+        if scan.ros_fallback:
+            scan.entries = _choose_ros_ids(scan.entries, scan.ros_fallback)
         kept = _check_ids(scan.entries, notes)
         kept.sort(key=itemgetter(0, 1))  # stable: equal (stamp, log time) keep file order
         records = [e.record for e in kept]
@@ -404,6 +406,8 @@ class _Scan:
         self.counts: dict[str, int] = {}
         self.read = 0
         self.stamps_beyond: list[str] = []  # reasons of messages skipped for their stamp
+        # (topic, spec drone id) -> the fallback rules' id, where they differ (ROS 2 odometry)
+        self.ros_fallback: dict[tuple[str, str], str] = {}
         self._file_state()
 
     def _file_state(self) -> None:
@@ -545,14 +549,18 @@ class _Scan:
         if ros_decode is None:  # not ros2msg/cdr: foreign, skipped and counted
             return None
         topic = channel.topic
-        drone = ros_drone_of_topic(topic, self.ros_params.topic_drone)
+        topic_drone = self.ros_params.topic_drone
+        fallbacks = self.ros_fallback
 
         def from_cdr(data: bytes, log_time: int) -> Record:
             try:
                 msg = ros_decode(data)
             except Exception as exc:  # a bad CDR blob raises anything
                 raise RecordError(f"not valid CDR ({_describe(exc)})") from None
-            return odometry_from_ros(msg, topic, drone)
+            spec, fallback = ros_drone_ids(msg, topic, topic_drone)
+            if fallback != spec:
+                fallbacks.setdefault((topic, spec), fallback)
+            return odometry_from_ros(msg, topic, spec)
 
         return from_cdr
 
@@ -776,6 +784,36 @@ def _listed(ids: Iterable[str]) -> str:
     ids = sorted(ids)
     more = f", ... ({len(ids)} in all)" if len(ids) > _LISTED else ""
     return ", ".join(ids[:_LISTED]) + more
+
+
+def _choose_ros_ids(entries: list[_Entry], fallback: dict[tuple[str, str], str]) -> list[_Entry]:
+    """The ROS 2 odometry's drone ids: the log format's (``child_frame_id``, else the topic's
+    first segment), unless the fallback rules' (namespace, frame prefix: see
+    ``docs/log-format.md``) are more of the ids the measurements name. A log following the
+    spec gets exactly the spec's ids; one whose drones all say ``base_link`` keeps telling
+    them apart by topic."""
+    named = {d for e in entries if not isinstance(e.record, Odometry) for d in drones_of(e.record)}
+    if not named:  # nothing to match: the fallback keeps drones apart (base_link everywhere)
+        use_spec = False
+    else:
+        spec_ids, fallback_ids = set(), set()
+        for e in entries:
+            if isinstance(e.record, Odometry):
+                d = e.record.drone
+                spec_ids.add(d)
+                fallback_ids.add(fallback.get((e.topic, d), d) if e.schema == ROS2_ODOMETRY else d)
+        use_spec = len(named & spec_ids) >= len(named & fallback_ids)
+    if use_spec:
+        return entries
+    out = []
+    for e in entries:
+        r = e.record
+        if e.schema == ROS2_ODOMETRY and isinstance(r, Odometry):
+            other = fallback.get((e.topic, r.drone))
+            if other is not None:
+                e = e._replace(record=dataclasses.replace(r, drone=other))
+        out.append(e)
+    return out
 
 
 def _check_ids(entries: list[_Entry], notes: _Warnings) -> list[_Entry]:

@@ -33,6 +33,7 @@ DEFAULT_TOPICS: dict[str, str] = {
     "rfgraph.Truth": "/truth",
     "rfgraph.Clock": "/clock",
     "rfgraph.ClockOffset": "/clock_offset",
+    "rfgraph.Fdoa": "/fdoa",
 }
 """The topic each message type is written on unless ``write`` is given another."""
 

@@ -40,6 +40,15 @@ VALID = {
         "sigma": [None, 5.0, None],
     },
     "rfgraph.Truth": {"stamp": 0.0, "drone": "d1", "position": [1, 2, 3]},
+    "rfgraph.Fdoa": {
+        "stamp": 0.0,
+        "emitter": "e0",
+        "receiver_a": "d1",
+        "receiver_b": "d2",
+        "fdoa": -3.2,
+        "sigma": 0.1,
+        "carrier": 433e6,
+    },
 }
 
 
@@ -99,6 +108,15 @@ def test_required_fields_per_the_spec():
             "stamp",
         ],
         "rfgraph.ClockOffset": ["drone", "offset", "sigma", "stamp"],
+        "rfgraph.Fdoa": [
+            "carrier",
+            "emitter",
+            "fdoa",
+            "receiver_a",
+            "receiver_b",
+            "sigma",
+            "stamp",
+        ],
     }
 
 
@@ -107,6 +125,16 @@ def test_required_fields_per_the_spec():
 def test_a_sigma_is_a_number_or_a_list_of_three(field, sigma):
     validator("rfgraph.Odometry")(with_("rfgraph.Odometry", **{field: sigma}))
     validator("rfgraph.PosePrior")(with_("rfgraph.PosePrior", **{field: sigma}))
+
+
+@pytest.mark.parametrize("sigma", [0.05, [0.05, 0.05, 0.1]])
+def test_odometry_velocity_fields_v1_2(sigma):
+    validator("rfgraph.Odometry")(
+        with_("rfgraph.Odometry", velocity=[1.0, 0.0, -0.5], sigma_velocity=sigma)
+    )
+    for bad in ({"velocity": [1.0, 2.0]}, {"sigma_velocity": 0.0}, {"sigma_velocity": [1, 2]}):
+        with pytest.raises(RecordError):
+            validator("rfgraph.Odometry")(with_("rfgraph.Odometry", **bad))
 
 
 @pytest.mark.parametrize(
