@@ -17,6 +17,8 @@ constructor                      residual (metres)                              
 ``altitude_factor``              ``p_z - altitude_m``                              C++ unless arm
 ``tdoa_clock_factor``            ``tdoa_factor``'s plus ``c(δ_a(t) - δ_b(t))``     Python
 ``clock_*_factor``               receiver clocks (v1.1): see :mod:`.clock`         C++ (GTSAM)
+``fdoa_factor``                  ``ṙ_a − ṙ_b (+ c·β_a − c·β_b) − rate_m_s`` (m/s)  Python
+``velocity_prior_factor``        an odometry velocity, body frame (m/s)            C++ (GTSAM)
 ===============================  ================================================  ===============
 
 The batch smoother and the CRLB use ``tdoa_pseudorange_factors`` (the same cost as
@@ -43,6 +45,13 @@ from rfgraph.factors.clock import (
     tdoa_clock_factor,
     tdoa_clock_residual_and_jacobians,
 )
+from rfgraph.factors.fdoa import (
+    fdoa_factor,
+    fdoa_residual_and_jacobians,
+    rate_difference_m_s,
+    rate_sigma_m_s,
+    velocity_prior_factor,
+)
 from rfgraph.factors.noise import DEFAULT_ROBUST_K, RobustKernel, noise_model
 from rfgraph.factors.peer_range import peer_range_factor, peer_range_residual_and_jacobians
 from rfgraph.factors.range import range_factor, range_residual_and_jacobians
@@ -64,11 +73,15 @@ __all__ = [
     "clock_offset_factor",
     "clock_prior_factor",
     "clock_transition_factor",
+    "fdoa_factor",
+    "fdoa_residual_and_jacobians",
     "noise_model",
     "peer_range_factor",
     "peer_range_residual_and_jacobians",
     "range_factor",
     "range_residual_and_jacobians",
+    "rate_difference_m_s",
+    "rate_sigma_m_s",
     "tdoa_clock_factor",
     "tdoa_clock_residual_and_jacobians",
     "tdoa_emission_residuals_and_jacobians",
@@ -77,4 +90,5 @@ __all__ = [
     "tdoa_pairs_factor",
     "tdoa_pseudorange_factors",
     "tdoa_residual_and_jacobians",
+    "velocity_prior_factor",
 ]
