@@ -230,6 +230,7 @@ def expected_messages(scenario: Scenario) -> float:
     per_s += n * r.altitude_hz if on.altitude else 0.0
     per_s += n * (n - 1) / 2 * r.peer_range_hz if on.peer_ranges else 0.0
     per_s += e * r.emission_hz * max(n - 1, 0) if on.tdoa else 0.0
+    per_s += e * r.emission_hz * max(n - 1, 0) if on.fdoa else 0.0
     per_s += n * e * r.emitter_range_hz if on.emitter_ranges else 0.0
     return per_s * scenario.duration_s + 2.0 * (n + e)
 

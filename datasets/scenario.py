@@ -230,6 +230,10 @@ class EmitterField:
         hearing_range_m: a drone hears an emitter (TDOA, emitter range) within this 3-D
             distance, m. Default 3000 (everyone hears everything in the default flight).
         id_prefix: prefix of emitter ids. Default "e".
+        continuous_wave: how many emitters (the last ones) are continuous carriers: no
+            arrival time to take, so they give FDOA only (``SensorSet.fdoa`` must be on).
+            Default 0.
+        carrier_hz: every emitter's carrier frequency, Hz (FDOA). Default 433e6.
     """
 
     count: int = 4
@@ -239,6 +243,8 @@ class EmitterField:
     positions_m: tuple[tuple[float, float, float], ...] | None = None
     hearing_range_m: float = 3000.0
     id_prefix: str = "e"
+    continuous_wave: int = 0
+    carrier_hz: float = 433e6
 
     def __post_init__(self) -> None:
         w = "EmitterField"
@@ -256,6 +262,10 @@ class EmitterField:
         _set(self, "height_m", (lo, hi))
         _set(self, "hearing_range_m", _num(f"{w}.hearing_range_m", self.hearing_range_m, lo=0.0))
         _set(self, "id_prefix", _ident(f"{w}.id_prefix", self.id_prefix))
+        cw = checked_int(f"{w}.continuous_wave", self.continuous_wave, lo=0)
+        if cw > self.count:
+            raise ConfigError(f"{w}.continuous_wave ({cw}) exceeds count ({self.count})")
+        _set(self, "carrier_hz", _finite(f"{w}.carrier_hz", self.carrier_hz, lo=0.0))
         if self.positions_m is not None:
             pos = self.positions_m
             if isinstance(pos, str) or not isinstance(pos, Sequence):
@@ -327,6 +337,8 @@ class NoiseSpec:
         emitter_prior_sigma_xy_m: EmitterPrior x, y sigma when those axes are known, m.
             Default 20.
         emitter_prior_sigma_z_m: EmitterPrior z sigma, m. Default 2.
+        fdoa_sigma_hz: FDOA sigma, Hz. Default 0.1.
+        velocity_sigma_m_s: per-axis sigma of the odometry's body velocity, m/s. Default 0.05.
     """
 
     odometry_sigma_position_m: float = 0.02
@@ -340,6 +352,8 @@ class NoiseSpec:
     prior_sigma_rotation_rad: float = 0.01
     emitter_prior_sigma_xy_m: float = 20.0
     emitter_prior_sigma_z_m: float = 2.0
+    fdoa_sigma_hz: float = 0.1
+    velocity_sigma_m_s: float = 0.05
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -364,6 +378,8 @@ class SensorSet:
         emitter_priors: "none", "z" (sigma [null, null, s]) or "xyz". Default "none".
         truth: Truth messages (drones at every odometry stamp, emitters once). Default True.
         peer_range_max_m: no peer range beyond this distance, m. Default infinite.
+        fdoa: Fdoa messages (log format v1.2) for every emission, on the TDOA pairs, and the
+            body velocity in every Odometry message. Default False.
     """
 
     tdoa: bool = True
@@ -374,8 +390,10 @@ class SensorSet:
     emitter_priors: str = "none"
     truth: bool = True
     peer_range_max_m: float = math.inf
+    fdoa: bool = False
 
     def __post_init__(self) -> None:
+        _flag("SensorSet.fdoa", self.fdoa)
         for name in ("tdoa", "peer_ranges", "emitter_ranges", "altitude", "pose_priors", "truth"):
             _flag(f"SensorSet.{name}", getattr(self, name))
         _choice("SensorSet.emitter_priors", self.emitter_priors, EMITTER_PRIOR_AXES)
@@ -490,6 +508,10 @@ class Scenario:
         frac = _finite("Scenario.outlier_fraction", self.outlier_fraction, lo=0.0, strict=False)
         if frac > 1.0:
             raise ConfigError(f"Scenario.outlier_fraction must be <= 1, got {frac:g}")
+        if self.emitters.continuous_wave and not self.sensors.fdoa:
+            raise ConfigError(
+                "Scenario: continuous-wave emitters give FDOA only: turn sensors.fdoa on"
+            )
         _set(self, "outlier_fraction", frac)
         _set(self, "duration_s", _finite("Scenario.duration_s", self.duration_s, lo=0.0))
         _set(self, "seed", checked_int("Scenario.seed", self.seed, lo=0))

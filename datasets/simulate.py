@@ -20,6 +20,8 @@ exact stamp of each measurement):
 - Tdoa: ``(|e - p_a| - |e - p_b|) / c`` + noise per ``NoiseSpec.tdoa_noise_model``, for the
   pairs (ref, other) of the drones within hearing range, plus late arrivals (outliers) as
   described in ``Scenario.outlier_fraction``.
+- Fdoa and the Odometry body velocity (``SensorSet.fdoa``, log format v1.2): see
+  :mod:`.doppler`; a continuous-wave emitter gives Fdoa and no Tdoa.
 - EmitterPrior: true value + N(0, sigma) on the known axes; unknown axes carry 0.
 - Receiver clocks (``Scenario.clock``, log format v1.1; none by default, which leaves every
   other record as it was): each drone but the reference gets a clock drawn exactly
@@ -54,6 +56,7 @@ from rfgraph.model import (
 
 from ._lie import expmap_se3, expmap_so3, inverse, quat_from_matrix
 from .clocks import ClockTrack, simulate_clock
+from .doppler import fdoa_records, noisy_body_velocity
 from .scenario import Scenario
 from .schedules import ranging_slots, tdoa_pairs
 from .trajectory import Trajectory
@@ -66,6 +69,7 @@ _EMITTERS, _POSE_PRIOR, _EMITTER_PRIOR, _ODOMETRY, _ALTITUDE = 1, 2, 3, 4, 5
 _PEER_RANGE, _EMITTER_RANGE, _TDOA = 6, 7, 8
 _CLOCK, _CLOCK_SYNC = 9, 10
 _RANGING_PHASE = 11
+_FDOA, _VELOCITY = 12, 13
 
 
 @dataclass(frozen=True)
@@ -225,8 +229,15 @@ def _odometry(
     p, q = odom[:, :3, 3].tolist(), _stable_quats(odom[:, :3, :3])
     sp3, sr3 = (sp, sp, sp), (sr, sr, sr)
     t = stamps.tolist()
-    for k in range(len(t)):
-        out.add(Odometry(t[k], drone, p[k], q[k], sp3, sr3))
+    if sc.sensors.fdoa:  # v1.2: the body velocity, with its own noise stream
+        sv = sc.noise.velocity_sigma_m_s
+        rng = _rng(sc, _VELOCITY, i)
+        v = noisy_body_velocity(sc, rng, traj, stamps, float(stamps[-1]))
+        for k in range(len(t)):
+            out.add(Odometry(t[k], drone, p[k], q[k], sp3, sr3, v[k], (sv, sv, sv)))
+    else:
+        for k in range(len(t)):
+            out.add(Odometry(t[k], drone, p[k], q[k], sp3, sr3))
     if sc.sensors.truth:
         tp = base_T_body[:, :3, 3].tolist()
         tq = _stable_quats(base_T_body[:, :3, :3])
@@ -345,7 +356,10 @@ def _tdoa(
 ) -> None:
     sigma = sc.noise.tdoa_sigma_s
     drones = sc.drone_ids
+    first_cw = sc.emitters.count - sc.emitters.continuous_wave
     for m, (eid, e) in enumerate(zip(sc.emitters.ids, emitters, strict=True)):
+        if m >= first_cw:  # a continuous carrier: no arrival time, no TDOA
+            continue
         rng = _rng(sc, _TDOA, m)
         t = _stamps(rng, sc.rates.emission_hz, t_end)
         dist = np.stack([np.linalg.norm(tr.position(t) - e, axis=1) for tr in trajs], 1)
@@ -476,6 +490,12 @@ def simulate(
     tell("tdoa", 0.7)
     if sc.sensors.tdoa:
         _tdoa(sc, trajs, emitters, t_end, out, clocks)
+    if sc.sensors.fdoa:
+        for r in fdoa_records(
+            sc, trajs, emitters, lambda m: _emission_stamps(sc, m, t_end),
+            lambda m: _rng(sc, _FDOA, m), t_end, clocks,
+        ):  # fmt: skip
+            out.add(r)
     _clock_syncs(sc, clocks, t_end, out)
     tell("sorting", 0.85)
     records, late = out.sorted()

@@ -105,6 +105,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         from rfgraph.datasets.clocks import clock_class
 
         overrides["clock"] = clock_class(args.clock)
+    if args.fdoa or args.cw_emitters is not None:  # log format v1.2
+        overrides["sensors__fdoa"] = True
+    if args.cw_emitters is not None:
+        overrides["emitters__continuous_wave"] = args.cw_emitters
+    if args.fdoa_sigma_hz is not None:
+        overrides["noise__fdoa_sigma_hz"] = args.fdoa_sigma_hz
     scenario = preset(args.preset, **overrides)
     n = expected_messages(scenario)
     if n > MAX_SIMULATED_MESSAGES:
@@ -340,6 +346,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="receivers on their own clocks (log format v1.1), of this oscillator class "
         "(default none: one shared clock)",
     )
+    s.add_argument(
+        "--fdoa",
+        action="store_true",
+        help="FDOA (Doppler, log format v1.2) for every emission, velocity in the odometry",
+    )
+    s.add_argument(
+        "--cw-emitters",
+        type=int,
+        help="the last N emitters are continuous carriers: FDOA only, no TDOA (implies --fdoa)",
+    )
+    s.add_argument("--fdoa-sigma-hz", type=float, help="FDOA noise sigma, Hz (default 0.1)")
     s.set_defaults(func=cmd_simulate)
 
     s = sub.add_parser("inspect", help="summarise a flight log")
