@@ -104,6 +104,45 @@ def range_rate_terms(
     return rate, j_pose, -v_perp, b
 
 
+def _rate_terms(
+    T: list[list[float]], e: list[float], w: list[float], lever: Vec3 | None
+) -> tuple[float, list[float], list[float], list[float]]:
+    """:func:`range_rate_terms` on plain floats (the factor's hot path: NumPy's cross and
+    small products cost more than the model on 3-vectors). Same returns, as lists."""
+    r00, r01, r02, tx = T[0][0], T[0][1], T[0][2], T[0][3]
+    r10, r11, r12, ty = T[1][0], T[1][1], T[1][2], T[1][3]
+    r20, r21, r22, tz = T[2][0], T[2][1], T[2][2], T[2][3]
+    lx, ly, lz = (0.0, 0.0, 0.0) if lever is None else (lever[0], lever[1], lever[2])
+    dx = tx + r00 * lx + r01 * ly + r02 * lz - e[0]
+    dy = ty + r10 * lx + r11 * ly + r12 * lz - e[1]
+    dz = tz + r20 * lx + r21 * ly + r22 * lz - e[2]
+    r = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if r < MIN_DISTANCE_M:
+        return 0.0, [0.0] * 6, [0.0] * 3, [0.0] * 3
+    ux, uy, uz = dx / r, dy / r, dz / r
+    wx, wy, wz = w
+    vx = r00 * wx + r01 * wy + r02 * wz
+    vy = r10 * wx + r11 * wy + r12 * wz
+    vz = r20 * wx + r21 * wy + r22 * wz
+    rate = ux * vx + uy * vy + uz * vz
+    px, py, pz = (vx - ux * rate) / r, (vy - uy * rate) / r, (vz - uz * rate) / r
+    ax = r00 * px + r10 * py + r20 * pz  # a = Rᵀ v_perp / r
+    ay = r01 * px + r11 * py + r21 * pz
+    az = r02 * px + r12 * py + r22 * pz
+    bx = r00 * ux + r10 * uy + r20 * uz  # b = Rᵀ u
+    by = r01 * ux + r11 * uy + r21 * uz
+    bz = r02 * ux + r12 * uy + r22 * uz
+    j_pose = [
+        ly * az - lz * ay + wy * bz - wz * by,
+        lz * ax - lx * az + wz * bx - wx * bz,
+        lx * ay - ly * ax + wx * by - wy * bx,
+        ax,
+        ay,
+        az,
+    ]
+    return rate, j_pose, [-px, -py, -pz], [bx, by, bz]
+
+
 def fdoa_residual_and_jacobians(
     base_T_a: Matrix4,
     base_T_b: Matrix4,
@@ -201,28 +240,36 @@ def fdoa_factor(
     cb = [int(k) for k, _ in clock_b]
     keys = [key_a, key_b, key_emitter, *(k for k, _ in va), *(k for k, _ in vb), *ca, *cb]
     distinct_keys(keys, where)
-    rot_a = np.eye(3) if key_R_body_a is None else np.asarray(key_R_body_a, dtype=float)
-    rot_b = np.eye(3) if key_R_body_b is None else np.asarray(key_R_body_b, dtype=float)
+    given_a = None if key_R_body_a is None else np.asarray(key_R_body_a, dtype=float)
+    given_b = None if key_R_body_b is None else np.asarray(key_R_body_b, dtype=float)
+    rot_a = np.eye(3) if given_a is None else given_a
+    rot_b = np.eye(3) if given_b is None else given_b
     arms = [None, None] if body_t_antenna is None else list(body_t_antenna)
     clock_rows = [np.array([[0.0, 1.0]])] * len(ca) + [np.array([[0.0, -1.0]])] * len(cb)
 
+    def body_v(
+        values: gtsam.Values, reads: list[tuple[int, float]], rot: np.ndarray | None
+    ) -> list[float]:
+        v = sum((w * values.atPoint3(k) for k, w in reads), np.zeros(3))
+        return (v if rot is None else rot @ v).tolist()
+
     def error(_this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> np.ndarray:
-        e = np.asarray(values.atPoint3(key_emitter))
-        wa = rot_a @ sum((w * np.asarray(values.atPoint3(k)) for k, w in va), np.zeros(3))
-        wb = rot_b @ sum((w * np.asarray(values.atPoint3(k)) for k, w in vb), np.zeros(3))
-        rate_a, ja, jea, jwa = range_rate_terms(values.atPose3(key_a).matrix(), e, wa, arms[0])
-        rate_b, jb, jeb, jwb = range_rate_terms(values.atPose3(key_b).matrix(), e, wb, arms[1])
+        e = values.atPoint3(key_emitter).tolist()
+        wa, wb = body_v(values, va, given_a), body_v(values, vb, given_b)
+        rate_a, ja, jea, jwa = _rate_terms(values.atPose3(key_a).matrix().tolist(), e, wa, arms[0])
+        rate_b, jb, jeb, jwb = _rate_terms(values.atPose3(key_b).matrix().tolist(), e, wb, arms[1])
         clock = sum(values.atVector(k)[1] for k in ca) - sum(values.atVector(k)[1] for k in cb)
         if jac is not None:
-            jac[0] = ja.reshape(1, 6)
-            jac[1] = -jb.reshape(1, 6)
-            jac[2] = (jea - jeb).reshape(1, 3)
+            jac[0] = np.array([ja])
+            jac[1] = -np.array([jb])
+            jac[2] = np.array([[jea[0] - jeb[0], jea[1] - jeb[1], jea[2] - jeb[2]]])
+            row_a, row_b = np.array([jwa]) @ rot_a, np.array([jwb]) @ rot_b
             i = 3
             for _, w in va:
-                jac[i] = (w * (jwa @ rot_a)).reshape(1, 3)
+                jac[i] = w * row_a
                 i += 1
             for _, w in vb:
-                jac[i] = (-w * (jwb @ rot_b)).reshape(1, 3)
+                jac[i] = -w * row_b
                 i += 1
             for row in clock_rows:
                 jac[i] = row

@@ -43,6 +43,9 @@ class OdometryParams:
     max_sigma_rotation_rad: float = 1.0
     """Ceiling of any rotation increment sigma (rad), with a counted warning: beyond ~1 rad
     a Gaussian on the rotation tangent space no longer describes anything (it wraps at pi)."""
+    sigma_velocity_m_s: float = 0.1
+    """Velocity sigma (m/s, per body axis) of an Odometry message whose velocity comes without
+    one (log format v1.2; a ROS 2 twist without covariance). Used by FDOA only."""
 
     def __post_init__(self) -> None:
         for lo, hi, what in (
@@ -53,6 +56,9 @@ class OdometryParams:
                 raise ConfigError(
                     f"odometry {what} sigmas need 0 < min <= max, got min {lo}, max {hi}"
                 )
+        v = self.sigma_velocity_m_s
+        if isinstance(v, bool) or not isinstance(v, int | float) or not 0.0 < v < math.inf:
+            raise ConfigError(f"odometry sigma_velocity_m_s must be positive, got {v!r}")
 
 
 @dataclass(frozen=True)

@@ -107,6 +107,8 @@ class _State:
             if m.offset_key is not None:
                 point = self.asm.offset_initial(m, lambda k: point_in(self.values, k))
                 self.values.insert(m.offset_key, point)
+            if m.new_variable is not None and not self.values.exists(m.new_variable[0]):
+                self.values.insert(m.new_variable[0], np.asarray(m.new_variable[1]))
         self.factors.extend(factors)  # type: ignore[arg-type]
 
     def drop_factors(self, gone: Callable[[Measurement], bool]) -> None:
@@ -322,8 +324,12 @@ def _whitened_residuals(st: _State) -> tuple[list[int], np.ndarray]:
             pos[key] = v
         return v
 
-    for i, (_, m) in enumerate(st.factors):
+    for i, (f, m) in enumerate(st.factors):
         if m.kind not in GATED_KINDS:
+            continue
+        if m.kind == MeasurementKind.FDOA:  # reads velocities: the factor's own residual
+            idx.append(i)
+            res.append(abs(float(f.unwhitenedError(st.values)[0])) / m.sigma_m)  # type: ignore[union-attr]
             continue
         e = None if m.emitter is None else at(st.asm.emitter_key_of(m.emitter))
         pred, _ = predicted(m, at, e)

@@ -46,9 +46,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from rfgraph.config import InitParams
+from rfgraph.estimation.fdoa_placement import fdoa_rows, judge_fdoa_only
 from rfgraph.estimation.fit_rows import antenna_rows, mirror, prior_rows
 from rfgraph.estimation.placement import COARSE_ROWS, distinct_minima, grid_starts
 from rfgraph.estimation.posterior import GAUSSIAN, EmitterCost, Kernel, PosteriorCheck
+from rfgraph.graph.kinds import MeasurementKind
 from rfgraph.graph.measurement import Measurement
 from rfgraph.model import EmitterPrior
 
@@ -140,8 +142,12 @@ def judge(
     if rows.value.size == 0:
         if pri[0].size and len(set(pri[0].tolist())) == 3:
             return OK  # a fully known prior fixes it alone
+        if any(m.kind == MeasurementKind.FDOA for m in measurements):  # heard only via FDOA
+            reason = judge_fdoa_only(measurements, pose_of)
+            return OK if reason is None else Verdict("unobservable", reason)
         return Verdict("unobservable", "no TDOA or range measurement kept")
-    model = EmitterCost(rows, pri, kernel)
+    fdoa = fdoa_rows(measurements, pose_of)
+    model = EmitterCost(rows, pri, kernel, fdoa if fdoa.value.size else None)
     cov = None if covariance_m2 is None else np.asarray(covariance_m2, dtype=float)
     for check in (_geometry, _information, _valley, _modes):
         verdict = check(model, x0, cov, init or InitParams())
@@ -303,7 +309,8 @@ def _modes(model: EmitterCost, x0: np.ndarray, cov: np.ndarray | None, init: Ini
     if mirrored is not None:
         starts.append(mirrored[None])
     # As the placement: every start on a subsample of the rows, the survivors on all of them.
-    coarse = EmitterCost(rows.subsample(COARSE_ROWS), model.pri, model.kernel)
+    fdoa = None if model.fdoa is None else model.fdoa.subsample(COARSE_ROWS)
+    coarse = EmitterCost(rows.subsample(COARSE_ROWS), model.pri, model.kernel, fdoa)
     found, cost = coarse.descend(np.vstack(starts), 10)
     keep = [i for i, _ in distinct_minima(found, cost)[:6]]
     found, cost = model.descend(np.vstack([x0[None], found[keep]]), 30)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rfgraph.config import InitParams
+from rfgraph.estimation import fdoa_placement
 from rfgraph.estimation.fit_rows import (
     RANGE_ROW,
     TDOA_ROW,
@@ -71,6 +72,8 @@ def worth_trying(held: Sequence[Measurement], params: InitParams) -> bool:
     """Whether an emitter has enough measurements for a placement attempt (cheap: counts)."""
     n_tdoa = sum(m.kind == MeasurementKind.TDOA for m in held)
     n_range = sum(m.kind == MeasurementKind.RANGE for m in held)
+    if n_tdoa + n_range == 0:  # heard only through FDOA (a continuous carrier)
+        return fdoa_placement.worth_trying(held, params)
     return n_tdoa >= params.min_tdoa or n_range >= params.min_ranges
 
 
@@ -107,6 +110,9 @@ def place_emitter(
         pos = np.zeros(3)
         pos[pri[0]] = pri[1]
         return Placement(pos, float(pri[2].max()), "")
+    if n_tdoa + n_range == 0 and any(m.kind == MeasurementKind.FDOA for m in measurements):
+        fit = fdoa_placement.place_from_fdoa(measurements, pose_of, priors, p, force=force)
+        return Placement(fit.position_m, fit.sigma_m, fit.reason, fit.hypotheses)
     enough = n_tdoa >= p.min_tdoa or n_range >= p.min_ranges
     if not enough and not (force and n_tdoa + n_range + pri[0].size >= 3):
         return Placement(None, np.inf, f"too few measurements ({n_tdoa} TDOA, {n_range} ranges)")

@@ -39,6 +39,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rfgraph.estimation.fdoa_placement import FdoaRows, fdoa_rows
+from rfgraph.estimation.fdoa_placement import whitened_residuals as fdoa_residuals
 from rfgraph.estimation.fit_rows import (
     FitRows,
     PriorRows,
@@ -164,7 +166,8 @@ def check_emitter(
     unchanged = PosteriorCheck()
     if rows.value.size == 0:
         return unchanged
-    model = EmitterCost(rows, prior_rows(priors), kernel)
+    fdoa = fdoa_rows(measurements, pose_of)
+    model = EmitterCost(rows, prior_rows(priors), kernel, fdoa if fdoa.value.size else None)
     # The search starts from the estimate's own conditional mode: the batch's optimum is one
     # already, an online estimate may sit a fraction of a (joint) sigma off it, which is no
     # sign of a non-Gaussian posterior.
@@ -222,17 +225,22 @@ def check_emitter(
 @dataclass(frozen=True)
 class EmitterCost:
     """The emitter's conditional cost: its measurement rows (receivers held), its priors
-    and the kernel."""
+    and the kernel; ``fdoa``: its FDOA rows (log format v1.2), receivers' velocities held
+    at their measured values."""
 
     rows: FitRows
     pri: PriorRows
     kernel: Kernel
+    fdoa: FdoaRows | None = None
 
     def cost(self, e: np.ndarray) -> np.ndarray:
         """Chi-square cost (k,) of emitter positions e (k, 3): measurements plus priors."""
         out = np.empty(len(e))
         for i in range(0, len(e), _CHUNK):
             out[i : i + _CHUNK] = self.kernel.cost(whitened(self.rows, e[i : i + _CHUNK])).sum(1)
+            if self.fdoa is not None:
+                r_f, _ = fdoa_residuals(self.fdoa, e[i : i + _CHUNK])
+                out[i : i + _CHUNK] += self.kernel.cost(r_f).sum(1)
         axes, mean, sig = self.pri
         if axes.size:
             out += np.sum(((e[:, axes] - mean) / sig) ** 2, axis=1)
@@ -244,6 +252,11 @@ class EmitterCost:
         wJ = J * self.kernel.weight(r)[..., None]
         H = np.matmul(wJ.transpose(0, 2, 1), J)
         g = np.einsum("km,kmi->ki", r, wJ)
+        if self.fdoa is not None:
+            r_f, J_f = fdoa_residuals(self.fdoa, e)
+            wJ_f = J_f * self.kernel.weight(r_f)[..., None]
+            H = H + np.matmul(wJ_f.transpose(0, 2, 1), J_f)
+            g = g + np.einsum("km,kmi->ki", r_f, wJ_f)
         axes, mean, sig = self.pri
         for ax, mu, s in zip(axes, mean, sig, strict=True):
             H[:, ax, ax] += 1.0 / s**2

@@ -2,7 +2,9 @@
 
 For evaluation only (it reads Truth records; the estimators never do). With Gaussian noise the
 marginal covariance of the model's information matrix at the true values is the bound on any
-unbiased estimator's covariance.
+unbiased estimator's covariance. FDOA's velocity nuisance variables (log format v1.2) are
+linearised at their measured values: Truth carries no velocity, and the bound moves by the
+velocity error's share of the speed (0.05 in 10 m/s: 0.5 %).
 """
 
 from __future__ import annotations
@@ -61,6 +63,8 @@ def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[st
                 graph.push_back(f)
                 if m.offset_key is not None:
                     tdoas.append((m.offset_key, m))
+                if m.new_variable is not None:  # an FDOA's velocity: at the measured value
+                    values.insert(m.new_variable[0], np.asarray(m.new_variable[1]))
     asm.finish()
     for e, pos in emitter_truth.items():
         values.insert(asm.emitter_key_of(e), pos)

@@ -30,6 +30,7 @@ from rfgraph import factors as F
 from rfgraph.config import SmootherParams
 from rfgraph.graph.builders import Robust
 from rfgraph.graph.builders import altitude as _altitude
+from rfgraph.graph.builders import fdoa as _fdoa
 from rfgraph.graph.builders import peer_range as _peer_range
 from rfgraph.graph.builders import range as _range
 from rfgraph.graph.builders import tdoa as _tdoa
@@ -66,6 +67,7 @@ from rfgraph.graph.track import DroneTrack
 from rfgraph.model import (
     Altitude,
     EmitterPrior,
+    Fdoa,
     Odometry,
     PosePrior,
     Range,
@@ -111,12 +113,14 @@ MEASUREMENTS: dict[MeasurementKind, Callable[..., Measurement]] = {
     MeasurementKind.RANGE: _range.measurement,
     MeasurementKind.PEER_RANGE: _peer_range.measurement,
     MeasurementKind.ALTITUDE: _altitude.measurement,
+    MeasurementKind.FDOA: _fdoa.measurement,
 }
 """The measurement builder of each kind of measurement record."""
 FACTORS: dict[MeasurementKind, Callable[..., gtsam.NonlinearFactor]] = {
     MeasurementKind.RANGE: _range.factor,
     MeasurementKind.PEER_RANGE: _peer_range.factor,
     MeasurementKind.ALTITUDE: _altitude.factor,
+    MeasurementKind.FDOA: _fdoa.factor,
 }
 """The factor builder of each kind but TDOA (whose form the assembler is made with)."""
 
@@ -128,6 +132,8 @@ def _kind_of(r: Record) -> MeasurementKind | None:
         return MeasurementKind.RANGE if r.emitter is not None else MeasurementKind.PEER_RANGE
     if isinstance(r, Altitude):
         return MeasurementKind.ALTITUDE
+    if isinstance(r, Fdoa):
+        return MeasurementKind.FDOA
     return None  # pragma: no cover - every v1 measurement kind is handled above
 
 
@@ -173,6 +179,7 @@ class GraphAssembler:
         self.emitter_index: dict[str, int] = {}
         self.placed: set[str] = set()
         self.held: dict[str, list[Measurement]] = {}
+        self.velocities = _fdoa.Velocities(self.params.odometry.sigma_velocity_m_s)  # v1.2
         self.emitter_priors: dict[str, list[EmitterPrior]] = {}
         # Indices in keys, never reused (an iSAM2 key is never reused).
         self._emitter_indices = itertools.count()
@@ -297,6 +304,7 @@ class GraphAssembler:
         if isinstance(record, Truth):
             return out
         if isinstance(record, Odometry):
+            self.velocities.add(record)
             out.extend(self._odometry(record))
             out.extend(self._retry_waiting(record.drone))
             return out
@@ -416,6 +424,8 @@ class GraphAssembler:
         kind = _kind_of(r)
         if kind is None:  # pragma: no cover - every v1 kind is handled
             return out
+        if isinstance(r, Fdoa):  # in m/s, with its velocities (builders/fdoa.py)
+            return _fdoa.assemble(self, r)
         r = cast(Tdoa | Range | Altitude, r)
         sigma = r.sigma_m
         floor = self.params.attach.min_measurement_sigma_m

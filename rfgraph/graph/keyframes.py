@@ -98,6 +98,12 @@ class KeyframeStrategy:
         (None: the keyframe itself)."""
         raise NotImplementedError
 
+    def offset_at(self, tr: DroneTrack, stamp: float) -> tuple[gtsam.Pose3, np.ndarray] | None:
+        """The body at ``stamp`` relative to the keyframe an attached measurement sits on,
+        and that offset's variances ([rotation x3, position x3]); None: the keyframe is at
+        the stamp (FDOA rotates a velocity by it)."""
+        return None
+
     def offsets(self, tr: DroneTrack) -> list[gtsam.Pose3] | None:
         """Each Odometry message's pose relative to its keyframe; None when every message
         is its keyframe."""
@@ -240,6 +246,10 @@ class SparseKeyframes(KeyframeStrategy):
 
     def offsets(self, tr: DroneTrack) -> list[gtsam.Pose3] | None:
         return tr.odometry_offsets
+
+    def offset_at(self, tr: DroneTrack, stamp: float) -> tuple[gtsam.Pose3, np.ndarray] | None:
+        _, offset, var = self._anchor(tr, stamp)
+        return offset, var
 
     def offset_variances(self, tr: DroneTrack) -> list[np.ndarray] | None:
         return tr.odometry_offset_var

@@ -6,6 +6,9 @@
   new index (an iSAM2 key is never reused).
 - ``b``: the offset (float, metres) of one TDOA pair in its pseudo-range form
   (:func:`rfgraph.factors.tdoa_pseudorange_factors`): a nuisance the solve minimises out.
+- ``v``: an Odometry message's body velocity (``gtsam.Point3``, m/s, log format v1.2), a
+  nuisance variable held by its measured value (:mod:`rfgraph.graph.builders.fdoa`); index
+  ``drone_index << 32 | message_index``.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import numpy as np
 POSE_CHAR = "x"
 EMITTER_CHAR = "l"
 OFFSET_CHAR = "b"
+VELOCITY_CHAR = "v"
 
 
 def pose_key(drone_index: int, keyframe_index: int) -> int:
@@ -31,6 +35,15 @@ def emitter_key(emitter_index: int) -> int:
 def offset_key(tdoa_index: int) -> int:
     """Key of the offset of TDOA measurement number ``tdoa_index``."""
     return gtsam.symbol(OFFSET_CHAR, tdoa_index)
+
+
+def velocity_key(drone_index: int, message_index: int) -> int:
+    """Key of the body velocity of the drone's Odometry message number ``message_index``."""
+    return gtsam.symbol(VELOCITY_CHAR, (drone_index << 32) | message_index)
+
+
+def is_velocity_key(key: int) -> bool:
+    return chr(gtsam.Symbol(key).chr()) == VELOCITY_CHAR
 
 
 def is_emitter_key(key: int) -> bool:

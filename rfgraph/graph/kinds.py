@@ -19,9 +19,15 @@ class MeasurementKind(enum.StrEnum):
     ALTITUDE = "altitude"
     POSE_PRIOR = "pose_prior"
     EMITTER_PRIOR = "emitter_prior"
+    FDOA = "fdoa"
+    """v1.2: a frequency difference of arrival, as a range-rate difference (m/s)."""
+    VELOCITY = "velocity"
+    """v1.2: the prior of a velocity nuisance variable (an Odometry message's velocity)."""
 
 
-EMITTER_FIT_KINDS = frozenset({MeasurementKind.TDOA, MeasurementKind.RANGE})
+EMITTER_FIT_KINDS = frozenset({MeasurementKind.TDOA, MeasurementKind.RANGE, MeasurementKind.FDOA})
 """Kinds that place an emitter (its fit rows) and move with it when it is re-initialised."""
-GATED_KINDS = frozenset({MeasurementKind.TDOA, MeasurementKind.RANGE, MeasurementKind.PEER_RANGE})
+GATED_KINDS = frozenset(
+    {MeasurementKind.TDOA, MeasurementKind.RANGE, MeasurementKind.PEER_RANGE, MeasurementKind.FDOA}
+)
 """Kinds whose residuals the outlier gate judges."""

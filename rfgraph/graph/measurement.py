@@ -10,9 +10,24 @@ import numpy as np
 
 from rfgraph.graph.kinds import MeasurementKind
 
+Vec3 = tuple[float, float, float]
+
 Levers = tuple[tuple[float, float, float] | None, ...]
 """Per pose key of a measurement, the antenna's lever arm in that keyframe's body frame (m),
 or None at its origin; empty when none has one."""
+
+
+@dataclass(frozen=True)
+class Doppler:
+    """What an FDOA measurement reads besides poses and emitter, per receiver (a, b)."""
+
+    velocity_reads: tuple[tuple[tuple[int, float], ...], tuple[tuple[int, float], ...]]
+    """``(velocity key, weight)`` reads whose sum is the body velocity at the stamp."""
+    key_R_body: tuple[tuple[float, ...] | None, tuple[float, ...] | None]
+    """The body at the stamp relative to the pose variable (3x3 row-major), or None."""
+    key_v_body_m_s: tuple[Vec3, Vec3]
+    """The measured velocity at the stamp in the pose variable's body frame, m/s (what a
+    placement uses before any solve)."""
 
 
 @dataclass(frozen=True)
@@ -34,6 +49,11 @@ class Measurement:
     levers: Levers = ()
     """Per pose key, the antenna's position in that keyframe's body frame (m), or None at its
     origin; empty when none has one (sparse keyframes, :mod:`rfgraph.graph.keyframes`)."""
+    doppler: Doppler | None = None
+    """FDOA only (``value`` and ``sigma_m`` are then m/s): velocities and rotations read."""
+    new_variable: tuple[int, Vec3] | None = None
+    """A row that introduces a variable (a velocity prior): its key and initial value, which
+    whoever adds the row inserts unless it exists."""
 
 
 @dataclass(frozen=True)

@@ -141,7 +141,7 @@ def test_a_reinitialised_emitter_keeps_its_fit_measurements_on_fresh_keys():
     kept = [m for _, m in rows if m.emitter == "e0"]
     assert asm.replace_emitter("e0", kept) == old
     held = asm.held_measurements("e0")
-    assert {m.kind for m in held} == EMITTER_FIT_KINDS
+    assert {m.kind for m in held} == EMITTER_FIT_KINDS - {MeasurementKind.FDOA}  # no FDOA here
     assert asm.emitter_key_of("e0") != old
     fresh = {m.offset_key for m in held if m.kind == MeasurementKind.TDOA}
     assert len(fresh) == 3 and not fresh & {m.offset_key for m in kept}
