@@ -278,6 +278,18 @@ def place_from_fdoa(
     return FdoaFit(e[best].copy(), sigma, "", hypotheses=1 + len(rivals))
 
 
+def predicted_fdoa(
+    m: Measurement, pose_of: Callable[[int], np.ndarray], base_p_emitter_m: np.ndarray
+) -> tuple[float, np.ndarray]:
+    """What an FDOA measurement predicts (``ṙ_a − ṙ_b``, m/s) at the current poses and its
+    measured velocities, and its gradient with respect to the emitter (for a gate)."""
+    rows = fdoa_rows([m], pose_of)
+    e = np.asarray(base_p_emitter_m, dtype=float).reshape(1, 3)
+    ra, ga = _rate(rows.pa, rows.va, e)
+    rb, gb = _rate(rows.pb, rows.vb, e)
+    return float(ra[0, 0] - rb[0, 0]), ga[0, 0] - gb[0, 0]
+
+
 def judge_fdoa_only(
     measurements: Sequence[Measurement], pose_of: Callable[[int], np.ndarray]
 ) -> str | None:

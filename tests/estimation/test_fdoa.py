@@ -32,14 +32,18 @@ CW = {"sensors__fdoa": True, "emitters__continuous_wave": 4}  # every emitter FD
 
 
 @functools.cache
-def _batch(**changes):
+def _run(method, **changes):
     fl = flight("default", **changes)
-    return fl, run("batch", fl.records)
+    return fl, run(method, fl.records)
 
 
-def test_noise_free_fdoa_flight_recovers_the_emitters_exactly():
+def _batch(**changes):
+    return _run("batch", **changes)
+
+
+def test_noise_free_fdoa_flight_recovers_the_emitters_exactly(method):
     """Heard only through FDOA (near noise-free): placed without truth, within centimetres."""
-    fl, result = _batch(duration=60.0, seed=3, **NOISE_FREE, **CW)
+    fl, result = _run(method, duration=60.0, seed=3, **NOISE_FREE, **CW)
     for e, est in result.emitters.items():
         assert est.status == "ok", est.reason
         assert np.linalg.norm(est.base_p_emitter_m - fl.base_p_emitter_m[e]) < 0.2
@@ -64,6 +68,25 @@ def test_fdoa_beside_tdoa_tightens_the_bound_and_the_estimate():
         assert est.status == "ok", est.reason
         sigma = np.sqrt(np.trace(est.covariance_m2))
         assert sigma < 1.3 * crlb_sigma_m(both[e])  # FDOA's information is in the answer
+
+
+def test_batch_and_online_agree_on_a_short_fdoa_flight():
+    """TDOA + FDOA emitters and two heard only through FDOA, 60 s: the two estimators differ
+    by less than the batch's sigma3d (as tests/estimation/test_flights.py asks of TDOA), and
+    report sigmas of the same size."""
+    changes = {"duration": 60.0, "seed": 3, "sensors__fdoa": True, "emitters__continuous_wave": 2}
+    fl, batch = _run("batch", **changes)
+    _, online = _run("online", **changes)
+    err_b, err_o = [], []
+    for e, b in batch.emitters.items():
+        o = online.emitters[e]
+        assert b.status == o.status == "ok", (b.reason, o.reason)
+        sigma = np.sqrt(np.trace(b.covariance_m2))
+        assert np.linalg.norm(b.base_p_emitter_m - o.base_p_emitter_m) < sigma
+        assert 0.5 < np.sqrt(np.trace(o.covariance_m2)) / sigma < 2.0
+        err_b.append(np.linalg.norm(b.base_p_emitter_m - fl.base_p_emitter_m[e]))
+        err_o.append(np.linalg.norm(o.base_p_emitter_m - fl.base_p_emitter_m[e]))
+    assert np.sqrt(np.mean(np.square(err_o))) < 1.5 * np.sqrt(np.mean(np.square(err_b))) + 1.0
 
 
 def test_fdoa_of_a_receiver_without_velocity_is_skipped_with_a_counted_warning():

@@ -18,7 +18,7 @@ import bisect
 import math
 import time
 import warnings
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import gtsam
@@ -68,6 +68,14 @@ from rfgraph.results import (
 
 TIE_IDS = ("drone", "peer", "receiver_a", "receiver_b")
 """The Measurement ids that name drones."""
+
+
+def _keys_of(m: Measurement) -> tuple[int, ...]:
+    """The window variables a measurement's factor is on: its poses, an FDOA's velocities."""
+    if m.doppler is None:
+        return m.pose_keys
+    return (*m.pose_keys, *(k for side in m.doppler.velocity_reads for k, _ in side))
+
 
 RECHECK_MIN_GAIN = 2.0
 """A re-check moves an emitter only if the fit's robust cost (chi-square units) is lower by
@@ -348,7 +356,12 @@ class OnlineEstimator:
     def _add_factor(
         self, f: gtsam.NonlinearFactor | gtsam.NonlinearFactorGraph | None, m: Measurement
     ) -> None:
-        if any(self.window.left(k) for k in m.pose_keys):
+        if m.new_variable is not None:  # an FDOA's velocity: out with its poses' chunk
+            key, value = m.new_variable
+            self.window.add_variable(
+                key, np.asarray(value), m.stamp + self.params.attach.keyframe_s
+            )
+        if any(self.window.left(k) for k in _keys_of(m)):
             self.asm.warn(f"dropped a {m.kind} measurement: its pose left the smoother window")
             return
         if m.emitter is not None and m.kind in EMITTER_FIT_KINDS:
@@ -379,6 +392,7 @@ class OnlineEstimator:
         m: Measurement,
         e: np.ndarray | None = None,
         position_of: PositionOf | None = None,
+        pose_of: Callable[[int], np.ndarray] | None = None,
     ) -> bool:
         """True (and recorded) when a measurement is rejected against the estimate (its
         emitter's, or ``e``) and the current poses (or ``position_of``)."""
@@ -389,7 +403,9 @@ class OnlineEstimator:
             e = self._emitter_position(track.emitter)
         if position_of is None:
             position_of = lambda k, lever=None: antenna(self.window.pose(k), lever)  # noqa: E731
-        rejected = self.gate.rejects(m, e, track.covariance_m2, position_of)
+        if pose_of is None:
+            pose_of = lambda k: self.window.pose(k).matrix()  # noqa: E731
+        rejected = self.gate.rejects(m, e, track.covariance_m2, position_of, pose_of)
         track.decisions.append(rejected)
         return rejected
 
@@ -481,7 +497,7 @@ class OnlineEstimator:
                 continue
             if gated:
                 track.measurements.append(m)
-            if any(self.window.left(k) for k in m.pose_keys):
+            if any(self.window.left(k) for k in _keys_of(m)):
                 self.asm.warn(
                     "measurements older than the smoother lag placed their emitter but "
                     "were not added to the window"

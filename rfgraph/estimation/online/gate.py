@@ -8,10 +8,13 @@ out: it is small against the emitters' while these are unsettled, when the gate 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
+from rfgraph.estimation.fdoa_placement import predicted_fdoa
 from rfgraph.estimation.shared import PositionOf, predicted
-from rfgraph.graph.assembler import Measurement
+from rfgraph.graph.assembler import Measurement, MeasurementKind
 from rfgraph.results import RejectedMeasurement
 
 
@@ -28,10 +31,15 @@ class InnovationGate:
         base_p_emitter_m: np.ndarray,
         covariance_m2: np.ndarray,
         position_of: PositionOf,
+        pose_of: Callable[[int], np.ndarray] | None = None,
     ) -> bool:
-        """True (and recorded) when TDOA or range ``m`` is beyond ``gate_sigmas`` of what
-        its emitter at ``base_p_emitter_m`` (covariance ``covariance_m2``) predicts."""
-        pred, g = predicted(m, position_of, base_p_emitter_m)
+        """True (and recorded) when TDOA, range or FDOA ``m`` is beyond ``gate_sigmas`` of
+        what its emitter at ``base_p_emitter_m`` (covariance ``covariance_m2``) predicts; an
+        FDOA needs ``pose_of`` (a pose key's 4x4 ``base_T_body``: it rotates velocities)."""
+        if m.kind == MeasurementKind.FDOA and pose_of is not None:
+            pred, g = predicted_fdoa(m, pose_of, base_p_emitter_m)
+        else:
+            pred, g = predicted(m, position_of, base_p_emitter_m)
         innovation_sigma = np.sqrt(m.sigma_m**2 + g @ covariance_m2 @ g)
         r = abs(pred - m.value) / innovation_sigma
         rejected = bool(r > self.gate_sigmas)

@@ -90,11 +90,17 @@ class PendingBatch:
         self.stamps.clear()
 
 
+VELOCITY_RELINEARIZE_M_S = 0.01
+"""Relinearisation threshold of an FDOA velocity variable (m/s): a fifth of a VIO velocity's
+sigma; the FDOA model is nearly linear in it, so relinearising more often buys nothing."""
+
+
 def _thresholds(p: OnlineParams) -> gtsam.ISAM2ThresholdMap:
     m = gtsam.ISAM2ThresholdMap()
     rot, trans = p.pose_relinearize_threshold
     m.insert(("x", np.array([rot, rot, rot, trans, trans, trans])))
     m.insert(("l", np.full(3, p.emitter_relinearize_threshold_m)))
+    m.insert(("v", np.full(3, VELOCITY_RELINEARIZE_M_S)))
     return m
 
 
@@ -129,6 +135,8 @@ class Window:
         self.last_key: dict[str, int] = {}  # drone -> its newest pose key
         self.lag_s = online.lag_s
         self.since_relinearisation = 0  # iSAM2 steps since the last relinearisation
+        self.nuisance: dict[int, float] = {}  # FDOA velocity key -> its chunk stamp
+        self.cut = -math.inf  # variables stamped before this have been marginalised
 
     # ---------------------------------------------------------------- reading
     @property
@@ -140,8 +148,9 @@ class Window:
         return self.isam.smoother if self.isam else None
 
     def left(self, key: int) -> bool:
-        """Whether a pose left the window (marginalised: its factors cannot change)."""
-        return key in self.final
+        """Whether a pose or a nuisance variable left the window (marginalised: its factors
+        cannot change)."""
+        return key in self.final or self.nuisance.get(key, math.inf) < self.cut
 
     def pose(self, key: int) -> gtsam.Pose3:
         """A pose's current estimate (solve frame)."""
@@ -180,6 +189,15 @@ class Window:
         heapq.heappush(self.in_window, (chunk, key))
         self.latest[key] = initial
         self.last_key[drone] = key
+
+    def add_variable(self, key: int, initial: np.ndarray, stamp: float) -> None:
+        """A nuisance variable (an FDOA's velocity, log format v1.2), marginalised with the
+        chunk its ``stamp`` is in; nothing but its own factors reads it."""
+        self.pending.values.insert(key, initial)
+        step = self.online.marginalise_every_s
+        chunk = math.floor(stamp / step) * step if step > 0 else stamp
+        self.pending.stamps[key] = chunk
+        self.nuisance[key] = chunk
 
     def relinearises_next(self) -> bool:
         """Whether the next step is due to relinearise (every ``relinearize_skip`` iSAM2
@@ -318,7 +336,7 @@ class Window:
         """Keep the estimates of the poses this step marginalises (older than the lag):
         they are the online answer for that part of the trajectory from then on. Returns how
         many leave."""
-        cut = now - self.lag_s
+        cut = self.cut = now - self.lag_s
         n = 0
         while self.in_window and self.in_window[0][0] < cut:
             _, key = heapq.heappop(self.in_window)
