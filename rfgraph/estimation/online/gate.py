@@ -36,11 +36,15 @@ class InnovationGate:
         """True (and recorded) when TDOA, range or FDOA ``m`` is beyond ``gate_sigmas`` of
         what its emitter at ``base_p_emitter_m`` (covariance ``covariance_m2``) predicts; an
         FDOA needs ``pose_of`` (a pose key's 4x4 ``base_T_body``: it rotates velocities)."""
-        if m.kind == MeasurementKind.FDOA and pose_of is not None:
+        g: np.ndarray | None
+        if m.kind == MeasurementKind.FDOA:
+            if pose_of is None:
+                raise ValueError("an FDOA is gated with the poses (pose_of), not positions")
             pred, g = predicted_fdoa(m, pose_of, base_p_emitter_m)
         else:
             pred, g = predicted(m, position_of, base_p_emitter_m)
-        innovation_sigma = np.sqrt(m.sigma_m**2 + g @ covariance_m2 @ g)
+        spread = 0.0 if g is None else float(g @ covariance_m2 @ g)
+        innovation_sigma = np.sqrt(m.sigma_m**2 + spread)
         r = abs(pred - m.value) / innovation_sigma
         rejected = bool(r > self.gate_sigmas)
         if rejected:
