@@ -85,7 +85,7 @@ class SolverReport:
 class RejectedMeasurement:
     """A measurement the outlier gate removed, with the ids the message had."""
 
-    kind: Literal["tdoa", "range", "peer_range"]
+    kind: Literal["tdoa", "range", "peer_range", "fdoa"]
     stamp: float
     ids: dict[str, str]
     residual_sigmas: float

@@ -24,7 +24,7 @@ seconds):
 
 Rejected measurements are counted per link in ``rejected_by_link``; a link key is the
 measurement kind, then the ids, with the two drones of a TDOA or a peer range in sorted
-order (a link has no direction): ``tdoa:<emitter>:<drone>-<drone>``,
+order (a link has no direction): ``tdoa:<emitter>:<drone>-<drone>`` (``fdoa:`` likewise),
 ``range:<drone>-<emitter>``, ``peer_range:<drone>-<drone>``.
 """
 
@@ -83,9 +83,9 @@ def to_json_value(value: Any) -> Any:
 def link_key(rejected: RejectedMeasurement) -> str:
     """The per-link counting key of a rejected measurement (see the module docstring)."""
     ids = rejected.ids
-    if rejected.kind == "tdoa":
+    if rejected.kind in ("tdoa", "fdoa"):
         a, b = sorted((ids.get("receiver_a", "?"), ids.get("receiver_b", "?")))
-        return f"tdoa:{ids.get('emitter', '?')}:{a}-{b}"
+        return f"{rejected.kind}:{ids.get('emitter', '?')}:{a}-{b}"
     if rejected.kind == "peer_range":
         a, b = sorted((ids.get("drone", "?"), ids.get("peer", "?")))
         return f"peer_range:{a}-{b}"

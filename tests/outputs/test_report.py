@@ -227,6 +227,8 @@ def test_link_key_is_undirected() -> None:
     a = RejectedMeasurement("tdoa", 0.0, {"emitter": "x", "receiver_a": "b", "receiver_b": "a"}, 1)
     b = RejectedMeasurement("tdoa", 0.0, {"emitter": "x", "receiver_a": "a", "receiver_b": "b"}, 1)
     assert link_key(a) == link_key(b) == "tdoa:x:a-b"
+    f = RejectedMeasurement("fdoa", 0.0, {"emitter": "x", "receiver_a": "b", "receiver_b": "a"}, 9)
+    assert link_key(f) == "fdoa:x:a-b"  # an FDOA rejection is named as one
 
 
 def test_report_without_truth_and_with_nan_is_strict(tmp_path: Path) -> None:
