@@ -9,7 +9,7 @@ import numpy as np
 from scenes import flight, run
 
 from rfgraph.config import SmootherParams
-from rfgraph.estimation.fdoa_placement import FORMATION
+from rfgraph.estimation.fdoa_placement import FORMATION, STILL
 from rfgraph.evaluation.crlb import crlb, crlb_sigma_m
 from rfgraph.graph.assembler import GraphAssembler
 from rfgraph.graph.builders.fdoa import NO_VELOCITY
@@ -144,3 +144,9 @@ def test_a_formation_along_one_line_cannot_place_a_cw_emitter():
     for est in result.emitters.values():
         assert est.status == "unobservable"
         assert est.reason == FORMATION
+
+
+def test_receivers_that_do_not_move_hear_no_doppler():
+    fl = flight("static", duration=30.0, seed=1, **CW)
+    result = run("batch", fl.records)
+    assert {est.reason for est in result.emitters.values()} == {STILL}
