@@ -10,6 +10,9 @@
   m/s) at its Clock message's stamp; index the drone's number (:mod:`rfgraph.graph.clocks`).
 - ``c``: the clock's accumulated noise at a keyframe (``Vector2``, m and m/s); index that of
   the keyframe's pose key, so a clock state names its pose.
+- ``v``: an Odometry message's body velocity (``gtsam.Point3``, m/s, log format v1.2), a
+  nuisance variable held by its measured value (:mod:`rfgraph.graph.builders.fdoa`); index
+  ``drone_index << 32 | message_index``.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ EMITTER_CHAR = "l"
 OFFSET_CHAR = "b"
 CLOCK_ANCHOR_CHAR = "a"
 CLOCK_CHAR = "c"
+VELOCITY_CHAR = "v"
 
 
 def pose_key(drone_index: int, keyframe_index: int) -> int:
@@ -52,6 +56,15 @@ def clock_key(pose: int) -> int:
 def is_clock_key(key: int) -> bool:
     """Whether ``key`` is a clock state (take-off or per keyframe)."""
     return chr(gtsam.Symbol(key).chr()) in (CLOCK_ANCHOR_CHAR, CLOCK_CHAR)
+
+
+def velocity_key(drone_index: int, message_index: int) -> int:
+    """Key of the body velocity of the drone's Odometry message number ``message_index``."""
+    return gtsam.symbol(VELOCITY_CHAR, (drone_index << 32) | message_index)
+
+
+def is_velocity_key(key: int) -> bool:
+    return chr(gtsam.Symbol(key).chr()) == VELOCITY_CHAR
 
 
 def is_emitter_key(key: int) -> bool:

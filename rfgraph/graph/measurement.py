@@ -12,10 +12,24 @@ from rfgraph.graph.kinds import MeasurementKind
 
 ClockReadsPerPose = tuple[tuple[tuple[int, float], ...], ...]
 """Per pose key of a measurement, the ``(clock key, dt_s)`` reads of its receiver's clock."""
+Vec3 = tuple[float, float, float]
 
 Levers = tuple[tuple[float, float, float] | None, ...]
 """Per pose key of a measurement, the antenna's lever arm in that keyframe's body frame (m),
 or None at its origin; empty when none has one."""
+
+
+@dataclass(frozen=True)
+class Doppler:
+    """What an FDOA measurement reads besides poses and emitter, per receiver (a, b)."""
+
+    velocity_reads: tuple[tuple[tuple[int, float], ...], tuple[tuple[int, float], ...]]
+    """``(velocity key, weight)`` reads whose sum is the body velocity at the stamp."""
+    key_R_body: tuple[tuple[float, ...] | None, tuple[float, ...] | None]
+    """The body at the stamp relative to the pose variable (3x3 row-major), or None."""
+    key_v_body_m_s: tuple[Vec3, Vec3]
+    """The measured velocity at the stamp in the pose variable's body frame, m/s (what a
+    placement uses before any solve)."""
 
 
 @dataclass(frozen=True)
@@ -41,6 +55,12 @@ class Measurement:
     """Per pose key, that receiver's clock at the stamp as ``(clock key, dt_s)`` reads
     (:mod:`rfgraph.graph.clocks`; empty for a receiver on the base clock); empty when no
     receiver of the measurement has a clock. A TDOA with reads has no offset key."""
+
+    doppler: Doppler | None = None
+    """FDOA only (``value`` and ``sigma_m`` are then m/s): velocities and rotations read."""
+    new_variable: tuple[int, Vec3] | None = None
+    """A row that introduces a variable (a velocity prior): its key and initial value, which
+    whoever adds the row inserts unless it exists."""
 
     @property
     def clock_keys(self) -> tuple[int, ...]:

@@ -9,10 +9,13 @@ out: it is small against the emitters' while these are unsettled, when the gate 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
+from rfgraph.estimation.fdoa_placement import predicted_fdoa
 from rfgraph.estimation.shared import PositionOf, predicted
-from rfgraph.graph.assembler import Measurement
+from rfgraph.graph.assembler import Measurement, MeasurementKind
 from rfgraph.results import RejectedMeasurement
 
 
@@ -29,18 +32,27 @@ class InnovationGate:
         base_p_emitter_m: np.ndarray,
         covariance_m2: np.ndarray,
         position_of: PositionOf,
+        pose_of: Callable[[int], np.ndarray] | None = None,
         *,
         bias_m: float = 0.0,
         bias_sigma_m: float = 0.0,
     ) -> bool:
-        """True (and recorded) when TDOA or range ``m`` is beyond ``gate_sigmas`` of what
-        its emitter at ``base_p_emitter_m`` (covariance ``covariance_m2``) predicts, plus
-        ``bias_m`` (m): the receiver clocks' bias of a TDOA at the current estimate
+        """True (and recorded) when TDOA, range or FDOA ``m`` is beyond ``gate_sigmas`` of
+        what its emitter at ``base_p_emitter_m`` (covariance ``covariance_m2``) predicts; an
+        FDOA needs ``pose_of`` (a pose key's 4x4 ``base_T_body``: it rotates velocities).
+        ``bias_m`` (m) is the receiver clocks' bias of a TDOA at the current estimate
         (:func:`rfgraph.estimation.shared.clock_bias_m`), whose sigma ``bias_sigma_m`` (m)
         widens the gate (:mod:`rfgraph.estimation.online.clock_sigmas`)."""
-        pred, g = predicted(m, position_of, base_p_emitter_m)
+        g: np.ndarray | None
+        if m.kind == MeasurementKind.FDOA:
+            if pose_of is None:
+                raise ValueError("an FDOA is gated with the poses (pose_of), not positions")
+            pred, g = predicted_fdoa(m, pose_of, base_p_emitter_m)
+        else:
+            pred, g = predicted(m, position_of, base_p_emitter_m)
         pred += bias_m
-        innovation_sigma = np.sqrt(m.sigma_m**2 + g @ covariance_m2 @ g + bias_sigma_m**2)
+        spread = 0.0 if g is None else float(g @ covariance_m2 @ g)
+        innovation_sigma = np.sqrt(m.sigma_m**2 + spread + bias_sigma_m**2)
         r = abs(pred - m.value) / innovation_sigma
         rejected = bool(r > self.gate_sigmas)
         if rejected:
