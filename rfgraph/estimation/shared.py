@@ -20,7 +20,7 @@ import numpy as np
 from rfgraph.config import SmootherParams
 from rfgraph.estimation.clock_guard import require_shared_clock
 from rfgraph.estimation.posterior import Kernel, PosteriorCheck, check_emitter
-from rfgraph.factors.clock import clock_offset_m
+from rfgraph.factors.clock import clock_offset_m, state_m
 from rfgraph.graph.assembler import Measurement, NewPose, antenna_position, xyzw
 from rfgraph.graph.kinds import MeasurementKind
 from rfgraph.model import RECORD_TYPES, EmitterPrior, Record
@@ -121,10 +121,21 @@ def debiased(
     positions only, are then given."""
     out = []
     for m in measurements:
-        if m.clock_reads:
+        if m.clock_reads and m.kind == MeasurementKind.FDOA:
+            m = dataclasses.replace(m, value=m.value - clock_rate_bias_m_s(m, clock_state_of))
+        elif m.clock_reads:
             m = dataclasses.replace(m, value=m.value - clock_bias_m(m, clock_state_of))
         out.append(m)
     return out
+
+
+def clock_rate_bias_m_s(m: Measurement, clock_state_of: Callable[[int], np.ndarray]) -> float:
+    """``c·(β_a − β_b)`` (m/s) that an FDOA's receiver clocks add at the given states."""
+    bias = 0.0
+    for sign, reads in zip((1.0, -1.0), m.clock_reads, strict=False):
+        for key, _ in reads:
+            bias += sign * float(state_m(clock_state_of(key))[1])
+    return bias
 
 
 def check_posterior(

@@ -483,11 +483,12 @@ class GraphAssembler:
         return build(m, ek, self.robust)
 
     # ----------------------------------------------------------------- clocks
-    def _clock_reads(
+    def clock_reads_at(
         self, tracks: list[DroneTrack], keys: tuple[int, ...], stamp: float, out: Assembled
     ) -> tuple[tuple[tuple[tuple[int, float], ...], ...], float]:
         """Each receiver's clock reads at ``stamp`` on its keyframe, and the summed variance
-        (m²) of the random walk they leave out."""
+        (m²) of the offsets' random walk they leave out (the builders of measurements that
+        read clocks call it)."""
         reads: list[tuple[tuple[int, float], ...]] = []
         var = 0.0
         for tr, key in zip(tracks, keys, strict=True):
@@ -501,7 +502,7 @@ class GraphAssembler:
         """A TDOA with its receivers' clock reads, its sigma grown by their random walk."""
         if not self.clocks.clocks:
             return m
-        reads, var = self._clock_reads(tracks, m.pose_keys, m.stamp, out)
+        reads, var = self.clock_reads_at(tracks, m.pose_keys, m.stamp, out)
         if not any(reads):
             return m
         sigma = float(np.sqrt(m.sigma_m**2 + var))
@@ -511,7 +512,7 @@ class GraphAssembler:
         """A drone's later Clock message (a prior at its stamp) or a ClockOffset."""
         tracks = [self.tracks[d] for d in drones_of(r)]
         keys, _, _ = self.keyframes.attach(tracks, r.stamp, 0.0)
-        reads, var = self._clock_reads(tracks, keys, r.stamp, out)
+        reads, var = self.clock_reads_at(tracks, keys, r.stamp, out)
         if isinstance(r, Clock):
             row = self.clocks.reading_prior(r, reads[0], var) if reads[0] else None
             if row is not None:

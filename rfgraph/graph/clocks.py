@@ -253,6 +253,14 @@ class ReceiverClocks:
         reads.append((w[0], stamp - key_stamp))
         return tuple(reads), c.walk_variance_m2(stamp - key_stamp)
 
+    def rate_walk_variance_m2(self, drone: str, reads: ClockReads) -> float:
+        """Variance ((m/s)²) of the rate's random walk that ``reads`` leave out: from the
+        state last read to the stamp (an FDOA reads the rate, v1.2)."""
+        c = self.clocks.get(drone)
+        if c is None or not reads:
+            return 0.0
+        return c.drift_density_m**2 * abs(reads[-1][1])
+
     def reading_prior(self, r: Clock, reads: ClockReads, variance_m2: float) -> Row | None:
         """A later Clock message of a drone: a prior on its clock at the message's stamp."""
         mean, sig = clock_state_prior_m(r)

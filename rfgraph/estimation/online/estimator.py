@@ -45,6 +45,7 @@ from rfgraph.estimation.shared import (
     antenna,
     check_posterior,
     clock_bias_m,
+    clock_rate_bias_m_s,
     counted_warnings,
     dead_reckoned,
     debiased,
@@ -484,7 +485,9 @@ class OnlineEstimator:
         if position_of is None:
             position_of = lambda k, lever=None: antenna(self.window.pose(k), lever)  # noqa: E731
         bias = sigma = 0.0
-        if m.clock_reads:  # the receivers' clock bias, and how well it is known now
+        if m.clock_reads and m.kind == MeasurementKind.FDOA:  # the rates' bias (m/s)
+            bias = clock_rate_bias_m_s(m, self.window.clock)
+        elif m.clock_reads:  # the receivers' clock bias, and how well it is known now
             bias = clock_bias_m(m, self.window.clock)
             sigma = self.clock_sigmas.bias_sigma_m(m)
         if pose_of is None:

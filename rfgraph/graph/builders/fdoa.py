@@ -156,7 +156,16 @@ def assemble(asm: GraphAssembler, r: Fdoa) -> Assembled:
         kv = v_body if rot is None else rot @ v_body
         key_v.append(cast(Vec3, tuple(kv.tolist())))
     asm.velocities.commit(rows, out)
+    # receivers on their own clocks (v1.1): each reads its rate state, and the rate's random
+    # walk between that state and the stamp is part of the measurement's variance
+    clock_reads, _ = asm.clock_reads_at(tracks, keys, r.stamp, out)
+    extra_var += sum(
+        asm.clocks.rate_walk_variance_m2(tr.drone, cr)
+        for tr, cr in zip(tracks, clock_reads, strict=True)
+    )
     m = measurement(r, keys, levers, math.sqrt(sigma * sigma + extra_var))
+    if any(clock_reads):
+        m = dataclasses.replace(m, clock_reads=clock_reads)
     doppler = Doppler((reads[0], reads[1]), (rotations[0], rotations[1]), (key_v[0], key_v[1]))
     m = dataclasses.replace(m, doppler=doppler)
     asm.emitter_key_of(r.emitter)
@@ -180,5 +189,7 @@ def factor(m: Measurement, emitter_key: int, robust: Robust) -> gtsam.NonlinearF
         m.pose_keys[0], m.pose_keys[1], emitter_key, m.value, m.sigma_m,
         velocity_a=dop.velocity_reads[0], velocity_b=dop.velocity_reads[1],
         key_R_body_a=_rotation(dop.key_R_body[0]), key_R_body_b=_rotation(dop.key_R_body[1]),
+        clock_a=m.clock_reads[0] if m.clock_reads else (),
+        clock_b=m.clock_reads[1] if m.clock_reads else (),
         robust=robust.robust, robust_k=robust.robust_k, body_t_antenna=m.levers or None,
     )  # fmt: skip
