@@ -11,7 +11,7 @@ import pytest
 from rfgraph.datasets import NoiseSpec, SensorSet, default_scenario, simulate
 from rfgraph.datasets.clocks import clock_class
 from rfgraph.estimation.batch import smooth
-from rfgraph.model import Clock, ClockOffset, Tdoa, drones_of
+from rfgraph.model import Clock, ClockOffset, Fdoa, Tdoa, drones_of
 
 
 def _noise_free(sc):
@@ -144,3 +144,27 @@ def test_syncs_tie_the_clocks(sync):
             else track.relative_offset_s - (truth - true_offsets(f, "d0", track.stamps_s))
         )
         assert np.max(np.abs(err)) < 0.2e-9
+
+
+def test_fdoa_reads_the_receivers_rate_states():
+    # v1.2 Doppler beside v1.1 clocks: a receiver's rate error shifts every frequency it
+    # measures, so an FDOA is biased by carrier·(β_a − β_b) (tens of Hz at 50 ppb) unless it
+    # reads the rate states; near noise-free, d0 on the base clock
+    sc = dataclasses.replace(_noise_free(default_scenario()), duration_s=60.0)
+    sc = dataclasses.replace(
+        sc,
+        sensors=dataclasses.replace(sc.sensors, fdoa=True),
+        noise=dataclasses.replace(sc.noise, fdoa_sigma_hz=1e-3, velocity_sigma_m_s=1e-4),
+        clock=clock_class(
+            "tcxo",
+            reference_drone="d0",
+            offset_density_s_per_sqrt_s=1e-14,
+            drift_density_per_sqrt_s=1e-14,
+        ),
+    )
+    f = simulate(sc)
+    result = smooth(f.records)
+    n_fdoa = sum(isinstance(r, Fdoa) for r in f.records)
+    rejected = sum(r.kind == "fdoa" for r in result.rejected)
+    assert rejected < 0.05 * n_fdoa  # (the simulator's velocity kinks at segment ends)
+    assert max(emitter_errors(result, f).values()) < 0.05
