@@ -91,7 +91,13 @@ def elimination_ordering(
     """The elimination order for one solve of ``graph``: COLAMD below ``min_variables``
     variables; above, METIS nested dissection of the graph without its hubs (``is_hub``: the
     emitters, which every part of the flight sees), then the hubs: the flight cut into time
-    slices, an elimination tree of logarithmic depth."""
+    slices, an elimination tree of logarithmic depth.
+
+    Variables that share a factor with no other non-hub variable (a rejected TDOA's offset
+    under its prior, a pose only an emitter sees) come first: eliminating them fills in
+    nothing but the hubs. They must not reach METIS: GTSAM's ``MetisIndex`` leaves a vertex
+    without neighbours out of its adjacency arrays while counting it, and METIS then reads
+    past their end (an empty order on small graphs, a segfault on a 24-drone flight)."""
     keys = [int(k) for k in graph.keyVector()]
 
     def colamd(graph: gtsam.GaussianFactorGraph | gtsam.NonlinearFactorGraph) -> gtsam.Ordering:
@@ -103,20 +109,28 @@ def elimination_ordering(
         return colamd(graph)
     hubs = {k for k in keys if is_hub(k)}
     symbolic = gtsam.SymbolicFactorGraph()
+    linked: set[int] = set()
     for i in range(graph.size()):
         factor = graph.at(i)
         if factor is None:
             continue
         rest = [k for k in factor.keys() if k not in hubs]
-        if rest:
+        if len(rest) > 1:  # an edge for METIS; one key alone is no edge (see above)
             symbolic.push_back(gtsam.SymbolicFactor.FromKeys(gtsam.KeyVector(rest)))
-    nested = gtsam.Ordering.MetisSymbolicFactorGraph(symbolic)
+            linked.update(rest)
     ordering = gtsam.Ordering()
-    for i in range(nested.size()):
-        ordering.push_back(nested.at(i))
+    for k in keys:
+        if k not in hubs and k not in linked:
+            ordering.push_back(k)
+    if linked:
+        nested = gtsam.Ordering.MetisSymbolicFactorGraph(symbolic)
+        if nested.size() != len(linked):  # not a permutation of what it was given
+            return colamd(graph)
+        for i in range(nested.size()):
+            ordering.push_back(nested.at(i))
     for k in sorted(hubs):
         ordering.push_back(k)
-    if ordering.size() != len(keys):  # a variable only emitters share a factor with
+    if ordering.size() != len(keys):  # defensive: every variable exactly once
         return colamd(graph)
     return ordering
 

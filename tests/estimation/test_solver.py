@@ -175,3 +175,40 @@ def test_both_orderings_reach_the_same_optimum(monkeypatch, path: str) -> None:
     nested = run(*args)
     assert called and nested.status == colamd.status == "converged"
     assert nested.final_error == pytest.approx(colamd.final_error, rel=1e-6)
+
+
+_ISOLATED_KEY_SOLVE = """
+import gtsam, numpy as np
+from rfgraph.estimation.solver import elimination_ordering
+from rfgraph.graph.keys import offset_key
+from tests.estimation.test_solver import _keyed_range_chain
+
+graph, values = _keyed_range_chain(60)
+# a rejected TDOA's offset under its prior alone: a variable with no neighbour for METIS
+for i in range(3):
+    values.insert(offset_key(i), 0.5 * i)
+    graph.add(gtsam.PriorFactorDouble(offset_key(i), 0.0, gtsam.noiseModel.Isotropic.Sigma(1, 1.0)))
+lin = graph.linearize(values)
+ordering = elimination_ordering(lin, min_variables=10)
+keys = sorted(ordering.at(i) for i in range(ordering.size()))
+assert keys == sorted(int(k) for k in values.keys()), "not every variable once"
+assert lin.optimize(ordering).equals(lin.optimize(), 1e-7)
+print("solved")
+"""
+
+
+def test_a_variable_without_neighbours_never_reaches_metis() -> None:
+    """GTSAM's MetisIndex drops a vertex without neighbours from its adjacency arrays but
+    counts it: a chain of 10 keys and one key under a unary factor segfaults the process
+    (the 24- and 48-drone batch gates, after rejecting TDOAs whose offsets keep a prior).
+    Run in a child so that a regression fails this test instead of killing the suite."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    child = subprocess.run(
+        [sys.executable, "-c", _ISOLATED_KEY_SOLVE], cwd=root, capture_output=True, text=True
+    )
+    assert child.returncode == 0, child.stderr[-2000:]
+    assert child.stdout.strip() == "solved"
