@@ -18,8 +18,11 @@ whole process tree (the output worker is a forked process) sampled from ``/proc`
 the child, hooks around the stages (reading, estimating, outputs) record the wall time and
 the resident set after each stage, so the memory can be attributed. report.json gives the
 timing breakdown, the emitter errors and, online, update latency and real-time factor.
-``--profile`` runs each path once more under cProfile and keeps the top functions by
-cumulative and by self time.
+``--profile`` runs each path once more under cProfile and tracemalloc: it prints and keeps
+(``team_scale.json``, and the ``.prof`` dump in the work directory for ``snakeviz`` or
+``pstats``) the top functions by cumulative and by self time, the Python allocation peak and
+the lines holding the most memory at the end of the stage whose traced memory was largest.
+Both tools slow Python (not C++) down: read shares, not seconds.
 
 Prints a table; writes ``OUTDIR/team_scale.json`` and, for several sizes (``--drones
 6,12,24,48``), ``OUTDIR/team_scale.png`` (time and memory against drones).
@@ -37,6 +40,7 @@ import subprocess
 import sys
 import threading
 import time
+import tracemalloc
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +54,10 @@ EMITTERS = 4
 RANGES_PER_DRONE_HZ = 2.0
 TOP_FUNCTIONS = 25
 """Functions kept per profile list (cumulative, self)."""
+TOP_PRINTED = 12
+"""Of which printed."""
+TOP_ALLOCATIONS = 20
+"""Source lines kept from the tracemalloc snapshot."""
 
 STAGES = (  # (label, module, function): hooked in the child, in call order
     ("read", "rfgraph.io.reader", "open_log"),
@@ -121,7 +129,9 @@ def _rss_kib() -> int:
         return int(f.read().split()[1]) * (os.sysconf("SC_PAGE_SIZE") // 1024)
 
 
-def _install_hooks(stages: list[dict[str, Any]]) -> None:
+def _install_hooks(stages: list[dict[str, Any]], memory: dict[str, Any] | None = None) -> None:
+    """Wrap each stage to time it; with ``memory`` (tracemalloc running), keep the snapshot
+    at the end of the stage with the most traced memory in ``memory["snapshot"]``."""
     import importlib
 
     for label, module_name, attr in STAGES:
@@ -137,6 +147,11 @@ def _install_hooks(stages: list[dict[str, Any]]) -> None:
             try:
                 return _fn(*args, **kwargs)
             finally:
+                if memory is not None:
+                    traced, _ = tracemalloc.get_traced_memory()
+                    if traced > memory.get("traced", -1):
+                        memory.update(traced=traced, stage=_label)
+                        memory["snapshot"] = tracemalloc.take_snapshot()
                 stages.append(
                     {
                         "stage": _label,
@@ -156,23 +171,56 @@ def _install_hooks(stages: list[dict[str, Any]]) -> None:
 
 
 def child_main(log: str, outdir: str, online: bool, profile: str | None) -> int:
-    """Run ``rfgraph solve`` here with the stage hooks; stages go to ``outdir/stages.json``."""
+    """Run ``rfgraph solve`` here with the stage hooks; stages go to ``outdir/stages.json``.
+    With ``profile`` (a path), under cProfile (dumped there) and tracemalloc (its top lines
+    in ``outdir/memory.json``)."""
     t_start = time.perf_counter()
     import rfgraph.cli
 
     stages: list[dict[str, Any]] = []
-    _install_hooks(stages)
+    memory: dict[str, Any] | None = {} if profile else None
+    _install_hooks(stages, memory)
     argv = ["solve", log, "-o", outdir] + (["--online"] if online else [])
     if profile:
+        tracemalloc.start(1)
         prof = cProfile.Profile()
         code = prof.runcall(rfgraph.cli.main, argv)
         prof.dump_stats(profile)
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        Path(outdir, "memory.json").write_text(json.dumps(_memory_summary(memory or {}, peak)))
     else:
         code = rfgraph.cli.main(argv)
     Path(outdir, "stages.json").write_text(
         json.dumps({"stages": stages, "child_wall_s": time.perf_counter() - t_start})
     )
     return int(code or 0)
+
+
+def _short(path: str) -> str:
+    for cut in ("site-packages/", "wt-scale/", "main/"):
+        path = path.split(cut)[-1]
+    return path
+
+
+def _memory_summary(memory: dict[str, Any], peak_bytes: int) -> dict[str, Any]:
+    """tracemalloc's peak and the lines holding the most at the fullest stage's end."""
+    out: dict[str, Any] = {"python_peak_mib": peak_bytes / 2**20, "top_lines": []}
+    snapshot = memory.get("snapshot")
+    if snapshot is None:
+        return out
+    out["stage"] = memory["stage"]
+    out["traced_mib"] = memory["traced"] / 2**20
+    for stat in snapshot.statistics("lineno")[:TOP_ALLOCATIONS]:
+        frame = stat.traceback[0]
+        out["top_lines"].append(
+            {
+                "line": f"{_short(frame.filename)}:{frame.lineno}",
+                "mib": stat.size / 2**20,
+                "blocks": stat.count,
+            }
+        )
+    return out
 
 
 # --- the parent: children, tree memory, profiles -----------------------------------------------
@@ -241,8 +289,7 @@ def top_functions(prof_path: Path, n: int = TOP_FUNCTIONS) -> dict[str, list[dic
     stats = pstats.Stats(str(prof_path)).stats  # type: ignore[attr-defined]
     rows = []
     for (path, line, func), (_cc, ncalls, tt, ct, _callers) in stats.items():
-        short = path.split("site-packages/")[-1].split("wt-scale/")[-1]
-        rows.append({"function": f"{short}:{line}({func})", "calls": ncalls, "self_s": tt,
+        rows.append({"function": f"{_short(path)}:{line}({func})", "calls": ncalls, "self_s": tt,
                      "cumulative_s": ct})  # fmt: skip
     return {
         "by_cumulative": sorted(rows, key=lambda r: -r["cumulative_s"])[:n],
@@ -291,11 +338,35 @@ def run_path(log: Path, work: Path, name: str, online: bool, profile: bool) -> d
         prun = run_child(pcmd, work / "runs" / f"{name}_profiled")
         out["profile"] = {
             "wall_s": prun["wall_s"],
+            "maxrss_mib": prun["maxrss_mib"],
             "uptime_after": _uptime(),
-            "note": "cProfile slows Python code (not C++) down: compare shares, not seconds",
+            "note": "cProfile and tracemalloc slow Python (not C++) down: compare shares",
+            "dump": str(prof),
             **top_functions(prof),
+            "memory": json.loads(Path(f"{outdir}_profiled", "memory.json").read_text()),
         }
+        print(profile_text(name, out["profile"]), flush=True)
     return out
+
+
+def profile_text(name: str, profile: dict[str, Any], n: int = TOP_PRINTED) -> str:
+    """The top costs of one profiled run, as printed."""
+    lines = [f"== {name}: profiled run {profile['wall_s']:.1f} s (cProfile + tracemalloc)"]
+    for title, key, field in (
+        ("cumulative", "by_cumulative", "cumulative_s"),
+        ("self", "by_self", "self_s"),
+    ):
+        lines.append(f"-- top {n} by {title} time (s, calls)")
+        for row in profile[key][:n]:
+            lines.append(f"{row[field]:9.2f} {row['calls']:>9} {row['function']}")
+    mem = profile["memory"]
+    lines.append(
+        f"-- Python allocations: peak {mem['python_peak_mib']:.0f} MiB; at the end of "
+        f"{mem.get('stage', '?')} ({mem.get('traced_mib', 0.0):.0f} MiB traced), top lines:"
+    )
+    for row in mem["top_lines"][:n]:
+        lines.append(f"{row['mib']:9.1f} MiB {row['blocks']:>9} blocks {row['line']}")
+    return "\n".join(lines)
 
 
 def _table(results: list[dict[str, Any]]) -> str:

@@ -50,7 +50,12 @@ def test_one_path_gives_time_memory_and_stages(work):
     stages = [s["stage"] for s in run["stages"]]
     assert stages[0] == "read" and "outputs" in stages
     assert {"p50", "p99", "max"} <= set(run["online"]["update_latency_ms"])
-    assert run["profile"]["by_cumulative"] and run["profile"]["by_self"]
+    profile = run["profile"]
+    assert profile["by_cumulative"] and profile["by_self"]
+    assert profile["memory"]["python_peak_mib"] > 0 and profile["memory"]["top_lines"]
+    assert Path(profile["dump"]).is_file()
+    text = team_scale.profile_text("online", profile)
+    assert "by self time" in text and "Python allocations" in text
     table = team_scale._table(results)
     assert "online" in table.splitlines()[2]
 
