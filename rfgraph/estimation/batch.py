@@ -46,7 +46,12 @@ from rfgraph.estimation.shared import (
     unobservable_drone_warning,
     unobservable_trajectory,
 )
-from rfgraph.estimation.solver import SolveOutcome, indeterminate_key, levenberg_marquardt
+from rfgraph.estimation.solver import (
+    Orderings,
+    SolveOutcome,
+    indeterminate_key,
+    levenberg_marquardt,
+)
 from rfgraph.graph.assembler import (
     Assembled,
     GraphAssembler,
@@ -91,6 +96,8 @@ class _State:
     dropped_drones: dict[str, str] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     last_outcome: SolveOutcome | None = None
+    orderings: Orderings = field(default_factory=Orderings)
+    """The elimination order, kept while the variables stay the same (re-solves)."""
     posterior: dict[str, PosteriorCheck] = field(default_factory=dict)
     """Each emitter's posterior check at the final values (rfgraph.estimation.posterior)."""
 
@@ -296,7 +303,7 @@ def _optimise(st: _State, *, final: bool = True) -> SolveOutcome:
     sp = st.params.solver
     if not final:
         sp = dataclasses.replace(sp, relative_tolerance=sp.window_relative_tolerance)
-    outcome = st.last_outcome = levenberg_marquardt(st.graph(), st.values, sp)
+    outcome = st.last_outcome = levenberg_marquardt(st.graph(), st.values, sp, st.orderings)
     st.values = outcome.values
     return outcome
 

@@ -108,16 +108,19 @@ def elimination_ordering(
     if len(keys) < min_variables:
         return colamd(graph)
     hubs = {k for k in keys if is_hub(k)}
-    symbolic = gtsam.SymbolicFactorGraph()
-    linked: set[int] = set()
+    edges: set[tuple[int, ...]] = set()  # a team repeats key sets (TDOA pairs, damping)
     for i in range(graph.size()):
         factor = graph.at(i)
         if factor is None:
             continue
-        rest = [k for k in factor.keys() if k not in hubs]
+        rest = tuple(k for k in factor.keys() if k not in hubs)
         if len(rest) > 1:  # an edge for METIS; one key alone is no edge (see above)
-            symbolic.push_back(gtsam.SymbolicFactor.FromKeys(gtsam.KeyVector(rest)))
-            linked.update(rest)
+            edges.add(rest)
+    symbolic = gtsam.SymbolicFactorGraph()
+    linked: set[int] = set()
+    for rest in edges:
+        symbolic.push_back(gtsam.SymbolicFactor.FromKeys(gtsam.KeyVector(rest)))
+        linked.update(rest)
     ordering = gtsam.Ordering()
     for k in keys:
         if k not in hubs and k not in linked:
@@ -135,6 +138,25 @@ def elimination_ordering(
     return ordering
 
 
+class Orderings:
+    """The elimination order of the last graph solved, reused while its variables are the
+    same: the batch's gate re-solves, moves to better modes and re-solves after a removal
+    differ from the final solve by a few factors, which leave a fill-reducing order as good,
+    and on a team building the order costs as much as an LM iteration."""
+
+    def __init__(self) -> None:
+        self._keys: tuple[int, ...] | None = None
+        self._ordering: gtsam.Ordering | None = None
+
+    def __call__(
+        self, graph: gtsam.GaussianFactorGraph | gtsam.NonlinearFactorGraph
+    ) -> gtsam.Ordering:
+        keys = tuple(sorted(int(k) for k in graph.keyVector()))
+        if self._ordering is None or keys != self._keys:
+            self._keys, self._ordering = keys, elimination_ordering(graph)
+        return self._ordering
+
+
 def key_dims(values: gtsam.Values) -> dict[int, int]:
     """Tangent dimension of every variable in ``values``."""
     zero = values.zeroVectors()
@@ -147,7 +169,10 @@ def has_python_factors(graph: gtsam.NonlinearFactorGraph) -> bool:
 
 
 def _cpp_levenberg_marquardt(
-    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, p: SolverParams
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    p: SolverParams,
+    order: Callable[[gtsam.NonlinearFactorGraph], gtsam.Ordering],
 ) -> SolveOutcome | None:
     """GTSAM's C++ LM with ``p``; None when it throws (the Python loop then reports why)."""
     lp = gtsam.LevenbergMarquardtParams()
@@ -160,7 +185,7 @@ def _cpp_levenberg_marquardt(
     initial = float(graph.error(values))
     if not math.isfinite(initial):
         return None
-    lp.setOrdering(elimination_ordering(graph))  # COLAMD, GTSAM's own default, when small
+    lp.setOrdering(order(graph))  # COLAMD, GTSAM's own default, when small
     try:
         optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, lp)
         optimised = optimizer.optimize()
@@ -178,6 +203,7 @@ def levenberg_marquardt(
     graph: gtsam.NonlinearFactorGraph,
     values: gtsam.Values,
     params: SolverParams | None = None,
+    orderings: Orderings | None = None,
 ) -> SolveOutcome:
     """Minimise ``graph.error`` from ``values`` with Levenberg-Marquardt.
 
@@ -189,21 +215,27 @@ def levenberg_marquardt(
         graph: the factor graph (C++ and Python CustomFactors alike).
         values: the initial estimate; it must be a Values created from Python.
         params: iteration limits and tolerances.
+        orderings: where the elimination order comes from (one kept across the solves of a
+            graph whose variables do not change); None: computed for this solve.
 
     Returns:
         The outcome with a status; a linear solve that fails even at the highest damping
         gives status "failed" with GTSAM's message, never an exception.
     """
     p = params or SolverParams()
+    order = orderings or elimination_ordering
     if not has_python_factors(graph):
-        outcome = _cpp_levenberg_marquardt(graph, values, p)
+        outcome = _cpp_levenberg_marquardt(graph, values, p, order)
         if outcome is not None:
             return outcome
-    return python_levenberg_marquardt(graph, values, p)
+    return python_levenberg_marquardt(graph, values, p, order)
 
 
 def python_levenberg_marquardt(
-    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, p: SolverParams
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    p: SolverParams,
+    order: Callable[[gtsam.GaussianFactorGraph], gtsam.Ordering] | None = None,
 ) -> SolveOutcome:
     """The Python-driven loop of :func:`levenberg_marquardt` (any graph)."""
     damping = _Damping(key_dims(values))
@@ -221,7 +253,7 @@ def python_levenberg_marquardt(
             damped = gfg.clone()
             damped.push_back(damping.graph(k, p.lambda_initial * p.lambda_factor**k))
             if ordering is None:
-                ordering = elimination_ordering(damped)
+                ordering = (order or elimination_ordering)(damped)
             try:
                 delta = damped.optimize(ordering)
             except RuntimeError as exc:  # indeterminate even with damping: raise damping

@@ -212,3 +212,25 @@ def test_a_variable_without_neighbours_never_reaches_metis() -> None:
     )
     assert child.returncode == 0, child.stderr[-2000:]
     assert child.stdout.strip() == "solved"
+
+
+def test_an_ordering_is_kept_while_the_variables_are_the_same(monkeypatch) -> None:
+    graph, values = _keyed_range_chain(40)
+    built = []
+
+    def spy(graph, min_variables=10):
+        built.append(graph.size())
+        return elimination_ordering(graph, min_variables)
+
+    monkeypatch.setattr(solver, "elimination_ordering", spy)
+    orderings = solver.Orderings()
+    first = orderings(graph)
+    fewer = gtsam.NonlinearFactorGraph()
+    for i in range(graph.size() - 1):  # a factor gone (a gate's rejection): same variables
+        fewer.push_back(graph.at(i))
+    assert orderings(fewer) is first and len(built) == 1
+    smaller, _ = _keyed_range_chain(39)  # a variable gone: a new order
+    assert orderings(smaller) is not first and len(built) == 2
+    outcome = levenberg_marquardt(graph, values, SolverParams(), orderings)
+    reference = levenberg_marquardt(graph, values, SolverParams())
+    assert outcome.final_error == pytest.approx(reference.final_error, rel=1e-9)

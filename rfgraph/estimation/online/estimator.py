@@ -112,6 +112,11 @@ class Counters:
     latencies_ms: list[float] = field(default_factory=list)
 
 
+HOME_COVARIANCES_PER_UPDATE = 4
+"""Drones whose newest-pose marginal (the home vector's covariance) an update refreshes; the
+others keep theirs from earlier updates (a 24-drone team: each at most 6 updates old)."""
+
+
 class OnlineEstimator:
     """iSAM2 estimator fed record by record.
 
@@ -151,6 +156,7 @@ class OnlineEstimator:
         self._deferred: list[Row] = []
         self._placement_poses = PoseSnapshot(self.window)  # what placements are fitted to
         self._pose_cov: dict[str, np.ndarray] = {}  # drone -> marginal of its newest pose
+        self._home_turn = 0  # where the round of home covariances (_home_due) goes on
 
     @property
     def rejected(self) -> list[RejectedMeasurement]:
@@ -651,11 +657,24 @@ class OnlineEstimator:
                 position = np.asarray(T.transformFrom(position))
                 cov = None if cov is None else R @ cov @ R.T
             emitters[e] = EmitterState("ok", position, cov)
+        due = self._home_due(list(poses), fresh_cov)
         home = {
-            d: home_vector(p.matrix(), self._pose_covariance(d, fresh_cov))
+            d: home_vector(p.matrix(), self._pose_covariance(d, d in due))
             for d, p in poses.items()
         }
         return Estimate(self.queue.processed, poses, emitters, home)
+
+    def _home_due(self, drones: list[str], fresh: bool) -> set[str]:
+        """The drones whose home covariance is refreshed this update: at most
+        ``HOME_COVARIANCES_PER_UPDATE`` of them in turn (each is a Bayes-tree marginal, and a
+        team's would grow every update with the team); a drone without one yet gets it
+        anyway (:meth:`_pose_covariance`)."""
+        if not fresh or not drones:
+            return set()
+        n = len(drones)
+        start = self._home_turn % n
+        self._home_turn = start + min(HOME_COVARIANCES_PER_UPDATE, n)
+        return {drones[(start + i) % n] for i in range(min(HOME_COVARIANCES_PER_UPDATE, n))}
 
     def _pose_covariance(self, drone: str, fresh: bool) -> np.ndarray | None:
         """The 6x6 marginal of a drone's newest pose (body frame, unchanged by the base
