@@ -6,7 +6,6 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-import pytest
 from scenes import run
 
 from rfgraph.datasets import Scenario, SensorRates, SensorSet, TeamSchedule, loop_team, simulate

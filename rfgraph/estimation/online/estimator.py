@@ -659,8 +659,7 @@ class OnlineEstimator:
             emitters[e] = EmitterState("ok", position, cov)
         due = self._home_due(list(poses), fresh_cov)
         home = {
-            d: home_vector(p.matrix(), self._pose_covariance(d, d in due))
-            for d, p in poses.items()
+            d: home_vector(p.matrix(), self._pose_covariance(d, d in due)) for d, p in poses.items()
         }
         return Estimate(self.queue.processed, poses, emitters, home)
 
