@@ -250,7 +250,9 @@ def python_levenberg_marquardt(
         gfg = graph.linearize(values)
         accepted = False
         while k <= k_max:
-            damped = gfg.clone()
+            # shares gfg's factors (clone() copied them: a whole linear graph per trial)
+            damped = gtsam.GaussianFactorGraph()
+            damped.push_back(gfg)
             damped.push_back(damping.graph(k, p.lambda_initial * p.lambda_factor**k))
             if ordering is None:
                 ordering = (order or elimination_ordering)(damped)

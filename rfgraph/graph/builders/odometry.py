@@ -30,23 +30,28 @@ class OdometryNoise:
     def increment_sigmas(self, msg: Odometry, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Position (m) and rotation (rad) sigmas per axis of an increment of ``dt`` seconds
         ending at ``msg``."""
+        # On plain floats: NumPy on 3-vectors cost ~25 us a message, a tenth of a team's
+        # assembly (every Odometry message passes here).
         p = self.params
         if msg.sigma_position_m is not None:
-            sp = np.asarray(msg.sigma_position_m)
+            sp = tuple(msg.sigma_position_m)
         else:
-            sp = np.full(3, p.position_density_m_per_sqrt_s * math.sqrt(dt))
+            sp = (p.position_density_m_per_sqrt_s * math.sqrt(dt),) * 3
         if msg.sigma_rotation_rad is not None:
-            sr = np.asarray(msg.sigma_rotation_rad)
+            sr = tuple(msg.sigma_rotation_rad)
         else:
-            sr = np.full(3, p.rotation_density_rad_per_sqrt_s * math.sqrt(dt))
-        if np.any(sp > p.max_sigma_position_m) or np.any(sr > p.max_sigma_rotation_rad):
+            sr = (p.rotation_density_rad_per_sqrt_s * math.sqrt(dt),) * 3
+        hi_p, hi_r = p.max_sigma_position_m, p.max_sigma_rotation_rad
+        if max(sp) > hi_p or max(sr) > hi_r:
             self._warn(
                 f"Odometry sigmas above {p.max_sigma_position_m:g} m / "
                 f"{p.max_sigma_rotation_rad:g} rad taken as those (odometry.max_sigma_*)"
             )
-        sp = np.clip(sp, p.min_sigma_position_m, p.max_sigma_position_m)
-        sr = np.clip(sr, p.min_sigma_rotation_rad, p.max_sigma_rotation_rad)
-        return sp, sr
+        lo_p, lo_r = p.min_sigma_position_m, p.min_sigma_rotation_rad
+        return (
+            np.array([min(max(x, lo_p), hi_p) for x in sp]),
+            np.array([min(max(x, lo_r), hi_r) for x in sr]),
+        )
 
     def carry(self, tr: DroneTrack, msg: Odometry) -> None:
         """Keep the given sigmas of a message merged into the last keyframe for the next
