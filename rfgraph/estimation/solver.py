@@ -108,19 +108,23 @@ def elimination_ordering(
     if len(keys) < min_variables:
         return colamd(graph)
     hubs = {k for k in keys if is_hub(k)}
-    edges: set[tuple[int, ...]] = set()  # a team repeats key sets (TDOA pairs, damping)
+    # Key sets in factor order, each once (a team repeats them: TDOA pairs, damping); the
+    # order numbers METIS's vertices, so it stays the factors' own.
+    rests: dict[tuple[int, ...], None] = {}
+    linked: set[int] = set()
     for i in range(graph.size()):
         factor = graph.at(i)
         if factor is None:
             continue
         rest = tuple(k for k in factor.keys() if k not in hubs)
-        if len(rest) > 1:  # an edge for METIS; one key alone is no edge (see above)
-            edges.add(rest)
+        if rest:
+            rests[rest] = None
+            if len(rest) > 1:  # an edge for METIS; one key alone is no edge (see above)
+                linked.update(rest)
     symbolic = gtsam.SymbolicFactorGraph()
-    linked: set[int] = set()
-    for rest in edges:
-        symbolic.push_back(gtsam.SymbolicFactor.FromKeys(gtsam.KeyVector(rest)))
-        linked.update(rest)
+    for rest in rests:
+        if linked.issuperset(rest):  # what has no neighbour stays out
+            symbolic.push_back(gtsam.SymbolicFactor.FromKeys(gtsam.KeyVector(rest)))
     ordering = gtsam.Ordering()
     for k in keys:
         if k not in hubs and k not in linked:
@@ -250,9 +254,7 @@ def python_levenberg_marquardt(
         gfg = graph.linearize(values)
         accepted = False
         while k <= k_max:
-            # shares gfg's factors (clone() copied them: a whole linear graph per trial)
-            damped = gtsam.GaussianFactorGraph()
-            damped.push_back(gfg)
+            damped = gfg.clone()
             damped.push_back(damping.graph(k, p.lambda_initial * p.lambda_factor**k))
             if ordering is None:
                 ordering = (order or elimination_ordering)(damped)
