@@ -4,20 +4,20 @@ Everything here works on plain NumPy arrays (stamps in seconds, positions in met
 frame), so it can be used on any trajectory, not only on a :class:`rfgraph.results.Result`.
 Truth comes as :class:`rfgraph.model.Truth` records and is used for evaluation only.
 
-The chi-square quantiles behind :func:`nees_bounds` are computed here (regularised incomplete
-gamma function, inverted by bisection) so that SciPy is not a runtime dependency.
+The chi-square band of a mean NEES, :func:`nees_bounds`, is :mod:`rfgraph.evaluation.chi2`'s
+(re-exported here).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from statistics import NormalDist
 from typing import Any
 
 import numpy as np
 
 from rfgraph.errors import RecordError
+from rfgraph.evaluation.chi2 import chi2_quantile, nees_bounds  # noqa: F401  (re-exported)
 from rfgraph.model import Truth
 from rfgraph.results import Result
 
@@ -231,95 +231,6 @@ def nees(error: np.ndarray, covariance: np.ndarray) -> float:
     return float(whitened @ whitened)
 
 
-def _gamma_p(a: float, x: float) -> float:
-    """Regularised lower incomplete gamma P(a, x) (series or continued fraction)."""
-    if x <= 0.0:
-        return 0.0
-    log_prefix = a * math.log(x) - x - math.lgamma(a)
-    if x < a + 1.0:  # series, converges fast here
-        term = total = 1.0 / a
-        n = a
-        while abs(term) > abs(total) * 1e-15:
-            n += 1.0
-            term *= x / n
-            total += term
-        return total * math.exp(log_prefix)
-    # Lentz's continued fraction for Q(a, x) = 1 - P(a, x).
-    tiny = 1e-300
-    b = x + 1.0 - a
-    c = 1.0 / tiny
-    d = 1.0 / b
-    h = d
-    for i in range(1, 10_000):
-        an = -i * (i - a)
-        b += 2.0
-        d = an * d + b
-        d = tiny if abs(d) < tiny else d
-        c = b + an / c
-        c = tiny if abs(c) < tiny else c
-        d = 1.0 / d
-        delta = d * c
-        h *= delta
-        if abs(delta - 1.0) < 1e-15:
-            break
-    return 1.0 - math.exp(log_prefix) * h
-
-
-def chi2_quantile(q: float, dof: float) -> float:
-    """Quantile of the chi-square distribution with ``dof`` degrees of freedom.
-
-    Inverts the CDF ``P(dof/2, x/2)`` by bisection, bracketed around the Wilson-Hilferty
-    approximation; accurate to ~1e-10 relative.
-
-    Args:
-        q: probability in (0, 1).
-        dof: degrees of freedom, > 0.
-    """
-    if not 0.0 < q < 1.0:
-        raise RecordError(f"chi2_quantile: probability must be in (0, 1), got {q}")
-    if dof <= 0:
-        raise RecordError(f"chi2_quantile: degrees of freedom must be positive, got {dof}")
-    z = NormalDist().inv_cdf(q)
-    wh = dof * max(1.0 - 2.0 / (9.0 * dof) + z * math.sqrt(2.0 / (9.0 * dof)), 0.0) ** 3
-    lo, hi = 0.0, max(2.0 * wh, dof + 10.0 * math.sqrt(2.0 * dof) + 50.0)
-    while _gamma_p(dof / 2.0, hi / 2.0) < q:
-        hi *= 2.0
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if _gamma_p(dof / 2.0, mid / 2.0) < q:
-            lo = mid
-        else:
-            hi = mid
-        if hi - lo <= 1e-12 * max(hi, 1e-300):
-            break
-    return 0.5 * (lo + hi)
-
-
-def nees_bounds(n_samples: int, dof: int = 3, p: float = 0.95) -> tuple[float, float]:
-    """Two-sided bounds of the average NEES of ``n_samples`` consistent estimates.
-
-    If the estimator is consistent, ``n_samples * mean NEES`` is chi-square with
-    ``n_samples * dof`` degrees of freedom; the average NEES lies within the returned bounds
-    with probability ``p``.
-
-    Args:
-        n_samples: number of independent NEES values averaged (>= 1).
-        dof: dimension of each error (3 for a position).
-        p: two-sided probability of the interval, in (0, 1).
-
-    Returns:
-        ``(lower, upper)`` bounds of the average NEES (dimensionless).
-    """
-    if n_samples < 1:
-        raise RecordError(f"nees_bounds: need at least one sample, got {n_samples}")
-    if not 0.0 < p < 1.0:
-        raise RecordError(f"nees_bounds: probability must be in (0, 1), got {p}")
-    k = n_samples * dof
-    lower = chi2_quantile((1.0 - p) / 2.0, k) / n_samples
-    upper = chi2_quantile((1.0 + p) / 2.0, k) / n_samples
-    return lower, upper
-
-
 def _finite_or_none(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
@@ -333,8 +244,10 @@ def evaluate(result: Result, truths: Iterable[Truth]) -> dict[str, Any]:
         the estimate does not overlap the truth in time), ``emitter_error_m`` {emitter: m},
         ``emitter_nees`` {emitter: NEES of its position against its 3x3 covariance},
         ``mean_nees`` (null without any NEES) and ``nees_bounds_95`` (the 95 % bounds of
-        that mean for a consistent estimator, null without any NEES); and ``warnings``
-        (a list of lines) only when some Truth records were left out (:func:`usable_truth`).
+        that mean for a consistent estimator, null without any NEES); ``clocks`` only when
+        the result has receiver clocks and the truth their offsets
+        (:func:`rfgraph.evaluation.clock_metrics.evaluate_clocks`); and ``warnings`` (a list
+        of lines) only when some Truth records were left out (:func:`usable_truth`).
     """
     truths = list(truths)
     truth_drones, truth_emitters = truth_tracks(truths)
@@ -369,6 +282,12 @@ def evaluate(result: Result, truths: Iterable[Truth]) -> dict[str, Any]:
         "mean_nees": mean,
         "nees_bounds_95": bounds,
     }
+    if result.clocks:  # a v1 result's evaluation is unchanged: no key at all
+        from rfgraph.evaluation.clock_metrics import evaluate_clocks
+
+        clocks = evaluate_clocks(result, truths)
+        if clocks is not None:
+            out["clocks"] = clocks
     skipped = sum(not usable_truth(t) for t in truths)
     if skipped:
         out["warnings"] = [

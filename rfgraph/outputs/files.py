@@ -36,6 +36,7 @@ REPORT = "report.json"
 OUTPUT_FILES = (
     "trajectories.csv",
     "emitters.csv",
+    "clocks.csv",
     "estimate.mcap",
     "top_view.png",
     "errors_over_time.png",

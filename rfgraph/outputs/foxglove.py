@@ -16,7 +16,11 @@ to an MCAP file here (:func:`write_foxglove_mcap`) and to a WebSocket server in
   the 2-sigma ellipsoid of where home is seen from the drone (at the arrow's head) and a
   text ``<drone> home <distance> ± <sigma> m``; at the drone's last stamp;
 - ``/truth/<drone>/path``, ``/truth/<drone>/pose`` and ``/truth/emitters`` the same for the
-  ground truth (in another colour), when truth is given.
+  ground truth (in another colour), when truth is given;
+- ``/estimate/<drone>/clock`` (JSON, ``rfgraph.ClockState``), only for receivers on their own
+  clocks (log format v1.1): the clock's offset, rate and relative offset with sigmas at every
+  keyframe, for Foxglove's Plot panel; ``/truth/<drone>/clock`` the true offsets
+  (:mod:`rfgraph.outputs.foxglove_clocks`).
 
 Every message has log_time = its stamp in nanoseconds (negative stamps are clamped to 0,
 since MCAP and Foxglove times are unsigned). All positions are in the frame ``"base"``.
@@ -39,6 +43,7 @@ from numpy.typing import ArrayLike
 from rfgraph.estimation.home import HomeVector, home_at
 from rfgraph.evaluation.metrics import truth_tracks
 from rfgraph.model import Truth
+from rfgraph.outputs.foxglove_clocks import clock_messages
 from rfgraph.results import EmitterEstimate, Result
 
 FRAME_ID = "base"
@@ -303,7 +308,15 @@ class Channels:
 
 
 Message = tuple[str, float, Any]
-"""(topic, stamp in s, Foxglove message)."""
+"""(topic, stamp in s, Foxglove message or :class:`JsonMessage`)."""
+
+
+@dataclass(frozen=True)
+class JsonMessage:
+    """A message of one of rfgraph's own JSON channels: the payload and its JSON Schema."""
+
+    payload: dict[str, Any]
+    schema: dict[str, Any]
 
 
 def _track_messages(
@@ -388,8 +401,8 @@ def result_messages(
     messages.append(("/estimate/emitters", first, scene))
     for stamp, entity in homes:  # one message per drone: each at its own last stamp
         messages.append(("/estimate/home", stamp, fm.SceneUpdate(entities=[entity])))
-    if truths is not None:
-        truth_list = list(truths)
+    truth_list = list(truths) if truths is not None else None
+    if truth_list is not None:
         drones, emitters = truth_tracks(truth_list)
         for drone, (stamps, positions) in sorted(drones.items()):
             quats = _truth_orientations(truth_list, drone, len(stamps))
@@ -406,6 +419,9 @@ def result_messages(
             for name, p in sorted(emitters.items())
         ]
         messages.append(("/truth/emitters", first, fm.SceneUpdate(entities=entities)))
+    if result.clocks:  # v1.1 only: a v1 result's file is unchanged
+        for topic, stamp, payload, schema in clock_messages(result, truth_list):
+            messages.append((topic, stamp, JsonMessage(payload, schema)))
     messages.sort(key=lambda m: stamp_ns(m[1]))  # stable: keeps topic order within a stamp
     return messages
 
@@ -441,7 +457,11 @@ def write_foxglove_mcap(
     out = Channels(context)
     try:
         for topic, stamp, message in messages:
-            out.log(topic, message, stamp)
+            if isinstance(message, JsonMessage):
+                channel = out.json_channel(topic, message.schema)
+                channel.log(message.payload, log_time=stamp_ns(stamp))
+            else:
+                out.log(topic, message, stamp)
     finally:
         out.close()
         writer.close()

@@ -23,6 +23,7 @@ from matplotlib.patches import Ellipse  # noqa: E402
 
 from rfgraph.evaluation.metrics import emitter_errors_m, position_errors_m, truth_tracks  # noqa: E402
 from rfgraph.model import Truth  # noqa: E402
+from rfgraph.outputs.clock_plot import plot_clock_offsets  # noqa: E402
 from rfgraph.results import Result  # noqa: E402
 
 if TYPE_CHECKING:
@@ -389,8 +390,10 @@ def plot_errors_over_time(result: Result, truths: Iterable[Truth], path: str | P
 
     Top: Euclidean error of every drone with status ok against its interpolated truth, with
     the error a consistent estimate has on average, σ3d = sqrt(trace P) of the marginal
-    covariance (from the per-axis sigmas), when the trajectory has sigmas. Bottom: a bar per
-    emitter with status ok (error, m) with its σ3d; unobservable emitters named.
+    covariance (from the per-axis sigmas), when the trajectory has sigmas. Below: a bar per
+    emitter with status ok (error, m) with its σ3d; unobservable emitters named. With
+    receiver clocks (log format v1.1), a third panel: each clock's offset over time
+    (:func:`rfgraph.outputs.clock_plot.plot_clock_offsets`).
 
     Args:
         result: the estimate.
@@ -400,10 +403,18 @@ def plot_errors_over_time(result: Result, truths: Iterable[Truth], path: str | P
     Returns:
         The path written.
     """
+    truths = list(truths)
     truth_drones, truth_emitters = truth_tracks(truths)
-    fig, (ax_drones, ax_emitters) = plt.subplots(
-        2, 1, figsize=(9, 7), gridspec_kw={"height_ratios": [3, 2]}
-    )
+    if result.clocks:  # a v1 result keeps its two panels, pixel for pixel
+        fig, (ax_drones, ax_emitters, ax_clocks) = plt.subplots(
+            3, 1, figsize=(9, 10), gridspec_kw={"height_ratios": [3, 2, 3]}
+        )
+        colours = drone_colours(set(result.drones) | set(truth_drones) | set(result.clocks))
+        plot_clock_offsets(ax_clocks, result, truths, _t0(result), colours)
+    else:
+        fig, (ax_drones, ax_emitters) = plt.subplots(
+            2, 1, figsize=(9, 7), gridspec_kw={"height_ratios": [3, 2]}
+        )
     _plot_drone_errors(ax_drones, result, truth_drones)
     _plot_emitter_errors(ax_emitters, result, truth_emitters)
     return _save(fig, path)

@@ -15,6 +15,8 @@ seconds):
   one in :func:`file_stems` order gets ``+2`` (``trajectory_a_b-3ec69c85+2.tum``);
 - ``emitters.csv``: ``emitter,x,y,z,sigma_x,sigma_y,sigma_z,status``, one row per emitter
   (position and sigma fields empty when unobservable);
+- ``clocks.csv``, only when receivers run on their own clocks (log format v1.1): one row per
+  keyframe of each clock (:mod:`rfgraph.outputs.clocks`);
 - ``report.json``: statuses, errors, timing, solver, warnings, rejected measurements (see
   :func:`build_report`), and from :func:`rfgraph.pipeline.solve_log` the ``provenance`` of
   the solve (log path, size and SHA-256, mode, kernel, every parameter, versions, start
@@ -46,6 +48,7 @@ import numpy as np
 
 from rfgraph.evaluation.metrics import evaluate
 from rfgraph.model import Truth
+from rfgraph.outputs.clocks import clock_entry, clock_lines, write_clocks_csv
 from rfgraph.outputs.files import (  # noqa: F401  (clear_outputs, OUTPUT_FILES: re-exported)
     OUTPUT_FILES,
     PARTIAL_PREFIX,
@@ -159,6 +162,9 @@ def _drones_section(result: Result, evaluation: Mapping[str, Any] | None) -> dic
         if traj.status == "ok" and len(traj.base_p_body_m):
             entry["home"] = _home(traj)
         out[drone] = entry
+    clock_ev = (evaluation or {}).get("clocks")
+    for drone, track in sorted(result.clocks.items()):  # none in a v1 result
+        out.setdefault(drone, {})["clock"] = clock_entry(track, clock_ev)
     return out
 
 
@@ -229,7 +235,8 @@ def build_report(
     """The content of ``report.json`` as a strict-JSON-ready dict.
 
     Keys: ``drones`` {id: {status, poses, ate_m, ate_aligned_m (with truth), home (the way
-    home from the last pose, :meth:`rfgraph.estimation.home.HomeVector.to_dict`)}}, ``emitters``
+    home from the last pose, :meth:`rfgraph.estimation.home.HomeVector.to_dict`), clock (a
+    receiver on its own clock only: :func:`rfgraph.outputs.clocks.clock_entry`)}}, ``emitters``
     {id: {status, position (m), covariance (m^2), sigma (m, per axis), reason, error_m and
     nees (with truth), crlb_m (when given)}}, ``timing`` (``result.timing_s`` plus
     ``wall_s``: the estimator's own ``wall_s``/``total_s`` if present, else the sum of its
@@ -356,8 +363,9 @@ def write_outputs(
     Returns:
         {file name: path} of every file written (``trajectories.csv``,
         ``trajectory_<drone>.tum`` per drone with status ok, ``emitters.csv``,
-        ``report.json``, ``estimate.mcap``, ``top_view.png``, and ``errors_over_time.png``
-        when truth is given).
+        ``clocks.csv`` (receivers on their own clocks only), ``report.json``,
+        ``estimate.mcap``, ``top_view.png``, and ``errors_over_time.png`` when truth is
+        given).
 
     Raises:
         TypeError: ``result`` is not a :class:`~rfgraph.results.Result`.
@@ -413,6 +421,8 @@ def _write_into(
         tum = out / f"trajectory_{stem}.tum"
         add(write_atomically(tum, functools.partial(write_tum, *_tum_columns(ok[drone]))))
     add(write_atomically(out / "emitters.csv", lambda p: write_emitters_csv(result, p)))
+    if result.clocks:
+        add(write_atomically(out / "clocks.csv", lambda p: write_clocks_csv(result, p)))
     if truths is not None and evaluation is None:
         evaluation = evaluate(result, truths)
     rendered_paths, render_warnings = rendered() if callable(rendered) else rendered
@@ -476,6 +486,8 @@ def summary_table(
         "the last\n pose to the base ± its sigma; sigma3d_m: sqrt(trace P), the expected 3-D "
         "error)"
     )
+    if result.clocks:
+        lines += ["", *clock_lines(result, evaluation)]
     lines.append("")
     s = result.solver
     if math.isnan(s.initial_error):  # incremental: no single error to report
