@@ -32,6 +32,11 @@ an emitter the data do not fix must be reported unobservable. It writes
 ``OUTDIR/degenerate.json``, ``degenerate_runs.json``, ``degenerate_nees.png`` and its table
 ``degenerate.md``, which it also prints.
 
+``--clock tcxo|ocxo`` runs instead the receiver-clock family (log format v1.1) of
+``benchmarks/accuracy_clocks.py``: clocks estimated jointly against the same flights solved
+as if the clock were shared, against the bound of the clock model; it writes
+``OUTDIR/clocks_<class>.json``, ``clocks_<class>_runs.json`` and ``clocks_<class>.md``.
+
 Writes ``OUTDIR/accuracy.json`` (``{"runs", "methods", "scenarios", "goals", "failures"}``;
 ``methods`` aggregates the runs without outliers), ``OUTDIR/runs.json`` (every run's own
 figures), ``error_vs_sigma.png``, ``error_cdf.png``, ``example_flight.png``, and prints a
@@ -825,6 +830,12 @@ def main(argv: list[str] | None = None) -> int:
         "--methods", default=",".join(METHODS), help=f"comma-separated subset of {METHODS}"
     )
     ap.add_argument(
+        "--clock",
+        choices=("tcxo", "ocxo"),
+        help="run instead the receiver-clock family of this oscillator class (with its 1 ppm "
+        "rate-prior case; benchmarks/accuracy_clocks.py)",
+    )
+    ap.add_argument(
         "--degenerate",
         action="store_true",
         help="run the degenerate-geometry family instead (static, line formation, one "
@@ -837,13 +848,26 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = tomllib.loads(args.config.read_text()) if args.config else {}
         params_from_dict(SmootherParams, config, str(args.config))  # fail here, not 100 times
-        if args.degenerate:
+        if args.clock:
+            from accuracy_clocks import CLOCK_METHODS, clock_plan
+
+            wanted = {m for m in args.methods.split(",") if m}
+            if wanted == set(METHODS):  # the default: every method of the family
+                wanted = set(CLOCK_METHODS)
+            if unknown := wanted - set(CLOCK_METHODS):
+                raise ValueError(f"unknown clock method(s) {sorted(unknown)}; known: "
+                                 f"{', '.join(CLOCK_METHODS)}")  # fmt: skip
+            plan_ = clock_plan(args.clock, args.quick, args.seeds, args.duration)
+            specs = [{**s, "config": config} for s in plan_ if s["method"] in wanted | {"crlb"}]
+        elif args.degenerate:
             wanted = ",".join(m for m in args.methods.split(",") if m in DEGENERATE_METHODS)
             specs = select(degenerate_plan(args.quick, args.seeds), wanted, config)
         else:
             specs = select(plan(args.quick, args.seeds, args.duration), args.methods, config)
     except (OSError, ValueError, ConfigError) as exc:  # TOMLDecodeError is a ValueError
         ap.error(str(exc))
+    if args.clock:
+        return _main_clock(args, specs)
     if args.degenerate:
         return _main_degenerate(args, specs)
     git = git_state()
@@ -878,6 +902,30 @@ def main(argv: list[str] | None = None) -> int:
     modified = f", modified: {' '.join(git['modified'])}" if git["modified"] else ""
     print(f"\nwall time {wall:.0f} s on {where}; outputs in {args.out}")
     print(f"code: commit {git['commit']}{modified}")
+    return 0
+
+
+def _main_clock(args: argparse.Namespace, specs: list[dict[str, Any]]) -> int:
+    from accuracy_clocks import aggregate_clocks, clock_table, run_clock
+
+    git = git_state()
+    t0 = time.perf_counter()
+    print(f"{len(specs)} receiver-clock runs on {args.workers} worker(s)", file=sys.stderr)
+    outcomes = list(run_all(run_clock, specs, workers=args.workers,
+                            progress=Progress(len(specs)), scheduler=args.scheduler))  # fmt: skip
+    outcomes.sort(key=lambda o: (o["spec"]["drones"], o["spec"]["tdoa_sigma_ns"],
+                                 o["spec"]["seed"], o["spec"]["method"]))  # fmt: skip
+    summary = aggregate_clocks(outcomes, args.clock)
+    summary.update(wall_s=time.perf_counter() - t0, workers=args.workers, quick=args.quick, git=git)
+    args.out.mkdir(parents=True, exist_ok=True)
+    stem = f"clocks_{args.clock}"
+    write_json(args.out / f"{stem}.json", summary)
+    write_json(args.out / f"{stem}_runs.json", outcomes)
+    text = clock_table(summary)
+    (args.out / f"{stem}.md").write_text(text + "\n")
+    print(text)
+    print(f"\nwall time {summary['wall_s']:.0f} s; outputs in {args.out}")
+    print(f"code: commit {git['commit']}")
     return 0
 
 
