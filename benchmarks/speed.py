@@ -28,6 +28,9 @@ length and swarm size) and ``OUTDIR/online_latency.png``; prints a table. Logs g
    and the child also reports its own ``ru_maxrss`` before the solve.
 4. Live stream (``--live-only`` runs just this): the online replay's real-time factor with
    ``rfgraph.live`` streaming at ``--speed 0`` to a subscribed viewer, against without.
+5. Receiver clocks (``--clock tcxo|ocxo`` runs just this, into ``speed_clock_<class>.json``):
+   the online latency on the 10-minute flight whose receivers run on their own clocks (log
+   format v1.1), alternated with the same flight without its clock records.
 """
 
 from __future__ import annotations
@@ -436,8 +439,17 @@ def child_online(log: str, update_period_s: float = 1.0) -> dict[str, Any]:
         "emitters_placed": placed,
         "wall_s": wall,
         "span_s": recs[-1].stamp - recs[0].stamp,
-        "emitters_ok": sum(s.status == "ok" for s in est.finish().emitters.values()),
+        **_final_statuses(est.finish()),
     }
+
+
+def _final_statuses(final: Any) -> dict[str, Any]:
+    """How many emitters the final estimate has ok, and its receiver clocks' statuses (v1.1
+    logs only: a v1 log's figures keep their keys)."""
+    out: dict[str, Any] = {"emitters_ok": sum(s.status == "ok" for s in final.emitters.values())}
+    if getattr(final, "clocks", None):
+        out["clocks"] = {d: c.status for d, c in final.clocks.items()}
+    return out
 
 
 def child_replay(log: str, live: bool) -> dict[str, Any]:
@@ -645,6 +657,75 @@ def online_scaling(cfg: SpeedConfig, work: Path, settle_s: float = 10.0, bin_s: 
         "fit": f"median latency per {bin_s:g} s bin from {start:.0f} s on (all emitters placed "
         f"at {all_placed:.0f} s), log-log",
     }
+
+
+def _latency_figures(o: dict[str, Any]) -> dict[str, Any]:
+    lat = np.asarray(o["latency_ms"], dtype=float)
+    return {
+        "realtime_factor": o["span_s"] / o["wall_s"],
+        "p99_ms": float(np.percentile(lat, 99)),
+        "p50_ms": float(np.median(lat)),
+        "max_ms": float(lat.max()),
+        "updates": int(lat.size),
+        "emitters_ok": o["emitters_ok"],
+        "clocks": o.get("clocks", {}),
+    }
+
+
+def online_clock(cfg: SpeedConfig, work: Path, clock: str, pairs: int = 2) -> dict[str, Any]:
+    """Online latency with receivers on their own clocks (``--clock``): the 10-minute flight
+    with its clocks, alternated with the same flight with its Clock and ClockOffset records
+    stripped (solved as a shared clock: the latency baseline, not an answer), ``pairs``
+    times; a refused or failed child is recorded with its message."""
+    from rfgraph.datasets.clocks import clock_class
+    from rfgraph.io import write_log as write_mcap
+    from rfgraph.model import Clock, ClockOffset, Truth
+
+    name = f"online_{cfg.online_minutes:g}min_{clock}"
+    minutes = cfg.online_minutes
+    log, flight = write_log(name, work / "logs", "default", truth=False, seed=cfg.seed,
+                            duration=60.0 * minutes, clock=clock_class(clock))  # fmt: skip
+    shared = work / "logs" / f"{name}_stripped.mcap"
+    write_mcap(shared, [r for r in flight.records
+                        if not isinstance(r, Clock | ClockOffset | Truth)])  # fmt: skip
+    runs: dict[str, list[dict[str, Any]]] = {"clocks": [], "shared": []}
+    for _ in range(max(pairs, 1)):
+        for kind, path in (("clocks", log), ("shared", shared)):
+            try:
+                runs[kind].append(_latency_figures(run_child("online", path)))
+            except RuntimeError as exc:  # the estimator refused the log, or crashed
+                runs[kind].append({"error": str(exc)})
+    out: dict[str, Any] = {"clock": clock, "minutes": cfg.online_minutes, "runs": runs}
+    for kind, rs in runs.items():
+        ok = [r for r in rs if "error" not in r]
+        out[kind] = {
+            "runs_ok": len(ok),
+            "realtime_factor": statistics.median(r["realtime_factor"] for r in ok) if ok else None,
+            "p99_ms": statistics.median(r["p99_ms"] for r in ok) if ok else None,
+            "max_ms": max(r["max_ms"] for r in ok) if ok else None,
+            "errors": sorted({r["error"] for r in rs if "error" in r}),
+        }
+    return out
+
+
+def clock_lines(res: dict[str, Any]) -> str:
+    """The ``--clock`` figures against the online goals, as text."""
+    g = GOALS
+    lines = [f"online with {res['clock']} clocks, {res['minutes']:g} min (median of the runs)"]
+    for kind, label in (("clocks", "clocks estimated"), ("shared", "clock records stripped")):
+        f = res[kind]
+        if f["realtime_factor"] is None:
+            lines.append(f"  {label}: no run completed: {'; '.join(f['errors'])}")
+            continue
+        rt_ok = f["realtime_factor"] >= g["online_realtime_min"]
+        p99_ok = f["p99_ms"] <= g["online_p99_max_ms"]
+        lines.append(
+            f"  {label}: real time / processing time {f['realtime_factor']:.1f}x (goal >= "
+            f"{g['online_realtime_min']:g}x {'met' if rt_ok else 'MISSED'}), p99 "
+            f"{f['p99_ms']:.1f} ms (goal <= {g['online_p99_max_ms']:g} ms "
+            f"{'met' if p99_ok else 'MISSED'}), max {f['max_ms']:.0f} ms"
+        )
+    return "\n".join(lines)
 
 
 # --- output ----------------------------------------------------------------------------------
@@ -866,6 +947,12 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="only the online real-time factor with and without the live stream",
     )
+    ap.add_argument(
+        "--clock",
+        choices=("tcxo", "ocxo"),
+        help="only the online latency with receivers on their own clocks (of this class), "
+        "alternated with the same flight with its clock records stripped",
+    )
     ap.add_argument("--child", nargs=2, metavar=("KIND", "LOG"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
@@ -877,6 +964,15 @@ def main(argv: list[str] | None = None) -> int:
             "replay-live": lambda p: child_replay(p, live=True),
         }
         print(json.dumps(children[kind](log)))
+        return 0
+    if args.clock:
+        cfg = QUICK if args.quick else SpeedConfig()
+        args.output.mkdir(parents=True, exist_ok=True)
+        res = online_clock(cfg, args.output, args.clock)
+        res["git"] = git_state()
+        path = args.output / f"speed_clock_{args.clock}.json"
+        path.write_text(json.dumps(res, indent=2) + "\n")
+        print(clock_lines(res))
         return 0
     if args.live_only:
         cfg = QUICK if args.quick else SpeedConfig()
