@@ -475,6 +475,78 @@ def _team_scale(ts: dict[str, Any]) -> list[str]:
     ]
 
 
+def _clocks(cl: dict[str, Any]) -> list[str]:
+    rows = []
+    for sc in cl["scenarios"]:
+        for m, f in sc["methods"].items():
+            band = f["clock_nees_band"]
+            nees = _f(f["clock_nees"]) + (
+                "" if band is None else f" [{_f(band[0])}, {_f(band[1])}]"
+            )
+            rows.append([sc["id"], m, _f(f["emitter_rmse_m"]), _f(f["crlb_m"]),
+                         _f(f["crlb_shared_m"]), _f(f["efficiency"]),
+                         _f(f["efficiency_vs_shared_crlb"]), _f(f["emitter_nees"]), nees,
+                         f"{f['clocks_unobservable']} / {f['clocks']}",
+                         f"{f['errors']} / {f['failed']}"])  # fmt: skip
+    bounds = [
+        [label, str(b["flights"]), _f(b["full_ratio"], 3), _f(b["known_pose_ratio"], 3)]
+        for label, b in cl["bounds"].items()
+    ]
+    goals = [[n, _goal_value(n, g), _goal_target(n, g), _met(g["met"])]
+             for n, g in cl["goals"].items()]  # fmt: skip
+    notes = sorted({n for b in cl["bounds"].values() for n in b["notes"]})
+    return [
+        f"## Receiver clocks, {cl['clock']} (`benchmarks/accuracy.py --clock {cl['clock']}`)",
+        "",
+        "Receivers on their own clocks (log format v1.1), estimated jointly, against the same "
+        "flights with the clock records stripped (`-shared`: solved as if the clock were "
+        "shared). Efficiency against the clock model's bound, and against the shared-clock "
+        "bound (never smaller); clock NEES at each clock's last keyframe (1 dof), 95 % band.",
+        "",
+        *_table(
+            [
+                "scenario",
+                "method",
+                "RMSE m",
+                "CRLB clocks m",
+                "CRLB shared m",
+                "eff.",
+                "eff. vs shared CRLB",
+                "emitter NEES",
+                "clock NEES",
+                "clocks unobs.",
+                "refused / failed",
+            ],
+            rows,
+        ),  # fmt: skip
+        "",
+        *_table(
+            ["bound", "flights", "clocks / shared (full)", "clocks / shared (poses known)"], bounds
+        ),  # fmt: skip
+        "",
+        *_table(["goal", "value", "target", "met"], goals),
+        *([""] + [f"- {n}" for n in notes] if notes else []),
+    ]
+
+
+def _speed_clock(sc: dict[str, Any]) -> list[str]:
+    rows = []
+    for kind, label in (("clocks", "clocks estimated"), ("shared", "clock records stripped")):
+        f = sc[kind]
+        refused = "; ".join(f["errors"])[:80]
+        rows.append([label, str(f["runs_ok"]), _f(f["realtime_factor"], 0),
+                     _f(f["p99_ms"], 1), _f(f["max_ms"], 0), refused])  # fmt: skip
+    return [
+        f"## Online latency with {sc['clock']} clocks (`benchmarks/speed.py --clock "
+        f"{sc['clock']}`)",
+        "",
+        f"The {sc['minutes']:g}-minute flight (goals: >= 100x real time, p99 <= 20 ms), "
+        "alternated with the same flight without its clock records.",
+        "",
+        *_table(["flight", "runs", "real time x", "p99 ms", "max ms", "refused"], rows),
+    ]
+
+
 def render_benchmarks(results: Path = RESULTS) -> str:
     """docs/benchmarks.md from the summaries in ``results``."""
 
@@ -482,7 +554,10 @@ def render_benchmarks(results: Path = RESULTS) -> str:
         path = results / name
         return json.loads(path.read_text()) if path.exists() else None
 
-    lines = _header("benchmarks/results/{accuracy,speed,factors,degenerate,fleet,team_scale}.json")
+    lines = _header(
+        "benchmarks/results/{accuracy,speed,factors,degenerate,fleet,team_scale}.json"
+        " (and clocks_*.json, speed_clock_*.json when present)"
+    )
     lines += [
         "# Benchmarks",
         "",
@@ -512,6 +587,10 @@ def render_benchmarks(results: Path = RESULTS) -> str:
         ("degenerate.json", _degenerate),
         ("fleet.json", _fleet),
         ("team_scale.json", _team_scale),
+        ("clocks_tcxo.json", _clocks),
+        ("clocks_ocxo.json", _clocks),
+        ("speed_clock_tcxo.json", _speed_clock),
+        ("speed_clock_ocxo.json", _speed_clock),
     ]
     for name, render in sections:
         data = load(name)

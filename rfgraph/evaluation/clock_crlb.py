@@ -2,16 +2,24 @@
 
 A standalone cross-check of the clock model (log format v1.1), NumPy only: the drones' true
 positions (from Truth, interpolated to each stamp) are taken as known, and the unknowns are
-the emitters and every receiver clock, one state ``[c·δ, c·β]`` per ``keyframe_s`` from its
-Clock message on, read at a stamp through the rate and chained by the exact transition
+the emitters and every receiver clock, states ``[c·δ, c·β]`` from its Clock message on, read
+at a stamp through the rate and chained by the exact transition
 (:mod:`rfgraph.factors.clock`). The information of Tdoa, the Clock priors, the transitions and
-the ClockOffsets is summed and inverted. A stamp between two states reads the earlier one
-through its rate, which leaves out the random walk since that state: its variance
-``c²(q1·dt + q2·dt³/3)`` is added to the measurement's, as the graph does for a pose read
-between sparse keyframes. Knowing the poses makes it a lower bound on the full
-bound (:func:`rfgraph.evaluation.crlb.crlb`, which will include clock states once the graph
-does); the ratio of this bound with and without clocks (``clocks=False``) is what the
-clocks cost the emitters.
+the ClockOffsets is summed and inverted. By default each clock has a state at every stamp it
+is read at (the exact bound of the clock process); with ``keyframe_s``, states on a keyframe
+grid as the graph has them, where a stamp between two states reads the earlier one through
+its rate, which leaves out the random walk since that state: its variance
+``c²(q1·dt + q2·dt³/3)`` is then added to the measurement's, as the graph does for a pose
+read between sparse keyframes. That variance is common to the measurements of one interval,
+not independent: taken as independent it loosens the bound, by a few per cent for TCXO
+clocks at 3 ns and by far more for noisier oscillators (docs/decisions.md).
+
+Knowing the poses makes it a lower bound on the full bound (:func:`rfgraph.evaluation.crlb.crlb`,
+which includes clock states once the graph does), and the ratio of this bound with and
+without clocks (``clocks=False``) is what the clocks cost the emitters *when the poses are
+known*. It is not what they cost a flight: with poses estimated, the shared-clock bound is
+dominated by the drones' own uncertainty (8.8 m against 2.3 m with the poses known, default
+flight, seed 0) and the clocks add far less to it (docs/decisions.md).
 """
 
 from __future__ import annotations
@@ -32,19 +40,38 @@ the transition's information finite."""
 
 
 class _Clocks:
-    """Where each clock's states sit in the parameter vector, and how a stamp reads them."""
+    """Where each clock's states sit in the parameter vector, and how a stamp reads them.
 
-    def __init__(self, clocks: dict[str, Clock], end_s: float, keyframe_s: float, start: int):
+    A clock's states are at its knots: its Clock stamp, then every ``keyframe_s`` (the
+    graph's keyframes), or, with ``keyframe_s`` None, at every stamp it is read at (exact:
+    each read is a state of its own and no random walk is left between read and state).
+    """
+
+    def __init__(
+        self,
+        clocks: dict[str, Clock],
+        end_s: float,
+        keyframe_s: float | None,
+        start: int,
+        read_stamps: dict[str, list[float]],
+    ):
         self.clock = clocks
-        self.keyframe_s = keyframe_s
         self.first: dict[str, int] = {}
-        self.count: dict[str, int] = {}
+        self.knots: dict[str, np.ndarray] = {}
         n = start
         for d, c in sorted(clocks.items()):
+            if keyframe_s is None:
+                knots = np.unique([c.stamp, *(t for t in read_stamps.get(d, ()) if t >= c.stamp)])
+            else:
+                count = int(math.floor(max(end_s - c.stamp, 0.0) / keyframe_s)) + 1
+                knots = c.stamp + keyframe_s * np.arange(count)
             self.first[d] = n
-            self.count[d] = int(math.floor(max(end_s - c.stamp, 0.0) / keyframe_s)) + 1
-            n += 2 * self.count[d]
+            self.knots[d] = knots
+            n += 2 * knots.size
         self.size = n
+
+    def count(self, drone: str) -> int:
+        return int(self.knots[drone].size)
 
     def read(self, drone: str, t_s: float) -> tuple[int, float, float] | None:
         """(column of the state that ``t_s`` reads, dt from its knot, variance (m²) of the
@@ -52,8 +79,9 @@ class _Clocks:
         c = self.clock.get(drone)
         if c is None or t_s < c.stamp:
             return None
-        k = min(int(math.floor((t_s - c.stamp) / self.keyframe_s)), self.count[drone] - 1)
-        dt = t_s - (c.stamp + k * self.keyframe_s)
+        knots = self.knots[drone]
+        k = max(int(np.searchsorted(knots, t_s, side="right")) - 1, 0)
+        dt = t_s - float(knots[k])
         q1 = (SPEED_OF_LIGHT_M_S * c.offset_density_s_per_sqrt_s) ** 2
         q2 = (SPEED_OF_LIGHT_M_S * c.drift_density_per_sqrt_s) ** 2
         return self.first[drone] + 2 * k, dt, q1 * dt + q2 * dt**3 / 3.0
@@ -91,13 +119,16 @@ def _transition_rows(c: Clock, dt_s: float) -> np.ndarray:
 
 
 def emitter_crlb_known_poses(
-    records: Sequence[Record], *, keyframe_s: float = 1.0, clocks: bool = True
+    records: Sequence[Record], *, keyframe_s: float | None = None, clocks: bool = True
 ) -> dict[str, np.ndarray]:
     """Per-emitter 3x3 bound (m²) from Tdoa (and, with ``clocks``, the clock records).
 
     Args:
         records: a log's records with Truth of the drones (positions) and the emitters.
-        keyframe_s: spacing of the clock states, s.
+        keyframe_s: spacing of the clock states, s (the graph's keyframe model, whose reads
+            between states add the random walk's variance to a measurement's); None (the
+            default): a state at every stamp a clock is read at, the exact bound of the
+            clock process.
         clocks: model the Clock / ClockOffset records; False gives the shared-clock bound
             of the same Tdoa.
 
@@ -114,7 +145,16 @@ def emitter_crlb_known_poses(
         for clock in sorted((r for r in records if isinstance(r, Clock)), key=lambda r: r.stamp):
             first_clock.setdefault(clock.drone, clock)
     end = max((r.stamp for r in records), default=0.0)
-    layout = _Clocks(first_clock, end, keyframe_s, 3 * len(emitters))
+    read_stamps: dict[str, list[float]] = {}
+    for r in records:
+        if isinstance(r, Tdoa) and r.emitter in emitters:
+            for d in (r.receiver_a, r.receiver_b):
+                read_stamps.setdefault(d, []).append(r.stamp)
+        elif isinstance(r, ClockOffset):
+            for d in (r.drone, r.peer):
+                if d is not None:
+                    read_stamps.setdefault(d, []).append(r.stamp)
+    layout = _Clocks(first_clock, end, keyframe_s, 3 * len(emitters), read_stamps)
     info = np.zeros((layout.size, layout.size))
 
     def add(row: dict[int, np.ndarray], sigma_m: float) -> None:
@@ -154,20 +194,113 @@ def emitter_crlb_known_poses(
             if s is not None:
                 sigma = max(SPEED_OF_LIGHT_M_S * s, KNOWN_SIGMA_M)
                 info[k0 + i, k0 + i] += 1.0 / sigma**2
-        a = _transition_rows(c, keyframe_s)
-        for k in range(layout.count[d] - 1):
+        knots = layout.knots[d]
+        for k, dt in enumerate(np.diff(knots)):
+            a = _transition_rows(c, float(dt))
             idx = np.arange(k0 + 2 * k, k0 + 2 * k + 4)
             info[np.ix_(idx, idx)] += a.T @ a
-    return _emitter_blocks(info, col)
+    gauge = _gauge(records, first_clock, layout, clocks)
+    return _emitter_blocks(info, col, gauge)
 
 
-def _emitter_blocks(info: np.ndarray, col: dict[str, int]) -> dict[str, np.ndarray]:
-    """The emitters' blocks of the pseudo-inverse of ``info``.
+def _gauge(
+    records: Sequence[Record], first: dict[str, Clock], layout: _Clocks, clocks: bool
+) -> np.ndarray:
+    """The directions of the clock states that no data can see, as columns.
 
-    A direction without information that moves no emitter (the common offset of clocks with
-    null priors and no sync: only differences enter TDOA) is a gauge and leaves the emitters'
-    bound finite; an emitter that such a direction moves gets a matrix of inf.
+    Only differences of offsets enter a TDOA or a sync between two drones, so a group of
+    clocks that nothing ties to the base clock (no finite prior, no measurement with a
+    receiver on the base clock, no sync against the base) can all move by a common offset,
+    and, if none has a finite rate prior either (and their priors are at one stamp), by a
+    common rate. Those are exact null directions of the information; knowing them, the
+    inversion needs no eigenvalue threshold (which stiff chains defeat: a near-zero density
+    gives transitions 1e13 times the measurements' information).
     """
+    if not clocks or not first:
+        return np.zeros((layout.size, 0))
+    parent = {d: d for d in first}
+
+    def root(d: str) -> str:
+        while parent[d] != d:
+            d = parent[d]
+        return d
+
+    anchored: set[str] = set()  # drones read together with the base clock
+    for r in records:
+        pair: tuple[str | None, str | None] | None = None
+        if isinstance(r, Tdoa):
+            pair = (r.receiver_a, r.receiver_b)
+        elif isinstance(r, ClockOffset):
+            pair = (r.drone, r.peer)
+        if pair is None:
+            continue
+        own = [d for d in pair if d in first and r.stamp >= first[d].stamp]
+        if len(own) == 2:
+            parent[root(own[0])] = root(own[1])
+        elif len(own) == 1:
+            anchored.add(own[0])
+    groups: dict[str, list[str]] = {}
+    for d in first:
+        groups.setdefault(root(d), []).append(d)
+    columns = []
+    for members in groups.values():
+        if any(d in anchored or first[d].offset_sigma_s is not None for d in members):
+            continue
+        offset = np.zeros(layout.size)
+        for d in members:
+            offset[layout.first[d] : layout.first[d] + 2 * layout.count(d) : 2] = 1.0
+        columns.append(offset)
+        stamps = {first[d].stamp for d in members}
+        if any(first[d].drift_sigma is not None for d in members) or len(stamps) > 1:
+            continue
+        (t0,) = stamps
+        rate = np.zeros(layout.size)
+        for d in members:
+            k0 = layout.first[d]
+            n = layout.count(d)
+            rate[k0 : k0 + 2 * n : 2] = layout.knots[d] - t0
+            rate[k0 + 1 : k0 + 2 * n : 2] = 1.0
+        columns.append(rate)
+    if not columns:
+        return np.zeros((layout.size, 0))
+    return np.stack(columns, axis=1)
+
+
+def _emitter_blocks(
+    info: np.ndarray, col: dict[str, int], gauge: np.ndarray
+) -> dict[str, np.ndarray]:
+    """The emitters' blocks of the inverse of ``info``, the clocks' gauge aside.
+
+    The clock states are eliminated (a Schur complement, by Cholesky: the states of a chain
+    are well conditioned to eliminate however stiff it is) after the gauge directions are
+    given unit information: ``info + G·Gᵀ`` is a generalised inverse's matrix when ``G``
+    spans the null directions, and they move no emitter, so the emitters' blocks are those
+    of any generalised inverse. What remains singular in the emitters' own 3n x 3n
+    information (an emitter no data locate) gives that emitter a matrix of inf.
+    """
+    n_e = 3 * len(col)
+    a = info[:n_e, :n_e]
+    if info.shape[0] > n_e:
+        c = info[n_e:, n_e:] + gauge[n_e:] @ gauge[n_e:].T * _scale(info[n_e:, n_e:])
+        b = info[:n_e, n_e:]
+        try:
+            chol = np.linalg.cholesky(c)
+            half = np.linalg.solve(chol, b.T)
+            a = a - half.T @ half
+        except np.linalg.LinAlgError:  # a clock no data and no prior fix: eigen fallback
+            return _pseudo_inverse_blocks(info, col)
+    return _pseudo_inverse_blocks(0.5 * (a + a.T), col)
+
+
+def _scale(c: np.ndarray) -> float:
+    """A typical diagonal of ``c``: the gauge's information at the matrix's own scale."""
+    d = np.diag(c)
+    return float(np.median(d[d > 0])) if np.any(d > 0) else 1.0
+
+
+def _pseudo_inverse_blocks(info: np.ndarray, col: dict[str, int]) -> dict[str, np.ndarray]:
+    """The emitters' blocks of the pseudo-inverse of ``info``; an emitter that a direction
+    without information moves gets a matrix of inf."""
     eigval, eigvec = np.linalg.eigh(info)
     null = eigval <= 1e-12 * max(float(eigval[-1]), 1e-300)
     inv = np.where(null, 0.0, 1.0 / np.where(null, 1.0, eigval))

@@ -157,3 +157,33 @@ def test_an_emitter_without_tdoa_is_unbounded():
     fl = flight()
     records = [*fl.records, Truth(0.0, (5e3, 0.0, 0.0), emitter="ghost")]
     assert np.all(np.isinf(emitter_crlb_known_poses(records)["ghost"]))
+
+
+def _sigma(bound: dict[str, np.ndarray]) -> dict[str, float]:
+    return {e: math.sqrt(np.trace(c)) for e, c in bound.items()}
+
+
+def test_exact_states_bound_tighter_than_keyframes_and_looser_than_shared():
+    fl = flight(seconds=30.0)
+    exact = _sigma(emitter_crlb_known_poses(fl.records))
+    keyframes = _sigma(emitter_crlb_known_poses(fl.records, keyframe_s=KEYFRAME_S))
+    shared = _sigma(emitter_crlb_known_poses(fl.records, clocks=False))
+    for e in shared:  # the keyframe reads' variance, taken as independent, loosens it
+        assert shared[e] < exact[e] <= keyframes[e] * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("known", [False, True])
+def test_stiff_clocks_keep_a_finite_bound(known: bool):
+    """Zero densities make the transitions 1e13 times the measurements' information: the
+    bound must stay finite (an eigenvalue threshold called it a null direction), and with
+    the clocks known exactly it is the shared-clock bound."""
+    changes = {"offset_density_s_per_sqrt_s": 0.0, "drift_density_per_sqrt_s": 0.0}
+    if known:
+        changes.update(offset_sigma_s=0.0, drift_sigma=0.0)
+    fl = flight(seconds=30.0, **changes)
+    stiff = _sigma(emitter_crlb_known_poses(fl.records))
+    shared = _sigma(emitter_crlb_known_poses(fl.records, clocks=False))
+    for e in shared:
+        assert math.isfinite(stiff[e]) and stiff[e] >= shared[e] * (1 - 1e-6)
+        if known:
+            assert stiff[e] == pytest.approx(shared[e], rel=5e-3)  # "known": 1 mm, 1 mm/s
