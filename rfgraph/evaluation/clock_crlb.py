@@ -151,9 +151,9 @@ def emitter_crlb_known_poses(
             for d in (r.receiver_a, r.receiver_b):
                 read_stamps.setdefault(d, []).append(r.stamp)
         elif isinstance(r, ClockOffset):
-            for d in (r.drone, r.peer):
-                if d is not None:
-                    read_stamps.setdefault(d, []).append(r.stamp)
+            for peer in (r.drone, r.peer):
+                if peer is not None:
+                    read_stamps.setdefault(peer, []).append(r.stamp)
     layout = _Clocks(first_clock, end, keyframe_s, 3 * len(emitters), read_stamps)
     info = np.zeros((layout.size, layout.size))
 
