@@ -348,9 +348,15 @@ def aggregate_clocks(outcomes: Sequence[dict], clock: str) -> dict[str, Any]:
                 fig["clock_nees"], "in", fig["clock_nees_band"]
             )
         for m in ("rfgraph-batch-shared", "rfgraph-online-shared"):
-            goals[f"{clock}, {m} (baseline): efficiency vs the clock model's CRLB"] = _goal(
-                default["methods"][m]["efficiency"] or
-                default["methods"][m]["efficiency_vs_shared_crlb"], "report", None)  # fmt: skip
+            fig = default["methods"][m]
+            # The baseline fails one of two ways: emitters placed kilometres off, or (the
+            # placement's consistency checks) none placed at all.
+            goals[f"{clock}, {m} (baseline): emitters located"] = _goal(
+                fig["located_fraction"], "report", None
+            )
+            goals[f"{clock}, {m} (baseline): efficiency of those located"] = _goal(
+                fig["efficiency"] or fig["efficiency_vs_shared_crlb"], "report", None
+            )
     if slow is not None:
         for m in ("rfgraph-batch", "rfgraph-online"):
             fig = slow["methods"][m]
@@ -371,6 +377,10 @@ def _f(value: float | None, fmt: str = ".2f") -> str:
     return "-" if value is None or not math.isfinite(value) else format(value, fmt)
 
 
+def _pct(value: float | None) -> str:
+    return "-" if value is None else f"{100 * value:.0f} %"
+
+
 def clock_table(summary: dict[str, Any]) -> str:
     """The clock family as Markdown text."""
     lines = [
@@ -378,9 +388,9 @@ def clock_table(summary: dict[str, Any]) -> str:
         "emitter error / CRLB; clock NEES at each clock's last keyframe (1 dof)",
         "",
         "| scenario | method | emitter RMSE m | CRLB clocks m | CRLB shared m | eff. | "
-        "eff. vs shared CRLB | emitter NEES | clock NEES [95 % band] | clock RMS ns | "
-        "clocks unobs. | refused/failed |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "eff. vs shared CRLB | emitter NEES | located | clock NEES [95 % band] | clock RMS ns "
+        "| clocks unobs. | refused/failed |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for sc in summary["scenarios"]:
         for m, f in sc["methods"].items():
@@ -390,7 +400,8 @@ def clock_table(summary: dict[str, Any]) -> str:
             lines.append(
                 f"| {sc['id']} | {m} | {_f(f['emitter_rmse_m'])} | {_f(f['crlb_m'])} | "
                 f"{_f(f['crlb_shared_m'])} | {_f(f['efficiency'])} | "
-                f"{_f(f['efficiency_vs_shared_crlb'])} | {_f(f['emitter_nees'])} | {nees} | "
+                f"{_f(f['efficiency_vs_shared_crlb'])} | {_f(f['emitter_nees'])} | "
+                f"{_pct(f['located_fraction'])} | {nees} | "
                 f"{_f(f['clock_rms_error_ns'])} | {f['clocks_unobservable']}/{f['clocks']} | "
                 f"{f['errors']}/{f['failed']} |"
             )

@@ -485,7 +485,8 @@ def _clocks(cl: dict[str, Any]) -> list[str]:
             )
             rows.append([sc["id"], m, _f(f["emitter_rmse_m"]), _f(f["crlb_m"]),
                          _f(f["crlb_shared_m"]), _f(f["efficiency"]),
-                         _f(f["efficiency_vs_shared_crlb"]), _f(f["emitter_nees"]), nees,
+                         _f(f["efficiency_vs_shared_crlb"]), _f(f["emitter_nees"]),
+                         _pct(f["located_fraction"]), nees,
                          f"{f['clocks_unobservable']} / {f['clocks']}",
                          f"{f['errors']} / {f['failed']}"])  # fmt: skip
     bounds = [
@@ -513,6 +514,7 @@ def _clocks(cl: dict[str, Any]) -> list[str]:
                 "eff.",
                 "eff. vs shared CRLB",
                 "emitter NEES",
+                "located",
                 "clock NEES",
                 "clocks unobs.",
                 "refused / failed",
