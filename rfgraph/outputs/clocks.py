@@ -8,9 +8,9 @@ those of a v1 log, byte for byte.
 ``relative_offset_s`` (``δ_drone − δ_reference``, s) and its sigma; the reference drone is in
 report.json (``drones[d].clock.reference``). A field the data do not determine is left empty,
 never filled with a number that looks like an answer: every field of an unobservable clock,
-and the absolute ones (offset, drift) when nothing ties the common offset to the base clock
-(``ClockTrack.absolute`` False: they are then a gauge's, and only the relative offsets mean
-anything). A row without covariances has empty sigma fields.
+and the absolute ones (offset, drift) when no measurement ties the clocks to the base clock
+(``ClockTrack.absolute`` False: they are then a gauge's or the priors', and only the relative
+offsets are observed). A row without covariances has empty sigma fields.
 """
 
 from __future__ import annotations
@@ -41,9 +41,10 @@ ABSOLUTE_MEANING = (
     "them to it"
 )
 RELATIVE_MEANING = (
-    "nothing ties these clocks to the base clock (no finite prior, no sync against the "
-    "base): only offsets relative to the reference are observed; the absolute offset and "
-    "rate are a gauge's and are not reported"
+    "no measurement ties these clocks to the base clock (no sync against the base, no TDOA "
+    "with a receiver on it): only offsets relative to the reference are observed; the "
+    "absolute offset and rate are known no better than the Clock priors say (or not at "
+    "all) and are not reported"
 )
 
 

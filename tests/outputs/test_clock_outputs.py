@@ -202,3 +202,29 @@ def test_a_rerun_without_clocks_removes_the_old_clocks_csv(tmp_path: Path) -> No
     assert (tmp_path / "clocks.csv").exists()
     write_outputs(dataclasses.replace(result, clocks={}), tmp_path, truths=truths)
     assert not (tmp_path / "clocks.csv").exists()
+
+
+def test_a_solve_with_clocks_writes_them_everywhere(tmp_path: Path, capsys) -> None:
+    """rfgraph solve of a clocked flight (batch): clocks.csv has a row per keyframe of every
+    clock, report.json and the terminal name the reference, the evaluation judges them."""
+    from rfgraph.cli import main
+
+    log = tmp_path / "clocked.mcap"
+    args = ["simulate", "-o", str(log), "--duration", "40", "--seed", "5", "--clock", "tcxo"]
+    assert main(args) == 0
+    assert main(["solve", str(log), "-o", str(tmp_path / "out")]) == 0
+    out = capsys.readouterr().out
+    assert "clock " in out and "rel_" in out and "Traceback" not in out
+    rows = _rows(tmp_path / "out" / "clocks.csv")
+    assert tuple(rows[0]) == CLOCK_HEADER
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    clocks = {d: e["clock"] for d, e in report["drones"].items() if "clock" in e}
+    assert set(clocks) == {"d0", "d1", "d2"}
+    assert sum(c["keyframes"] for c in clocks.values()) == len(rows) - 1
+    assert len({c["reference"] for c in clocks.values()}) == 1
+    judged = report["evaluation"].get("clocks", {}).get("drones", {})
+    for drone, figures in judged.items():  # relative offsets within tens of ns of truth
+        assert clocks[drone]["status"] == "ok" and figures["rms_error_s"] < 1e-6
+    assert _json_messages(tmp_path / "out" / "estimate.mcap").keys() >= {
+        f"/estimate/{d}/clock" for d in clocks
+    }
