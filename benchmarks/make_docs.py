@@ -493,7 +493,8 @@ def _clocks(cl: dict[str, Any]) -> list[str]:
         [label, str(b["flights"]), _f(b["full_ratio"], 3), _f(b["known_pose_ratio"], 3)]
         for label, b in cl["bounds"].items()
     ]
-    goals = [[n, _goal_value(n, g), _goal_target(n, g), _met(g["met"])]
+    goals = [[n, _f(g["value"], 3), "–" if g["target"] is None and g["op"] != "report"
+              else _goal_target(n, g), _met(g["met"])]
              for n, g in cl["goals"].items()]  # fmt: skip
     notes = sorted({n for b in cl["bounds"].values() for n in b["notes"]})
     return [
