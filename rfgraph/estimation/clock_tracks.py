@@ -130,8 +130,8 @@ def _judge_reference(out: dict[str, ClockTrack], ref: DroneClock | None) -> None
     other clock is (its own relative offset is zero by definition)."""
     if ref is None or ref.record.drone not in out or len(out) < 2:
         return
-    if out[ref.record.drone].absolute:
-        return  # measured against the base clock itself
+    if out[ref.record.drone].absolute or out[ref.record.drone].status != "ok":
+        return  # measured against the base clock itself, or already judged
     others = [t for d, t in out.items() if d != ref.record.drone]
     if all(t.status != "ok" for t in others):
         name = ref.record.drone
@@ -259,7 +259,7 @@ def _prior_rate_sigma_m(c: DroneClock, t: np.ndarray) -> np.ndarray:
     return np.sqrt(s1 * s1 + c.drift_density_m**2 * dt)
 
 
-def prior_sigma_m(c: DroneClock, t):  # type: ignore[no-untyped-def]
+def prior_sigma_m(c: DroneClock, t: float | np.ndarray) -> float | np.ndarray:
     """The offset sigma (m) that a clock's Clock prior and random walk alone give at ``t`` (a
     stamp or an array of them); inf with a null prior sigma."""
     r = c.record
