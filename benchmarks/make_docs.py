@@ -534,7 +534,7 @@ def _clocks(cl: dict[str, Any]) -> list[str]:
 
 def _speed_clock(sc: dict[str, Any]) -> list[str]:
     rows = []
-    for kind, label in (("clocks", "clocks estimated"), ("shared", "clock records stripped")):
+    for kind, label in (("clocks", "clocks estimated"), ("shared", "one shared clock")):
         f = sc[kind]
         refused = "; ".join(f["errors"])[:80]
         rows.append([label, str(f["runs_ok"]), _f(f["realtime_factor"], 0),
@@ -544,7 +544,7 @@ def _speed_clock(sc: dict[str, Any]) -> list[str]:
         f"{sc['clock']}`)",
         "",
         f"The {sc['minutes']:g}-minute flight (goals: >= 100x real time, p99 <= 20 ms), "
-        "alternated with the same flight without its clock records.",
+        "alternated with the same flight on one shared clock.",
         "",
         *_table(["flight", "runs", "real time x", "p99 ms", "max ms", "refused"], rows),
     ]

@@ -30,7 +30,7 @@ length and swarm size) and ``OUTDIR/online_latency.png``; prints a table. Logs g
    ``rfgraph.live`` streaming at ``--speed 0`` to a subscribed viewer, against without.
 5. Receiver clocks (``--clock tcxo|ocxo`` runs just this, into ``speed_clock_<class>.json``):
    the online latency on the 10-minute flight whose receivers run on their own clocks (log
-   format v1.1), alternated with the same flight without its clock records.
+   format v1.1), alternated with the same flight on one shared clock.
 """
 
 from __future__ import annotations
@@ -674,20 +674,19 @@ def _latency_figures(o: dict[str, Any]) -> dict[str, Any]:
 
 def online_clock(cfg: SpeedConfig, work: Path, clock: str, pairs: int = 2) -> dict[str, Any]:
     """Online latency with receivers on their own clocks (``--clock``): the 10-minute flight
-    with its clocks, alternated with the same flight with its Clock and ClockOffset records
-    stripped (solved as a shared clock: the latency baseline, not an answer), ``pairs``
-    times; a refused or failed child is recorded with its message."""
+    with its clocks, alternated with the same flight (preset, seed) on one shared clock, the
+    flight the online goals were set on, ``pairs`` times; a refused or failed child is
+    recorded with its message. (The clocked log with its clock records stripped is no
+    latency baseline: the shared-clock estimator keeps re-trying placements that kilometres
+    of clock error defeat; docs/decisions.md.)"""
     from rfgraph.datasets.clocks import clock_class
-    from rfgraph.io import write_log as write_mcap
-    from rfgraph.model import Clock, ClockOffset, Truth
 
-    name = f"online_{cfg.online_minutes:g}min_{clock}"
+    name = f"online_{cfg.online_minutes:g}min"
     minutes = cfg.online_minutes
-    log, flight = write_log(name, work / "logs", "default", truth=False, seed=cfg.seed,
-                            duration=60.0 * minutes, clock=clock_class(clock))  # fmt: skip
-    shared = work / "logs" / f"{name}_stripped.mcap"
-    write_mcap(shared, [r for r in flight.records
-                        if not isinstance(r, Clock | ClockOffset | Truth)])  # fmt: skip
+    log, _ = write_log(f"{name}_{clock}", work / "logs", "default", truth=False, seed=cfg.seed,
+                       duration=60.0 * minutes, clock=clock_class(clock))  # fmt: skip
+    shared, _ = write_log(f"{name}_shared", work / "logs", "default", truth=False,
+                          seed=cfg.seed, duration=60.0 * minutes)  # fmt: skip
     runs: dict[str, list[dict[str, Any]]] = {"clocks": [], "shared": []}
     for _ in range(max(pairs, 1)):
         for kind, path in (("clocks", log), ("shared", shared)):
@@ -712,7 +711,7 @@ def clock_lines(res: dict[str, Any]) -> str:
     """The ``--clock`` figures against the online goals, as text."""
     g = GOALS
     lines = [f"online with {res['clock']} clocks, {res['minutes']:g} min (median of the runs)"]
-    for kind, label in (("clocks", "clocks estimated"), ("shared", "clock records stripped")):
+    for kind, label in (("clocks", "clocks estimated"), ("shared", "one shared clock")):
         f = res[kind]
         if f["realtime_factor"] is None:
             lines.append(f"  {label}: no run completed: {'; '.join(f['errors'])}")
@@ -951,7 +950,7 @@ def main(argv: list[str] | None = None) -> int:
         "--clock",
         choices=("tcxo", "ocxo"),
         help="only the online latency with receivers on their own clocks (of this class), "
-        "alternated with the same flight with its clock records stripped",
+        "alternated with the same flight on one shared clock",
     )
     ap.add_argument("--child", nargs=2, metavar=("KIND", "LOG"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)

@@ -126,16 +126,16 @@ def test_run_process_raises_on_failure() -> None:
         speed._checked(run, "x")
 
 
-def test_online_with_clocks_alternates_with_the_stripped_flight(tmp_path: Path) -> None:
+def test_online_with_clocks_alternates_with_the_shared_clock_flight(tmp_path: Path) -> None:
     cfg = replace(speed.QUICK, online_minutes=0.5)
     res = speed.online_clock(cfg, tmp_path, "tcxo", pairs=1)
-    stripped = res["shared"]
-    assert stripped["runs_ok"] == 1 and stripped["realtime_factor"] > 1.0
-    assert res["runs"]["shared"][0]["clocks"] == {}  # no clock records: no clocks
+    shared = res["shared"]
+    assert shared["runs_ok"] == 1 and shared["realtime_factor"] > 1.0
+    assert res["runs"]["shared"][0]["clocks"] == {}  # one shared clock: no clocks
     clocked = res["clocks"]
     if clocked["runs_ok"]:  # the online estimator holds clock states
         assert set(res["runs"]["clocks"][0]["clocks"]) == {"d0", "d1", "d2"}
     else:  # before it does: a refusal that says why, not a crash
         assert "clock" in " ".join(clocked["errors"])
     text = speed.clock_lines(res)
-    assert "clock records stripped: real time" in text
+    assert "one shared clock: real time" in text
