@@ -547,6 +547,16 @@ def _speed_clock(sc: dict[str, Any]) -> list[str]:
         "alternated with the same flight on one shared clock.",
         "",
         *_table(["flight", "runs", "real time x", "p99 ms", "max ms", "refused"], rows),
+        *(
+            [
+                "",
+                "Load average (1 min) at start and end: "
+                + " and ".join(f"{la[0]:.1f}" for la in sc["load_average"])
+                + ".",
+            ]
+            if "load_average" in sc
+            else []
+        ),  # fmt: skip
     ]
 
 

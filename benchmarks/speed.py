@@ -688,13 +688,15 @@ def online_clock(cfg: SpeedConfig, work: Path, clock: str, pairs: int = 2) -> di
     shared, _ = write_log(f"{name}_shared", work / "logs", "default", truth=False,
                           seed=cfg.seed, duration=60.0 * minutes)  # fmt: skip
     runs: dict[str, list[dict[str, Any]]] = {"clocks": [], "shared": []}
+    load_start = os.getloadavg()
     for _ in range(max(pairs, 1)):
         for kind, path in (("clocks", log), ("shared", shared)):
             try:
                 runs[kind].append(_latency_figures(run_child("online", path)))
             except RuntimeError as exc:  # the estimator refused the log, or crashed
                 runs[kind].append({"error": str(exc)})
-    out: dict[str, Any] = {"clock": clock, "minutes": cfg.online_minutes, "runs": runs}
+    out: dict[str, Any] = {"clock": clock, "minutes": cfg.online_minutes, "runs": runs,
+                           "load_average": [load_start, os.getloadavg()]}  # fmt: skip
     for kind, rs in runs.items():
         ok = [r for r in rs if "error" not in r]
         out[kind] = {
