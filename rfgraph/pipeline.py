@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from rfgraph.config import SmootherParams
-from rfgraph.errors import OutputError
+from rfgraph.errors import ConfigError, OutputError
 from rfgraph.model import Truth
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -49,16 +49,14 @@ def solve_log(
 
     Returns:
         ``{"result": Result, "paths": {name: Path}, "table": str, "crlb_m": {...},
-        "evaluation": {...} or None (without truth), "warnings": [...]}``; ``warnings`` are
-        the outputs that could not be written (also in report.json).
+        "evaluation": {...} or None (without truth), "warnings": [...], "calibration": the
+        report's section or None}``; ``warnings`` are the outputs that could not be written
+        (also in report.json).
 
     Raises:
         TypeError: ``log`` is not a :class:`~rfgraph.io.FlightLog`.
         OutputError: ``outdir`` cannot be created or written to.
-        EstimationError: online, the log's receivers run on their own clocks (v1.1 Clock
-            messages), which the online estimator does not estimate yet.
     """
-    from rfgraph.estimation.clock_guard import require_shared_clock
     from rfgraph.io import FlightLog
     from rfgraph.outputs.files import PARTIAL_PREFIX, StagedOutput
     from rfgraph.outputs.report import summary_table, write_outputs
@@ -71,8 +69,6 @@ def solve_log(
     started = datetime.datetime.now(datetime.UTC)
     with StagedOutput(outdir) as stage:  # a bad outdir fails now, before the estimate
         records = list(log.records())
-        if online:  # v1.1 receiver clocks: the batch estimates them; online not yet
-            records = require_shared_clock(records)
         result, extra = _estimate(records, params, online, progress, live, speed)
         truths = [r for r in records if isinstance(r, Truth)]
         unmeasured = sorted({t.emitter for t in truths if t.emitter} - set(result.emitters))
@@ -122,6 +118,7 @@ def solve_log(
         "crlb_m": crlb_m,
         "evaluation": evaluation,
         "warnings": rendered[1],
+        "calibration": extra.get("calibration"),
     }
 
 
@@ -133,7 +130,23 @@ def _estimate(
     live: Any = None,
     speed: float = 1.0,
 ) -> tuple[Result, dict[str, Any]]:
-    """The estimate, and the report.json sections of the estimator (``online``)."""
+    """The estimate, and the report.json sections of the estimator (``online``,
+    ``calibration``). ``[calibrate] scales`` apply to the stated sigmas either way."""
+    p = params or SmootherParams()
+    if p.calibrate.enabled and not online:
+        from rfgraph.estimation.calibration.solve import calibrated_smooth
+
+        result, calibration = calibrated_smooth(records, p, progress=progress)
+        return result, {"calibration": calibration}
+    if p.calibrate.enabled:
+        raise ConfigError(
+            "the noise calibration runs in the batch smoother: solve with --calibrate "
+            "--write-noise noise.toml, then --online --config noise.toml"
+        )
+    if p.calibrate.scales:
+        from rfgraph.estimation.calibration.groups import scale_records
+
+        records = scale_records(records, p.calibrate.scales, p.odometry)
     if online and live is not None:
         from rfgraph.live import replay_live
 

@@ -125,6 +125,8 @@ class _State:
             if m.offset_key is not None:
                 point = self.asm.offset_initial(m, lambda k: point_in(self.values, k))
                 self.values.insert(m.offset_key, point)
+            if m.new_variable is not None and not self.values.exists(m.new_variable[0]):
+                self.values.insert(m.new_variable[0], np.asarray(m.new_variable[1]))
         self.factors.extend(factors)  # type: ignore[arg-type]
 
     def drop_factors(self, gone: Callable[[Measurement], bool]) -> None:
@@ -170,6 +172,7 @@ def smooth(
     params: SmootherParams | None = None,
     *,
     progress: Progress | None = None,
+    final_graph: Callable[[_State], None] | None = None,
 ) -> Result:
     """Smooth a whole flight: trajectories and emitters in the base frame, with covariances.
 
@@ -177,6 +180,9 @@ def smooth(
         log: a :class:`rfgraph.io.FlightLog`, or an iterable of records.
         params: configuration (defaults documented in :mod:`rfgraph.config`).
         progress: optional callback ``progress(stage, fraction)``.
+        final_graph: optional callback given the final graph state (factors, rejections,
+            values) before the result is built; the noise calibration reads it
+            (:mod:`rfgraph.estimation.calibration.rows`) and must not change it.
 
     Returns:
         The :class:`~rfgraph.results.Result`. Convergence and observability are statuses.
@@ -234,6 +240,8 @@ def smooth(
     if progress:
         progress("covariance", 0.85)
     marginals = _observable_marginals(st)
+    if final_graph is not None:
+        final_graph(st)
     timing["covariance_s"] = time.perf_counter() - t_cov
     if progress:
         progress("done", 1.0)
@@ -425,8 +433,12 @@ def _whitened_residuals(st: _State) -> tuple[list[int], np.ndarray]:
             pos[key] = v
         return v
 
-    for i, (_, m) in enumerate(st.factors):
+    for i, (f, m) in enumerate(st.factors):
         if m.kind not in GATED_KINDS:
+            continue
+        if m.kind == MeasurementKind.FDOA:  # reads velocities: the factor's own residual
+            idx.append(i)
+            res.append(abs(float(f.unwhitenedError(st.values)[0])) / m.sigma_m)  # type: ignore[union-attr]
             continue
         e = None if m.emitter is None else at(st.asm.emitter_key_of(m.emitter))
         pred, _ = predicted(m, at, e)

@@ -30,6 +30,7 @@ from rfgraph import factors as F
 from rfgraph.config import SmootherParams
 from rfgraph.graph.builders import Robust
 from rfgraph.graph.builders import altitude as _altitude
+from rfgraph.graph.builders import fdoa as _fdoa
 from rfgraph.graph.builders import peer_range as _peer_range
 from rfgraph.graph.builders import range as _range
 from rfgraph.graph.builders import tdoa as _tdoa
@@ -69,6 +70,7 @@ from rfgraph.model import (
     Clock,
     ClockOffset,
     EmitterPrior,
+    Fdoa,
     Odometry,
     PosePrior,
     Range,
@@ -114,12 +116,14 @@ MEASUREMENTS: dict[MeasurementKind, Callable[..., Measurement]] = {
     MeasurementKind.RANGE: _range.measurement,
     MeasurementKind.PEER_RANGE: _peer_range.measurement,
     MeasurementKind.ALTITUDE: _altitude.measurement,
+    MeasurementKind.FDOA: _fdoa.measurement,
 }
 """The measurement builder of each kind of measurement record."""
 FACTORS: dict[MeasurementKind, Callable[..., gtsam.NonlinearFactor]] = {
     MeasurementKind.RANGE: _range.factor,
     MeasurementKind.PEER_RANGE: _peer_range.factor,
     MeasurementKind.ALTITUDE: _altitude.factor,
+    MeasurementKind.FDOA: _fdoa.factor,
 }
 """The factor builder of each kind but TDOA (whose form the assembler is made with)."""
 
@@ -131,6 +135,8 @@ def _kind_of(r: Record) -> MeasurementKind | None:
         return MeasurementKind.RANGE if r.emitter is not None else MeasurementKind.PEER_RANGE
     if isinstance(r, Altitude):
         return MeasurementKind.ALTITUDE
+    if isinstance(r, Fdoa):
+        return MeasurementKind.FDOA
     return None  # pragma: no cover - every v1 measurement kind is handled above
 
 
@@ -176,6 +182,7 @@ class GraphAssembler:
         self.emitter_index: dict[str, int] = {}
         self.placed: set[str] = set()
         self.held: dict[str, list[Measurement]] = {}
+        self.velocities = _fdoa.Velocities(self.params.odometry.sigma_velocity_m_s)  # v1.2
         self.emitter_priors: dict[str, list[EmitterPrior]] = {}
         # Indices in keys, never reused (an iSAM2 key is never reused).
         self._emitter_indices = itertools.count()
@@ -308,6 +315,7 @@ class GraphAssembler:
         if isinstance(record, Truth):
             return out
         if isinstance(record, Odometry):
+            self.velocities.add(record)
             made = self._odometry(record)
             for new in list(made.poses):
                 self.clocks.keyframe(new, made)
@@ -436,6 +444,8 @@ class GraphAssembler:
         kind = _kind_of(r)
         if kind is None:  # pragma: no cover - every v1 kind is handled
             return out
+        if isinstance(r, Fdoa):  # in m/s, with its velocities (builders/fdoa.py)
+            return _fdoa.assemble(self, r)
         r = cast(Tdoa | Range | Altitude, r)
         sigma = r.sigma_m
         floor = self.params.attach.min_measurement_sigma_m
@@ -473,11 +483,12 @@ class GraphAssembler:
         return build(m, ek, self.robust)
 
     # ----------------------------------------------------------------- clocks
-    def _clock_reads(
+    def clock_reads_at(
         self, tracks: list[DroneTrack], keys: tuple[int, ...], stamp: float, out: Assembled
     ) -> tuple[tuple[tuple[tuple[int, float], ...], ...], float]:
         """Each receiver's clock reads at ``stamp`` on its keyframe, and the summed variance
-        (m²) of the random walk they leave out."""
+        (m²) of the offsets' random walk they leave out (the builders of measurements that
+        read clocks call it)."""
         reads: list[tuple[tuple[int, float], ...]] = []
         var = 0.0
         for tr, key in zip(tracks, keys, strict=True):
@@ -491,7 +502,7 @@ class GraphAssembler:
         """A TDOA with its receivers' clock reads, its sigma grown by their random walk."""
         if not self.clocks.clocks:
             return m
-        reads, var = self._clock_reads(tracks, m.pose_keys, m.stamp, out)
+        reads, var = self.clock_reads_at(tracks, m.pose_keys, m.stamp, out)
         if not any(reads):
             return m
         sigma = float(np.sqrt(m.sigma_m**2 + var))
@@ -501,7 +512,7 @@ class GraphAssembler:
         """A drone's later Clock message (a prior at its stamp) or a ClockOffset."""
         tracks = [self.tracks[d] for d in drones_of(r)]
         keys, _, _ = self.keyframes.attach(tracks, r.stamp, 0.0)
-        reads, var = self._clock_reads(tracks, keys, r.stamp, out)
+        reads, var = self.clock_reads_at(tracks, keys, r.stamp, out)
         if isinstance(r, Clock):
             row = self.clocks.reading_prior(r, reads[0], var) if reads[0] else None
             if row is not None:

@@ -26,7 +26,7 @@ seconds):
 
 Rejected measurements are counted per link in ``rejected_by_link``; a link key is the
 measurement kind, then the ids, with the two drones of a TDOA or a peer range in sorted
-order (a link has no direction): ``tdoa:<emitter>:<drone>-<drone>``,
+order (a link has no direction): ``tdoa:<emitter>:<drone>-<drone>`` (``fdoa:`` likewise),
 ``range:<drone>-<emitter>``, ``peer_range:<drone>-<drone>``.
 """
 
@@ -86,9 +86,9 @@ def to_json_value(value: Any) -> Any:
 def link_key(rejected: RejectedMeasurement) -> str:
     """The per-link counting key of a rejected measurement (see the module docstring)."""
     ids = rejected.ids
-    if rejected.kind == "tdoa":
+    if rejected.kind in ("tdoa", "fdoa"):
         a, b = sorted((ids.get("receiver_a", "?"), ids.get("receiver_b", "?")))
-        return f"tdoa:{ids.get('emitter', '?')}:{a}-{b}"
+        return f"{rejected.kind}:{ids.get('emitter', '?')}:{a}-{b}"
     if rejected.kind == "peer_range":
         a, b = sorted((ids.get("drone", "?"), ids.get("peer", "?")))
         return f"peer_range:{a}-{b}"
@@ -504,3 +504,40 @@ def summary_table(
     if result.rejected:
         lines.append(f"rejected measurements: {len(result.rejected)}")
     return "\n".join(lines)
+
+
+def calibration_lines(calibration: Mapping[str, Any], limit: int = 12) -> list[str]:
+    """The noise calibration for the terminal: its verdict, then the groups whose scale
+    differs most from 1 (scale ± sigma, redundancy, the stated chi-square over redundancy);
+    the full table is report.json's ``calibration``."""
+    status = calibration.get("status", "?")
+    verdict = {
+        "applied": "calibrated sigmas applied",
+        "stated": "stated sigmas kept",
+        "skipped": "not calibrated",
+    }.get(status, status)
+    reason = calibration.get("reason")
+    lines = [f"noise calibration: {verdict}" + (f" ({reason})" if reason else "")]
+    gain = calibration.get("evidence_gain_nats")
+    if gain is not None:
+        lines.append(f"  evidence gain over the stated sigmas: {gain:.1f} nats")
+    groups = calibration.get("groups") or {}
+    if not groups:
+        return lines
+    lines.append(f"  {'group':<28} {'scale':>7} {'± sigma':>8} {'redund.':>8} {'stated χ²/r':>11}")
+
+    def off(item: tuple[str, Mapping[str, Any]]) -> float:
+        scale = item[1].get("scale") or 1.0
+        return -abs(math.log(scale)) if scale > 0 else 0.0
+
+    shown = sorted(groups.items(), key=off)[:limit]
+    for name, g in shown:
+        frozen = " frozen" if g.get("frozen") else ""
+        lines.append(
+            f"  {name:<28} {_cell(g.get('scale')):>7} {_cell(g.get('scale_sigma')):>8} "
+            f"{_cell(g.get('redundancy'), '{:.1f}'):>8} "
+            f"{_cell(g.get('stated_chi2_over_redundancy'), '{:.2f}'):>11}{frozen}"
+        )
+    if len(groups) > limit:
+        lines.append(f"  ... {len(groups) - limit} more groups in report.json (calibration)")
+    return lines
