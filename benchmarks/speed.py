@@ -439,16 +439,16 @@ def child_online(log: str, update_period_s: float = 1.0) -> dict[str, Any]:
         "emitters_placed": placed,
         "wall_s": wall,
         "span_s": recs[-1].stamp - recs[0].stamp,
-        **_final_statuses(est.finish()),
+        **_final_statuses(est.finish(), est.result()),
     }
 
 
-def _final_statuses(final: Any) -> dict[str, Any]:
-    """How many emitters the final estimate has ok, and its receiver clocks' statuses (v1.1
-    logs only: a v1 log's figures keep their keys)."""
+def _final_statuses(final: Any, result: Any) -> dict[str, Any]:
+    """How many emitters the final estimate has ok, and the receiver clocks' statuses in the
+    result (v1.1 logs only: a v1 log's figures keep their keys). Both after the timed loop."""
     out: dict[str, Any] = {"emitters_ok": sum(s.status == "ok" for s in final.emitters.values())}
-    if getattr(final, "clocks", None):
-        out["clocks"] = {d: c.status for d, c in final.clocks.items()}
+    if result.clocks:
+        out["clocks"] = {d: c.status for d, c in result.clocks.items()}
     return out
 
 
