@@ -75,9 +75,9 @@ class ClockTrack:
     """A drone's estimated receiver clock (log format v1.1): one row per keyframe of the
     drone from its Clock message's stamp on (all stamps on the base clock).
 
-    Only differences of offsets enter a TDOA: when no receiver keeps the base clock and no
-    finite prior or base sync ties the common offset, the absolute offsets are fixed by a
-    gauge (the reference's take-off state pinned) and only the relative ones are meaningful.
+    Only differences of offsets enter a TDOA: when no measurement ties the common offset to
+    the base clock, the solve holds the mean of the clocks' take-off states (the gauge,
+    :mod:`rfgraph.graph.clocks`) and only the relative offsets are observed.
 
     Attributes:
         drone: drone id.
@@ -94,8 +94,10 @@ class ClockTrack:
         relative_offset_s: (n,) ``δ_drone − δ_reference`` at each stamp, seconds (zeros for
             the reference itself), or None without a reference.
         sigma_relative_offset_s: (n,) its standard deviation, seconds, or None.
-        absolute: whether the absolute offsets are tied to the base clock (a finite prior
-            or a sync against the base); False: only ``relative_offset_s`` is observed.
+        absolute: whether a measurement ties the absolute offsets to the base clock (a
+            sync against the base, or TDOA with a receiver on it); False: only
+            ``relative_offset_s`` is observed, and the absolute offsets are known only as
+            well as the Clock priors say (their sigmas then carry the priors' spread).
         reason: why the clock is unobservable (one line), empty when ok.
     """
 

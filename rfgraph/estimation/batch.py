@@ -568,7 +568,7 @@ def _collective_mirror(st: _State) -> bool:
         return False
     before, outcome_before = gtsam.Values(st.values), st.last_outcome
     for emitter, x in moved.items():
-        st.values.update(st.asm.emitter_key_of(emitter), x)  # type: ignore[arg-type]
+        st.values.update(st.asm.emitter_key_of(emitter), x)
     outcome = _optimise(st)
     # A second mode only if the solve stayed near the mirror (it may slide back to the first).
     apart = min(
