@@ -131,7 +131,6 @@ class ReceiverClocks:
         knows), before the clocks' first states are made. Warns once per set of clocks whose
         common offset (or rate) nothing ties to the base clock."""
         first: dict[str, Clock] = {}
-        known: dict[str, list[bool]] = {}
         edges: list[tuple[str, str]] = []
         tied: dict[str, set[float]] = {}  # drone -> stamps where something ties it to base
         tied_rate: set[str] = set()
@@ -140,9 +139,6 @@ class ReceiverClocks:
         for r in records:
             if isinstance(r, Clock):
                 first.setdefault(r.drone, r)
-                k = known.setdefault(r.drone, [False, False])
-                k[0] |= r.offset_sigma_s is not None
-                k[1] |= r.drift_sigma is not None
             elif isinstance(r, Tdoa):
                 clocked_pairs.append((r.receiver_a, r.receiver_b, r.stamp))
                 tdoa_sigmas.append(r.sigma_m)
