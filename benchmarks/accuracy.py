@@ -48,7 +48,6 @@ table. With outliers, the fraction of corrupted TDOA that a method listed in
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 import tomllib
@@ -57,7 +56,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from common import Progress, default_workers, run_all, write_json
+from common import Progress, default_workers, fmt, goal_rows, run_all, write_json
 
 METHODS = ("rfgraph-batch", "rfgraph-online", "seed-two-step")
 """The estimators compared; ``crlb`` runs are the reference, not a method."""
@@ -602,8 +601,7 @@ def _goal(value: float | None, op: str, target: Any) -> dict[str, Any]:
 # --------------------------------------------------------------------------- output
 
 
-def _f(value: float | None, fmt: str = ".2f") -> str:
-    return "-" if value is None or not math.isfinite(value) else format(value, fmt)
+_f = fmt
 
 
 def _pct(value: float | None) -> str:
@@ -638,16 +636,7 @@ def table(summary: dict[str, Any]) -> str:
             f"{_pct(b['clean_rejected'])} | {_pct(o['corrupted_rejected'])} | "
             f"{_pct(o['clean_rejected'])} |"
         )
-    lines += ["", "| goal | value | target | met |", "|---|---|---|---|"]
-    for name, g in summary["goals"].items():
-        if g["target"] is None:
-            target = "-"
-        elif g["op"] == "in":
-            target = f"in [{g['target'][0]:.2f}, {g['target'][1]:.2f}]"
-        else:
-            target = f"{g['op']} {g['target']:g}"
-        met = {True: "yes", False: "NO", None: "-"}[g["met"]]
-        lines.append(f"| {name} | {_f(g['value'], '.3f')} | {target} | {met} |")
+    lines += ["", *goal_rows(summary["goals"])]
     if summary["failures"]:
         lines += ["", f"{len(summary['failures'])} run(s) not ok:"]
         lines += [

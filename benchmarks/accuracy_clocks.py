@@ -35,6 +35,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from common import fmt, goal_rows
 
 CLOCK_METHODS = (
     "rfgraph-batch",
@@ -373,8 +374,7 @@ def aggregate_clocks(outcomes: Sequence[dict], clock: str) -> dict[str, Any]:
     }
 
 
-def _f(value: float | None, fmt: str = ".2f") -> str:
-    return "-" if value is None or not math.isfinite(value) else format(value, fmt)
+_f = fmt
 
 
 def _pct(value: float | None) -> str:
@@ -414,16 +414,7 @@ def clock_table(summary: dict[str, Any]) -> str:
             f"| {_f(b['full_ratio'], '.3f')} | {_f(b['known_pose_clock_m'])} | "
             f"{_f(b['known_pose_shared_m'])} | {_f(b['known_pose_ratio'], '.3f')} |"
         )
-    lines += ["", "| goal | value | target | met |", "|---|---|---|---|"]
-    for name, g in summary["goals"].items():
-        if g["target"] is None:
-            target = "reported"
-        elif g["op"] == "in":
-            target = f"in [{g['target'][0]:.2f}, {g['target'][1]:.2f}]"
-        else:
-            target = f"{g['op']} {g['target']:g}"
-        met = {True: "yes", False: "NO", None: "-"}[g["met"]]
-        lines.append(f"| {name} | {_f(g['value'], '.3f')} | {target} | {met} |")
+    lines += ["", *goal_rows(summary["goals"], no_target="reported")]
     notes = sorted({n for b in summary["bounds"].values() for n in b["notes"]})
     refused = sorted({m for sc in summary["scenarios"] for f in sc["methods"].values()
                       for m in f["error_messages"]})  # fmt: skip

@@ -179,3 +179,24 @@ def _jsonable(value: Any) -> Any:
     if hasattr(value, "item") and callable(value.item):  # NumPy scalars
         return _jsonable(value.item())
     return value
+
+
+def fmt(value: float | None, spec: str = ".2f") -> str:
+    """A number for a results table: "-" when missing or not finite."""
+    return "-" if value is None or not math.isfinite(value) else format(value, spec)
+
+
+def goal_rows(goals: dict[str, dict[str, Any]], no_target: str = "-") -> list[str]:
+    """The Markdown table of a benchmark's goals (``value``, ``op``, ``target``, ``met``),
+    header included; ``no_target`` stands where a goal only reports its value."""
+    lines = ["| goal | value | target | met |", "|---|---|---|---|"]
+    for name, g in goals.items():
+        if g["target"] is None:
+            target = no_target
+        elif g["op"] == "in":
+            target = f"in [{g['target'][0]:.2f}, {g['target'][1]:.2f}]"
+        else:
+            target = f"{g['op']} {g['target']:g}"
+        met = {True: "yes", False: "NO", None: "-"}[g["met"]]
+        lines.append(f"| {name} | {fmt(g['value'], '.3f')} | {target} | {met} |")
+    return lines
