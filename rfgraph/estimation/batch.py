@@ -330,16 +330,7 @@ def _placements(st: _State, todo: list[str], *, force: bool) -> dict[str, Placem
     states initialised from that fit when no emitter informed them yet."""
     clocks = st.asm.clocks
     if not clocks.clocks:
-        return {
-            e: place_emitter(
-                st.asm.held_measurements(e),
-                st.pose_matrix,
-                st.asm.emitter_priors.get(e, []),
-                st.params.init,
-                force=force,
-            )
-            for e in todo
-        }
+        return _one_by_one(st, todo, st.asm.held_measurements, force=force)
     placed = {
         e: PlacedEmitter(
             np.asarray(st.values.atPoint3(st.asm.emitter_key_of(e))),
@@ -365,19 +356,32 @@ def _placements(st: _State, todo: list[str], *, force: bool) -> dict[str, Placem
         # near-perfect oscillators): each emitter placed from its TDOA without the clock
         # bias of the current estimate, as a solve with clocks known would
         st.asm.warn("clock-aware placement failed numerically: emitters placed one by one")
-        return {
-            e: place_emitter(
-                st.debiased(st.asm.held_measurements(e)),
-                st.pose_matrix,
-                st.asm.emitter_priors.get(e, []),
-                st.params.init,
-                force=force,
-            )
-            for e in todo
-        }
+        return _one_by_one(
+            st, todo, lambda e: st.debiased(st.asm.held_measurements(e)), force=force
+        )
     if not placed and res.clocks:
         _initial_clocks(st, res.clocks)
     return res.placements
+
+
+def _one_by_one(
+    st: _State,
+    todo: list[str],
+    measurements_of: Callable[[str], Sequence[Measurement]],
+    *,
+    force: bool,
+) -> dict[str, Placement]:
+    """Each emitter placed on its own from ``measurements_of(emitter)``."""
+    return {
+        e: place_emitter(
+            measurements_of(e),
+            st.pose_matrix,
+            st.asm.emitter_priors.get(e, []),
+            st.params.init,
+            force=force,
+        )
+        for e in todo
+    }
 
 
 def _clock_state(st: _State, drone: str, t_s: float) -> ClockState:
