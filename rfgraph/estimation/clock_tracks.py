@@ -82,11 +82,11 @@ def clock_tracks(
         rows = _rows(c)
         stamps = np.array([t for t, _ in rows])
         reads = [r for _, r in rows]
-        offset = np.array([_read(r, state_of)[0] for r in reads]) / SPEED_OF_LIGHT_M_S
-        drift = np.array([_read(r, state_of)[1] for r in reads]) / SPEED_OF_LIGHT_M_S
+        offset, drift = np.array([_read(r, state_of) for r in reads]).T / SPEED_OF_LIGHT_M_S
         rel = sig_rel = sig_off = sig_drift = None
+        ref_reads: list[ClockReads] = []
         if ref is not None and len(clocks.clocks) > 1:
-            ref_reads = [_reads_at(ref, t) for t in stamps]
+            ref_reads = _reads_at(ref, stamps)
             rel = offset - np.array([_read(r, state_of)[0] for r in ref_reads]) / (
                 SPEED_OF_LIGHT_M_S
             )
@@ -95,7 +95,7 @@ def clock_tracks(
             if not clocks.gauge.absolute.get(name, True):
                 sig_off, sig_drift = _with_mean_spread(clocks, name, stamps, sig_off, sig_drift)
             if ref is not None and rel is not None:
-                sig_rel = _relative_sigmas(reads, [_reads_at(ref, t) for t in stamps], cov)
+                sig_rel = _relative_sigmas(reads, ref_reads, cov)
         absolute = clocks.gauge.absolute.get(name, True)
         group = clocks.gauge.groups.get(name, (name,))
         status, reason = "ok", ""
@@ -166,24 +166,29 @@ def _rows(c: DroneClock) -> list[tuple[float, ClockReads]]:
     return rows
 
 
-def _reads_at(c: DroneClock, t: float) -> ClockReads:
-    """A clock's reads at ``t`` through its nearest state (before ``t0``: the take-off)."""
+def _reads_at(c: DroneClock, times_s: Sequence[float] | np.ndarray) -> list[ClockReads]:
+    """A clock's reads at each of ``times_s`` through its nearest state (before ``t0``: the
+    take-off)."""
     states = sorted(c.wander.values(), key=lambda w: w[1])
     stamps = [s for _, s in states]
-    i = bisect.bisect_left(stamps, t)
-    best: tuple[int, float] | None = None
-    for j in (i - 1, i):
-        if 0 <= j < len(states) and (best is None or abs(states[j][1] - t) < abs(best[1] - t)):
-            best = states[j]
-    anchor = (c.anchor_key, t - c.t0)
-    if best is None or abs(t - c.t0) <= abs(t - best[1]):
-        return (anchor,)
-    return (anchor, (best[0], t - best[1]))
+    out: list[ClockReads] = []
+    for t in map(float, times_s):
+        i = bisect.bisect_left(stamps, t)
+        best: tuple[int, float] | None = None
+        for j in (i - 1, i):
+            if 0 <= j < len(states) and (best is None or abs(stamps[j] - t) < abs(best[1] - t)):
+                best = states[j]
+        anchor = (c.anchor_key, t - c.t0)
+        if best is None or abs(t - c.t0) <= abs(t - best[1]):
+            out.append((anchor,))
+        else:
+            out.append((anchor, (best[0], t - best[1])))
+    return out
 
 
 def read_clock(c: DroneClock, state_of: ClockStateOf, t_s: float) -> tuple[float, float]:
     """A clock's ``(c·δ, c·β)`` (m, m/s) at ``t_s`` through its nearest state."""
-    return _read(_reads_at(c, t_s), state_of)
+    return _read(_reads_at(c, [t_s])[0], state_of)
 
 
 def _read(reads: ClockReads, state_of: ClockStateOf) -> tuple[float, float]:
