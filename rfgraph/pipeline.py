@@ -57,6 +57,7 @@ def solve_log(
         TypeError: ``log`` is not a :class:`~rfgraph.io.FlightLog`.
         OutputError: ``outdir`` cannot be created or written to.
     """
+    from rfgraph.blas import blas_threads
     from rfgraph.io import FlightLog
     from rfgraph.outputs.files import PARTIAL_PREFIX, StagedOutput
     from rfgraph.outputs.report import summary_table, write_outputs
@@ -67,7 +68,8 @@ def solve_log(
     if params is not None and not isinstance(params, SmootherParams):
         raise TypeError(f"solve_log(): params must be SmootherParams, got {type(params).__name__}")
     started = datetime.datetime.now(datetime.UTC)
-    with StagedOutput(outdir) as stage:  # a bad outdir fails now, before the estimate
+    # a bad outdir fails now, before the estimate
+    with StagedOutput(outdir) as stage, blas_threads():
         records = list(log.records())
         result, extra = _estimate(records, params, online, progress, live, speed)
         truths = [r for r in records if isinstance(r, Truth)]
