@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np  # noqa: F401  (loads the BLAS library threadpoolctl inspects)
 import pytest
 from threadpoolctl import threadpool_info
@@ -39,3 +41,32 @@ def test_user_setting_is_kept(no_thread_env: None, monkeypatch: pytest.MonkeyPat
 def test_empty_variable_is_no_choice(no_thread_env: None, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("OMP_NUM_THREADS", "")
     assert not user_chose_threads()
+
+
+def test_smooth_and_replay_run_on_one_thread(
+    no_thread_env: None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The estimators' entry points pin BLAS themselves (benchmarks and scripts call them
+    directly, not through solve_log)."""
+    if not _blas_threads():
+        pytest.skip("no BLAS pool that threadpoolctl can see")
+    from rfgraph.datasets import preset, simulate
+    from rfgraph.estimation import batch
+    from rfgraph.estimation.online import replay
+
+    records = simulate(preset("default", duration=8.0, seed=2)).records
+    seen: list[list[int]] = []
+    batch.smooth(records, final_graph=lambda st: seen.append(_blas_threads()))
+    replay_module = sys.modules[
+        "rfgraph.estimation.online.replay"
+    ]  # the package's name is the function
+    real = replay_module.OnlineEstimator.update
+
+    def update(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        seen.append(_blas_threads())
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(replay_module.OnlineEstimator, "update", update)
+    replay(records)
+    assert len(seen) >= 2
+    assert all(threads and set(threads) == {1} for threads in seen)

@@ -28,6 +28,7 @@ from typing import cast
 import gtsam
 import numpy as np
 
+from rfgraph.blas import blas_threads
 from rfgraph.config import SmootherParams
 from rfgraph.errors import EstimationError, first_line
 from rfgraph.estimation import observability
@@ -174,6 +175,7 @@ def _records(log) -> list[Record]:
     return sorted(checked_records(log, "smooth()", clocks=True), key=lambda r: r.stamp)
 
 
+@blas_threads()
 def smooth(
     log,
     params: SmootherParams | None = None,

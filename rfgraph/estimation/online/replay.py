@@ -10,6 +10,7 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
+from rfgraph.blas import blas_threads
 from rfgraph.config import OnlineParams, SmootherParams
 from rfgraph.errors import EstimationError
 from rfgraph.estimation.online.estimator import Estimate, OnlineEstimator
@@ -63,6 +64,7 @@ def _hinted(hint: str) -> Iterator[None]:
         raise EstimationError(f"{exc}; {hint}") from exc
 
 
+@blas_threads()
 def replay(
     records: Iterable[Record],
     params: SmootherParams | None = None,
