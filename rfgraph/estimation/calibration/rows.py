@@ -7,6 +7,15 @@ it is eliminated here (the rows projected on the complement of its column), whic
 row, exactly the pair residual over its sigma, and keeps the dense normal matrix of
 :mod:`.vce` free of one column per TDOA. Rows the batch's gate rejected are kept, marked:
 the calibration gates again in the calibrated units.
+
+A measurement between sparse keyframes (:mod:`rfgraph.graph.keyframes`) has a composed
+sigma: its own, plus the variance the odometry from the keyframe to its stamp adds (position,
+and rotation times the lever squared, per drone). Each such row keeps the parts of its
+variance (:attr:`Rows.parts_group`, :attr:`Rows.parts_fraction`): its own group's, and the
+odometry translation and rotation groups' of each drone, exactly as a re-solve with scaled
+records composes them again. A row whose whole sigma were scaled by its own group's factor
+would be fitted with a model no re-solve applies (and the odometry's share of it credited to
+the range or altitude group).
 """
 
 from __future__ import annotations
@@ -18,7 +27,11 @@ import gtsam
 import numpy as np
 from scipy import sparse
 
-from rfgraph.estimation.calibration.groups import measurement_groups
+from rfgraph.estimation.calibration.groups import (
+    ODOMETRY_ROTATION,
+    ODOMETRY_TRANSLATION,
+    measurement_groups,
+)
 from rfgraph.graph.assembler import FACTORS, is_emitter_key, is_offset_key
 from rfgraph.graph.builders import Robust
 from rfgraph.graph.builders.tdoa import PSEUDORANGE
@@ -54,6 +67,18 @@ class Rows:
     dense_columns: np.ndarray | None = None
     """(n,) bool: the columns of variables many rows touch (emitters), kept out of the band
     of :mod:`.normal`; None: none."""
+    parts_group: np.ndarray | None = None
+    """(m, k) int: the groups whose variances make up each row's (index into :attr:`groups`,
+    -1: a part kept at its sigma, or padding); None: each row is all of :attr:`group`."""
+    parts_fraction: np.ndarray | None = None
+    """(m, k): each part's share of the row's variance at the rows' sigmas (a row's shares
+    add up to 1; padding 0)."""
+
+    def parts(self) -> tuple[np.ndarray, np.ndarray]:
+        """:attr:`parts_group` and :attr:`parts_fraction`, one part per row when None."""
+        if self.parts_group is None or self.parts_fraction is None:
+            return self.group[:, None], np.ones((len(self.group), 1))
+        return self.parts_group, self.parts_fraction
 
 
 def whitened_rows(state: Any) -> Rows:
@@ -77,6 +102,7 @@ def whitened_rows(state: Any) -> Rows:
     group: list[int] = []
     gated: list[bool] = []
     rejected: list[bool] = []
+    parts: list[list[tuple[int, float]]] = []
     m_rows = 0
     for i, (factor, m) in enumerate(state.factors):
         keys, A, b = _linearised(_plain_factor(factor, m, state.asm), values, dims)
@@ -97,6 +123,14 @@ def whitened_rows(state: Any) -> Rows:
         m_rows += A.shape[0]
         for name in names:
             group.append(-1 if name is None else group_names.setdefault(name, len(group_names)))
+        composed = _composed(m, state.asm) if len(names) == 1 and names[0] is not None else None
+        if composed is None:
+            parts.extend([[(group[-1], 1.0)]] * A.shape[0])
+        else:
+            parts.append(
+                [(group[-1], composed[0])]
+                + [(group_names.setdefault(g, len(group_names)), f) for g, f in composed[1]]
+            )
         gated.extend([m.kind in GATED_KINDS] * A.shape[0])
         rejected.extend([i in state.rejected] * A.shape[0])
     matrix = sparse.csr_matrix(
@@ -109,6 +143,12 @@ def whitened_rows(state: Any) -> Rows:
         ),
         shape=(m_rows, n),
     )
+    width = max((len(p) for p in parts), default=1)
+    parts_group = np.full((m_rows, width), -1, dtype=int)
+    parts_fraction = np.zeros((m_rows, width))
+    for i, row_parts in enumerate(parts):
+        for j, (g, f) in enumerate(row_parts):
+            parts_group[i, j], parts_fraction[i, j] = g, f
     return Rows(
         matrix,
         np.concatenate(bs) if bs else np.zeros(0),
@@ -117,7 +157,52 @@ def whitened_rows(state: Any) -> Rows:
         np.asarray(gated, dtype=bool),
         np.asarray(rejected, dtype=bool),
         np.asarray(dense, dtype=bool),
+        None if width == 1 else parts_group,
+        None if width == 1 else parts_fraction,
     )
+
+
+_DRONE_IDS = {
+    MeasurementKind.TDOA: ("receiver_a", "receiver_b"),
+    MeasurementKind.RANGE: ("drone",),
+    MeasurementKind.PEER_RANGE: ("drone", "peer"),
+    MeasurementKind.ALTITUDE: ("drone",),
+}
+
+
+def _composed(m: Any, asm: Any) -> tuple[float, list[tuple[str, float]]] | None:
+    """The shares of a measurement's variance (``m.sigma_m`` squared): its own, and the
+    odometry groups' that the keyframes added between keyframe and stamp (what
+    ``SparseKeyframes.attach`` summed: per drone the largest position variance, plus the
+    largest rotation variance times the lever squared); None: all its own."""
+    fields = _DRONE_IDS.get(m.kind)
+    total = float(m.sigma_m) ** 2
+    if fields is None or not total > 0.0 or not hasattr(asm, "keyframes"):
+        return None
+    levers = m.levers or (None,) * len(fields)
+    odometry: list[tuple[str, float]] = []
+    added = 0.0
+    for name, lever in zip(fields, levers, strict=False):
+        drone = m.ids.get(name)
+        track = asm.tracks.get(drone) if drone is not None else None
+        at = None if track is None else asm.keyframes.offset_at(track, m.stamp)
+        if at is None:
+            continue
+        var = np.asarray(at[1], dtype=float)
+        pos = float(np.max(var[3:]))
+        rot = 0.0
+        if lever is not None:
+            x, y, z = lever
+            rot = float(np.max(var[:3])) * (x * x + y * y + z * z)
+        shares = ((f"{ODOMETRY_TRANSLATION}/{drone}", pos), (f"{ODOMETRY_ROTATION}/{drone}", rot))
+        for g, v in shares:
+            if v > 0.0:
+                odometry.append((g, v / total))
+                added += v
+    if not odometry:
+        return None
+    own = max(total - added, 0.0) / total
+    return own, odometry
 
 
 def _plain_factor(factor: Any, m: Any, asm: Any) -> Any:

@@ -61,7 +61,12 @@ def _restricted(rows: Rows, families: Iterable[str]) -> Rows:
     remap = np.full(len(rows.groups) + 1, -1)
     remap[index] = np.arange(len(index))
     group = remap[np.where(rows.group >= 0, rows.group, len(rows.groups))]
-    return dataclasses.replace(rows, group=group, groups=tuple(rows.groups[i] for i in index))
+    parts = None
+    if rows.parts_group is not None:
+        parts = remap[np.where(rows.parts_group >= 0, rows.parts_group, len(rows.groups))]
+    return dataclasses.replace(
+        rows, group=group, groups=tuple(rows.groups[i] for i in index), parts_group=parts
+    )
 
 
 def calibrated_smooth(

@@ -15,6 +15,23 @@ iteration stops when no scale moves by more than the tolerance; it reports diver
 scale runs away, and keeps the iterate of the highest evidence (intermediate ones can be
 better than the last).
 
+A row whose variance is a sum of parts of several groups (a measurement between sparse
+keyframes: its own sigma and the odometry's from the keyframe to its stamp, :mod:`.rows`)
+is weighted by the sum of its parts at their scales, and its residual and redundancy are
+shared among them in proportion (Foerstner's estimate, :func:`_components`). Such a row is
+used only when its own part is at least ``min_own_share`` of its variance: the odometry
+offset of a measurement far from its keyframe is made of the messages that the keyframe's
+odometry factor and the neighbouring measurements also contain, correlations the rows (like
+the smoother) leave out. On the single ranging robot stated right, using all of them gave
+odometry rotation 2.8, translation 0.67 and altitude 0.72 of the stated sigmas (chi-square
+over redundancy 0.6-0.8 where the stated model is right), and the re-solve was worse.
+
+Each drone's odometry rotation and translation scales have their prior centred on each
+other's current scale (``pair_odometry``): one odometry covariance is stated by one source,
+and the rotation of a ground robot is seen only through lever arms (redundancy ~1 of 180
+rows), so on its own it would stay at the stated sigma while the translation moved, which
+unbalanced the solve more than the misstatement did.
+
 The evidence is the Laplace marginal likelihood of the linearised model,
 ``-1/2 (sum w e^2 + sum log s + log det A'WA)`` up to a constant, over the rows kept under
 both the stated and the calibrated model, so that the two are compared on the same data.
@@ -47,6 +64,8 @@ class VceSettings:
     iterations: int = 12
     tolerance: float = 0.01
     max_variables: int = 6000
+    min_own_share: float = 0.9
+    pair_odometry: bool = True
 
 
 @dataclass
@@ -93,16 +112,62 @@ def _fit(
 
 
 def _weights(rows: Rows, variance: np.ndarray) -> np.ndarray:
-    w = np.ones(rows.A.shape[0])
-    mine = rows.group >= 0
-    w[mine] = 1.0 / variance[rows.group[mine]]
-    return w
+    """Each row's weight: one over its variance, the sum of its parts' shares times their
+    groups' variance scales (a part of no group keeps scale 1)."""
+    if rows.parts_group is None:
+        w = np.ones(rows.A.shape[0])
+        mine = rows.group >= 0
+        w[mine] = 1.0 / variance[rows.group[mine]]
+        return w
+    g, f = rows.parts()
+    scale = np.append(np.asarray(variance, dtype=float), 1.0)[g]  # -1: the appended 1
+    return 1.0 / np.sum(f * scale, axis=1)
+
+
+def _components(
+    rows: Rows,
+    variance: np.ndarray,
+    w: np.ndarray,
+    on: np.ndarray,
+    residual: np.ndarray,
+    hat: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per group, the squared residuals ``Q_g`` (stated units) and the redundancy ``r_g``
+    of the variance-component update ``s_g = Q_g / r_g`` (Foerstner's, for rows whose
+    variance is a sum of parts ``s_g f_ig``):
+
+        Q_g = s_g sum_i c_ig w_i e_i^2,   r_g = sum_i c_ig (1 - h_ii),   c_ig = s_g f_ig w_i
+
+    (``c_ig`` is group g's share of row i's variance at the current scales; a row that is
+    all one group's has c = 1, which is the plain ``sum e^2`` over ``sum 1 - h``)."""
+    G = len(rows.groups)
+    g, f = rows.parts()
+    g, f = g[on], f[on]
+    var = np.append(np.asarray(variance, dtype=float), 1.0)
+    share = f * var[g] * w[on, None]
+    mine = g >= 0
+    ew = (w[on] * residual[on] ** 2)[:, None] * np.ones_like(share)
+    red = (1.0 - hat[on])[:, None] * np.ones_like(share)
+    chi2 = np.bincount(g[mine], weights=(share * ew)[mine], minlength=G) * var[:G]
+    r = np.bincount(g[mine], weights=(share * red)[mine], minlength=G)
+    return chi2, r
 
 
 def _gate(rows: Rows, residual: np.ndarray, w: np.ndarray, gate_sigmas: float) -> np.ndarray:
     if not (gate_sigmas > 0 and math.isfinite(gate_sigmas)):
         return np.ones(rows.A.shape[0], dtype=bool)
     return ~rows.gated | (np.abs(residual) * np.sqrt(w) <= gate_sigmas)
+
+
+def usable(rows: Rows, min_own_share: float) -> np.ndarray:
+    """(m,) bool: the rows the estimation uses: all but those whose variance is less than
+    ``min_own_share`` their own group's (a measurement far from its sparse keyframe, whose
+    odometry offset error it shares with the keyframe's odometry factor and with its
+    neighbours: the rows treat those errors as independent, so their residuals and
+    redundancies fit no scale, module docstring)."""
+    if rows.parts_fraction is None:
+        return np.ones(rows.A.shape[0], dtype=bool)
+    return rows.parts_fraction[:, 0] >= min_own_share
 
 
 def _log_evidence(fit: _Fit, w: np.ndarray) -> float:
@@ -144,7 +209,8 @@ def _estimate(rows: Rows, settings: VceSettings, prior_centre: np.ndarray | None
     counts = np.bincount(rows.group[rows.group >= 0], minlength=G)
     variance = np.ones(G)
     w = _weights(rows, variance)
-    active = _gate(rows, -rows.b, w, settings.gate_sigmas)
+    keep = usable(rows, settings.min_own_share)
+    active = keep & _gate(rows, -rows.b, w, settings.gate_sigmas)
     converged = False
     previous: tuple[np.ndarray, np.ndarray] = (np.zeros(G), np.zeros(G))
     stated_cache: dict[bytes, float | None] = {}
@@ -168,14 +234,13 @@ def _estimate(rows: Rows, settings: VceSettings, prior_centre: np.ndarray | None
                 best = (here - there, variance.copy(), *previous)
             if converged:
                 break
-        on = active & (rows.group >= 0)
-        chi2 = np.bincount(rows.group[on], weights=fit.residual[on] ** 2, minlength=G)
-        red = np.bincount(rows.group[on], weights=1.0 - fit.hat[on], minlength=G)
+        chi2, red = _components(rows, variance, w, active, fit.residual, fit.hat)
         if it == 1:
             with np.errstate(invalid="ignore", divide="ignore"):
                 stated_ratio = chi2 / np.where(red > 0, red, math.nan)
         frozen = red < settings.min_redundancy
-        new = np.where(frozen, centre, (nu0 * centre + chi2) / (nu0 + np.maximum(red, 0.0)))
+        here = _paired_centre(rows.groups, centre, variance) if settings.pair_odometry else centre
+        new = np.where(frozen, here, (nu0 * here + chi2) / (nu0 + np.maximum(red, 0.0)))
         if np.any(new > MAX_SCALE_VARIANCE) or np.any(new < 1.0 / MAX_SCALE_VARIANCE):
             worst = rows.groups[int(np.argmax(np.abs(np.log(new))))]
             return VceOutcome(
@@ -185,7 +250,7 @@ def _estimate(rows: Rows, settings: VceSettings, prior_centre: np.ndarray | None
         previous = (chi2, red)
         variance = new
         w = _weights(rows, variance)
-        active = _gate(rows, fit.residual, w, settings.gate_sigmas)
+        active = keep & _gate(rows, fit.residual, w, settings.gate_sigmas)
         if step < settings.tolerance:
             status, converged = "converged", True
     else:  # the last update's evidence
@@ -217,6 +282,7 @@ def evidence_gain(
     scales: Mapping[str, float],
     stated: Mapping[str, float],
     gate_sigmas: float,
+    min_own_share: float = 0.9,
 ) -> float | None:
     """Log evidence (nats) of the rows' own model over the stated one, at the rows'
     linearisation point: ``rows`` whitened with the sigmas ``scales`` gave (sigma factors per
@@ -224,7 +290,7 @@ def evidence_gain(
     G = len(rows.groups)
     mine = np.ones(G)
     other = np.array([(_factor(stated, g) / _factor(scales, g)) ** 2 for g in rows.groups])
-    active = _gate(rows, -rows.b, _weights(rows, mine), gate_sigmas)
+    active = usable(rows, min_own_share) & _gate(rows, -rows.b, _weights(rows, mine), gate_sigmas)
     active &= _gate(rows, -rows.b, _weights(rows, other), gate_sigmas)
     here, there = _evidence(rows, mine, active), _evidence(rows, other, active)
     return None if here is None or there is None else here - there
@@ -232,3 +298,26 @@ def evidence_gain(
 
 def _factor(scales: Mapping[str, float], group: str) -> float:
     return scales.get(group, scales.get(group.split("/", 1)[0], 1.0))
+
+
+_PARTNER = {
+    "odometry_rotation": "odometry_translation",
+    "odometry_translation": "odometry_rotation",
+}
+
+
+def _paired_centre(groups: tuple[str, ...], centre: np.ndarray, variance: np.ndarray) -> np.ndarray:
+    """The prior centres with each drone's odometry rotation and translation centred on the
+    other's current scale (relative to its own centre): one odometry covariance is stated by
+    one source, so a group the data barely determine (a rotation seen only through lever
+    arms) follows its well-determined partner rather than the stated sigma, and a pair the
+    data determine both is left to them."""
+    out = centre.copy()
+    index = {g: i for i, g in enumerate(groups)}
+    for g, i in index.items():
+        family, _, drone = g.partition("/")
+        other = _PARTNER.get(family)
+        j = None if other is None else index.get(f"{other}/{drone}")
+        if j is not None:
+            out[i] = centre[i] * variance[j] / centre[j]
+    return out
