@@ -174,12 +174,25 @@ def _records(log) -> list[Record]:
     return sorted(checked_records(log, "smooth()", clocks=True), key=lambda r: r.stamp)
 
 
+@dataclass(frozen=True)
+class WarmStart:
+    """A previous solve of the same records to start from (the noise calibration's
+    re-solves with scaled sigmas: the same variables, values near the new optimum)."""
+
+    values: gtsam.Values
+    """Its final values: every variable of the new graph found here starts there (emitters
+    are placed there), the others as without a warm start."""
+    orderings: Orderings | None = None
+    """Its elimination order, reused while the variables are the same."""
+
+
 def smooth(
     log,
     params: SmootherParams | None = None,
     *,
     progress: Progress | None = None,
     final_graph: Callable[[_State], None] | None = None,
+    warm: WarmStart | None = None,
 ) -> Result:
     """Smooth a whole flight: trajectories and emitters in the base frame, with covariances.
 
@@ -190,6 +203,9 @@ def smooth(
         final_graph: optional callback given the final graph state (factors, rejections,
             values) before the result is built; the noise calibration reads it
             (:mod:`rfgraph.estimation.calibration.rows`) and must not change it.
+        warm: optional previous solve of the same records: no window is solved, the
+            variables start at its values and the final solve reuses its elimination order
+            (None: the windowed solve, unchanged).
 
     Returns:
         The :class:`~rfgraph.results.Result`. Convergence and observability are statuses.
@@ -210,6 +226,8 @@ def smooth(
     )
     asm.expect_clocks(records)
     st = _State(p, asm)
+    if warm is not None and warm.orderings is not None:
+        st.orderings = warm.orderings
     t0, t_end = min(odometry_stamps), max(r.stamp for r in records)
     horizon = t0 + p.init.first_horizon_s
     timing: dict[str, float] = {}
@@ -219,7 +237,7 @@ def smooth(
             # A window is solved only while some emitter waits to be placed: once all are in,
             # the final solve starts from the last corrected window (the drift after it is
             # pinned by the emitters), which saves half the cost on long flights.
-            if _placement_due(st):
+            if warm is None and _placement_due(st):
                 _solve_window(st, force=False)
             horizon = t0 + 2.0 * (horizon - t0)
             if progress:  # the windows and the assembly: the first 60 % of the bar
@@ -232,6 +250,8 @@ def smooth(
     t_final = time.perf_counter()
     if progress:
         progress("final", 0.6)
+    if warm is not None:
+        _warm_start(st, warm.values)
     _solve_window(st, force=True)
     _gate(st)
     if _replace_misplaced(st):
@@ -297,6 +317,26 @@ def _check_odometry(st: _State) -> None:
             f"({_AXES[axis]}: its residuals sum to {z_worst:+.1f} sigma over the flight): a drift "
             "its sigmas do not cover? (other drones may be pulled along)"
         )
+
+
+def _warm_start(st: _State, values: gtsam.Values) -> None:
+    """The variables of ``st`` moved to ``values`` where it has them, and the unplaced
+    emitters it has placed there (the rest are placed as usual by the final window)."""
+
+    def update_from(source: gtsam.Values) -> None:
+        common = gtsam.Values(source)
+        for key in source.keys():
+            if not st.values.exists(key):
+                common.erase(key)
+        st.values.update(common)
+
+    update_from(values)
+    for emitter in [e for e in st.asm.unplaced() if e not in st.dropped_emitters]:
+        key = st.asm.emitter_key_of(emitter)
+        if values.exists(key):
+            st.values.insert(key, values.atPoint3(key))
+            st.add_factors(st.asm.place_emitter(emitter))
+    update_from(values)  # the offsets of the factors just added
 
 
 def _placement_due(st: _State) -> bool:

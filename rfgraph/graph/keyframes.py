@@ -109,6 +109,11 @@ class KeyframeStrategy:
         is its keyframe."""
         return None
 
+    def offset_variance_at(self, tr: DroneTrack, stamp: float) -> np.ndarray | None:
+        """The variances of :meth:`offset_at` alone (no pose interpolated; the noise
+        calibration reads them); None: the keyframe is at the stamp."""
+        return None
+
     def offset_variances(self, tr: DroneTrack) -> list[np.ndarray] | None:
         """The variances ([rotation x3, position x3], body frame) of each message's offset
         from its keyframe (the odometry's between the two); None when there are none."""
@@ -253,6 +258,20 @@ class SparseKeyframes(KeyframeStrategy):
 
     def offset_variances(self, tr: DroneTrack) -> list[np.ndarray] | None:
         return tr.odometry_offset_var
+
+    def offset_variance_at(self, tr: DroneTrack, stamp: float) -> np.ndarray | None:
+        key_stamps, stamps = tr.key_stamps, tr.sample_stamps  # as _anchor, without the pose
+        i = bisect.bisect_left(key_stamps, stamp)
+        if i > 0 and (i == len(key_stamps) or stamp - key_stamps[i - 1] <= key_stamps[i] - stamp):
+            i -= 1
+        j0 = tr.key_sample[tr.keys[i]]
+        k = bisect.bisect_left(stamps, stamp)
+        if k == 0 or k == len(stamps) or stamps[k] == stamp:
+            var = tr.sample_var[min(k, len(stamps) - 1)]
+        else:
+            a = (stamp - stamps[k - 1]) / (stamps[k] - stamps[k - 1])
+            var = (1 - a) * tr.sample_var[k - 1] + a * tr.sample_var[k]
+        return np.abs(var - tr.sample_var[j0])
 
     def _anchor(self, tr: DroneTrack, stamp: float) -> tuple[int, gtsam.Pose3, np.ndarray]:
         """The keyframe nearest to ``stamp``, the pose at ``stamp`` relative to it (odometry,

@@ -185,15 +185,15 @@ def _composed(m: Any, asm: Any) -> tuple[float, list[tuple[str, float]]] | None:
     for name, lever in zip(fields, levers, strict=False):
         drone = m.ids.get(name)
         track = asm.tracks.get(drone) if drone is not None else None
-        at = None if track is None else asm.keyframes.offset_at(track, m.stamp)
-        if at is None:
+        var = None if track is None else asm.keyframes.offset_variance_at(track, m.stamp)
+        if var is None:
             continue
-        var = np.asarray(at[1], dtype=float)
-        pos = float(np.max(var[3:]))
+        rx, ry, rz, px, py, pz = var.tolist()
+        pos = max(px, py, pz)
         rot = 0.0
         if lever is not None:
             x, y, z = lever
-            rot = float(np.max(var[:3])) * (x * x + y * y + z * z)
+            rot = max(rx, ry, rz) * (x * x + y * y + z * z)
         shares = ((f"{ODOMETRY_TRANSLATION}/{drone}", pos), (f"{ODOMETRY_ROTATION}/{drone}", rot))
         for g, v in shares:
             if v > 0.0:

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from rfgraph.config import CalibrateParams, SmootherParams
-from rfgraph.estimation.batch import smooth
+from rfgraph.estimation.batch import WarmStart, smooth
 from rfgraph.estimation.calibration.groups import family_of, scale_records
 from rfgraph.estimation.calibration.rows import Rows, whitened_rows
 from rfgraph.estimation.calibration.vce import VceOutcome, VceSettings, estimate, evidence_gain
@@ -99,13 +99,14 @@ def _calibrate(
     records = _records(log)
     box: dict[str, Any] = {}
 
-    def solve(scales: Mapping[str, float]) -> Result:
+    def solve(scales: Mapping[str, float], start: Any = None) -> Result:
         box.pop("state", None)
         recs = scale_records(records, scales, p.odometry) if scales else records
-        return smooth(recs, p, final_graph=lambda st: box.__setitem__("state", st))
+        warm = None if start is None else WarmStart(start.values, start.orderings)
+        return smooth(recs, p, final_graph=lambda st: box.__setitem__("state", st), warm=warm)
 
     given = dict(cp.scales)
-    result = solve(given)
+    result = stated_result = solve(given)
     stated_state = box.get("state")
     t_stated = time.perf_counter() - t0
     report: dict[str, Any] = {"status": "stated", "reason": "", "rounds": []}
@@ -166,7 +167,7 @@ def _calibrate(
             )
             per_group = _groups(rows, out, scales, cp, scales)
             break
-        new_result = solve(new_scales)
+        new_result = solve(new_scales, state)  # warm: from the last solve's values
         if box.get("state") is None or new_result.solver.status not in ("converged",):
             report["reason"] = (
                 f"round {round_no}: the re-solve with the scaled sigmas ended "
@@ -180,11 +181,11 @@ def _calibrate(
     final_rows = rows_at[1] if rows_at[0] is state else None
     if final_rows is None:
         final_rows = _restricted(whitened_rows(state), cp.groups)
-    gain = evidence_gain(final_rows, scales, given, settings.gate_sigmas)
+    gain = evidence_gain(final_rows, scales, given, settings.gate_sigmas, settings.min_own_share)
     report["evidence_gain_nats"] = gain
     free = sum(not g.get("frozen", False) for g in per_group.values())
     if gain is None or not gain > free:
-        stated = solve(given)
+        stated = stated_result  # the stated solve, as it was
         why = "could not be computed" if gain is None else f"is {gain:.1f} nats, not > {free}"
         return stated, _finish(
             report,
