@@ -109,9 +109,10 @@ class KeyframeStrategy:
         is its keyframe."""
         return None
 
-    def offset_variance_at(self, tr: DroneTrack, stamp: float) -> np.ndarray | None:
+    def offset_variance_at(self, tr: DroneTrack, stamp: float) -> tuple[np.ndarray, int] | None:
         """The variances of :meth:`offset_at` alone (no pose interpolated; the noise
-        calibration reads them); None: the keyframe is at the stamp."""
+        calibration reads them), and how many odometry messages that offset spans (partly
+        or wholly); None: the keyframe is at the stamp."""
         return None
 
     def offset_variances(self, tr: DroneTrack) -> list[np.ndarray] | None:
@@ -259,7 +260,7 @@ class SparseKeyframes(KeyframeStrategy):
     def offset_variances(self, tr: DroneTrack) -> list[np.ndarray] | None:
         return tr.odometry_offset_var
 
-    def offset_variance_at(self, tr: DroneTrack, stamp: float) -> np.ndarray | None:
+    def offset_variance_at(self, tr: DroneTrack, stamp: float) -> tuple[np.ndarray, int] | None:
         key_stamps, stamps = tr.key_stamps, tr.sample_stamps  # as _anchor, without the pose
         i = bisect.bisect_left(key_stamps, stamp)
         if i > 0 and (i == len(key_stamps) or stamp - key_stamps[i - 1] <= key_stamps[i] - stamp):
@@ -271,7 +272,11 @@ class SparseKeyframes(KeyframeStrategy):
         else:
             a = (stamp - stamps[k - 1]) / (stamps[k] - stamps[k - 1])
             var = (1 - a) * tr.sample_var[k - 1] + a * tr.sample_var[k]
-        return np.abs(var - tr.sample_var[j0])
+        if k > j0:  # after the keyframe: the messages up to the one at or after the stamp
+            spanned = k - j0
+        else:  # before it: those after the stamp, and the one it falls in
+            spanned = j0 - k + (0 if k < len(stamps) and stamps[k] == stamp else 1)
+        return np.abs(var - tr.sample_var[j0]), spanned
 
     def _anchor(self, tr: DroneTrack, stamp: float) -> tuple[int, gtsam.Pose3, np.ndarray]:
         """The keyframe nearest to ``stamp``, the pose at ``stamp`` relative to it (odometry,

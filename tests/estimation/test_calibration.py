@@ -214,3 +214,86 @@ def test_the_banded_hat_diagonal_equals_the_dense_one():
     assert banded.logdet == pytest.approx(dense.logdet)
     assert banded.hat.sum() == pytest.approx(n)  # the trace of the hat matrix
     assert _padded(A)[0].shape[1] == 12  # the widest row: two poses
+
+
+def test_a_composed_row_credits_each_part_to_its_own_group():
+    """Group a measured alone (stated right); rows of b stated 2x too small, each with half
+    its stated variance a's: the textbook whole-row scale would be 0.5 + 0.5 * 4 = 2.5 for
+    b, the parted one is 4 (its own part), and a stays 1."""
+    rng = np.random.default_rng(3)
+    n_a, n_b = 400, 400
+    A = rng.normal(size=(n_a + n_b, 2))
+    # stated variance 1 per row; b's rows: half own (true 4 x 0.5), half a's (true 0.5)
+    noise = np.r_[rng.normal(size=n_a), rng.normal(size=n_b) * math.sqrt(4 * 0.5 + 0.5)]
+    b = A @ np.array([0.5, -1.0]) + noise
+    m = A.shape[0]
+    parts_group = np.r_[
+        np.c_[np.zeros(n_a, int), -np.ones(n_a, int)], np.c_[np.ones(n_b, int), np.zeros(n_b, int)]
+    ]
+    parts_fraction = np.r_[np.c_[np.ones(n_a), np.zeros(n_a)], np.full((n_b, 2), 0.5)]
+    rows = Rows(
+        sparse.csr_matrix(A), b, np.r_[np.zeros(n_a, int), np.ones(n_b, int)], ("a", "b"),
+        np.zeros(m, bool), np.zeros(m, bool), None, parts_group, parts_fraction,
+    )  # fmt: skip
+    out = estimate(rows, VceSettings(gate_sigmas=math.inf))
+    assert out.status == "converged"
+    assert out.variance[0] == pytest.approx(1.0, abs=0.2)
+    assert out.variance[1] == pytest.approx(4.0, rel=0.2)
+
+
+@functools.cache
+def _robot(misstate: tuple[tuple[str, float], ...]):
+    """A 120 s ground robot ranging 4 beacons (sparse keyframes, the default): the stated
+    solve and the calibrated one."""
+    from rfgraph.estimation.batch import smooth
+
+    flight = simulate(preset("range_only_planar", duration=120.0, seed=200))
+    truths = [r for r in flight.records if isinstance(r, Truth)]
+    records = _records(misstated(flight, dict(misstate)))
+    return truths, smooth(records), calibrated_smooth(records, CALIBRATING)
+
+
+def _emitter_rms(result, truths) -> float:
+    from rfgraph.evaluation.metrics import evaluate
+
+    errors = [e for e in evaluate(result, truths)["emitter_error_m"].values() if e is not None]
+    return float(np.sqrt(np.mean(np.square(errors))))
+
+
+def test_a_range_only_robot_stated_right_is_not_made_worse():
+    """Regression: with the measurements between keyframes scaled as a whole by their own
+    group (their odometry offset's variance included), this flight got odometry rotation
+    2.84, translation 0.67, altitude 0.72 applied and its emitter error grew 18 %."""
+    truths, stated, (calibrated, cal) = _robot(())
+    for group, g in cal["groups"].items():
+        if cal["status"] == "applied":
+            assert g["scale"] == pytest.approx(1.0, abs=0.15), group
+    assert _emitter_rms(calibrated, truths) <= 1.02 * _emitter_rms(stated, truths)
+
+
+def test_a_range_only_robot_stated_too_loose_gets_its_scales_back():
+    loose = (("odometry_translation", 3.0), ("odometry_rotation", 5.0), ("range", 3.0))
+    truths, stated, (calibrated, cal) = _robot(loose)
+    assert cal["status"] == "applied", cal["reason"]
+    s = cal["scales"]
+    # truth: translation 1/3, rotation 1/5, ranges 1/3, altitude 1 (stated right)
+    assert 0.2 < s["odometry_translation/r0"] < 0.45
+    assert s["odometry_rotation/r0"] < 0.45  # seen through lever arms only: paired
+    for beacon in ("b0", "b1", "b2", "b3"):
+        assert s[f"range/r0-{beacon}"] == pytest.approx(1 / 3, rel=0.2)
+    assert 0.6 < s.get("altitude/r0", 1.0) < 1.8  # its rows are mostly odometry offset
+    assert _emitter_rms(calibrated, truths) < _emitter_rms(stated, truths)
+
+
+def test_a_warm_started_solve_ends_where_the_cold_one_does():
+    from rfgraph.estimation.batch import WarmStart, smooth
+
+    records = _records(simulate(preset("range_only_planar", duration=30.0, seed=201)))
+    box: dict = {}
+    cold = smooth(records, final_graph=lambda st: box.__setitem__("st", st))
+    warm = smooth(records, warm=WarmStart(box["st"].values, box["st"].orderings))
+    assert warm.solver.status == "converged"
+    for name, est in cold.emitters.items():
+        np.testing.assert_allclose(
+            warm.emitters[name].base_p_emitter_m, est.base_p_emitter_m, atol=1e-3
+        )

@@ -74,6 +74,10 @@ class Rows:
     """(m, k): each part's share of the row's variance at the rows' sigmas (a row's shares
     add up to 1; padding 0)."""
 
+    offset_messages: np.ndarray | None = None
+    """(m,) int: how many odometry messages the offset from its keyframe to its stamp spans
+    (0: at its keyframe, or no offset); None: all 0."""
+
     def parts(self) -> tuple[np.ndarray, np.ndarray]:
         """:attr:`parts_group` and :attr:`parts_fraction`, one part per row when None."""
         if self.parts_group is None or self.parts_fraction is None:
@@ -103,6 +107,7 @@ def whitened_rows(state: Any) -> Rows:
     gated: list[bool] = []
     rejected: list[bool] = []
     parts: list[list[tuple[int, float]]] = []
+    spans: list[int] = []
     m_rows = 0
     for i, (factor, m) in enumerate(state.factors):
         keys, A, b = _linearised(_plain_factor(factor, m, state.asm), values, dims)
@@ -126,7 +131,9 @@ def whitened_rows(state: Any) -> Rows:
         composed = _composed(m, state.asm) if len(names) == 1 and names[0] is not None else None
         if composed is None:
             parts.extend([[(group[-1], 1.0)]] * A.shape[0])
+            spans.extend([0] * A.shape[0])
         else:
+            spans.append(composed[2])
             parts.append(
                 [(group[-1], composed[0])]
                 + [(group_names.setdefault(g, len(group_names)), f) for g, f in composed[1]]
@@ -159,6 +166,7 @@ def whitened_rows(state: Any) -> Rows:
         np.asarray(dense, dtype=bool),
         None if width == 1 else parts_group,
         None if width == 1 else parts_fraction,
+        np.asarray(spans, dtype=int),
     )
 
 
@@ -170,11 +178,12 @@ _DRONE_IDS = {
 }
 
 
-def _composed(m: Any, asm: Any) -> tuple[float, list[tuple[str, float]]] | None:
+def _composed(m: Any, asm: Any) -> tuple[float, list[tuple[str, float]], int] | None:
     """The shares of a measurement's variance (``m.sigma_m`` squared): its own, and the
     odometry groups' that the keyframes added between keyframe and stamp (what
     ``SparseKeyframes.attach`` summed: per drone the largest position variance, plus the
-    largest rotation variance times the lever squared); None: all its own."""
+    largest rotation variance times the lever squared), and the most odometry messages an
+    offset spans; None: all its own."""
     fields = _DRONE_IDS.get(m.kind)
     total = float(m.sigma_m) ** 2
     if fields is None or not total > 0.0 or not hasattr(asm, "keyframes"):
@@ -182,13 +191,15 @@ def _composed(m: Any, asm: Any) -> tuple[float, list[tuple[str, float]]] | None:
     levers = m.levers or (None,) * len(fields)
     odometry: list[tuple[str, float]] = []
     added = 0.0
+    spanned = 0
     for name, lever in zip(fields, levers, strict=False):
         drone = m.ids.get(name)
         track = asm.tracks.get(drone) if drone is not None else None
-        var = None if track is None else asm.keyframes.offset_variance_at(track, m.stamp)
-        if var is None:
+        at = None if track is None else asm.keyframes.offset_variance_at(track, m.stamp)
+        if at is None:
             continue
-        rx, ry, rz, px, py, pz = var.tolist()
+        spanned = max(spanned, at[1])
+        rx, ry, rz, px, py, pz = at[0].tolist()
         pos = max(px, py, pz)
         rot = 0.0
         if lever is not None:
@@ -202,7 +213,7 @@ def _composed(m: Any, asm: Any) -> tuple[float, list[tuple[str, float]]] | None:
     if not odometry:
         return None
     own = max(total - added, 0.0) / total
-    return own, odometry
+    return own, odometry, spanned
 
 
 def _plain_factor(factor: Any, m: Any, asm: Any) -> Any:

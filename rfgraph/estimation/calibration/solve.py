@@ -181,7 +181,9 @@ def _calibrate(
     final_rows = rows_at[1] if rows_at[0] is state else None
     if final_rows is None:
         final_rows = _restricted(whitened_rows(state), cp.groups)
-    gain = evidence_gain(final_rows, scales, given, settings.gate_sigmas, settings.min_own_share)
+    gain = evidence_gain(
+        final_rows, scales, given, settings.gate_sigmas, settings.max_offset_messages
+    )
     report["evidence_gain_nats"] = gain
     free = sum(not g.get("frozen", False) for g in per_group.values())
     if gain is None or not gain > free:

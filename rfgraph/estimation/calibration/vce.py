@@ -11,20 +11,23 @@ the mean-like estimate under a scaled inverse-chi-square prior of ``nu0`` pseudo
 freedom centred on the stated sigma: a group with little redundancy stays near 1, a group
 with ``r_g < min_redundancy`` is frozen at 1 (it cannot be estimated). Rows of gated kinds
 beyond ``gate_sigmas`` calibrated sigmas are left out, as the batch's gate would. The
-iteration stops when no scale moves by more than the tolerance; it reports divergence when a
-scale runs away, and keeps the iterate of the highest evidence (intermediate ones can be
-better than the last).
+iteration stops when no scale moves by more than the tolerance or the evidence stopped
+rising; it reports divergence when a scale runs away, and keeps the iterate of the highest
+evidence (intermediate ones can be better than the last).
 
 A row whose variance is a sum of parts of several groups (a measurement between sparse
 keyframes: its own sigma and the odometry's from the keyframe to its stamp, :mod:`.rows`)
 is weighted by the sum of its parts at their scales, and its residual and redundancy are
 shared among them in proportion (Foerstner's estimate, :func:`_components`). Such a row is
-used only when its own part is at least ``min_own_share`` of its variance: the odometry
-offset of a measurement far from its keyframe is made of the messages that the keyframe's
-odometry factor and the neighbouring measurements also contain, correlations the rows (like
-the smoother) leave out. On the single ranging robot stated right, using all of them gave
+used only when its offset from its keyframe spans at most ``max_offset_messages`` odometry
+messages (each group and emitter keeps a few, :func:`usable`): the odometry offset of a
+measurement far from its keyframe is made of the messages that the keyframe's odometry
+factor and the neighbouring measurements also contain, correlations the rows (like the
+smoother) leave out. On the single ranging robot stated right, using all of them gave
 odometry rotation 2.8, translation 0.67 and altitude 0.72 of the stated sigmas (chi-square
-over redundancy 0.6-0.8 where the stated model is right), and the re-solve was worse.
+over redundancy 0.6-0.8 where the stated model is right), and the re-solve was worse. (A
+rule on the variance share instead depends on the stated sigmas: with odometry stated 5x
+too loose it left too few rows to solve.)
 
 Each drone's odometry rotation and translation scales have their prior centred on each
 other's current scale (``pair_odometry``): one odometry covariance is stated by one source,
@@ -48,10 +51,15 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import sparse
 
 from rfgraph.estimation.calibration.normal import TooLargeForDense, solve_normal
 from rfgraph.estimation.calibration.rows import Rows
 
+EVIDENCE_PATIENCE = 2
+"""The iteration stops when this many updates in a row did not raise the evidence: the
+iterate of the highest evidence is what is kept (on the ranging team, 12 iterations and 6
+gave the same scales)."""
 MAX_SCALE_VARIANCE = 1e6
 """A variance scale beyond this (or below its inverse) is a runaway: the iteration stops."""
 
@@ -64,7 +72,7 @@ class VceSettings:
     iterations: int = 12
     tolerance: float = 0.01
     max_variables: int = 6000
-    min_own_share: float = 0.9
+    max_offset_messages: int = 1
     pair_odometry: bool = True
 
 
@@ -159,15 +167,39 @@ def _gate(rows: Rows, residual: np.ndarray, w: np.ndarray, gate_sigmas: float) -
     return ~rows.gated | (np.abs(residual) * np.sqrt(w) <= gate_sigmas)
 
 
-def usable(rows: Rows, min_own_share: float) -> np.ndarray:
-    """(m,) bool: the rows the estimation uses: all but those whose variance is less than
-    ``min_own_share`` their own group's (a measurement far from its sparse keyframe, whose
-    odometry offset error it shares with the keyframe's odometry factor and with its
-    neighbours: the rows treat those errors as independent, so their residuals and
-    redundancies fit no scale, module docstring)."""
-    if rows.parts_fraction is None:
+MIN_ROWS = 30
+"""Each group and each emitter keeps at least this many rows (those nearest their
+keyframes) in the estimation: the measurements of one link or one emitter can all come at
+one phase of the odometry, and would all be left out."""
+
+
+def usable(rows: Rows, max_offset_messages: int) -> np.ndarray:
+    """(m,) bool: the rows the estimation uses: all but the measurements whose offset from
+    their sparse keyframe spans more than ``max_offset_messages`` odometry messages (an
+    odometry offset error that the keyframe's odometry factor and the neighbouring
+    measurements share: the rows treat those errors as independent, so their residuals
+    and redundancies fit no scale, module docstring), except that each group and each
+    emitter keeps its :data:`MIN_ROWS` nearest to their keyframes."""
+    if rows.offset_messages is None:
         return np.ones(rows.A.shape[0], dtype=bool)
-    return rows.parts_fraction[:, 0] >= min_own_share
+    span = rows.offset_messages
+    keep = span <= max_offset_messages
+
+    def at_least(members: np.ndarray) -> None:
+        if members.size == 0 or np.count_nonzero(keep[members]) >= MIN_ROWS:
+            return
+        limit = np.sort(span[members])[min(MIN_ROWS, members.size) - 1]
+        keep[members[span[members] <= limit]] = True
+
+    order = np.argsort(rows.group, kind="stable")
+    starts = np.searchsorted(rows.group[order], np.arange(len(rows.groups) + 1))
+    for g in range(len(rows.groups)):
+        at_least(order[starts[g] : starts[g + 1]])
+    if rows.dense_columns is not None and rows.dense_columns.any():
+        by_column = sparse.csc_matrix(rows.A)
+        for c in np.flatnonzero(rows.dense_columns)[::3]:  # an emitter's first coordinate
+            at_least(by_column.indices[by_column.indptr[c] : by_column.indptr[c + 1]])
+    return keep
 
 
 def _log_evidence(fit: _Fit, w: np.ndarray) -> float:
@@ -209,7 +241,7 @@ def _estimate(rows: Rows, settings: VceSettings, prior_centre: np.ndarray | None
     counts = np.bincount(rows.group[rows.group >= 0], minlength=G)
     variance = np.ones(G)
     w = _weights(rows, variance)
-    keep = usable(rows, settings.min_own_share)
+    keep = usable(rows, settings.max_offset_messages)
     active = keep & _gate(rows, -rows.b, w, settings.gate_sigmas)
     converged = False
     previous: tuple[np.ndarray, np.ndarray] = (np.zeros(G), np.zeros(G))
@@ -220,6 +252,7 @@ def _estimate(rows: Rows, settings: VceSettings, prior_centre: np.ndarray | None
     red: np.ndarray = np.zeros(G)
     stated_ratio = np.full(G, math.nan)
     nu0 = settings.prior_dof
+    stale = 0
     for it in range(1, settings.iterations + 1):  # noqa: B007 - reported
         fit = _fit(rows, w, active, not converged, settings.max_variables)
         if fit is None:
@@ -231,8 +264,11 @@ def _estimate(rows: Rows, settings: VceSettings, prior_centre: np.ndarray | None
                 stated_cache[key] = _evidence(rows, np.ones(G), active)
             here, there = _log_evidence(fit, w), stated_cache[key]
             if there is not None and (best is None or here - there > best[0]):
-                best = (here - there, variance.copy(), *previous)
-            if converged:
+                best, stale = (here - there, variance.copy(), *previous), 0
+            else:
+                stale += 1
+            if converged or stale >= EVIDENCE_PATIENCE:
+                status = "converged"
                 break
         chi2, red = _components(rows, variance, w, active, fit.residual, fit.hat)
         if it == 1:
@@ -282,7 +318,7 @@ def evidence_gain(
     scales: Mapping[str, float],
     stated: Mapping[str, float],
     gate_sigmas: float,
-    min_own_share: float = 0.9,
+    max_offset_messages: int = 1,
 ) -> float | None:
     """Log evidence (nats) of the rows' own model over the stated one, at the rows'
     linearisation point: ``rows`` whitened with the sigmas ``scales`` gave (sigma factors per
@@ -290,7 +326,8 @@ def evidence_gain(
     G = len(rows.groups)
     mine = np.ones(G)
     other = np.array([(_factor(stated, g) / _factor(scales, g)) ** 2 for g in rows.groups])
-    active = usable(rows, min_own_share) & _gate(rows, -rows.b, _weights(rows, mine), gate_sigmas)
+    active = usable(rows, max_offset_messages)
+    active &= _gate(rows, -rows.b, _weights(rows, mine), gate_sigmas)
     active &= _gate(rows, -rows.b, _weights(rows, other), gate_sigmas)
     here, there = _evidence(rows, mine, active), _evidence(rows, other, active)
     return None if here is None or there is None else here - there
