@@ -4,7 +4,9 @@
 2. Estimate a variance scale per group on the final graph's rows (:mod:`.vce`).
 3. Keep the stated model unless the scales raise the evidence by more than one nat per
    estimated scale (an AIC-like price: under a right model, fitted scales gain about half a
-   nat each by chance).
+   nat each by chance) and predict the rows held out one at a time better too (the
+   leave-one-out log density, exact for the linearised model from the hat diagonal: a
+   test of prediction, where the evidence also rewards fit).
 4. Re-solve with the scaled sigmas; repeat 2-4 up to ``rounds`` while the scales still move.
 5. Guard: at the final solve, the calibrated model must still explain the data better than
    the stated one (evidence at the new values, same price); a re-solve that fails or does not
@@ -149,6 +151,18 @@ def _calibrate(
                 t0,
                 t_stated,
             )
+        if round_no == 1 and not out.loo_gain > 0.0:
+            return result, _finish(
+                report,
+                "stated",
+                f"the scales raise the evidence by {out.evidence_gain:.1f} nats but predict "
+                f"the held-out rows no better ({out.loo_gain:+.1f} nats, leave-one-out): "
+                "the stated sigmas kept",
+                given,
+                _groups(rows, out, given, cp),
+                t0,
+                t_stated,
+            )
         factors = {g: math.sqrt(v) for g, v in zip(rows.groups, out.variance, strict=True)}
         # a change within twice a scale's own uncertainty is noise, not a reason to re-solve
         dof = cp.prior_dof + np.maximum(out.redundancy, 0.0)
@@ -212,6 +226,7 @@ def _round(out: VceOutcome) -> dict[str, Any]:
         "reason": out.reason,
         "iterations": out.iterations,
         "evidence_gain_nats": out.evidence_gain,
+        "loo_gain_nats": out.loo_gain,
     }
 
 

@@ -93,6 +93,9 @@ class VceOutcome:
     evidence_gain: float = 0.0
     """Log evidence (nats) of the calibrated model minus that of the rows' model."""
     stated_chi2_over_redundancy: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    loo_gain: float = 0.0
+    """Leave-one-out log predictive density (nats) of the calibrated model minus that of
+    the rows' model, summed over the rows both keep (:func:`_loo`)."""
 
 
 @dataclass
@@ -202,6 +205,19 @@ def usable(rows: Rows, max_offset_messages: int) -> np.ndarray:
     return keep
 
 
+def _loo(fit: _Fit, w: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each row's leave-one-out log predictive density (the held-out innovation of the row
+    predicted by all the others: residual ``e / (1 - h)``, variance ``v / (1 - h)`` for a
+    row of variance ``v = 1 / w`` and hat ``h``, exact for the linear model), and the rows
+    it is defined on (active, with ``1 - h`` above 1e-3)."""
+    free = 1.0 - fit.hat
+    ok = active & (free > 1e-3)
+    out = np.zeros(len(w))
+    v, f, e = 1.0 / w[ok], free[ok], fit.residual[ok]
+    out[ok] = -0.5 * (np.log(2.0 * math.pi * v / f) + e * e / (f * v))
+    return out, ok
+
+
 def _log_evidence(fit: _Fit, w: np.ndarray) -> float:
     a = fit.active
     e = fit.residual[a]
@@ -253,8 +269,9 @@ def _estimate(rows: Rows, settings: VceSettings, prior_centre: np.ndarray | None
     stated_ratio = np.full(G, math.nan)
     nu0 = settings.prior_dof
     stale = 0
+    stated_loo = best_loo = (np.zeros(rows.A.shape[0]), np.zeros(rows.A.shape[0], dtype=bool))
     for it in range(1, settings.iterations + 1):  # noqa: B007 - reported
-        fit = _fit(rows, w, active, not converged, settings.max_variables)
+        fit = _fit(rows, w, active, True, settings.max_variables)
         if fit is None:
             why = "the normal matrix is not positive definite"
             return VceOutcome("skipped", why, iterations=it)
@@ -265,6 +282,7 @@ def _estimate(rows: Rows, settings: VceSettings, prior_centre: np.ndarray | None
             here, there = _log_evidence(fit, w), stated_cache[key]
             if there is not None and (best is None or here - there > best[0]):
                 best, stale = (here - there, variance.copy(), *previous), 0
+                best_loo = _loo(fit, w, active)
             else:
                 stale += 1
             if converged or stale >= EVIDENCE_PATIENCE:
@@ -274,9 +292,10 @@ def _estimate(rows: Rows, settings: VceSettings, prior_centre: np.ndarray | None
         if it == 1:
             with np.errstate(invalid="ignore", divide="ignore"):
                 stated_ratio = chi2 / np.where(red > 0, red, math.nan)
+            stated_loo = _loo(fit, w, active)
         frozen = red < settings.min_redundancy
-        here = _paired_centre(rows.groups, centre, variance) if settings.pair_odometry else centre
-        new = np.where(frozen, here, (nu0 * here + chi2) / (nu0 + np.maximum(red, 0.0)))
+        c = _paired_centre(rows.groups, centre, variance) if settings.pair_odometry else centre
+        new = np.where(frozen, c, (nu0 * c + chi2) / (nu0 + np.maximum(red, 0.0)))
         if np.any(new > MAX_SCALE_VARIANCE) or np.any(new < 1.0 / MAX_SCALE_VARIANCE):
             worst = rows.groups[int(np.argmax(np.abs(np.log(new))))]
             return VceOutcome(
@@ -290,15 +309,18 @@ def _estimate(rows: Rows, settings: VceSettings, prior_centre: np.ndarray | None
         if step < settings.tolerance:
             status, converged = "converged", True
     else:  # the last update's evidence
-        final = _fit(rows, w, active, with_hat=False)
+        final = _fit(rows, w, active, with_hat=True)
         there = _evidence(rows, np.ones(G), active)
         if final is not None and there is not None:
             here = _log_evidence(final, w)
             if best is None or here - there > best[0]:
                 best = (here - there, variance.copy(), *previous)
+                best_loo = _loo(final, w, active)
     if best is None:
         return VceOutcome("skipped", "the evidence could not be computed", iterations=it)
     gain, variance, chi2, red = best
+    both = stated_loo[1] & best_loo[1]
+    loo_gain = float(np.sum(best_loo[0][both] - stated_loo[0][both]))
     return VceOutcome(
         status,
         "",
@@ -310,6 +332,7 @@ def _estimate(rows: Rows, settings: VceSettings, prior_centre: np.ndarray | None
         it,
         gain,
         stated_ratio,
+        loo_gain,
     )
 
 
