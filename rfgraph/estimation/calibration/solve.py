@@ -9,8 +9,10 @@
    test of prediction, where the evidence also rewards fit).
 4. Re-solve with the scaled sigmas; repeat 2-4 up to ``rounds`` while the scales still move.
 5. Guard: at the final solve, the calibrated model must still explain the data better than
-   the stated one (evidence at the new values, same price); a re-solve that fails or does not
-   converge keeps the previous model. Either way the result says what happened and why.
+   the stated one (evidence at the new values, same price; when the re-solve kept the same
+   measurements and emitters, the comparison at the stated solve stands and the rows are
+   not linearised again); a re-solve that fails or does not converge keeps the previous
+   model. Either way the result says what happened and why.
 """
 
 from __future__ import annotations
@@ -119,11 +121,14 @@ def _calibrate(
     state = stated_state
     settings = _settings(p)
     rows_at: tuple[Any, Rows | None] = (None, None)
+    stated_rows: Rows | None = None
     for round_no in range(1, cp.rounds + 1):
         if progress:
             progress("calibrating", round_no / (cp.rounds + 1))
         rows = _restricted(whitened_rows(state), cp.groups)
         rows_at = (state, rows)  # the final check reuses them when no re-solve follows
+        if round_no == 1:
+            stated_rows = rows
         centre = np.array([1.0 / scales.get(g, _given(given, g)) ** 2 for g in rows.groups])
         if round_no == 1:
             centre = np.array([1.0 / _given(given, g) ** 2 for g in rows.groups])
@@ -193,11 +198,21 @@ def _calibrate(
         return result, _finish(report, "stated", report["reason"] or "no scale applied",
                                given, per_group, t0, t_stated)  # fmt: skip
     final_rows = rows_at[1] if rows_at[0] is state else None
-    if final_rows is None:
-        final_rows = _restricted(whitened_rows(state), cp.groups)
-    gain = evidence_gain(
-        final_rows, scales, given, settings.gate_sigmas, settings.max_offset_messages
-    )
+    if final_rows is None and stated_rows is not None and _same_outcome(stated_state, state):
+        # the same measurements kept and the same emitters: the two models' evidence at the
+        # stated solve (round 1) is the comparison (a re-linearisation costs ~0.4 solve)
+        back = evidence_gain(
+            stated_rows, given, scales, settings.gate_sigmas, settings.max_offset_messages
+        )
+        gain = None if back is None else -back
+        report["final_check"] = "at the stated solve (the re-solve kept the same measurements)"
+    else:
+        if final_rows is None:
+            final_rows = _restricted(whitened_rows(state), cp.groups)
+        gain = evidence_gain(
+            final_rows, scales, given, settings.gate_sigmas, settings.max_offset_messages
+        )
+        report["final_check"] = "at the calibrated solve"
     report["evidence_gain_nats"] = gain
     free = sum(not g.get("frozen", False) for g in per_group.values())
     if gain is None or not gain > free:
@@ -214,6 +229,26 @@ def _calibrate(
             t_stated,
         )
     return result, _finish(report, "applied", report["reason"], scales, per_group, t0, t_stated)
+
+
+def _same_outcome(a: Any, b: Any) -> bool:
+    """Two batch states (the same records) kept the same measurements (the gate's
+    rejections, by what they measured: the factors' order differs after a warm start) and
+    dropped the same emitters and drones."""
+
+    def rejected(st: Any) -> set[tuple[Any, ...]]:
+        return {
+            (m.kind, m.stamp, tuple(sorted(m.ids.items())))
+            for i, (_, m) in enumerate(st.factors)
+            if i in st.rejected
+        }
+
+    return (
+        set(a.dropped_emitters) == set(b.dropped_emitters)
+        and set(a.dropped_drones) == set(b.dropped_drones)
+        and len(a.factors) == len(b.factors)
+        and rejected(a) == rejected(b)
+    )
 
 
 def _given(given: Mapping[str, float], group: str) -> float:
