@@ -227,8 +227,28 @@ class OnlineParams:
     bounds the latency an update can have."""
     covariance_every: int = 1
     """Compute emitter covariances every n-th update (1: every update)."""
+    adapt_noise: bool = False
+    """Adapt a sigma scale per TDOA pair and range link from the estimator's own
+    innovations, applied to the records that come next
+    (:mod:`rfgraph.estimation.online.noise_adapt`). Off by default."""
+    adapt_half_life: float = 300.0
+    """With ``adapt_noise``: the samples' weight halves after this many newer ones."""
+    adapt_min_samples: int = 100
+    """With ``adapt_noise``: a group's scale is applied once it has this many samples."""
+    adapt_min_share: float = 0.8
+    """With ``adapt_noise``: an innovation is a sample only when the measurement's own
+    variance is at least this share of the innovation's (a settled emitter)."""
 
     def __post_init__(self) -> None:
+        if not (self.adapt_half_life > 0.0 and self.adapt_min_samples >= 1):
+            raise ConfigError(
+                "online adapt_half_life must be positive and adapt_min_samples >= 1, got "
+                f"{self.adapt_half_life}, {self.adapt_min_samples}"
+            )
+        if not 0.0 <= self.adapt_min_share <= 1.0:
+            raise ConfigError(
+                f"online adapt_min_share must be in [0, 1], got {self.adapt_min_share}"
+            )
         if not 0.0 < self.lag_s:
             raise ConfigError(f"online lag_s must be positive, got {self.lag_s}")
         if not 0.0 <= self.marginalise_every_s < self.lag_s:

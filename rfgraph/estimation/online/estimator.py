@@ -35,6 +35,7 @@ from rfgraph.estimation.online.clock_rows import ClockRows
 from rfgraph.estimation.online.clock_sigmas import ClockSigmas
 from rfgraph.estimation.online.emitters import EmitterTrack, EmitterTracks
 from rfgraph.estimation.online.gate import InnovationGate
+from rfgraph.estimation.online.noise_adapt import NoiseAdapter
 from rfgraph.estimation.online.reorder import ReorderBuffer
 from rfgraph.estimation.online.window import PoseSnapshot, Window
 from rfgraph.estimation.placement import Placement
@@ -174,6 +175,12 @@ class OnlineEstimator:
         self.window = Window(self.online)
         self.emitters = EmitterTracks()
         self.gate = InnovationGate(self.online.gate_sigmas)
+        o = self.online
+        self.noise = (
+            NoiseAdapter(o.adapt_half_life, o.adapt_min_samples, o.adapt_min_share)
+            if o.adapt_noise
+            else None
+        )
         self.alignment = LateAlignment()
         self.counters = Counters()
         self._tied: set[str] = set()  # drones something other than odometry has touched
@@ -217,6 +224,8 @@ class OnlineEstimator:
             return
         if isinstance(record, PosePrior):
             self.asm.priors.setdefault(record.drone, record)
+        if self.noise is not None:
+            record = self.noise.scaled(record)
         if not self.queue.push(record):
             self.asm.warn(f"dropped {record.SCHEMA}: arrived later than the reorder window")
 
@@ -502,6 +511,9 @@ class OnlineEstimator:
             m, e, track.covariance_m2, position_of, pose_of, bias_m=bias, bias_sigma_m=sigma
         )
         track.decisions.append(rejected)
+        if self.noise is not None and not rejected:
+            innovation, spread = self.gate.last
+            self.noise.observe(m, innovation, spread, sigma * sigma)
         return rejected
 
     def _emitter_position(self, emitter: str) -> np.ndarray:

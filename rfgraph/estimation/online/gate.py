@@ -25,6 +25,8 @@ class InnovationGate:
     def __init__(self, gate_sigmas: float):
         self.gate_sigmas = gate_sigmas
         self.rejected: list[RejectedMeasurement] = []
+        self.last: tuple[float, float] = (0.0, 0.0)
+        """The last measurement's innovation (m or m/s) and its emitter spread (squared)."""
 
     def rejects(
         self,
@@ -52,6 +54,7 @@ class InnovationGate:
             pred, g = predicted(m, position_of, base_p_emitter_m)
         pred += bias_m
         spread = 0.0 if g is None else float(g @ covariance_m2 @ g)
+        self.last = (float(pred - m.value), spread)
         innovation_sigma = np.sqrt(m.sigma_m**2 + spread + bias_sigma_m**2)
         r = abs(pred - m.value) / innovation_sigma
         rejected = bool(r > self.gate_sigmas)
