@@ -167,13 +167,6 @@ class _State:
         return antenna(self.values.atPose3(key), lever)
 
 
-def _records(log) -> list[Record]:
-    """A FlightLog's records (already in stamp order), or any iterable of records, sorted."""
-    if hasattr(log, "records"):
-        return checked_records(log.records(), "smooth()", clocks=True)
-    return sorted(checked_records(log, "smooth()", clocks=True), key=lambda r: r.stamp)
-
-
 @dataclass(frozen=True)
 class WarmStart:
     """A previous solve of the same records to start from (the noise calibration's
@@ -184,6 +177,13 @@ class WarmStart:
     are placed there), the others as without a warm start."""
     orderings: Orderings | None = None
     """Its elimination order, reused while the variables are the same."""
+
+
+def _records(log) -> list[Record]:
+    """A FlightLog's records (already in stamp order), or any iterable of records, sorted."""
+    if hasattr(log, "records"):
+        return checked_records(log.records(), "smooth()", clocks=True)
+    return sorted(checked_records(log, "smooth()", clocks=True), key=lambda r: r.stamp)
 
 
 def smooth(
