@@ -4,11 +4,15 @@
 2. Estimate a variance scale per group on the final graph's rows (:mod:`.vce`).
 3. Keep the stated model unless the scales raise the evidence by more than one nat per
    estimated scale (an AIC-like price: under a right model, fitted scales gain about half a
-   nat each by chance).
+   nat each by chance) and predict the rows held out one at a time better too (the
+   leave-one-out log density, exact for the linearised model from the hat diagonal: a
+   test of prediction, where the evidence also rewards fit).
 4. Re-solve with the scaled sigmas; repeat 2-4 up to ``rounds`` while the scales still move.
 5. Guard: at the final solve, the calibrated model must still explain the data better than
-   the stated one (evidence at the new values, same price); a re-solve that fails or does not
-   converge keeps the previous model. Either way the result says what happened and why.
+   the stated one (evidence at the new values, same price; when the re-solve kept the same
+   measurements and emitters, the comparison at the stated solve stands and the rows are
+   not linearised again); a re-solve that fails or does not converge keeps the previous
+   model. Either way the result says what happened and why.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from rfgraph.config import CalibrateParams, SmootherParams
-from rfgraph.estimation.batch import smooth
+from rfgraph.estimation.batch import WarmStart, smooth
 from rfgraph.estimation.calibration.groups import family_of, scale_records
 from rfgraph.estimation.calibration.rows import Rows, whitened_rows
 from rfgraph.estimation.calibration.vce import VceOutcome, VceSettings, estimate, evidence_gain
@@ -61,7 +65,12 @@ def _restricted(rows: Rows, families: Iterable[str]) -> Rows:
     remap = np.full(len(rows.groups) + 1, -1)
     remap[index] = np.arange(len(index))
     group = remap[np.where(rows.group >= 0, rows.group, len(rows.groups))]
-    return dataclasses.replace(rows, group=group, groups=tuple(rows.groups[i] for i in index))
+    parts = None
+    if rows.parts_group is not None:
+        parts = remap[np.where(rows.parts_group >= 0, rows.parts_group, len(rows.groups))]
+    return dataclasses.replace(
+        rows, group=group, groups=tuple(rows.groups[i] for i in index), parts_group=parts
+    )
 
 
 def calibrated_smooth(
@@ -94,13 +103,14 @@ def _calibrate(
     records = _records(log)
     box: dict[str, Any] = {}
 
-    def solve(scales: Mapping[str, float]) -> Result:
+    def solve(scales: Mapping[str, float], start: Any = None) -> Result:
         box.pop("state", None)
         recs = scale_records(records, scales, p.odometry) if scales else records
-        return smooth(recs, p, final_graph=lambda st: box.__setitem__("state", st))
+        warm = None if start is None else WarmStart(start.values, start.orderings)
+        return smooth(recs, p, final_graph=lambda st: box.__setitem__("state", st), warm=warm)
 
     given = dict(cp.scales)
-    result = solve(given)
+    result = stated_result = solve(given)
     stated_state = box.get("state")
     t_stated = time.perf_counter() - t0
     report: dict[str, Any] = {"status": "stated", "reason": "", "rounds": []}
@@ -111,11 +121,14 @@ def _calibrate(
     state = stated_state
     settings = _settings(p)
     rows_at: tuple[Any, Rows | None] = (None, None)
+    stated_rows: Rows | None = None
     for round_no in range(1, cp.rounds + 1):
         if progress:
             progress("calibrating", round_no / (cp.rounds + 1))
         rows = _restricted(whitened_rows(state), cp.groups)
         rows_at = (state, rows)  # the final check reuses them when no re-solve follows
+        if round_no == 1:
+            stated_rows = rows
         centre = np.array([1.0 / scales.get(g, _given(given, g)) ** 2 for g in rows.groups])
         if round_no == 1:
             centre = np.array([1.0 / _given(given, g) ** 2 for g in rows.groups])
@@ -143,6 +156,18 @@ def _calibrate(
                 t0,
                 t_stated,
             )
+        if round_no == 1 and not out.loo_gain > 0.0:
+            return result, _finish(
+                report,
+                "stated",
+                f"the scales raise the evidence by {out.evidence_gain:.1f} nats but predict "
+                f"the held-out rows no better ({out.loo_gain:+.1f} nats, leave-one-out): "
+                "the stated sigmas kept",
+                given,
+                _groups(rows, out, given, cp),
+                t0,
+                t_stated,
+            )
         factors = {g: math.sqrt(v) for g, v in zip(rows.groups, out.variance, strict=True)}
         # a change within twice a scale's own uncertainty is noise, not a reason to re-solve
         dof = cp.prior_dof + np.maximum(out.redundancy, 0.0)
@@ -161,7 +186,7 @@ def _calibrate(
             )
             per_group = _groups(rows, out, scales, cp, scales)
             break
-        new_result = solve(new_scales)
+        new_result = solve(new_scales, state)  # warm: from the last solve's values
         if box.get("state") is None or new_result.solver.status not in ("converged",):
             report["reason"] = (
                 f"round {round_no}: the re-solve with the scaled sigmas ended "
@@ -173,13 +198,25 @@ def _calibrate(
         return result, _finish(report, "stated", report["reason"] or "no scale applied",
                                given, per_group, t0, t_stated)  # fmt: skip
     final_rows = rows_at[1] if rows_at[0] is state else None
-    if final_rows is None:
-        final_rows = _restricted(whitened_rows(state), cp.groups)
-    gain = evidence_gain(final_rows, scales, given, settings.gate_sigmas)
+    if final_rows is None and stated_rows is not None and _same_outcome(stated_state, state):
+        # the same measurements kept and the same emitters: the two models' evidence at the
+        # stated solve (round 1) is the comparison (a re-linearisation costs ~0.4 solve)
+        back = evidence_gain(
+            stated_rows, given, scales, settings.gate_sigmas, settings.max_offset_messages
+        )
+        gain = None if back is None else -back
+        report["final_check"] = "at the stated solve (the re-solve kept the same measurements)"
+    else:
+        if final_rows is None:
+            final_rows = _restricted(whitened_rows(state), cp.groups)
+        gain = evidence_gain(
+            final_rows, scales, given, settings.gate_sigmas, settings.max_offset_messages
+        )
+        report["final_check"] = "at the calibrated solve"
     report["evidence_gain_nats"] = gain
     free = sum(not g.get("frozen", False) for g in per_group.values())
     if gain is None or not gain > free:
-        stated = solve(given)
+        stated = stated_result  # the stated solve, as it was
         why = "could not be computed" if gain is None else f"is {gain:.1f} nats, not > {free}"
         return stated, _finish(
             report,
@@ -194,6 +231,26 @@ def _calibrate(
     return result, _finish(report, "applied", report["reason"], scales, per_group, t0, t_stated)
 
 
+def _same_outcome(a: Any, b: Any) -> bool:
+    """Two batch states (the same records) kept the same measurements (the gate's
+    rejections, by what they measured: the factors' order differs after a warm start) and
+    dropped the same emitters and drones."""
+
+    def rejected(st: Any) -> set[tuple[Any, ...]]:
+        return {
+            (m.kind, m.stamp, tuple(sorted(m.ids.items())))
+            for i, (_, m) in enumerate(st.factors)
+            if i in st.rejected
+        }
+
+    return (
+        set(a.dropped_emitters) == set(b.dropped_emitters)
+        and set(a.dropped_drones) == set(b.dropped_drones)
+        and len(a.factors) == len(b.factors)
+        and rejected(a) == rejected(b)
+    )
+
+
 def _given(given: Mapping[str, float], group: str) -> float:
     return given.get(group, given.get(group.split("/", 1)[0], 1.0))
 
@@ -204,6 +261,7 @@ def _round(out: VceOutcome) -> dict[str, Any]:
         "reason": out.reason,
         "iterations": out.iterations,
         "evidence_gain_nats": out.evidence_gain,
+        "loo_gain_nats": out.loo_gain,
     }
 
 
