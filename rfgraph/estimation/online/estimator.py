@@ -30,6 +30,7 @@ from rfgraph.errors import ConfigError, EstimationError
 from rfgraph.estimation import observability, placement
 from rfgraph.estimation.home import HomeVector, covariance_after, home_vector
 from rfgraph.estimation.online.alignment import LateAlignment
+from rfgraph.estimation.online.clock_placement import OnlineClockPlacement
 from rfgraph.estimation.online.clock_gauge import OnlineClockGauge
 from rfgraph.estimation.online.clock_rows import ClockRows
 from rfgraph.estimation.online.clock_sigmas import ClockSigmas
@@ -38,6 +39,7 @@ from rfgraph.estimation.online.gate import InnovationGate
 from rfgraph.estimation.online.reorder import ReorderBuffer
 from rfgraph.estimation.online.window import PoseSnapshot, Window
 from rfgraph.estimation.placement import Placement
+from rfgraph.estimation.placement_clocks import PlacedEmitter
 from rfgraph.estimation.posterior import Kernel
 from rfgraph.estimation.shared import (
     UNTIED_DRONE,
@@ -65,7 +67,15 @@ from rfgraph.graph.assembler import (
 from rfgraph.graph.keys import clock_key, is_clock_key
 from rfgraph.graph.kinds import EMITTER_FIT_KINDS, GATED_KINDS, MeasurementKind
 from rfgraph.graph.measurement import Row
-from rfgraph.model import RECORD_TYPES, SPEED_OF_LIGHT_M_S, PosePrior, Record, Tdoa, Truth
+from rfgraph.model import (
+    RECORD_TYPES,
+    SPEED_OF_LIGHT_M_S,
+    ClockOffset,
+    PosePrior,
+    Record,
+    Tdoa,
+    Truth,
+)
 from rfgraph.results import (
     ClockTrack,
     DroneTrajectory,
@@ -190,6 +200,7 @@ class OnlineEstimator:
             self.asm.clocks, self.window.joint_clock_covariance, self.window.in_isam
         )
         self._home_turn = 0  # where the round of home covariances (_home_due) goes on
+        self.clock_placement = OnlineClockPlacement(self.asm.clocks, self.params.init)
 
     @property
     def rejected(self) -> list[RejectedMeasurement]:
@@ -267,6 +278,8 @@ class OnlineEstimator:
             if isinstance(record, Tdoa):
                 floor = self.params.attach.min_measurement_sigma_m  # as the assembler
                 self.clock_gauge.tdoa_sigma(max(record.sigma_m, floor))
+            elif isinstance(record, ClockOffset):
+                self.clock_placement.sync(record)
             self._take(self.asm.add(record))
 
     def _gate_deferred(self) -> None:
@@ -559,14 +572,22 @@ class OnlineEstimator:
             )
         ]
         due.sort(key=lambda t: t.tried_at)
-        if not force:
+        clocked = bool(self.asm.clocks.clocks)
+        if clocked and due and not force:  # one joint attempt: every waiting emitter
+            due = [
+                self.emitters[e]
+                for e in self.asm.unplaced()
+                if e not in confirmed and placement.worth_trying(self.asm.held.get(e, []), ip)
+            ]
+        elif not force:
             due = due[: self.online.max_placements_per_update]
         if not due:
             return False
+        placements = self._clocked_placements(due, force=force) if clocked else {}
         for track in due:
             track.tried_at = now
             emitter = track.emitter
-            pl = self._place(emitter, force=force)
+            pl = placements.get(emitter) or self._place(emitter, force=force)
             if pl.position_m is None:
                 track.reason = pl.reason
                 continue
@@ -579,6 +600,38 @@ class OnlineEstimator:
                 reason = "placed, entering the graph at the next relinearisation"
                 self.emitters.confirm(emitter, pl, now, reason)
         return True
+
+    def _clocked_placements(
+        self, due: list[EmitterTrack], *, force: bool
+    ) -> dict[str, Placement]:
+        """One attempt at the due emitters jointly with the receivers' clocks
+        (:mod:`.clock_placement`), beside the placed and confirmed emitters (their positions
+        held: they pin the clocks). Empty when the clock fit fails numerically: each emitter
+        is then placed by :meth:`_place`, as the batch falls back."""
+        placed = {
+            t.emitter: PlacedEmitter(
+                self._emitter_position(t.emitter), self.gate.kept(t.measurements)
+            )
+            for t in self.emitters.placed()
+        }
+        for t in self.emitters.confirmed():
+            if t.placement is not None and t.placement.position_m is not None:
+                held = self.asm.held_measurements(t.emitter)
+                placed[t.emitter] = PlacedEmitter(t.placement.position_m, held)
+        try:
+            res = self.clock_placement.place(
+                self.queue.processed,
+                {t.emitter: self.asm.held_measurements(t.emitter) for t in due},
+                placed,
+                self._placement_poses.pose,
+                self.window.clock,
+                {t.emitter: self.asm.emitter_priors.get(t.emitter, []) for t in due},
+                force=force,
+            )
+        except np.linalg.LinAlgError:
+            self.asm.warn("clock-aware placement failed numerically: emitters placed one by one")
+            return {}
+        return res.placements
 
     def _place(self, emitter: str, *, force: bool) -> Placement:
         """A placement attempt from the held measurements: the shared-clock fit on TDOA

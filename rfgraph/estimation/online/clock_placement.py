@@ -1,0 +1,134 @@
+"""The online estimator's placement when receivers run on their own clocks (log format v1.1).
+
+Until an emitter is in the graph nothing but the Clock priors knows the clocks: after a minute
+on a TCXO the pair biases are hundreds of metres, and the shared-clock fit on debiased TDOA
+with those sigmas widened (:meth:`OnlineEstimator._place` without clocks) resolves no range:
+the online estimator placed no emitter of the TCXO benchmark (0 %, 24/24 clocks
+unobservable). Here, as the batch does (``batch._placements``), the waiting emitters are
+placed *jointly* with the clocks (:func:`~rfgraph.estimation.placement_clocks.
+place_emitters_with_clocks`, clocks projected out) from their held measurements, the placed
+and confirmed emitters' measurements at their positions (which pin the clocks), and the
+ClockOffset syncs.
+
+Bounded per attempt: only the last :data:`WINDOW_S` of each is given, thinned evenly to at
+most :data:`MAX_ROWS_PER_EMITTER` rows per emitter and :data:`MAX_SYNCS` syncs, so an attempt
+costs the same after a minute as after an hour (attempts are rate-limited by
+``place_interval_s``). All waiting emitters are fitted in one attempt: one emitter alone
+barely tells a pair's bias from its own position.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+
+from rfgraph.config import InitParams
+from rfgraph.errors import EstimationError
+from rfgraph.estimation.clock_prior import ClockState, ClockStateOf, clock_state
+from rfgraph.estimation.clock_tracks import read_clock
+from rfgraph.estimation.placement_clocks import (
+    ClockedPlacements,
+    PlacedEmitter,
+    place_emitters_with_clocks,
+)
+from rfgraph.graph.clocks import ReceiverClocks
+from rfgraph.graph.measurement import Measurement
+from rfgraph.model import ClockOffset, EmitterPrior
+
+WINDOW_S = 60.0
+"""Span (s, newest stamp back) of the measurements and syncs an attempt fits: long enough for
+the receivers' motion to resolve a range (the batch places the default flight's emitters from
+its 20-40 s windows), short enough that the clock chain's knots stay 2 s apart
+(:data:`~rfgraph.estimation.clock_design.KNOT_SPACING_S`, 30 per drone)."""
+
+MAX_ROWS_PER_EMITTER = 400
+"""Rows per emitter an attempt fits at most (evenly spread over the window): the joint fit's
+cost grows with rows times knots; beyond a few hundred rows per emitter it gains little."""
+
+MAX_SYNCS = 200
+"""ClockOffset syncs an attempt fits at most (the newest)."""
+
+
+def recent(ms: Sequence[Measurement], since_s: float, cap: int) -> list[Measurement]:
+    """The measurements stamped at or after ``since_s``, at most ``cap`` of them evenly
+    spread (the first and the last kept)."""
+    kept = [m for m in ms if m.stamp >= since_s]
+    if len(kept) <= cap:
+        return kept
+    idx = np.linspace(0, len(kept) - 1, cap).round().astype(int)
+    return [kept[i] for i in np.unique(idx)]
+
+
+def clock_state_of(clocks: ReceiverClocks, state_of: Callable[[int], np.ndarray]) -> ClockStateOf:
+    """What the online window knows of a drone's clock at a stamp, as the placement takes it
+    (as ``batch._clock_state``): the window's estimate (``state_of(key)``, the priors' means
+    before any TDOA entered), with the Clock prior's covariance carried to the stamp: no
+    marginal is computed for this, a looser prior than the estimate deserves, never tighter."""
+
+    def of(drone: str, t_s: float) -> ClockState:
+        c = clocks.clocks[drone]
+        prior = clock_state(c.record).propagated(t_s)
+        if not c.anchored:
+            return prior
+        try:
+            offset, rate = read_clock(c, state_of, t_s)
+        except (EstimationError, RuntimeError, IndexError):  # no state in the window yet
+            return prior
+        return dataclasses.replace(prior, offset_m=offset, rate_m_s=rate)
+
+    return of
+
+
+class OnlineClockPlacement:
+    """The syncs seen so far (the newest :data:`MAX_SYNCS` within the window) and the
+    bounded joint attempt."""
+
+    def __init__(self, clocks: ReceiverClocks, params: InitParams):
+        self._clocks = clocks
+        self._params = params
+        self._syncs: deque[ClockOffset] = deque(maxlen=MAX_SYNCS)
+
+    def sync(self, record: ClockOffset) -> None:
+        """Note a ClockOffset of the stream."""
+        self._syncs.append(record)
+
+    def place(
+        self,
+        now_s: float,
+        waiting: Mapping[str, Sequence[Measurement]],
+        placed: Mapping[str, PlacedEmitter],
+        pose_of: Callable[[int], np.ndarray],
+        state_of: Callable[[int], np.ndarray],
+        priors: Mapping[str, Sequence[EmitterPrior]],
+        *,
+        force: bool,
+    ) -> ClockedPlacements:
+        """One attempt at the ``waiting`` emitters (their held measurements) beside the
+        ``placed`` ones (positions held), from the last :data:`WINDOW_S` before ``now_s``.
+
+        Raises:
+            numpy.linalg.LinAlgError: the clock fit's information is numerically singular
+                (the caller falls back on the shared-clock placement, as the batch does).
+        """
+        since = now_s - WINDOW_S
+        cap = MAX_ROWS_PER_EMITTER
+        held = {e: recent(ms, since, cap) for e, ms in waiting.items()}
+        fixed = {
+            e: PlacedEmitter(pe.position_m, recent(pe.measurements, since, cap))
+            for e, pe in placed.items()
+        }
+        syncs = [s for s in self._syncs if s.stamp >= since]
+        return place_emitters_with_clocks(
+            held,
+            pose_of,
+            frozenset(self._clocks.clocks),
+            clock_state_of(self._clocks, state_of),
+            placed={e: pe for e, pe in fixed.items() if pe.measurements},
+            priors=priors,
+            syncs=syncs,
+            params=self._params,
+            force=force,
+        )
