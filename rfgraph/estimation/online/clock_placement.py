@@ -29,6 +29,7 @@ from rfgraph.config import InitParams
 from rfgraph.errors import EstimationError
 from rfgraph.estimation.clock_prior import ClockState, ClockStateOf, clock_state
 from rfgraph.estimation.clock_tracks import read_clock
+from rfgraph.estimation.placement import Placement
 from rfgraph.estimation.placement_clocks import (
     ClockedPlacements,
     PlacedEmitter,
@@ -50,6 +51,13 @@ cost grows with rows times knots; beyond a few hundred rows per emitter it gains
 
 MAX_SYNCS = 200
 """ClockOffset syncs an attempt fits at most (the newest)."""
+
+MAX_SIGMA_M = 50.0
+"""A placement whose sigma (the clocks marginalised) exceeds this waits for more data, though
+the batch would take it (up to ``InitParams.max_sigma_m``): the batch re-solves the whole graph
+from every placement, iSAM2 only relinearises from it. Measured (TCXO, seed 1, 80 s): placed
+at 280 and 370 m from the truth with sigmas of 155 and 124 m, one emitter came to 14 m, the
+other stayed 180 m off with a 5 m sigma; those placed with sigmas of 8-20 m converged."""
 
 
 def recent(ms: Sequence[Measurement], since_s: float, cap: int) -> list[Measurement]:
@@ -132,3 +140,12 @@ class OnlineClockPlacement:
             params=self._params,
             force=force,
         )
+
+    @staticmethod
+    def online_verdict(pl: Placement, *, force: bool) -> Placement:
+        """The placement, or a refusal when it is too loose for the online window
+        (:data:`MAX_SIGMA_M`; at the end of the log, ``force``, any placement is taken)."""
+        if force or pl.position_m is None or pl.sigma_m <= MAX_SIGMA_M:
+            return pl
+        reason = f"too poorly constrained yet for the online window (sigma {pl.sigma_m:.0f} m)"
+        return Placement(None, pl.sigma_m, reason)

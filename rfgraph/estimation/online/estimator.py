@@ -587,7 +587,7 @@ class OnlineEstimator:
         for track in due:
             track.tried_at = now
             emitter = track.emitter
-            pl = placements.get(emitter) or self._place(emitter, force=force)
+            pl = placements[emitter] if emitter in placements else self._place(emitter, force=force)
             if pl.position_m is None:
                 track.reason = pl.reason
                 continue
@@ -601,9 +601,7 @@ class OnlineEstimator:
                 self.emitters.confirm(emitter, pl, now, reason)
         return True
 
-    def _clocked_placements(
-        self, due: list[EmitterTrack], *, force: bool
-    ) -> dict[str, Placement]:
+    def _clocked_placements(self, due: list[EmitterTrack], *, force: bool) -> dict[str, Placement]:
         """One attempt at the due emitters jointly with the receivers' clocks
         (:mod:`.clock_placement`), beside the placed and confirmed emitters (their positions
         held: they pin the clocks). Empty when the clock fit fails numerically: each emitter
@@ -631,7 +629,8 @@ class OnlineEstimator:
         except np.linalg.LinAlgError:
             self.asm.warn("clock-aware placement failed numerically: emitters placed one by one")
             return {}
-        return res.placements
+        verdict = self.clock_placement.online_verdict
+        return {e: verdict(pl, force=force) for e, pl in res.placements.items()}
 
     def _place(self, emitter: str, *, force: bool) -> Placement:
         """A placement attempt from the held measurements: the shared-clock fit on TDOA
