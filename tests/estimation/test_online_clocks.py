@@ -6,6 +6,7 @@ import dataclasses
 import functools
 
 import numpy as np
+from clock_scenes import clocked_flight
 from test_batch_clocks import emitter_errors, true_offsets
 from test_batch_clocks import flight as batch_flight
 
@@ -13,6 +14,7 @@ from rfgraph.datasets import SensorSet, preset, simulate
 from rfgraph.datasets.clocks import clock_class
 from rfgraph.estimation.batch import smooth
 from rfgraph.estimation.online import replay
+from rfgraph.evaluation.crlb import crlb, crlb_sigma_m
 from rfgraph.model import Clock, Tdoa, drones_of
 
 NEAR_NOISE_FREE = {  # as tests/estimation/test_flights.py: 3 mm TDOA, 0.1 mm odometry
@@ -120,3 +122,44 @@ def test_a_clock_that_nothing_reads_is_unobservable_and_spoils_nothing():
     truth = true_offsets(f, "d1", result.clocks["d1"].stamps_s)
     z = (result.clocks["d1"].offset_s - truth) / result.clocks["d1"].sigma_offset_s
     assert np.sqrt(np.mean(z**2)) < 3.0
+
+
+@functools.cache
+def tcxo_flight(**changes):
+    """80 s of the default flight (3 drones, 4 emitters, 3 ns TDOA) with every receiver on its
+    own TCXO, no emitter prior and no sync: emitters and clocks from automatic initialisation."""
+    return clocked_flight(1, "tcxo", 80.0, **changes)
+
+
+def test_a_tcxo_flight_places_its_emitters_online_within_a_few_crlb_sigmas():
+    f = tcxo_flight()
+    result = online(tuple(f.records))
+    bound = crlb(f.records)
+    for e, truth in f.base_p_emitter_m.items():
+        est = result.emitters[e]
+        assert est.status == "ok", est.reason
+        error = np.linalg.norm(est.base_p_emitter_m - truth)
+        assert error < 3.0 * crlb_sigma_m(bound[e]), (e, error, crlb_sigma_m(bound[e]))
+    # no receiver on the base clock and no sync: offsets are observed relative to d0
+    assert set(result.clocks) == {"d0", "d1", "d2"}
+    for d in ("d1", "d2"):
+        track = result.clocks[d]
+        assert track.status == "ok", track.reason
+        assert track.reference == "d0"
+        stamps = track.stamps_s
+        truth = true_offsets(f, d, stamps) - true_offsets(f, "d0", stamps)
+        z = (track.relative_offset_s[-1] - truth[-1]) / track.sigma_relative_offset_s[-1]
+        assert abs(z) < 4.0
+
+
+def test_one_tcxo_emitter_without_a_sync_is_reported_unobservable_with_its_reason():
+    # one emitter barely separates the pairs' clock biases from its own position
+    f = tcxo_flight()
+    records = [r for r in f.records if getattr(r, "emitter", "e0") == "e0"]
+    result = online(tuple(records))
+    assert result.solver.status == "converged"
+    e0 = result.emitters["e0"]
+    assert e0.status == "unobservable" and "clock" in e0.reason
+    for d, track in result.clocks.items():
+        assert track.status == "unobservable" and track.reason, d
+    assert any("emitter e0 unobservable" in w for w in result.warnings)
