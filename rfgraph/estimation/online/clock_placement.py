@@ -70,6 +70,14 @@ def recent(ms: Sequence[Measurement], since_s: float, cap: int) -> list[Measurem
     return [kept[i] for i in np.unique(idx)]
 
 
+def well_known(covariance_m2: np.ndarray | None) -> bool:
+    """Whether a placed emitter is known well enough to be held fixed in a placement fit:
+    its largest sigma (iSAM2's marginal, or its placement's) within :data:`MAX_SIGMA_M`."""
+    if covariance_m2 is None:
+        return False
+    return bool(np.sqrt(np.max(np.linalg.eigvalsh(covariance_m2))) <= MAX_SIGMA_M)
+
+
 def clock_state_of(clocks: ReceiverClocks, state_of: Callable[[int], np.ndarray]) -> ClockStateOf:
     """What the online window knows of a drone's clock at a stamp, as the placement takes it
     (as ``batch._clock_state``): the window's estimate (``state_of(key)``, the priors' means
@@ -90,6 +98,16 @@ def clock_state_of(clocks: ReceiverClocks, state_of: Callable[[int], np.ndarray]
     return of
 
 
+CONFIRM_SPAN_S = 10.0
+"""A clocked placement is confirmed once the attempts of this span (s; with the last one
+before it) all agree with it, not two consecutive ones: early on, the joint fit of emitters
+and clocks can slide, a few metres per attempt, from a wrong collective minimum toward the
+truth while every attempt agrees with the one before within its sigma. Measured (TCXO with a
+1 ppm rate prior, replica 1 of the benchmark): an emitter's attempts went 267, 249, 210,
+167, 120, 89 m from the truth at 2 s intervals with sigmas of 21-28 m; two consecutive ones
+confirmed it 267 m off (ending 121 m off, NEES 7652). It came to rest at 23-28 m from 60 s on."""
+
+
 class OnlineClockPlacement:
     """The syncs seen so far (the newest :data:`MAX_SYNCS` within the window) and the
     bounded joint attempt."""
@@ -98,6 +116,9 @@ class OnlineClockPlacement:
         self._clocks = clocks
         self._params = params
         self._syncs: deque[ClockOffset] = deque(maxlen=MAX_SYNCS)
+        self._attempts: dict[str, list[tuple[float, np.ndarray, float]]] = {}
+        # per emitter, its successful attempts (stamp s, position m, sigma m) since the
+        # newest one at least CONFIRM_SPAN_S old
 
     def sync(self, record: ClockOffset) -> None:
         """Note a ClockOffset of the stream."""
@@ -140,6 +161,40 @@ class OnlineClockPlacement:
             params=self._params,
             force=force,
         )
+
+    def confirmed(
+        self,
+        emitter: str,
+        now_s: float,
+        position_m: np.ndarray,
+        sigma_m: float,
+        sigmas: float,
+        pose_sigma_m: float = 0.0,
+    ) -> bool:
+        """Note a successful attempt; True when it agrees, within ``sigmas`` times the larger
+        of the two sigmas, with every attempt of the last :data:`CONFIRM_SPAN_S` and with the
+        last one before that span (which must exist).
+
+        A placement's sigma is the measurements' alone, blind to the trajectories' errors,
+        which move the fit from one attempt to the next as the trajectories do: each sigma
+        is taken at least ``pose_sigma_m``, the receivers' position sigma now (measured,
+        seed 1, 80 s: placement sigmas of 1.5-2 m against receivers known to 3-6 m, and
+        attempts that moved by as much, never confirmed)."""
+        history = self._attempts.setdefault(emitter, [])
+        sigma_m = max(float(sigma_m), pose_sigma_m)
+        history.append((now_s, np.asarray(position_m, dtype=float), sigma_m))
+        old = [i for i, (t, _, _) in enumerate(history) if now_s - t >= CONFIRM_SPAN_S]
+        if old:
+            del history[: old[-1]]
+        if now_s - history[0][0] < CONFIRM_SPAN_S:
+            return False
+        return all(
+            np.linalg.norm(position_m - p) <= sigmas * max(sigma_m, s) for _, p, s in history[:-1]
+        )
+
+    def forget(self, emitter: str) -> None:
+        """An emitter placed or retired: its next placement starts a new history."""
+        self._attempts.pop(emitter, None)
 
     @staticmethod
     def online_verdict(pl: Placement, *, force: bool) -> Placement:

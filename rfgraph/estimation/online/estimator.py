@@ -30,8 +30,12 @@ from rfgraph.errors import ConfigError, EstimationError
 from rfgraph.estimation import observability, placement
 from rfgraph.estimation.home import HomeVector, covariance_after, home_vector
 from rfgraph.estimation.online.alignment import LateAlignment
-from rfgraph.estimation.online.clock_placement import OnlineClockPlacement
 from rfgraph.estimation.online.clock_gauge import OnlineClockGauge
+from rfgraph.estimation.online.clock_placement import (
+    CONFIRM_SPAN_S,
+    OnlineClockPlacement,
+    well_known,
+)
 from rfgraph.estimation.online.clock_rows import ClockRows
 from rfgraph.estimation.online.clock_sigmas import ClockSigmas
 from rfgraph.estimation.online.emitters import EmitterTrack, EmitterTracks
@@ -591,9 +595,23 @@ class OnlineEstimator:
             if pl.position_m is None:
                 track.reason = pl.reason
                 continue
-            if not force and not self._confirmed(track, pl.position_m, pl.sigma_m):
+            if clocked and not force:
+                agreed = self.clock_placement.confirmed(
+                    emitter,
+                    now,
+                    pl.position_m,
+                    pl.sigma_m,
+                    self.online.confirm_sigmas,
+                    self._receiver_sigma_m(),
+                )
+                if not agreed:
+                    span = CONFIRM_SPAN_S
+                    track.reason = f"placed, waiting for its attempts to agree over {span:g} s"
+                    continue
+            elif not force and not self._confirmed(track, pl.position_m, pl.sigma_m):
                 track.reason = "placed once, waiting for a second attempt to agree"
                 continue
+            self.clock_placement.forget(emitter)
             if force:
                 self._insert_placement(emitter, pl)
             else:  # at the next relinearisation (see _heavy_work)
@@ -601,17 +619,28 @@ class OnlineEstimator:
                 self.emitters.confirm(emitter, pl, now, reason)
         return True
 
+    def _receiver_sigma_m(self) -> float:
+        """The RMS over the drones of their newest position's sigma (m, the marginals the
+        home vectors use; 0 before any)."""
+        traces = [float(np.trace(c[3:, 3:])) for c in self._pose_cov.values()]
+        return math.sqrt(sum(traces) / len(traces)) if traces else 0.0
+
     def _clocked_placements(self, due: list[EmitterTrack], *, force: bool) -> dict[str, Placement]:
         """One attempt at the due emitters jointly with the receivers' clocks
-        (:mod:`.clock_placement`), beside the placed and confirmed emitters (their positions
-        held: they pin the clocks). Empty when the clock fit fails numerically: each emitter
-        is then placed by :meth:`_place`, as the batch falls back."""
-        placed = {
-            t.emitter: PlacedEmitter(
-                self._emitter_position(t.emitter), self.gate.kept(t.measurements)
-            )
-            for t in self.emitters.placed()
-        }
+        (:mod:`.clock_placement`), beside the confirmed emitters and the placed ones that
+        iSAM2 knows well (their positions held: they pin the clocks); a placed emitter known
+        worse (:func:`~.clock_placement.well_known`) is fitted again with the due ones
+        instead, its outcome unused (iSAM2 has it): held where it is, it taught the fit the
+        wrong clocks. Empty when the clock fit fails numerically: each emitter is then placed
+        by :meth:`_place`, as the batch falls back."""
+        placed: dict[str, PlacedEmitter] = {}
+        waiting = {t.emitter: self.asm.held_measurements(t.emitter) for t in due}
+        for t in self.emitters.placed():
+            kept = self.gate.kept(t.measurements)
+            if well_known(t.covariance_m2):
+                placed[t.emitter] = PlacedEmitter(self._emitter_position(t.emitter), kept)
+            else:
+                waiting[t.emitter] = kept
         for t in self.emitters.confirmed():
             if t.placement is not None and t.placement.position_m is not None:
                 held = self.asm.held_measurements(t.emitter)
@@ -619,18 +648,18 @@ class OnlineEstimator:
         try:
             res = self.clock_placement.place(
                 self.queue.processed,
-                {t.emitter: self.asm.held_measurements(t.emitter) for t in due},
+                waiting,
                 placed,
                 self._placement_poses.pose,
                 self.window.clock,
-                {t.emitter: self.asm.emitter_priors.get(t.emitter, []) for t in due},
+                {e: self.asm.emitter_priors.get(e, []) for e in waiting},
                 force=force,
             )
         except np.linalg.LinAlgError:
             self.asm.warn("clock-aware placement failed numerically: emitters placed one by one")
             return {}
         verdict = self.clock_placement.online_verdict
-        return {e: verdict(pl, force=force) for e, pl in res.placements.items()}
+        return {t.emitter: verdict(res.placements[t.emitter], force=force) for t in due}
 
     def _place(self, emitter: str, *, force: bool) -> Placement:
         """A placement attempt from the held measurements: the shared-clock fit on TDOA
@@ -725,6 +754,7 @@ class OnlineEstimator:
         self._deferred[:] = [(f, m) for f, m in self._deferred if m.emitter != e]
         self.asm.replace_emitter(e, track.measurements + deferred)
         self.emitters.retire(e)
+        self.clock_placement.forget(e)
         return remove
 
     def _recheck_placements(self) -> list[int]:
