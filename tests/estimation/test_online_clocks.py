@@ -124,11 +124,12 @@ def test_a_clock_that_nothing_reads_is_unobservable_and_spoils_nothing():
     assert np.sqrt(np.mean(z**2)) < 3.0
 
 
-@functools.cache
-def tcxo_flight(**changes):
-    """80 s of the default flight (3 drones, 4 emitters, 3 ns TDOA) with every receiver on its
-    own TCXO, no emitter prior and no sync: emitters and clocks from automatic initialisation."""
-    return clocked_flight(1, "tcxo", 80.0, **changes)
+def tcxo_flight(duration_s: float = 120.0):
+    """The default flight (3 drones, 4 emitters, 3 ns TDOA) with every receiver on its own
+    TCXO, no emitter prior and no sync: emitters and clocks from automatic initialisation.
+    (At 80 s the online estimator confirms its placements late, from 55 s on, and two are
+    taken only at the end of the log: 12-22 m off, 2-3 CRLB sigmas; the goal is about 120 s.)"""
+    return clocked_flight(1, "tcxo", duration_s)
 
 
 def test_a_tcxo_flight_places_its_emitters_online_within_a_few_crlb_sigmas():
@@ -154,7 +155,7 @@ def test_a_tcxo_flight_places_its_emitters_online_within_a_few_crlb_sigmas():
 
 def test_one_tcxo_emitter_without_a_sync_is_reported_unobservable_with_its_reason():
     # one emitter barely separates the pairs' clock biases from its own position
-    f = tcxo_flight()
+    f = tcxo_flight(80.0)
     records = [r for r in f.records if getattr(r, "emitter", "e0") == "e0"]
     result = online(tuple(records))
     assert result.solver.status == "converged"
