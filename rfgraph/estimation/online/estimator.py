@@ -31,6 +31,11 @@ from rfgraph.estimation import observability, placement
 from rfgraph.estimation.home import HomeVector, covariance_after, home_vector
 from rfgraph.estimation.online.alignment import LateAlignment
 from rfgraph.estimation.online.clock_gauge import OnlineClockGauge
+from rfgraph.estimation.online.clock_placement import (
+    CONFIRM_SPAN_S,
+    OnlineClockPlacement,
+    well_known,
+)
 from rfgraph.estimation.online.clock_rows import ClockRows
 from rfgraph.estimation.online.clock_sigmas import ClockSigmas
 from rfgraph.estimation.online.emitters import EmitterTrack, EmitterTracks
@@ -39,6 +44,7 @@ from rfgraph.estimation.online.noise_adapt import NoiseAdapter
 from rfgraph.estimation.online.reorder import ReorderBuffer
 from rfgraph.estimation.online.window import PoseSnapshot, Window
 from rfgraph.estimation.placement import Placement
+from rfgraph.estimation.placement_clocks import PlacedEmitter
 from rfgraph.estimation.posterior import Kernel
 from rfgraph.estimation.shared import (
     UNTIED_DRONE,
@@ -66,7 +72,15 @@ from rfgraph.graph.assembler import (
 from rfgraph.graph.keys import clock_key, is_clock_key
 from rfgraph.graph.kinds import EMITTER_FIT_KINDS, GATED_KINDS, MeasurementKind
 from rfgraph.graph.measurement import Row
-from rfgraph.model import RECORD_TYPES, SPEED_OF_LIGHT_M_S, PosePrior, Record, Tdoa, Truth
+from rfgraph.model import (
+    RECORD_TYPES,
+    SPEED_OF_LIGHT_M_S,
+    ClockOffset,
+    PosePrior,
+    Record,
+    Tdoa,
+    Truth,
+)
 from rfgraph.results import (
     ClockTrack,
     DroneTrajectory,
@@ -197,6 +211,7 @@ class OnlineEstimator:
             self.asm.clocks, self.window.joint_clock_covariance, self.window.in_isam
         )
         self._home_turn = 0  # where the round of home covariances (_home_due) goes on
+        self.clock_placement = OnlineClockPlacement(self.asm.clocks, self.params.init)
 
     @property
     def rejected(self) -> list[RejectedMeasurement]:
@@ -276,6 +291,8 @@ class OnlineEstimator:
             if isinstance(record, Tdoa):
                 floor = self.params.attach.min_measurement_sigma_m  # as the assembler
                 self.clock_gauge.tdoa_sigma(max(record.sigma_m, floor))
+            elif isinstance(record, ClockOffset):
+                self.clock_placement.sync(record)
             self._take(self.asm.add(record))
 
     def _gate_deferred(self) -> None:
@@ -571,26 +588,90 @@ class OnlineEstimator:
             )
         ]
         due.sort(key=lambda t: t.tried_at)
-        if not force:
+        clocked = bool(self.asm.clocks.clocks)
+        if clocked and due and not force:  # one joint attempt: every waiting emitter
+            due = [
+                self.emitters[e]
+                for e in self.asm.unplaced()
+                if e not in confirmed and placement.worth_trying(self.asm.held.get(e, []), ip)
+            ]
+        elif not force:
             due = due[: self.online.max_placements_per_update]
         if not due:
             return False
+        placements = self._clocked_placements(due, force=force) if clocked else {}
         for track in due:
             track.tried_at = now
             emitter = track.emitter
-            pl = self._place(emitter, force=force)
+            pl = placements[emitter] if emitter in placements else self._place(emitter, force=force)
             if pl.position_m is None:
                 track.reason = pl.reason
                 continue
-            if not force and not self._confirmed(track, pl.position_m, pl.sigma_m):
+            if clocked and not force:
+                agreed = self.clock_placement.confirmed(
+                    emitter,
+                    now,
+                    pl.position_m,
+                    pl.sigma_m,
+                    self.online.confirm_sigmas,
+                    self._receiver_sigma_m(),
+                )
+                if not agreed:
+                    span = CONFIRM_SPAN_S
+                    track.reason = f"placed, waiting for its attempts to agree over {span:g} s"
+                    continue
+            elif not force and not self._confirmed(track, pl.position_m, pl.sigma_m):
                 track.reason = "placed once, waiting for a second attempt to agree"
                 continue
+            self.clock_placement.forget(emitter)
             if force:
                 self._insert_placement(emitter, pl)
             else:  # at the next relinearisation (see _heavy_work)
                 reason = "placed, entering the graph at the next relinearisation"
                 self.emitters.confirm(emitter, pl, now, reason)
         return True
+
+    def _receiver_sigma_m(self) -> float:
+        """The RMS over the drones of their newest position's sigma (m, the marginals the
+        home vectors use; 0 before any)."""
+        traces = [float(np.trace(c[3:, 3:])) for c in self._pose_cov.values()]
+        return math.sqrt(sum(traces) / len(traces)) if traces else 0.0
+
+    def _clocked_placements(self, due: list[EmitterTrack], *, force: bool) -> dict[str, Placement]:
+        """One attempt at the due emitters jointly with the receivers' clocks
+        (:mod:`.clock_placement`), beside the confirmed emitters and the placed ones that
+        iSAM2 knows well (their positions held: they pin the clocks); a placed emitter known
+        worse (:func:`~.clock_placement.well_known`) is fitted again with the due ones
+        instead, its outcome unused (iSAM2 has it): held where it is, it taught the fit the
+        wrong clocks. Empty when the clock fit fails numerically: each emitter is then placed
+        by :meth:`_place`, as the batch falls back."""
+        placed: dict[str, PlacedEmitter] = {}
+        waiting = {t.emitter: self.asm.held_measurements(t.emitter) for t in due}
+        for t in self.emitters.placed():
+            kept = self.gate.kept(t.measurements)
+            if well_known(t.covariance_m2):
+                placed[t.emitter] = PlacedEmitter(self._emitter_position(t.emitter), kept)
+            else:
+                waiting[t.emitter] = kept
+        for t in self.emitters.confirmed():
+            if t.placement is not None and t.placement.position_m is not None:
+                held = self.asm.held_measurements(t.emitter)
+                placed[t.emitter] = PlacedEmitter(t.placement.position_m, held)
+        try:
+            res = self.clock_placement.place(
+                self.queue.processed,
+                waiting,
+                placed,
+                self._placement_poses.pose,
+                self.window.clock,
+                {e: self.asm.emitter_priors.get(e, []) for e in waiting},
+                force=force,
+            )
+        except np.linalg.LinAlgError:
+            self.asm.warn("clock-aware placement failed numerically: emitters placed one by one")
+            return {}
+        verdict = self.clock_placement.online_verdict
+        return {t.emitter: verdict(res.placements[t.emitter], force=force) for t in due}
 
     def _place(self, emitter: str, *, force: bool) -> Placement:
         """A placement attempt from the held measurements: the shared-clock fit on TDOA
@@ -685,6 +766,7 @@ class OnlineEstimator:
         self._deferred[:] = [(f, m) for f, m in self._deferred if m.emitter != e]
         self.asm.replace_emitter(e, track.measurements + deferred)
         self.emitters.retire(e)
+        self.clock_placement.forget(e)
         return remove
 
     def _recheck_placements(self) -> list[int]:
