@@ -10,6 +10,7 @@ its own. Prints the real-time factor and the update latencies (p50, p99, max) pe
 the online goals (>= 100x real time, p99 <= 20 ms); ``-o FILE`` writes them as JSON.
 
     python benchmarks/online_clock_latency.py [--minutes 10] [--pairs 2] [--clock tcxo]
+        [--automatic]   # no emitter priors: placement from automatic initialisation
 """
 
 from __future__ import annotations
@@ -27,19 +28,20 @@ GOAL_REALTIME = 100.0
 GOAL_P99_MS = 20.0
 
 
-def _flight_records(minutes: float, clock: str, seed: int) -> list:
+def _flight_records(minutes: float, clock: str, seed: int, priors: bool = True) -> list:
     from rfgraph.datasets import SensorSet, preset, simulate
     from rfgraph.datasets.clocks import clock_class
     from rfgraph.model import Truth
 
     sc = preset("default", duration=60.0 * minutes, seed=seed)
-    sc = dataclasses.replace(sc, sensors=SensorSet(emitter_priors="xyz"))
+    if priors:
+        sc = dataclasses.replace(sc, sensors=SensorSet(emitter_priors="xyz"))
     if clock != "none":
         sc = dataclasses.replace(sc, clock=clock_class(clock))
     return [r for r in simulate(sc).records if not isinstance(r, Truth)]
 
 
-def _run(args: tuple[float, str, int]) -> dict[str, Any]:
+def _run(args: tuple[float, str, int, bool]) -> dict[str, Any]:
     """In a child process: one replay, its figures."""
     from rfgraph.estimation.online import replay
 
@@ -62,6 +64,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pairs", type=int, default=2)
     ap.add_argument("--clock", default="tcxo", choices=("tcxo", "ocxo"))
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--automatic",
+        action="store_true",
+        help="no emitter priors: the emitters placed by automatic initialisation",
+    )
     ap.add_argument("-o", "--output", type=Path)
     a = ap.parse_args(argv)
     runs: dict[str, list[dict[str, Any]]] = {a.clock: [], "shared": []}
@@ -70,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         for kind in (a.clock, "shared"):
             clock = a.clock if kind != "shared" else "none"
             with ctx.Pool(1) as pool:
-                r = pool.apply(_run, ((a.minutes, clock, a.seed),))
+                r = pool.apply(_run, ((a.minutes, clock, a.seed, not a.automatic),))
             runs[kind].append(r)
             print(
                 f"{kind:>6}: {r['realtime_factor']:6.1f}x real time, p50 {r['p50_ms']:6.1f} ms, "
