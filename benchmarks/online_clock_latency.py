@@ -1,10 +1,9 @@
 """Online latency with receivers on their own clocks, against the same flight on one clock.
 
 The default 10-minute flight (seeded) twice: with TCXO clocks (log format v1.1, every drone on
-its own clock) and without (a shared clock), each with emitter priors, so that both place
-their emitters (the placement that copes with unknown clock biases is issue 21's other half,
-``benchmarks/placement_clocks.py`` on its branch; without it no clocked emitter is placed on
-this flight and the comparison would time held measurements, not the clocks). The two are
+its own clock) and without (a shared clock), each with emitter priors (the clock states' own
+cost), or with ``--automatic`` without them (the emitters placed from automatic
+initialisation: what the clock-aware placement attempts add). The two are
 replayed alternately (the machine is shared: figures drift by 10-30 %), each in a process of
 its own. Prints the real-time factor and the update latencies (p50, p99, max) per run, and
 the online goals (>= 100x real time, p99 <= 20 ms); ``-o FILE`` writes them as JSON.
