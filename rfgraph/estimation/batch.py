@@ -35,6 +35,7 @@ from rfgraph.estimation.clock_prior import ClockState, clock_state
 from rfgraph.estimation.clock_tracks import clock_tracks, read_clock
 from rfgraph.estimation.fit_rows import antenna_rows, mirror
 from rfgraph.estimation.home import covariance_after
+from rfgraph.estimation.marginals import TreeMarginals
 from rfgraph.estimation.placement import Placement, place_emitter, worth_trying
 from rfgraph.estimation.placement_clocks import ClockFit, PlacedEmitter, place_emitters_with_clocks
 from rfgraph.estimation.posterior import Kernel, PosteriorCheck
@@ -638,14 +639,14 @@ def _remove_drone(st: _State, drone: str, reason: str) -> None:
             _remove_emitter(st, emitter, "unobservable: every drone that measured it was dropped")
 
 
-def _observable_marginals(st: _State) -> gtsam.Marginals | None:
+def _observable_marginals(st: _State) -> TreeMarginals | None:
     """Marginals of the final graph; unobservable emitters/drones are removed until it works."""
     for _ in range(len(st.asm.emitter_index) + len(st.asm.tracks) + 1):
         if st.values.size() == 0:
             return None
         graph = st.graph()
         try:
-            return gtsam.Marginals(graph, st.values)
+            return TreeMarginals(graph, st.values)
         except RuntimeError as exc:
             key = indeterminate_key(exc)
             if key is None:
@@ -702,8 +703,15 @@ def _drone_name(st: _State, key: int) -> str:
     raise KeyError(key)  # pragma: no cover
 
 
-def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
+def _result(st: _State, marginals: TreeMarginals | None) -> Result:
     p = st.params
+    if marginals is not None and p.covariances:  # every keyframe's, in one sweep
+        marginals.sweep(
+            k
+            for name, tr in st.asm.tracks.items()
+            if name not in st.dropped_drones
+            for k in tr.odometry_keys
+        )
     emitters: dict[str, EmitterEstimate] = {}
     for name in st.asm.emitter_index:
         key = st.asm.emitter_key_of(name)
@@ -806,7 +814,7 @@ def _result(st: _State, marginals: gtsam.Marginals | None) -> Result:
     return Result(drones, emitters, solver, warnings, rejected, {}, clocks)
 
 
-def _clocks(st: _State, marginals: gtsam.Marginals | None) -> dict:
+def _clocks(st: _State, marginals: TreeMarginals | None) -> dict:
     """The receiver clocks' estimates (:mod:`rfgraph.estimation.clock_tracks`)."""
     if not st.asm.clocks.clocks:
         return {}
@@ -842,7 +850,7 @@ def _clocks(st: _State, marginals: gtsam.Marginals | None) -> dict:
     return tracks
 
 
-def _covariance(st: _State, marginals: gtsam.Marginals, key: int) -> np.ndarray | None:
+def _covariance(st: _State, marginals: TreeMarginals, key: int) -> np.ndarray | None:
     """A variable's marginal covariance; None, with one warning per flight, when GTSAM cannot
     compute it (a numerically indeterminate system shows up only in some marginals)."""
     try:
