@@ -56,6 +56,18 @@ def _peer(
     return r, ja, jb
 
 
+class PeerRangeFactor(gtsam.CustomFactor):
+    """The Python peer range (both antennas on lever arms), carrying what it was made of in
+    ``row``: ``(key_a, key_b, lever_a, lever_b, range_m, sigma_m, robust, robust_k)``, levers
+    ``None`` or 3 floats. An optimiser may linearise the whole family at once from these
+    (:mod:`rfgraph.estimation.batched`) instead of calling each factor back; the callback
+    stays the model's reference."""
+
+    def __init__(self, model: gtsam.noiseModel.Base, keys: list[int], error, row: tuple) -> None:
+        super().__init__(model, keys, error)
+        self.row = row
+
+
 def peer_range_factor(
     key_a: int,
     key_b: int,
@@ -111,4 +123,5 @@ def peer_range_factor(
             memo[:] = [point, res, blocks]
         return res
 
-    return gtsam.CustomFactor(model, [key_a, key_b], error)
+    row = (key_a, key_b, la, lb, measured, float(sigma_m), robust, robust_k)
+    return PeerRangeFactor(model, [key_a, key_b], error, row)

@@ -4,6 +4,8 @@ GTSAM's C++ optimizers hand every Python ``CustomFactor`` callback a fresh copy 
 Values (``shared/notes/gtsam-python.md``), which makes a solve quadratic in the graph size.
 Here each iteration is ``graph.linearize(values)`` called from Python (callbacks then see the
 Python object itself, nothing is copied), a damped linear solve, and ``values.retract``: linear.
+The two-lever peer ranges are not called back: they are linearised and evaluated as one
+family in NumPy (:mod:`rfgraph.estimation.batched`).
 ``benchmarks/speed.py`` keeps the scaling curve that would show the quadratic cost if it came
 back.
 
@@ -26,6 +28,7 @@ import numpy as np
 
 from rfgraph.config import SolverParams
 from rfgraph.errors import first_line
+from rfgraph.estimation.batched import SplitGraph
 from rfgraph.graph.assembler import is_emitter_key
 
 _KEY_IN_MESSAGE = re.compile(r"variable\s+(\d+)")
@@ -243,7 +246,8 @@ def python_levenberg_marquardt(
 ) -> SolveOutcome:
     """The Python-driven loop of :func:`levenberg_marquardt` (any graph)."""
     damping = _Damping(key_dims(values))
-    error = initial = float(graph.error(values))
+    split = SplitGraph.of(graph)  # the peer ranges linearised as one family
+    error = initial = split.error(values)
     k = 0  # lambda = lambda_initial * lambda_factor**k (an integer k keeps the cache exact)
     k_max = math.ceil(math.log(p.lambda_max / p.lambda_initial) / math.log(p.lambda_factor))
     status, message, it = "max_iterations", "", 0
@@ -251,7 +255,7 @@ def python_levenberg_marquardt(
         return SolveOutcome(values, "failed", 0, error, error, "initial error is not finite")
     ordering = None  # once per solve, as GTSAM's LM does
     for it in range(1, p.max_iterations + 1):  # noqa: B007 - the count is reported
-        gfg = graph.linearize(values)
+        gfg = split.linearize(values)
         accepted = False
         while k <= k_max:
             damped = gfg.clone()
@@ -265,7 +269,7 @@ def python_levenberg_marquardt(
                 k += 1
                 continue
             candidate = values.retract(delta)
-            new_error = float(graph.error(candidate))
+            new_error = split.error(candidate)
             if math.isfinite(new_error) and new_error <= error:
                 decrease = error - new_error
                 values, error = candidate, new_error
