@@ -54,6 +54,7 @@ from rfgraph.estimation.shared import (
     unobservable_trajectory,
 )
 from rfgraph.estimation.solver import (
+    NESTED_DISSECTION_MIN_VARIABLES,
     Orderings,
     SolveOutcome,
     indeterminate_key,
@@ -646,7 +647,10 @@ def _observable_marginals(st: _State) -> TreeMarginals | None:
             return None
         graph = st.graph()
         try:
-            return TreeMarginals(graph, st.values)
+            # a big graph in the solver's own order (kept from the last solve): on a team
+            # COLAMD's order costs more than the elimination itself
+            big = st.values.size() >= NESTED_DISSECTION_MIN_VARIABLES
+            return TreeMarginals(graph, st.values, st.orderings(graph) if big else None)
         except RuntimeError as exc:
             key = indeterminate_key(exc)
             if key is None:

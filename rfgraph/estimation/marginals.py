@@ -5,11 +5,12 @@ combines the variable's clique with the marginal of the clique's separator and e
 again. A team's trajectories ask for one per keyframe (tens of thousands), and on a big graph
 the separators are wide, so that is most of the cost of the result.
 
-:class:`TreeMarginals` eliminates the linearised graph once (the same COLAMD order and
-Cholesky elimination as ``gtsam.Marginals``, so it fails, naming the same key, where that
-does) and recovers the covariances top-down: a clique's conditional is
-``R x_F + S x_S = d`` (unit noise), so with ``K = R^-1 S`` and the separator's covariance
-``P_SS`` taken from the parent clique's joint,
+:class:`TreeMarginals` eliminates the linearised graph once (by default the same COLAMD order
+and Cholesky elimination as ``gtsam.Marginals``, so it fails, naming the same key, where that
+does; the batch gives a big graph the solver's nested-dissection order instead, whose COLAMD
+order costs more than the elimination) and recovers the covariances top-down: a clique's
+conditional is ``R x_F + S x_S = d`` (unit noise), so with ``K = R^-1 S`` and the
+separator's covariance ``P_SS`` taken from the parent clique's joint,
 
     P_FS = -K P_SS,    P_FF = R^-1 R^-T + K P_SS K^T,
 
@@ -30,20 +31,27 @@ import numpy as np
 
 
 class TreeMarginals:
-    """Marginal covariances of a nonlinear graph at ``values``, like ``gtsam.Marginals``.
+    """Marginal covariances of a nonlinear graph at ``values``, like ``gtsam.Marginals``;
+    ``ordering``: the elimination order (None: COLAMD, as ``gtsam.Marginals``).
 
     Raises:
         RuntimeError: GTSAM's, when the linearised system is indeterminate (as
             ``gtsam.Marginals`` does).
     """
 
-    def __init__(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
+    def __init__(
+        self,
+        graph: gtsam.NonlinearFactorGraph,
+        values: gtsam.Values,
+        ordering: gtsam.Ordering | None = None,
+    ) -> None:
         self.values = values
         self.gfg = graph.linearize(values)
-        # gtsam.Marginals' own elimination: COLAMD, Cholesky (EliminatePreferCholesky)
-        self.tree = self.gfg.eliminateMultifrontal(
-            gtsam.Ordering.ColamdGaussianFactorGraph(self.gfg)
-        )
+        # gtsam.Marginals' own elimination: COLAMD unless an order is given, Cholesky
+        # (EliminatePreferCholesky)
+        if ordering is None:
+            ordering = gtsam.Ordering.ColamdGaussianFactorGraph(self.gfg)
+        self.tree = self.gfg.eliminateMultifrontal(ordering)
         self._gtsam: gtsam.Marginals | None = None
         self._swept: dict[int, np.ndarray] = {}
 

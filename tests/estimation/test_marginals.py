@@ -62,3 +62,21 @@ def test_the_sweep_of_every_variable_of_a_small_chain():
     assert set(swept) == set(dims)
     for k, cov in swept.items():
         np.testing.assert_allclose(cov, reference.marginalCovariance(k), rtol=1e-9, atol=1e-15)
+
+
+def test_the_sweep_in_the_solvers_nested_dissection_order_equals_gtsam():
+    """The batch gives a big graph the solver's order: the same marginals, to rounding."""
+    from rfgraph.estimation.solver import elimination_ordering
+
+    st = _final_state("team_ranging", seed=5, duration=40.0)
+    graph = st.graph()
+    reference = gtsam.Marginals(graph, st.values)
+    fast = TreeMarginals(graph, st.values, elimination_ordering(graph, min_variables=0))
+    keys = [int(k) for k in st.values.keys()]
+    fast.sweep(k for k in keys if is_pose_key(k))
+    for k in keys:
+        if is_pose_key(k) or is_emitter_key(k):
+            expected = reference.marginalCovariance(k)
+            np.testing.assert_allclose(
+                fast.marginalCovariance(k), expected, rtol=1e-8, atol=1e-12 * np.abs(expected).max()
+            )
