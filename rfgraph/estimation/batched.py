@@ -17,6 +17,7 @@ callbacks.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import cast
 
 import gtsam
 import numpy as np
@@ -46,7 +47,8 @@ class PeerRanges:
         if name is not None and name not in _KERNELS:
             raise ValueError(f"unknown kernel {name!r}")
         self.kernel = name
-        self.k = None if name is None else float(DEFAULT_ROBUST_K[name] if k is None else k)
+        self.k = 0.0 if name is None else float(DEFAULT_ROBUST_K[name] if k is None else k)
+        """The kernel's threshold (sigmas; unused without a kernel)."""
         self.keys = np.unique(np.concatenate([self.key_a, self.key_b]))
         self._ia = np.searchsorted(self.keys, self.key_a)
         self._ib = np.searchsorted(self.keys, self.key_b)
@@ -124,10 +126,11 @@ class PeerRanges:
         rhs = b.reshape(-1, 1)
         factor = gtsam.JacobianFactor
         push = gfg.push_back
+        no_model = cast(gtsam.noiseModel.Diagonal, None)  # GTSAM's linearize: no noise model
         for ka, kb, a1, a2, bi in zip(
             self.key_a.tolist(), self.key_b.tolist(), a_blocks, b_blocks, rhs, strict=True
         ):
-            push(factor(ka, a1, kb, a2, bi, None))
+            push(factor(ka, a1, kb, a2, bi, no_model))
 
 
 def _antenna_point(m: np.ndarray, lever: np.ndarray) -> tuple[np.ndarray, ...]:

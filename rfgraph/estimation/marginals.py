@@ -16,10 +16,10 @@ separator's covariance ``P_SS`` taken from the parent clique's joint,
 
 and the clique's joint over frontals and separator is handed to its children (whose
 separators lie in it). Only cliques leading to a wanted variable are visited. The result
-equals GTSAM's per-variable marginals to rounding (~1e-11 relative on a 12-drone flight,
-``tests/estimation/test_marginals.py``). Joint marginals of several variables (the receiver
-clocks) are GTSAM's own, from ``gtsam.Marginals`` built on the same linearisation when first
-asked for; a variable not swept (an emitter) gets the Bayes tree's own marginal.
+equals GTSAM's per-variable marginals to rounding (``tests/estimation/test_marginals.py``).
+Joint marginals of several variables (the receiver clocks) are GTSAM's own, from
+``gtsam.Marginals`` built on the same linearisation when first asked for; a variable not
+swept (an emitter) gets the Bayes tree's own marginal.
 """
 
 from __future__ import annotations
@@ -160,7 +160,9 @@ def tree_marginals(
         r_inv = np.linalg.solve(R, np.eye(n_f))
         sep = c.keys[c.n_frontal :]
         kids = [ch for ch in c.children if ch.needed]
-        k_mat = p_fs = p_ss = None
+        k_mat: np.ndarray | None = None
+        p_fs: np.ndarray | None = None
+        p_ss: np.ndarray | None = None
         if sep:
             assert parent_joint is not None
             idx = np.concatenate([np.arange(parent_at[k].start, parent_at[k].stop) for k in sep])
@@ -172,6 +174,7 @@ def tree_marginals(
             joint = np.empty((n, n))
             joint[:n_f, :n_f] = r_inv @ r_inv.T
             if p_ss is not None:
+                assert p_fs is not None and k_mat is not None
                 joint[:n_f, :n_f] -= p_fs @ k_mat.T
                 joint[:n_f, n_f:] = p_fs
                 joint[n_f:, :n_f] = p_fs.T
@@ -192,6 +195,7 @@ def tree_marginals(
                 rows = r_inv[off : off + d]
                 cov = rows @ rows.T
                 if p_fs is not None:
+                    assert k_mat is not None
                     cov -= p_fs[off : off + d] @ k_mat[off : off + d].T
                 out[k] = cov
             off += d
