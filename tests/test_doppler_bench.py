@@ -132,7 +132,8 @@ def test_merge_joins_a_seeds_modes_and_refuses_other_clocks():
 def test_clock_and_modes_options_reach_the_flight(tmp_path):
     # A 15 s flight: too short to place the emitters, long enough to see the clocks wired.
     argv = ["--seeds", "1", "--first-seed", "3", "--duration", "15", "--clock", "tcxo",
-            "--modes", "tdoa", "--no-plot", "--bootstrap", "10", "--out", str(tmp_path)]  # fmt: skip
+            "--modes", "tdoa", "--no-plot", "--bootstrap", "10",
+            "--out", str(tmp_path)]  # fmt: skip
     assert doppler.main(argv) == 0
     data = json.loads((tmp_path / "doppler_tcxo.json").read_text())
     (run,) = data["runs"]

@@ -26,7 +26,8 @@ def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[st
     """Per-emitter 3x3 CRLB covariance (m^2) of the flight's measurement model.
 
     Needs Truth of every emitter and of every drone with orientation; emitters without truth
-    are left out. Raises RuntimeError from GTSAM if the model itself is singular.
+    are left out. Raises RuntimeError from GTSAM if the model itself is singular. With
+    receiver clocks the marginals are computed by QR (:func:`emitter_marginals_qr`).
     """
     p = params or SmootherParams()
     p = dataclasses.replace(p, robust=RobustParams(kernel="none", gate_sigmas=0.0))
@@ -73,8 +74,55 @@ def crlb(records: list[Record], params: SmootherParams | None = None) -> dict[st
         values.insert(asm.emitter_key_of(e), pos)
     for key, m in tdoas:  # the offsets do not change the bound (they enter linearly)
         values.insert(key, asm.offset_initial(m, lambda k: point_in(values, k)))
+    keys = {e: asm.emitter_key_of(e) for e in emitter_truth}
+    if asm.clocks.clocks:  # receiver clocks: Cholesky of the information breaks down (below)
+        return emitter_marginals_qr(graph, values, keys)
     marg = gtsam.Marginals(graph, values)
-    return {e: np.asarray(marg.marginalCovariance(asm.emitter_key_of(e))) for e in emitter_truth}
+    return {e: np.asarray(marg.marginalCovariance(k)) for e, k in keys.items()}
+
+
+def emitter_marginals_qr(
+    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, keys: dict[str, int]
+) -> dict[str, np.ndarray]:
+    """The emitters' marginal covariances by QR: every other variable eliminated from the
+    Jacobian (COLAMD order, the emitters constrained last), the emitters' joint information
+    left is their exact Schur complement, inverted densely.
+
+    Why, with receiver clocks: ``gtsam.Marginals`` factors the information matrix by Cholesky,
+    which squares the Jacobian's condition number. With FDOA reading the clock-rate states the
+    clocks' wander states become nearly degenerate (seed 1 of the default 120 s TCXO flight:
+    the smallest diagonal of QR's R 0.013 with FDOA, 3.2 without; ``max/min`` 1.7e5 against
+    7.3e3), and Cholesky stopped at a non-positive pivot near the end of the chain
+    ("indeterminate near x(d1, 2133)") on a system QR solves; where both work they agree to
+    6 digits (``docs/decisions.md``, 2026-12-16).
+
+    Raises:
+        RuntimeError: an emitter no factor informs, or the emitters' information not
+            positive definite (the model itself singular), as ``gtsam.Marginals`` would.
+    """
+    lin = graph.linearize(values)
+    last = sorted(keys.values())
+    order = gtsam.Ordering.ColamdConstrainedLastGaussianFactorGraph(lin, gtsam.KeyVector(last))
+    front = gtsam.Ordering()
+    for i in range(order.size() - len(last)):
+        front.push_back(order.at(i))
+    _, rest = lin.eliminatePartialMultifrontal(front, gtsam.EliminateQR)
+    left = sorted(int(k) for k in rest.keyVector())  # hessian()'s columns: sorted keys
+    if left != last:
+        raise RuntimeError("Indeterminate linear system: an emitter has no information")
+    info, _ = rest.hessian()
+    dims = [3] * len(last)
+    if info.shape != (sum(dims), sum(dims)) or not np.all(np.isfinite(info)):
+        raise RuntimeError("Indeterminate linear system: the emitters' information is not 3-D")
+    try:
+        np.linalg.cholesky(info)
+    except np.linalg.LinAlgError as exc:
+        raise RuntimeError(
+            "Indeterminate linear system: the emitters' information (QR) is not positive definite"
+        ) from exc
+    cov = np.linalg.inv(info)
+    at = {k: 3 * i for i, k in enumerate(last)}
+    return {e: cov[at[k] : at[k] + 3, at[k] : at[k] + 3].copy() for e, k in keys.items()}
 
 
 def crlb_sigma_m(cov: np.ndarray) -> float:
