@@ -178,6 +178,8 @@ def paired_gain(
         "rt": per_seed(np.divide(et, bt, where=ok, out=np.zeros_like(et))),
     }  # fmt: skip
     count = ok.sum(axis=1).astype(float)
+    if not count.any():  # no emitter located and bounded in both modes on any seed
+        return {"seeds": 0, "emitter_runs": 0}
 
     def figures(w: np.ndarray) -> dict[str, np.ndarray]:
         """The figures of the resamples ``w`` (rows: how often each seed is drawn)."""

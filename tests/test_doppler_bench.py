@@ -105,6 +105,14 @@ def test_the_bound_outside_the_interval_is_not_close():
     assert not s["goals"][HELPS]["met"]
 
 
+def test_no_emitter_located_in_both_modes_gives_no_gain():
+    run = {"seed": 0, "tdoa+fdoa": _mode(math.nan, 1.0), "tdoa": _mode(1.0, 1.0)}
+    s = doppler.summarise([run])
+    assert s["gain"] == {"seeds": 0, "emitter_runs": 0}
+    assert CLOSE not in s["goals"]
+    assert "tdoa+fdoa" in doppler.table(s)
+
+
 def test_the_bootstrap_resamples_whole_seeds():
     # Four copies of one error per seed carry no more information than one: resampling
     # seeds gives the same interval; resampling emitter-runs would halve its width.
@@ -132,14 +140,16 @@ def test_merge_joins_a_seeds_modes_and_refuses_other_clocks():
 def test_clock_and_modes_options_reach_the_flight(tmp_path):
     # A 15 s flight: too short to place the emitters, long enough to see the clocks wired.
     argv = ["--seeds", "1", "--first-seed", "3", "--duration", "15", "--clock", "tcxo",
-            "--modes", "tdoa", "--no-plot", "--bootstrap", "10",
+            "--modes", "tdoa,tdoa+fdoa", "--no-plot", "--bootstrap", "10",
             "--out", str(tmp_path)]  # fmt: skip
     assert doppler.main(argv) == 0
     data = json.loads((tmp_path / "doppler_tcxo.json").read_text())
     (run,) = data["runs"]
     assert run["clock"] == "tcxo" and data["summary"]["clock"] == "tcxo"
-    assert set(run) == {"seed", "clock", "tdoa"}
-    assert set(run["tdoa"]["clocks"]) == {"d0", "d1", "d2"}  # the batch estimated clocks
+    assert "tcxo: tdoa+fdoa efficiency vs its CRLB" in data["summary"]["goals"]
+    assert set(run) == {"seed", "clock", "tdoa", "tdoa+fdoa"}  # no cw
+    for mode in ("tdoa", "tdoa+fdoa"):  # the batch estimated the clocks
+        assert set(run[mode]["clocks"]) == {"d0", "d1", "d2"}
     assert (tmp_path / "doppler_tcxo.md").exists()
     assert not (tmp_path / "doppler.json").exists()
     shared = doppler.run_seed(3, 15.0, ("tdoa",), "none")
