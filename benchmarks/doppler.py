@@ -15,7 +15,10 @@ the receivers on their own clocks (log format v1.1, :mod:`rfgraph.datasets.clock
 ``benchmarks/accuracy_clocks.py``): the batch estimates the clocks jointly, FDOA reads their
 rate states, and each mode is against the CRLB of the clock model (the flight's Clock records
 kept: :func:`rfgraph.evaluation.crlb.crlb` holds the clock states). Written to
-``doppler_<clock>.json``/``.md``/``.png`` instead of ``doppler.*``.
+``doppler_<clock>.json``/``.md``/``.png`` instead of ``doppler.*``. ``--keyframe-s X`` sets the
+batch's keyframe spacing (``[attach] keyframe_s``, default 1 s; the files get ``_kf<X>``): with
+clocks, an FDOA reads the rate state of its keyframe, and the rate's random walk to its stamp
+is added to its variance (``docs/decisions.md``, 2026-12-16: what that costs FDOA with TCXO).
 
 Per emitter, efficiency is ``3-D error / sqrt(trace CRLB)``; a mode's efficiency is the RMS
 over emitters and seeds (as in ``benchmarks/accuracy.py``). The bound's gain is
@@ -35,7 +38,7 @@ issue's goal) when the bound's gain lies inside that interval.
 Usage::
 
     python benchmarks/doppler.py [--seeds 8] [--first-seed 0] [--duration 120] [--out DIR]
-                                 [--modes tdoa,tdoa+fdoa] [--clock tcxo]
+                                 [--modes tdoa,tdoa+fdoa] [--clock tcxo] [--keyframe-s 0.25]
                                  [--merge OTHER/doppler.json]   # summarise both runs
     python benchmarks/doppler.py --seeds 0 --merge benchmarks/results/doppler.json  # re-summarise
 """
@@ -52,6 +55,7 @@ from typing import Any
 
 import numpy as np
 
+from rfgraph.config import AttachParams, SmootherParams
 from rfgraph.datasets import preset, simulate
 from rfgraph.datasets.clocks import CLOCK_CLASSES, clock_class
 from rfgraph.estimation.batch import smooth
@@ -97,10 +101,18 @@ def _bounds(records: list[Any], emitters: list[str]) -> tuple[dict[str, float], 
 
 
 def run_seed(
-    seed: int, duration_s: float, modes: tuple[str, ...] = MODES, clock: str = "none"
+    seed: int,
+    duration_s: float,
+    modes: tuple[str, ...] = MODES,
+    clock: str = "none",
+    keyframe_s: float | None = None,
 ) -> dict[str, Any]:
     """The modes on one seed: errors, bounds and solve times per emitter (and the receiver
-    clocks' statuses when the flight has clocks)."""
+    clocks' statuses when the flight has clocks). ``keyframe_s``: the batch's keyframe
+    spacing (``[attach] keyframe_s``; None: its default); the CRLB is always dense."""
+    params = None
+    if keyframe_s is not None:
+        params = SmootherParams(attach=AttachParams(keyframe_s=keyframe_s))
     common: dict[str, Any] = {"duration_s": duration_s, "seed": seed, "sensors__fdoa": True}
     if clock != "none":
         common["clock"] = clock_class(clock)
@@ -111,6 +123,8 @@ def run_seed(
         cw_emitters = {"emitters__continuous_wave": len(CW_EMITTERS)}
         flights["cw"] = simulate(preset("default", **cw_emitters, **common))
     out: dict[str, Any] = {"seed": seed, "clock": clock}
+    if keyframe_s is not None:
+        out["keyframe_s"] = keyframe_s
     for mode in modes:
         flight = flights[mode]
         recs = list(flight.records)
@@ -118,7 +132,7 @@ def run_seed(
             recs = [r for r in recs if not isinstance(r, Fdoa)]
         truth = dict(flight.base_p_emitter_m)
         t0 = time.perf_counter()
-        result = smooth(recs)
+        result = smooth(recs, params)
         solve_s = time.perf_counter() - t0
         bound, note = _bounds(recs, list(truth))
         err, nees = _errors(result, truth)
@@ -286,6 +300,7 @@ def summarise(runs: list[dict[str, Any]], resamples: int = BOOTSTRAP_RESAMPLES) 
         )
     return {
         "clock": clock,
+        "keyframe_s": runs[0].get("keyframe_s"),
         "modes": modes,
         "gain": gain,
         "per_emitter": per_emitter,
@@ -314,7 +329,13 @@ def table(summary: dict[str, Any]) -> str:
     span = f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else "…"
     lines = [
         f"Doppler (issue 24), receiver clocks: {clock}; {summary['seeds']} seeds ({span}) of "
-        "the default 120 s flight, 3 ns TDOA, 0.1 Hz FDOA at 433 MHz. Efficiency = RMS of "
+        "the default 120 s flight, 3 ns TDOA, 0.1 Hz FDOA at 433 MHz"
+        + (
+            ""
+            if summary.get("keyframe_s") is None
+            else f"; batch keyframes every {summary['keyframe_s']:g} s"
+        )
+        + ". Efficiency = RMS of "
         "emitter error / sqrt(trace CRLB)"
         + ("" if clock == "none" else " of the clock model (the clocks in the bound)")
         + ".",
@@ -414,11 +435,15 @@ def load_runs(paths: list[str]) -> list[dict[str, Any]]:
 
 def merge_runs(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One run per seed, sorted (a seed's modes from several files joined, a later file's
-    mode replacing an earlier's); every run must have the same receiver clocks."""
+    mode replacing an earlier's); every run must have the same receiver clocks and keyframe
+    spacing."""
     by_seed: dict[int, dict[str, Any]] = {}
     clocks = {run.get("clock", "none") for run in runs}
     if len(clocks) > 1:
         raise SystemExit(f"doppler: cannot merge runs of different clocks: {sorted(clocks)}")
+    spacings = {run.get("keyframe_s") for run in runs}
+    if len(spacings) > 1:
+        raise SystemExit(f"doppler: cannot merge runs of different keyframe_s: {spacings}")
     for run in runs:
         by_seed.setdefault(run["seed"], {}).update(run)
     for run in by_seed.values():
@@ -442,6 +467,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--clock", choices=sorted(CLOCK_CLASSES), default="none")
     ap.add_argument("--bootstrap", type=int, default=BOOTSTRAP_RESAMPLES, help="resamples")
+    ap.add_argument(
+        "--keyframe-s",
+        type=float,
+        default=None,
+        help="the batch's keyframe spacing, s (default: [attach] keyframe_s); the files get "
+        "_kf<X> in their names",
+    )
     ap.add_argument("--no-plot", action="store_true")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results"))
     args = ap.parse_args(argv)
@@ -455,11 +487,13 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = "doppler" if args.clock == "none" else f"doppler_{args.clock}"
+    if args.keyframe_s is not None:
+        stem += f"_kf{args.keyframe_s:g}"
     earlier = load_runs(args.merge)  # read before this run may overwrite one of them
     new: list[dict[str, Any]] = []
     summary: dict[str, Any] = {}
     for s in range(args.first_seed, args.first_seed + args.seeds):
-        new.append(run_seed(s, args.duration, modes, args.clock))
+        new.append(run_seed(s, args.duration, modes, args.clock, args.keyframe_s))
         runs = merge_runs(earlier + new)
         summary = summarise(runs, args.bootstrap)  # written after every seed: a partial run
         write_json(out / f"{stem}.json", {"summary": summary, "runs": runs})  # keeps its seeds

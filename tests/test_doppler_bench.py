@@ -135,6 +135,8 @@ def test_merge_joins_a_seeds_modes_and_refuses_other_clocks():
     assert set(run) == {"seed", "clock", "tdoa", "cw"} and run["clock"] == "none"
     with pytest.raises(SystemExit):
         doppler.merge_runs([a, {**b, "clock": "tcxo"}])
+    with pytest.raises(SystemExit):
+        doppler.merge_runs([a, {**b, "keyframe_s": 0.25}])
 
 
 def test_clock_and_modes_options_reach_the_flight(tmp_path):
