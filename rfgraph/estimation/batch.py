@@ -75,7 +75,7 @@ from rfgraph.graph.assembler import (
 from rfgraph.graph.keys import is_clock_key
 from rfgraph.graph.kinds import EMITTER_FIT_KINDS, GATED_KINDS, MeasurementKind
 from rfgraph.graph.measurement import Row
-from rfgraph.model import ClockOffset, Odometry, PosePrior, Record, Truth
+from rfgraph.model import ClockOffset, Fdoa, Odometry, PosePrior, Record, Truth
 from rfgraph.results import (
     DroneTrajectory,
     EmitterEstimate,
@@ -264,6 +264,8 @@ def smooth(
     if p.posterior_check and _move_to_better_modes(st):
         _gate(st)
     if p.posterior_check and _collective_mirror(st):
+        _gate(st)
+    if p.posterior_check and warm is None and _tdoa_only_rival(st, records):
         _gate(st)
     _check_odometry(st)
     timing["final_solve_s"] = time.perf_counter() - t_final
@@ -649,6 +651,47 @@ def _collective_mirror(st: _State) -> bool:
                 f"plane fit as well (chi-square {abs(gain):.1f} apart)",
             )
     return gain > 0.0
+
+
+def _tdoa_only_rival(st: _State, records: Sequence[Record]) -> bool:
+    """With receiver clocks and FDOA, the graph solved again from the TDOA-only solution of
+    the same log, kept if it fits better. FDOA reads the clocks' rates, and the joint solve
+    can settle in a wrong minimum that neither the per-emitter mode search nor the collective
+    mirror leaves: every emitter tens of metres high with sigmas of a few metres, where the
+    TDOA alone place them (docs/decisions.md, 2026-12-16). It costs a TDOA-only solve and a
+    re-solve, so only logs with both clocks and FDOA pay it. True if the solution changed."""
+    if not st.asm.clocks.clocks or st.last_outcome is None:
+        return False
+    if not any(isinstance(r, Fdoa) for r in records):
+        return False
+    captured: list[gtsam.Values] = []
+    try:
+        smooth(
+            [r for r in records if not isinstance(r, Fdoa)],
+            st.params,
+            final_graph=lambda s: captured.append(gtsam.Values(s.values)),
+        )
+    except EstimationError:
+        return False
+    if not captured:
+        return False
+    before, outcome_before = gtsam.Values(st.values), st.last_outcome
+    common = gtsam.Values(captured[0])
+    for key in captured[0].keys():
+        if not st.values.exists(key):
+            common.erase(key)
+    st.values.update(common)
+    outcome = _optimise(st)
+    gain = 2.0 * (outcome_before.final_error - outcome.final_error)  # chi-square
+    if not gain > 0.0:
+        st.values, st.last_outcome = before, outcome_before
+        return False
+    st.posterior = {}
+    st.warnings.append(
+        "the solve started again from the TDOA-only solution fits better by "
+        f"{gain:.0f} (chi-square): kept"
+    )
+    return True
 
 
 def _check_posterior(st: _State, emitter: str, position_m: np.ndarray) -> PosteriorCheck:

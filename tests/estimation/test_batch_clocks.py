@@ -168,3 +168,22 @@ def test_fdoa_reads_the_receivers_rate_states():
     rejected = sum(r.kind == "fdoa" for r in result.rejected)
     assert rejected < 0.05 * n_fdoa  # (the simulator's velocity kinks at segment ends)
     assert max(emitter_errors(result, f).values()) < 0.05
+
+
+def test_fdoa_with_clocks_leaves_a_wrong_joint_minimum_for_the_tdoa_only_one():
+    # Seed 38 of benchmarks/doppler.py --clock tcxo: the joint TDOA+FDOA solve settled with
+    # every emitter 18-67 m off (mostly high) and sigmas of a few metres (NEES up to 1870);
+    # the TDOA alone place them within 3 m. The batch now also solves from the TDOA-only
+    # solution and keeps what fits the whole log better.
+    from rfgraph.datasets import preset
+
+    f = simulate(
+        preset("default", duration_s=120.0, seed=38, sensors__fdoa=True, clock=clock_class("tcxo"))
+    )
+    result = smooth(f.records)
+    for e, est in result.emitters.items():
+        assert est.status == "ok"
+        err = est.base_p_emitter_m - f.base_p_emitter_m[e]
+        nees = float(err @ np.linalg.solve(est.covariance_m2, err))
+        assert nees < 16.3, (e, err, nees)  # chi-square(3) at 1e-3
+    assert any("TDOA-only solution" in w for w in result.warnings)
