@@ -261,17 +261,10 @@ class SparseKeyframes(KeyframeStrategy):
         return tr.odometry_offset_var
 
     def offset_variance_at(self, tr: DroneTrack, stamp: float) -> tuple[np.ndarray, int] | None:
-        key_stamps, stamps = tr.key_stamps, tr.sample_stamps  # as _anchor, without the pose
-        i = bisect.bisect_left(key_stamps, stamp)
-        if i > 0 and (i == len(key_stamps) or stamp - key_stamps[i - 1] <= key_stamps[i] - stamp):
-            i -= 1
-        j0 = tr.key_sample[tr.keys[i]]
-        k = bisect.bisect_left(stamps, stamp)
-        if k == 0 or k == len(stamps) or stamps[k] == stamp:
-            var = tr.sample_var[min(k, len(stamps) - 1)]
-        else:
-            a = (stamp - stamps[k - 1]) / (stamps[k] - stamps[k - 1])
-            var = (1 - a) * tr.sample_var[k - 1] + a * tr.sample_var[k]
+        """As :meth:`_anchor` without the pose, and the odometry messages the offset spans."""
+        j0 = tr.key_sample[tr.keys[_nearest_keyframe(tr, stamp)]]
+        var, k = _sample_variance(tr, stamp)
+        stamps = tr.sample_stamps
         if k > j0:  # after the keyframe: the messages up to the one at or after the stamp
             spanned = k - j0
         else:  # before it: those after the stamp, and the one it falls in
@@ -282,20 +275,31 @@ class SparseKeyframes(KeyframeStrategy):
         """The keyframe nearest to ``stamp``, the pose at ``stamp`` relative to it (odometry,
         interpolated at constant twist) and the variances of that offset ([rotation x3,
         position x3]: the odometry's between the two stamps)."""
-        key_stamps, stamps = tr.key_stamps, tr.sample_stamps
-        i = bisect.bisect_left(key_stamps, stamp)
-        if i > 0 and (i == len(key_stamps) or stamp - key_stamps[i - 1] <= key_stamps[i] - stamp):
-            i -= 1
-        key = tr.keys[i]
+        key = tr.keys[_nearest_keyframe(tr, stamp)]
         j0 = tr.key_sample[key]
-        at = pose_at(stamps, lambda j: tr.sample_poses[j], stamp)
-        k = bisect.bisect_left(stamps, stamp)
-        if k == 0 or k == len(stamps) or stamps[k] == stamp:
-            var = tr.sample_var[min(k, len(stamps) - 1)]
-        else:
-            a = (stamp - stamps[k - 1]) / (stamps[k] - stamps[k - 1])
-            var = (1 - a) * tr.sample_var[k - 1] + a * tr.sample_var[k]
+        at = pose_at(tr.sample_stamps, lambda j: tr.sample_poses[j], stamp)
+        var, _ = _sample_variance(tr, stamp)
         return key, tr.sample_poses[j0].between(at), np.abs(var - tr.sample_var[j0])
+
+
+def _nearest_keyframe(tr: DroneTrack, stamp: float) -> int:
+    """The index (in ``tr.keys``) of the keyframe nearest to ``stamp`` (the earlier on a tie)."""
+    key_stamps = tr.key_stamps
+    i = bisect.bisect_left(key_stamps, stamp)
+    if i > 0 and (i == len(key_stamps) or stamp - key_stamps[i - 1] <= key_stamps[i] - stamp):
+        i -= 1
+    return i
+
+
+def _sample_variance(tr: DroneTrack, stamp: float) -> tuple[np.ndarray, int]:
+    """The odometry's accumulated variances at ``stamp`` (interpolated between messages) and
+    the index of the first message at or after it."""
+    stamps = tr.sample_stamps
+    k = bisect.bisect_left(stamps, stamp)
+    if k == 0 or k == len(stamps) or stamps[k] == stamp:
+        return tr.sample_var[min(k, len(stamps) - 1)], k
+    a = (stamp - stamps[k - 1]) / (stamps[k] - stamps[k - 1])
+    return (1 - a) * tr.sample_var[k - 1] + a * tr.sample_var[k], k
 
 
 def keyframes(keyframe_s: float, snap_tolerance_s: float, noise: OdometryNoise) -> KeyframeStrategy:
