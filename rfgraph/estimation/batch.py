@@ -328,21 +328,22 @@ def _check_odometry(st: _State) -> None:
 def _warm_start(st: _State, values: gtsam.Values) -> None:
     """The variables of ``st`` moved to ``values`` where it has them, and the unplaced
     emitters it has placed there (the rest are placed as usual by the final window)."""
-
-    def update_from(source: gtsam.Values) -> None:
-        common = gtsam.Values(source)
-        for key in source.keys():
-            if not st.values.exists(key):
-                common.erase(key)
-        st.values.update(common)
-
-    update_from(values)
+    _update_common(st, values)
     for emitter in [e for e in st.asm.unplaced() if e not in st.dropped_emitters]:
         key = st.asm.emitter_key_of(emitter)
         if values.exists(key):
             st.values.insert(key, values.atPoint3(key))
             st.add_factors(st.asm.place_emitter(emitter))
-    update_from(values)  # the offsets of the factors just added
+    _update_common(st, values)  # the offsets of the factors just added
+
+
+def _update_common(st: _State, source: gtsam.Values) -> None:
+    """The variables of ``st`` that ``source`` also has moved to its values."""
+    common = gtsam.Values(source)
+    for key in source.keys():
+        if not st.values.exists(key):
+            common.erase(key)
+    st.values.update(common)
 
 
 def _placement_due(st: _State) -> bool:
@@ -666,9 +667,9 @@ def _tdoa_only_rival(st: _State, records: Sequence[Record]) -> bool:
         return False
     captured: list[gtsam.Values] = []
     try:
-        smooth(
+        smooth(  # only its values are used: no covariances for its result
             [r for r in records if not isinstance(r, Fdoa)],
-            st.params,
+            dataclasses.replace(st.params, covariances=False),
             final_graph=lambda s: captured.append(gtsam.Values(s.values)),
         )
     except EstimationError:
@@ -676,11 +677,7 @@ def _tdoa_only_rival(st: _State, records: Sequence[Record]) -> bool:
     if not captured:
         return False
     before, outcome_before = gtsam.Values(st.values), st.last_outcome
-    common = gtsam.Values(captured[0])
-    for key in captured[0].keys():
-        if not st.values.exists(key):
-            common.erase(key)
-    st.values.update(common)
+    _update_common(st, captured[0])
     outcome = _optimise(st)
     gain = 2.0 * (outcome_before.final_error - outcome.final_error)  # chi-square
     if not gain > 0.0:
